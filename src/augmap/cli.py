@@ -1,0 +1,147 @@
+"""The ``augmap`` command: a thin typer layer over the library.
+
+Each agent's package may add its commands through a module ``augmap.<area>.cli`` exposing
+``register(app)``; heavy imports happen inside the commands, so ``augmap --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from augmap import __version__
+from augmap.errors import AugmapError
+
+app = typer.Typer(
+    name="augmap",
+    help="Collaborative, human-augmented, semantic 2D mapping and navigation for mobile robots.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+map_app = typer.Typer(help="Inspect, convert and draw nav2 map_server maps.", no_args_is_help=True)
+app.add_typer(map_app, name="map")
+
+AREAS = ("slam", "hmd", "merge", "semantic", "nav", "eval", "sim", "server")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"augmap {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        Optional[bool],  # noqa: UP045 - typer needs Optional here
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = None,
+) -> None:
+    """augmap: robot SLAM + AR headset + human edits + semantics -> one map to navigate on."""
+
+
+@map_app.command("info")
+def map_info(
+    map_yaml: Annotated[Path, typer.Argument(help="map_server YAML file")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Size, resolution, origin and free/occupied/unknown counts under the file's own mode."""
+    from augmap.grid.mapio import read_map
+
+    m = read_map(map_yaml)
+    info = {
+        "width": m.spec.width,
+        "height": m.spec.height,
+        "resolution": m.spec.resolution,
+        "origin": list(m.spec.origin),
+        "mode": m.mode,
+        "negate": m.negate,
+        "occupied_thresh": m.occupied_thresh,
+        "free_thresh": m.free_thresh,
+        "image": str(m.image_path),
+        **m.counts(),
+    }
+    if as_json:
+        typer.echo(json.dumps(info))
+        return
+    w_m, h_m = m.spec.size_m
+    typer.echo(f"{map_yaml}: {m.spec.width} x {m.spec.height} cells at {m.spec.resolution} m "
+               f"({w_m:.2f} x {h_m:.2f} m), origin {list(m.spec.origin)}, mode {m.mode}")
+    typer.echo(f"free {info['free']}, occupied {info['occupied']}, unknown {info['unknown']}")
+
+
+@map_app.command("convert")
+def map_convert(
+    src: Annotated[Path, typer.Argument(help="input map YAML")],
+    dst: Annotated[Path, typer.Argument(help="output map YAML (image written beside it)")],
+    mode: Annotated[str, typer.Option(help="trinary | scale | raw")] = "trinary",
+) -> None:
+    """Re-write a map in another map_server mode."""
+    from augmap.grid.mapio import MODES, read_map, write_map
+
+    if mode not in MODES:
+        raise typer.BadParameter(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+    m = read_map(src)
+    kwargs = {}
+    if mode != "trinary":
+        kwargs = {"occupied_thresh": m.occupied_thresh, "free_thresh": m.free_thresh}
+    out = write_map(dst, m.data, m.spec, mode=mode, **kwargs)
+    typer.echo(f"wrote {out}")
+
+
+@map_app.command("show")
+def map_show(
+    map_yaml: Annotated[Path, typer.Argument(help="map_server YAML file")],
+    out: Annotated[Path, typer.Option("--out", help="PNG to write")],
+) -> None:
+    """Draw a map as PNG (unknown grey, free white, occupied black)."""
+    from augmap.grid.mapio import read_map
+    from augmap.grid.render import save_layer_png
+
+    m = read_map(map_yaml)
+    save_layer_png(out, m.spec, m.data)
+    typer.echo(f"wrote {out}")
+
+
+def _has_module(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _register_areas() -> None:
+    for area in AREAS:
+        name = f"augmap.{area}.cli"
+        if _has_module(name):
+            importlib.import_module(name).register(app)
+    if not _has_module("augmap.sim.cli"):
+
+        @app.command("demo")
+        def demo(out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-out")) -> None:
+            """Run the collaborative loop on the simulated classroom (not available yet)."""
+            typer.echo("augmap demo: not available yet (the simulator has not landed)", err=True)
+            raise typer.Exit(3)
+
+
+_register_areas()
+
+
+def main() -> None:
+    """Console entry point: library errors become one clear line and exit code 2."""
+    try:
+        app()
+    except AugmapError as e:
+        typer.echo(f"error: {e}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,307 @@
+"""nav2 map_server map files: YAML + PGM/PNG, read and written as nav2's map_io does.
+
+Loading (``nav2_map_server/src/map_io.cpp``): shade = mean of the R, G, B channels in [0, 1]
+(in trinary mode an image with alpha averages its alpha in as a fourth channel); occ = negate ?
+shade : 1 - shade; then
+
+- ``trinary``: occ > occupied_thresh -> 100, occ < free_thresh -> 0, else -1;
+- ``scale``: a pixel that is not fully opaque -> -1; thresholds as trinary; values in between
+  -> rint((occ - free_thresh) / (occupied_thresh - free_thresh) * 100);
+- ``raw``: round(shade * 255) if in 0..100, else -1.
+
+Image row 0 is the top of the map (highest y); the returned ``data[iy, ix]`` has row 0 at the
+origin, as ``nav_msgs/OccupancyGrid``. Saving follows nav2's map_saver: trinary free (<= free
+threshold) -> 254, occupied (>= occupied threshold) -> 0, other -> 205; scale -> grey
+(100 - v) / 100 with transparent unknown; raw -> v, unknown 255. The ``negate`` key is accepted
+as 0/1 or a boolean and defaults to 0 when absent (nav2 requires it; maps without it are common).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+from PIL import Image, UnidentifiedImageError
+
+from augmap.errors import InputError
+from augmap.grid.spec import GridSpec
+
+MapMode = Literal["trinary", "scale", "raw"]
+MODES: tuple[str, ...] = ("trinary", "scale", "raw")
+Int8Array = npt.NDArray[np.int8]
+
+SAVE_OCCUPIED_THRESH = 0.65
+SAVE_FREE_THRESH = 0.25
+
+
+@dataclass(frozen=True)
+class MapFile:
+    """A map read from (or written to) a map_server YAML file.
+
+    Attributes:
+        spec: grid geometry (resolution, size, origin).
+        data: (height, width) int8, row 0 at the origin: -1 unknown, 0..100 occupancy.
+        mode, negate, occupied_thresh, free_thresh: the file's own loading parameters.
+        yaml_path, image_path: where it lives.
+    """
+
+    spec: GridSpec
+    data: Int8Array
+    mode: str
+    negate: bool
+    occupied_thresh: float
+    free_thresh: float
+    yaml_path: Path
+    image_path: Path
+
+    def counts(self) -> dict[str, int]:
+        """Free (0), occupied (100) and unknown (-1) cells under the file's own mode."""
+        return cell_counts(self.data)
+
+
+def cell_counts(data: npt.NDArray[np.generic]) -> dict[str, int]:
+    d = np.asarray(data)
+    return {
+        "free": int(np.count_nonzero(d == 0)),
+        "occupied": int(np.count_nonzero(d == 100)),
+        "unknown": int(np.count_nonzero(d == -1)),
+    }
+
+
+def _num(doc: dict[str, Any], key: str, path: Path) -> float:
+    if key not in doc:
+        raise InputError(f"{path}: missing key '{key}'")
+    v = doc[key]
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise InputError(f"{path}: field '{key}' must be a number, got {v!r}")
+    if not math.isfinite(float(v)):
+        raise InputError(f"{path}: field '{key}' must be finite, got {v!r}")
+    return float(v)
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read and validate a map YAML; returns the parameters with 'image' resolved."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise InputError(f"{p}: cannot read map YAML ({e.strerror})") from e
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise InputError(f"{p}: not valid YAML: {e}") from e
+    if not isinstance(doc, dict):
+        raise InputError(f"{p}: a map YAML must be a mapping of keys, got {type(doc).__name__}")
+    if "image" not in doc:
+        raise InputError(f"{p}: missing key 'image'")
+    if not isinstance(doc["image"], str) or not doc["image"]:
+        raise InputError(f"{p}: field 'image' must be a file name, got {doc['image']!r}")
+    res = _num(doc, "resolution", p)
+    if res <= 0:
+        raise InputError(f"{p}: field 'resolution' must be positive, got {doc['resolution']!r}")
+    if "origin" not in doc:
+        raise InputError(f"{p}: missing key 'origin'")
+    origin = doc["origin"]
+    if not isinstance(origin, list | tuple) or len(origin) != 3:
+        raise InputError(f"{p}: field 'origin' must be a list of 3 numbers [x, y, yaw], got {origin!r}")
+    for v in origin:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+            raise InputError(f"{p}: field 'origin' must hold 3 finite numbers, got {origin!r}")
+    occ = _num(doc, "occupied_thresh", p)
+    free = _num(doc, "free_thresh", p)
+    for key, v in (("occupied_thresh", occ), ("free_thresh", free)):
+        if not 0.0 <= v <= 1.0:
+            raise InputError(f"{p}: field '{key}' must be in [0, 1], got {v!r}")
+    if free >= occ:
+        raise InputError(
+            f"{p}: field 'free_thresh' ({free}) must be below 'occupied_thresh' ({occ})"
+        )
+    mode = doc.get("mode", "trinary")
+    if mode not in MODES:
+        raise InputError(f"{p}: field 'mode' must be one of {', '.join(MODES)}, got {mode!r}")
+    negate = doc.get("negate", 0)
+    if isinstance(negate, bool):
+        neg = negate
+    elif isinstance(negate, int) and negate in (0, 1):
+        neg = bool(negate)
+    else:
+        raise InputError(f"{p}: field 'negate' must be 0, 1, true or false, got {negate!r}")
+    image = Path(doc["image"])
+    if not image.is_absolute():
+        image = p.parent / image
+    return {
+        "image": image,
+        "resolution": res,
+        "origin": tuple(float(v) for v in origin),
+        "negate": neg,
+        "occupied_thresh": occ,
+        "free_thresh": free,
+        "mode": mode,
+    }
+
+
+def _load_channels(image: Path, yaml_path: Path) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
+    """(H, W, C) colour channels in [0, 1] and the alpha channel in [0, 1] (None if opaque-only)."""
+    if not image.is_file():
+        raise InputError(f"{yaml_path}: field 'image': file {image} does not exist")
+    try:
+        with Image.open(image) as im:
+            im.load()
+            mode = im.mode
+            if mode == "P":
+                im = im.convert("RGBA" if "transparency" in im.info else "RGB")
+                mode = im.mode
+            if mode in ("I;16", "I;16B", "I;16L", "I"):
+                arr = np.asarray(im, dtype=np.float64)
+                maxv = 65535.0 if arr.max(initial=0) > 255 or mode.startswith("I;16") else 255.0
+                return (arr / maxv)[:, :, None], None
+            if mode == "1":
+                im = im.convert("L")
+                mode = "L"
+            if mode == "F":
+                raise InputError(f"{yaml_path}: image {image}: floating-point images are not maps")
+            if mode not in ("L", "LA", "RGB", "RGBA"):
+                im = im.convert("RGBA")
+                mode = "RGBA"
+            arr = np.asarray(im, dtype=np.float64) / 255.0
+    except UnidentifiedImageError as e:
+        raise InputError(f"{yaml_path}: field 'image': {image} is not a readable image") from e
+    except OSError as e:
+        raise InputError(f"{yaml_path}: field 'image': cannot read {image}: {e}") from e
+    if arr.ndim == 2:
+        return arr[:, :, None], None
+    if mode == "LA":
+        return arr[:, :, :1], arr[:, :, 1]
+    if mode == "RGBA":
+        return arr[:, :, :3], arr[:, :, 3]
+    return arr, None
+
+
+def decode_image(
+    channels: npt.NDArray[np.float64],
+    alpha: npt.NDArray[np.float64] | None,
+    mode: str,
+    negate: bool,
+    occupied_thresh: float,
+    free_thresh: float,
+) -> Int8Array:
+    """Apply nav2's per-pixel rules to image channels (image row order kept)."""
+    if mode == "trinary" and alpha is not None:
+        shade = (channels.sum(axis=2) + alpha) / (channels.shape[2] + 1)
+    else:
+        shade = channels.mean(axis=2)
+    occ = shade if negate else 1.0 - shade
+    out = np.full(shade.shape, -1, dtype=np.int8)
+    if mode == "trinary":
+        out[occ > occupied_thresh] = 100
+        out[occ < free_thresh] = 0
+    elif mode == "scale":
+        mid = np.rint((occ - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
+        out = np.clip(mid, -1, 100).astype(np.int8)
+        out[occ > occupied_thresh] = 100
+        out[occ < free_thresh] = 0
+        if alpha is not None:
+            out[alpha < 1.0] = -1
+    else:  # raw
+        v = np.round(shade * 255.0)
+        ok = (v >= 0) & (v <= 100)
+        out[ok] = v[ok].astype(np.int8)
+    return out
+
+
+def read_map(path: str | Path) -> MapFile:
+    """Read a map_server YAML and its image into a :class:`MapFile`."""
+    p = Path(path)
+    params = read_yaml(p)
+    channels, alpha = _load_channels(params["image"], p)
+    img = decode_image(
+        channels, alpha, params["mode"], params["negate"],
+        params["occupied_thresh"], params["free_thresh"],
+    )
+    data = np.ascontiguousarray(img[::-1])
+    h, w = data.shape
+    spec = GridSpec(params["resolution"], w, h, params["origin"])
+    return MapFile(
+        spec=spec,
+        data=data,
+        mode=params["mode"],
+        negate=params["negate"],
+        occupied_thresh=params["occupied_thresh"],
+        free_thresh=params["free_thresh"],
+        yaml_path=p,
+        image_path=params["image"],
+    )
+
+
+def encode_image(data: Int8Array, mode: str, occupied_thresh: float, free_thresh: float) -> Image.Image:
+    """Image (top row = highest y) of int8 map data as nav2's map_saver writes it."""
+    d = np.asarray(data, dtype=np.int16)[::-1]
+    unknown = (d < 0) | (d > 100)
+    if mode == "trinary":
+        free_i = math.floor(free_thresh * 100 + 0.5)
+        occ_i = math.floor(occupied_thresh * 100 + 0.5)
+        px = np.full(d.shape, 205, dtype=np.uint8)
+        px[(d <= free_i) & ~unknown] = 254
+        px[(d >= occ_i) & ~unknown] = 0
+        return Image.fromarray(px, mode="L")
+    if mode == "scale":
+        grey = np.rint((100.0 - np.clip(d, 0, 100)) / 100.0 * 255.0).astype(np.uint8)
+        grey[unknown] = 128
+        alpha = np.where(unknown, 0, 255).astype(np.uint8)
+        return Image.fromarray(np.stack([grey, alpha], axis=2), mode="LA")
+    if mode == "raw":
+        px = np.where(unknown, 255, d).astype(np.uint8)
+        return Image.fromarray(px, mode="L")
+    raise InputError(f"unknown map mode {mode!r} (expected one of {', '.join(MODES)})")
+
+
+def write_map(
+    path: str | Path,
+    data: npt.ArrayLike,
+    spec: GridSpec,
+    mode: str = "trinary",
+    occupied_thresh: float = SAVE_OCCUPIED_THRESH,
+    free_thresh: float = SAVE_FREE_THRESH,
+    image_format: str | None = None,
+) -> Path:
+    """Write ``data`` ([iy, ix] int8, row 0 at the origin) as YAML + image next to it.
+
+    The image takes the YAML's stem; its format is PGM for trinary and raw, PNG for scale
+    (it needs alpha), unless ``image_format`` ("pgm" or "png") says otherwise.
+    Returns the YAML path.
+    """
+    if mode not in MODES:
+        raise InputError(f"unknown map mode {mode!r} (expected one of {', '.join(MODES)})")
+    if not (0.0 <= free_thresh < occupied_thresh <= 1.0):
+        raise InputError(f"thresholds must satisfy 0 <= free ({free_thresh}) < occupied ({occupied_thresh}) <= 1")
+    arr = np.asarray(data)
+    if arr.shape != spec.shape:
+        raise InputError(f"map data shape {arr.shape} does not match the spec {spec.shape}")
+    fmt = image_format or ("png" if mode == "scale" else "pgm")
+    if fmt not in ("pgm", "png"):
+        raise InputError(f"image format must be pgm or png, got {fmt!r}")
+    if fmt == "pgm" and mode == "scale":
+        raise InputError("scale mode needs alpha for unknown cells: write it as png")
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    image_path = p.with_suffix("." + fmt)
+    img = encode_image(arr.astype(np.int16).astype(np.int8) if arr.dtype != np.int8 else arr,
+                       mode, occupied_thresh, free_thresh)
+    img.save(image_path, format="PPM" if fmt == "pgm" else "PNG")
+    ox, oy, oyaw = spec.origin
+    text = (
+        f"image: {image_path.name}\n"
+        f"mode: {mode}\n"
+        f"resolution: {spec.resolution!r}\n"
+        f"origin: [{ox!r}, {oy!r}, {oyaw!r}]\n"
+        f"negate: 0\n"
+        f"occupied_thresh: {occupied_thresh!r}\n"
+        f"free_thresh: {free_thresh!r}\n"
+    )
+    p.write_text(text)
+    return p
