@@ -1,0 +1,487 @@
+"""nav2 costmaps from an augmented occupancy map: cost values, inflation, keep-out filter masks.
+
+Cost values are nav2's (``nav2_costmap_2d/cost_values.hpp``), uint8:
+
+====  =======================================================
+0     FREE_SPACE
+1-252 graded cost (inflation)
+253   INSCRIBED_INFLATED_OBSTACLE (the robot's centre here means a collision)
+254   LETHAL_OBSTACLE
+255   NO_INFORMATION
+====  =======================================================
+
+The static-layer interpretation of an ``int8`` OccupancyGrid follows nav2's ``StaticLayer``
+(``interpretValue``): -1 is unknown (``unknown="unknown"`` keeps it 255 like
+``track_unknown_space: true``; ``"free"`` makes it 0; ``"lethal"`` makes it 254), values at or
+above ``lethal_threshold`` (100) are lethal, and the rest are free (``trinary_costmap: true``) or
+scaled ``value / lethal_threshold * 254`` (``trinary=False``).
+
+Inflation follows nav2's ``InflationLayer``: only lethal cells are sources; a cell at Euclidean
+distance ``d`` (metres, between cell centres) from the nearest lethal cell gets 254 at d = 0, 253
+when ``d <= robot_radius`` (the inscribed radius of a circular robot) and
+``int(252 * exp(-cost_scaling_factor * (d - robot_radius)))`` beyond, for cells up to
+``ceil(inflation_radius / resolution)`` cells away (nav2's ``cellDistance``). The radius reached is
+``max(inflation_radius, robot_radius)`` so that the inscribed ring always exists. The result
+combines with the static cost by max, except that an unknown cell is only overwritten by 253/254
+(``inflate_unknown: false``) or by any positive cost (``inflate_unknown=True``).
+
+The distance to the nearest lethal cell is an exact Euclidean distance transform. Two backends
+give identical results: ``"scipy"`` (``scipy.ndimage.distance_transform_edt``, the reference, used
+for small windows) and ``"numba"`` (a separable Felzenszwalb-Huttenlocher transform bounded to the
+inflation radius, whose cost grows with the area near obstacles, not with the map); ``"auto"``
+picks numba for large grids.
+
+Keep-out cells (a costmap filter in nav2) are applied after inflation and are not inflated unless
+``inflate_keepout=True`` (nav2 documents that filters are not inflated; add inflation when a
+footprint planner must keep the robot's whole body out). A keep-out mask is exported as an
+ordinary map_server map (keep-out cells occupied = 100, the rest free = 0) with the
+CostmapFilterInfo parameters (type 0, base 0.0, multiplier 1.0) in nav2's params form.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from augmap.errors import InputError
+from augmap.grid.spec import GridSpec, Window
+
+U8Array = npt.NDArray[np.uint8]
+I8Array = npt.NDArray[np.int8]
+
+FREE_SPACE = 0
+INSCRIBED_INFLATED_OBSTACLE = 253
+LETHAL_OBSTACLE = 254
+NO_INFORMATION = 255
+
+UnknownAs = Literal["unknown", "free", "lethal"]
+UNKNOWN_OPTIONS: tuple[str, ...] = ("unknown", "free", "lethal")
+Backend = Literal["auto", "scipy", "numba"]
+_AUTO_NUMBA_CELLS = 250_000
+
+
+# ---------------------------------------------------------------------------------------------
+# static interpretation
+# ---------------------------------------------------------------------------------------------
+def static_costs(
+    occ: npt.ArrayLike,
+    unknown: str = "unknown",
+    lethal_threshold: int = 100,
+    trinary: bool = True,
+) -> U8Array:
+    """nav2 StaticLayer costs (uint8, same shape) of ROS int8 occupancy values ``occ``.
+
+    Args:
+        occ: [iy, ix] int8, -1 unknown, 0..100 occupancy.
+        unknown: "unknown" (255), "free" (0) or "lethal" (254) for -1 cells.
+        lethal_threshold: occupancy at or above which a cell is lethal (1..100).
+        trinary: True: below the threshold is free; False: scaled value / threshold * 254.
+    """
+    if unknown not in UNKNOWN_OPTIONS:
+        raise InputError(f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {unknown!r}")
+    if not 1 <= int(lethal_threshold) <= 100:
+        raise InputError(f"lethal_threshold must be in 1..100, got {lethal_threshold!r}")
+    d = np.asarray(occ)
+    lut = np.zeros(256, dtype=np.uint8)  # indexed by the int8 value viewed as uint8
+    values = np.arange(256, dtype=np.int16)
+    signed = np.where(values > 127, values - 256, values)
+    known = (signed >= 0) & (signed <= 100)
+    if trinary:
+        lut[known] = FREE_SPACE
+    else:
+        lut[known] = (signed[known] / float(lethal_threshold) * LETHAL_OBSTACLE).astype(np.uint8)
+    lut[known & (signed >= lethal_threshold)] = LETHAL_OBSTACLE
+    unknown_costs = {"unknown": NO_INFORMATION, "free": FREE_SPACE, "lethal": LETHAL_OBSTACLE}
+    lut[~known] = unknown_costs[unknown]
+    src = np.ascontiguousarray(d, dtype=np.int8).view(np.uint8)
+    out = np.empty(src.shape, dtype=np.uint8)
+    _apply_lut(lut, src.reshape(-1), out.reshape(-1))
+    return out
+
+
+@njit(cache=True)
+def _apply_lut(lut: U8Array, src: U8Array, out: U8Array) -> None:
+    for i in range(src.size):
+        out[i] = lut[src[i]]
+
+
+def keepout_costs(keepout: npt.ArrayLike) -> U8Array:
+    """Costs a keep-out mask imposes: bool True -> 254; int8 100 -> 254, 1..99 graded, else 0."""
+    k = np.asarray(keepout)
+    if k.dtype == np.bool_:
+        return np.where(k, np.uint8(LETHAL_OBSTACLE), np.uint8(0)).astype(np.uint8)
+    v = k.astype(np.int16)
+    out = np.zeros(v.shape, dtype=np.uint8)
+    graded = (v > 0) & (v < 100)
+    out[graded] = (v[graded] * LETHAL_OBSTACLE // 100).astype(np.uint8)
+    out[v >= 100] = LETHAL_OBSTACLE
+    return out
+
+
+def apply_keepout(cost: U8Array, keepout_cost: U8Array) -> None:
+    """Write keep-out costs over a costmap in place (max; they also replace unknown)."""
+    m = (keepout_cost > 0) & ((cost == NO_INFORMATION) | (keepout_cost > cost))
+    cost[m] = keepout_cost[m]
+
+
+# ---------------------------------------------------------------------------------------------
+# inflation
+# ---------------------------------------------------------------------------------------------
+def inflation_cells(resolution: float, robot_radius: float, inflation_radius: float) -> int:
+    """Radius in cells reached by inflation: ceil(max(inflation, robot) / resolution) (nav2)."""
+    r = max(float(inflation_radius), float(robot_radius), 0.0)
+    if r <= 0.0:
+        return 0
+    return max(0, math.ceil(r / resolution - 1e-9))
+
+
+def cost_lut(
+    resolution: float, robot_radius: float, inflation_radius: float, cost_scaling_factor: float
+) -> U8Array:
+    """Inflation cost by squared cell distance: ``lut[dx*dx + dy*dy]`` for distances <= radius."""
+    rc = inflation_cells(resolution, robot_radius, inflation_radius)
+    d2 = np.arange(rc * rc + 1, dtype=np.float64)
+    d = np.sqrt(d2) * resolution
+    lut = np.empty(d2.shape, dtype=np.uint8)
+    factor = np.exp(-cost_scaling_factor * (d - robot_radius))
+    graded = np.floor((INSCRIBED_INFLATED_OBSTACLE - 1) * factor)
+    lut[:] = np.clip(graded, 0, INSCRIBED_INFLATED_OBSTACLE - 1).astype(np.uint8)
+    lut[d <= robot_radius] = INSCRIBED_INFLATED_OBSTACLE
+    lut[0] = LETHAL_OBSTACLE
+    return lut
+
+
+@njit(cache=True)
+def _vertical_distance(lethal: npt.NDArray[np.bool_], cap: int) -> npt.NDArray[np.int16]:
+    """Per column, |dy| to the nearest lethal cell, capped at ``cap`` (row-major sweeps)."""
+    h, w = lethal.shape
+    g = np.empty((h, w), dtype=np.int16)
+    for x in range(w):
+        g[0, x] = 0 if lethal[0, x] else cap
+    for y in range(1, h):
+        for x in range(w):
+            if lethal[y, x]:
+                g[y, x] = 0
+            else:
+                v = g[y - 1, x] + 1
+                g[y, x] = np.int16(v if v < cap else cap)
+    for y in range(h - 2, -1, -1):
+        for x in range(w):
+            v = g[y + 1, x] + 1
+            if v < g[y, x]:
+                g[y, x] = np.int16(v)
+    return g
+
+
+@njit(cache=True)
+def _inflate_numba(
+    base: npt.NDArray[np.uint8],
+    lethal: npt.NDArray[np.bool_],
+    lut: npt.NDArray[np.uint8],
+    rc: int,
+    inflate_unknown: bool,
+    out: npt.NDArray[np.uint8],
+) -> None:
+    """Bounded exact EDT (Felzenszwalb-Huttenlocher rows over capped column distances)."""
+    h, w = base.shape
+    r2 = rc * rc
+    g = _vertical_distance(lethal, rc + 1)
+    v = np.empty(w, dtype=np.int64)  # sites (columns) of the lower envelope
+    z = np.empty(w + 1, dtype=np.float64)  # envelope boundaries
+    for y in range(h):
+        n = 0  # number of parabolas in the envelope
+        for q in range(w):
+            gq = np.int64(g[y, q])
+            if gq > rc:
+                continue
+            fq = gq * gq
+            if n == 0:
+                v[0] = q
+                z[0] = -1e30
+                z[1] = 1e30
+                n = 1
+                continue
+            while True:
+                p = v[n - 1]
+                gp = np.int64(g[y, p])
+                s = ((fq + q * q) - (gp * gp + p * p)) / (2.0 * (q - p))
+                if s <= z[n - 1]:  # z[0] is -inf, so this stops at the first parabola
+                    n -= 1
+                    continue
+                v[n] = q
+                z[n] = s
+                z[n + 1] = 1e30
+                n += 1
+                break
+        for k in range(n):
+            p = v[k]
+            gp = np.int64(g[y, p])
+            reach = rc * rc - gp * gp
+            span = int(math.sqrt(reach))
+            while (span + 1) * (span + 1) <= reach:
+                span += 1
+            while span * span > reach:
+                span -= 1
+            lo = p - span
+            zl = z[k]
+            if zl > lo:
+                lo = math.ceil(zl)
+            lo = max(lo, 0)
+            hi = p + span
+            zh = z[k + 1]
+            if zh < hi:
+                hi = math.floor(zh)
+            hi = min(hi, w - 1)
+            for x in range(lo, hi + 1):
+                d2 = (x - p) * (x - p) + gp * gp
+                if d2 > r2:
+                    continue
+                c = lut[d2]
+                b = out[y, x]
+                if b == 255:
+                    if c >= 253 or (inflate_unknown and c > 0):
+                        out[y, x] = c
+                elif c > b:
+                    out[y, x] = c
+
+
+def _inflate_scipy(
+    base: U8Array, lethal: npt.NDArray[np.bool_], lut: U8Array, rc: int, inflate_unknown: bool
+) -> U8Array:
+    from scipy.ndimage import distance_transform_edt
+
+    out = base.copy()
+    if not lethal.any():
+        return out
+    dist = np.asarray(distance_transform_edt(~lethal), dtype=np.float64)
+    d2 = np.rint(dist * dist).astype(np.int64)
+    near = d2 <= rc * rc
+    c = np.zeros(base.shape, dtype=np.uint8)
+    c[near] = lut[d2[near]]
+    unknown = base == NO_INFORMATION
+    if inflate_unknown:
+        take_unknown = unknown & (c > 0)
+    else:
+        take_unknown = unknown & (c >= INSCRIBED_INFLATED_OBSTACLE)
+    m = (~unknown & (c > base)) | take_unknown
+    out[m] = c[m]
+    return out
+
+
+def inflate(
+    base: U8Array,
+    resolution: float,
+    robot_radius: float = 0.0,
+    inflation_radius: float = 0.0,
+    cost_scaling_factor: float = 3.0,
+    inflate_unknown: bool = False,
+    backend: str = "auto",
+) -> U8Array:
+    """Inflate lethal (254) cells of a static costmap ``base`` (uint8 [iy, ix]) as nav2 does."""
+    _check_radii(resolution, robot_radius, inflation_radius, cost_scaling_factor)
+    if backend not in ("auto", "scipy", "numba"):
+        raise InputError(f"backend must be auto, scipy or numba, got {backend!r}")
+    b = np.ascontiguousarray(base, dtype=np.uint8)
+    rc = inflation_cells(resolution, robot_radius, inflation_radius)
+    if rc > 30000:
+        raise InputError(f"inflation radius of {rc} cells is beyond what a costmap can use")
+    if rc == 0 or b.size == 0:
+        return b.copy()
+    lut = cost_lut(resolution, robot_radius, inflation_radius, cost_scaling_factor)
+    lethal = b == LETHAL_OBSTACLE
+    if backend == "scipy" or (backend == "auto" and b.size < _AUTO_NUMBA_CELLS):
+        return _inflate_scipy(b, lethal, lut, rc, inflate_unknown)
+    out = b.copy()
+    _inflate_numba(b, lethal, lut, rc, inflate_unknown, out)
+    return out
+
+
+def _check_radii(resolution: float, robot_radius: float, inflation_radius: float,
+                 cost_scaling_factor: float) -> None:
+    for name, v in (("robot_radius", robot_radius), ("inflation_radius", inflation_radius),
+                    ("cost_scaling_factor", cost_scaling_factor)):
+        if not math.isfinite(float(v)) or float(v) < 0:
+            raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
+    if not (math.isfinite(resolution) and resolution > 0):
+        raise InputError(f"resolution must be positive, got {resolution!r}")
+
+
+# ---------------------------------------------------------------------------------------------
+# the costmap
+# ---------------------------------------------------------------------------------------------
+def build_costmap(
+    occ: npt.ArrayLike,
+    spec: GridSpec,
+    robot_radius: float = 0.0,
+    inflation_radius: float = 0.0,
+    cost_scaling_factor: float = 3.0,
+    unknown: str = "unknown",
+    keepout: npt.ArrayLike | None = None,
+    *,
+    lethal_threshold: int = 100,
+    trinary: bool = True,
+    inflate_unknown: bool = False,
+    inflate_keepout: bool = False,
+    backend: str = "auto",
+) -> U8Array:
+    """The nav2 costmap (uint8 [iy, ix]) of an occupancy map, inflated, with keep-out applied.
+
+    Args:
+        occ: [iy, ix] int8 ROS occupancy on ``spec`` (-1 unknown, 0..100).
+        spec: the grid (its resolution turns radii into cells).
+        robot_radius: inscribed radius of the robot (m): cells this close to a lethal cell -> 253.
+        inflation_radius: how far costs decay from lethal cells (m).
+        cost_scaling_factor: nav2's exponential decay rate (1/m).
+        unknown: "unknown" (255), "free" (0) or "lethal" (254) for cells with no information.
+        keepout: optional mask on ``spec`` (bool, or int8 0..100 as a nav2 keep-out mask).
+        lethal_threshold, trinary: nav2 StaticLayer parameters.
+        inflate_unknown: let graded inflation overwrite unknown cells (nav2's parameter).
+        inflate_keepout: treat keep-out cells as obstacles for inflation too.
+        backend: distance transform: "auto", "scipy" or "numba" (identical results).
+    """
+    data = np.asarray(occ)
+    if data.shape != spec.shape:
+        raise InputError(f"occupancy shape {data.shape} does not match the spec {spec.shape}")
+    base = static_costs(data, unknown, lethal_threshold, trinary)
+    kcost: U8Array | None = None
+    if keepout is not None:
+        k = np.asarray(keepout)
+        if k.shape != spec.shape:
+            raise InputError(f"keepout mask shape {k.shape} does not match the spec {spec.shape}")
+        kcost = keepout_costs(k)
+        if inflate_keepout:
+            apply_keepout(base, kcost)
+    cost = inflate(base, spec.resolution, robot_radius, inflation_radius, cost_scaling_factor,
+                   inflate_unknown, backend)
+    if kcost is not None:
+        apply_keepout(cost, kcost)
+    return cost
+
+
+def costmap_window(
+    occ: npt.ArrayLike,
+    spec: GridSpec,
+    window: Window,
+    out: U8Array,
+    robot_radius: float = 0.0,
+    inflation_radius: float = 0.0,
+    cost_scaling_factor: float = 3.0,
+    unknown: str = "unknown",
+    keepout: npt.ArrayLike | None = None,
+    *,
+    lethal_threshold: int = 100,
+    trinary: bool = True,
+    inflate_unknown: bool = False,
+    inflate_keepout: bool = False,
+) -> Window:
+    """Recompute ``out`` (a full costmap of ``occ``) after cells in ``window`` changed.
+
+    Costs can change up to the inflation radius around the window, so the window grown by it is
+    rewritten, from a sub-grid grown by twice that radius. Returns the rewritten window; the
+    result equals :func:`build_costmap` on the whole grid.
+    """
+    if window.empty:
+        return window
+    data = np.asarray(occ)
+    rc = inflation_cells(spec.resolution, robot_radius, inflation_radius)
+    h, w = spec.shape
+    write = Window(max(0, window.ix0 - rc), max(0, window.iy0 - rc),
+                   min(w, window.ix1 + rc), min(h, window.iy1 + rc))
+    read = Window(max(0, write.ix0 - rc), max(0, write.iy0 - rc),
+                  min(w, write.ix1 + rc), min(h, write.iy1 + rc))
+    sub_spec = GridSpec(spec.resolution, read.width, read.height)
+    sub_keep = None if keepout is None else np.asarray(keepout)[read.slices]
+    sub = build_costmap(
+        data[read.slices], sub_spec, robot_radius, inflation_radius, cost_scaling_factor,
+        unknown, sub_keep, lethal_threshold=lethal_threshold, trinary=trinary,
+        inflate_unknown=inflate_unknown, inflate_keepout=inflate_keepout, backend="scipy"
+        if read.width * read.height < _AUTO_NUMBA_CELLS else "numba",
+    )
+    oy, ox = write.iy0 - read.iy0, write.ix0 - read.ix0
+    out[write.slices] = sub[oy : oy + write.height, ox : ox + write.width]
+    return write
+
+
+def costmap_to_occupancy_grid(cost: npt.ArrayLike) -> I8Array:
+    """nav2's costmap publisher scaling to OccupancyGrid int8.
+
+    0 -> 0, 253 -> 99, 254 -> 100, 255 -> -1, 1..252 -> 1 + 97 * (c - 1) // 251 (1..98).
+    """
+    lut = np.zeros(256, dtype=np.int8)
+    c = np.arange(1, 253)
+    lut[1:253] = (1 + (97 * (c - 1)) // 251).astype(np.int8)
+    lut[253] = 99
+    lut[254] = 100
+    lut[255] = -1
+    return lut[np.asarray(cost, dtype=np.uint8)]
+
+
+# ---------------------------------------------------------------------------------------------
+# keep-out filter mask export
+# ---------------------------------------------------------------------------------------------
+def keepout_mask_int8(keepout: npt.ArrayLike) -> I8Array:
+    """A nav2 keep-out filter mask: keep-out cells 100, the rest 0 (bool or int8 input)."""
+    k = np.asarray(keepout)
+    if k.dtype == np.bool_:
+        return np.where(k, np.int8(100), np.int8(0)).astype(np.int8)
+    return np.clip(k.astype(np.int16), 0, 100).astype(np.int8)
+
+
+def filter_info_yaml(mask_yaml_name: str, frame_id: str = "map",
+                     mask_topic: str = "/keepout_filter_mask",
+                     info_topic: str = "/costmap_filter_info") -> str:
+    """nav2 params for the filter mask server and CostmapFilterInfo server (type 0 keep-out)."""
+    return (
+        "# nav2 keep-out filter: launch nav2_map_server's map_server (filter_mask_server) and\n"
+        "# costmap_filter_info_server with these parameters, and add a KeepoutFilter whose\n"
+        f"# filter_info_topic is {info_topic} to the costmap's filters.\n"
+        "costmap_filter_info_server:\n"
+        "  ros__parameters:\n"
+        "    use_sim_time: false\n"
+        "    type: 0\n"
+        f"    filter_info_topic: \"{info_topic}\"\n"
+        f"    mask_topic: \"{mask_topic}\"\n"
+        "    base: 0.0\n"
+        "    multiplier: 1.0\n"
+        "filter_mask_server:\n"
+        "  ros__parameters:\n"
+        "    use_sim_time: false\n"
+        f"    frame_id: \"{frame_id}\"\n"
+        f"    topic_name: \"{mask_topic}\"\n"
+        f"    yaml_filename: \"{mask_yaml_name}\"\n"
+    )
+
+
+def write_keepout_mask(
+    path: str | Path,
+    keepout: npt.ArrayLike,
+    spec: GridSpec,
+    info_path: str | Path | None = None,
+) -> tuple[Path, Path]:
+    """Write a keep-out mask as map YAML + PGM (trinary) and the filter-info params YAML.
+
+    Args:
+        path: the mask's YAML path (``keepout.yaml``; the PGM takes its stem).
+        keepout: [iy, ix] bool or int8 mask on ``spec``.
+        spec: the grid.
+        info_path: where the params go (default ``keepout_filter_info.yaml`` beside the mask).
+
+    Returns:
+        (mask yaml path, filter info yaml path).
+    """
+    from augmap.grid.mapio import write_map
+
+    p = Path(path)
+    mask = keepout_mask_int8(keepout)
+    if mask.shape != spec.shape:
+        raise InputError(f"keepout mask shape {mask.shape} does not match the spec {spec.shape}")
+    yaml_path = write_map(p, mask, spec, mode="trinary")
+    info = Path(info_path) if info_path is not None else p.parent / "keepout_filter_info.yaml"
+    info.parent.mkdir(parents=True, exist_ok=True)
+    info.write_text(filter_info_yaml(yaml_path.name, spec.frame_id))
+    return yaml_path, info
