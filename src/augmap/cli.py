@@ -72,8 +72,10 @@ def map_info(
         typer.echo(json.dumps(info))
         return
     w_m, h_m = m.spec.size_m
-    typer.echo(f"{map_yaml}: {m.spec.width} x {m.spec.height} cells at {m.spec.resolution} m "
-               f"({w_m:.2f} x {h_m:.2f} m), origin {list(m.spec.origin)}, mode {m.mode}")
+    typer.echo(
+        f"{map_yaml}: {m.spec.width} x {m.spec.height} cells at {m.spec.resolution} m "
+        f"({w_m:.2f} x {h_m:.2f} m), origin {list(m.spec.origin)}, mode {m.mode}"
+    )
     typer.echo(f"free {info['free']}, occupied {info['occupied']}, unknown {info['unknown']}")
 
 
@@ -89,10 +91,10 @@ def map_convert(
     if mode not in MODES:
         raise typer.BadParameter(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
     m = read_map(src)
-    kwargs = {}
-    if mode != "trinary":
-        kwargs = {"occupied_thresh": m.occupied_thresh, "free_thresh": m.free_thresh}
-    out = write_map(dst, m.data, m.spec, mode=mode, **kwargs)
+    if mode == "trinary":
+        out = write_map(dst, m.data, m.spec, mode=mode)
+    else:
+        out = write_map(dst, m.data, m.spec, mode, m.occupied_thresh, m.free_thresh)
     typer.echo(f"wrote {out}")
 
 
@@ -125,7 +127,9 @@ def _register_areas() -> None:
     if not _has_module("augmap.sim.cli"):
 
         @app.command("demo")
-        def demo(out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-out")) -> None:
+        def demo(
+            out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-out"),
+        ) -> None:
             """Run the collaborative loop on the simulated classroom (not available yet)."""
             typer.echo("augmap demo: not available yet (the simulator has not landed)", err=True)
             raise typer.Exit(3)

@@ -14,7 +14,10 @@ def datasets_dir() -> Path | None:
     env = os.environ.get("AUGMAP_DATASETS")
     candidates = [Path(env)] if env else []
     here = Path(__file__).resolve()
-    candidates += [Path.cwd() / ".." / "shared" / "datasets", here.parents[3] / "shared" / "datasets"]
+    candidates += [
+        Path.cwd() / ".." / "shared" / "datasets",
+        here.parents[3] / "shared" / "datasets",
+    ]
     for c in candidates:
         if c.is_dir():
             return c.resolve()

@@ -4,4 +4,12 @@ from augmap.grid.mapio import MapFile, read_map, write_map
 from augmap.grid.occupancy import LogOddsParams, OccupancyLayer
 from augmap.grid.spec import GridSpec, Window
 
-__all__ = ["GridSpec", "LogOddsParams", "MapFile", "OccupancyLayer", "Window", "read_map", "write_map"]
+__all__ = [
+    "GridSpec",
+    "LogOddsParams",
+    "MapFile",
+    "OccupancyLayer",
+    "Window",
+    "read_map",
+    "write_map",
+]

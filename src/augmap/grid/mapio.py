@@ -12,7 +12,9 @@ shade : 1 - shade; then
 Image row 0 is the top of the map (highest y); the returned ``data[iy, ix]`` has row 0 at the
 origin, as ``nav_msgs/OccupancyGrid``. Saving follows nav2's map_saver: trinary free (<= free
 threshold) -> 254, occupied (>= occupied threshold) -> 0, other -> 205; scale -> grey
-(100 - v) / 100 with transparent unknown; raw -> v, unknown 255. The ``negate`` key is accepted
+(100 - v) / 100 with transparent unknown; raw -> v, unknown 255. A trinary file records
+free_thresh 0.196 rather than the saver's 0.25, so that its unknown grey 205 reloads as unknown
+(with 0.25 nav2 reads its own unknown cells back as free). The ``negate`` key is accepted
 as 0/1 or a boolean and defaults to 0 when absent (nav2 requires it; maps without it are common).
 """
 
@@ -37,6 +39,9 @@ Int8Array = npt.NDArray[np.int8]
 
 SAVE_OCCUPIED_THRESH = 0.65
 SAVE_FREE_THRESH = 0.25
+# A trinary file records free_thresh 0.196 (ROS 1's value): nav2's saver writes 0.25, which makes
+# its own unknown grey 205 (occ = 50/255 = 0.19608) reload as *free* (slam_toolbox #587).
+TRINARY_YAML_FREE_THRESH = 0.196
 
 
 @dataclass(frozen=True)
@@ -108,7 +113,9 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         raise InputError(f"{p}: missing key 'origin'")
     origin = doc["origin"]
     if not isinstance(origin, list | tuple) or len(origin) != 3:
-        raise InputError(f"{p}: field 'origin' must be a list of 3 numbers [x, y, yaw], got {origin!r}")
+        raise InputError(
+            f"{p}: field 'origin' must be a list of 3 numbers [x, y, yaw], got {origin!r}"
+        )
     for v in origin:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
             raise InputError(f"{p}: field 'origin' must hold 3 finite numbers, got {origin!r}")
@@ -145,13 +152,16 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     }
 
 
-def _load_channels(image: Path, yaml_path: Path) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
+def _load_channels(
+    image: Path, yaml_path: Path
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
     """(H, W, C) colour channels in [0, 1] and the alpha channel in [0, 1] (None if opaque-only)."""
     if not image.is_file():
         raise InputError(f"{yaml_path}: field 'image': file {image} does not exist")
     try:
-        with Image.open(image) as im:
-            im.load()
+        with Image.open(image) as opened:
+            opened.load()
+            im: Image.Image = opened
             mode = im.mode
             if mode == "P":
                 im = im.convert("RGBA" if "transparency" in im.info else "RGB")
@@ -220,8 +230,12 @@ def read_map(path: str | Path) -> MapFile:
     params = read_yaml(p)
     channels, alpha = _load_channels(params["image"], p)
     img = decode_image(
-        channels, alpha, params["mode"], params["negate"],
-        params["occupied_thresh"], params["free_thresh"],
+        channels,
+        alpha,
+        params["mode"],
+        params["negate"],
+        params["occupied_thresh"],
+        params["free_thresh"],
     )
     data = np.ascontiguousarray(img[::-1])
     h, w = data.shape
@@ -238,7 +252,9 @@ def read_map(path: str | Path) -> MapFile:
     )
 
 
-def encode_image(data: Int8Array, mode: str, occupied_thresh: float, free_thresh: float) -> Image.Image:
+def encode_image(
+    data: Int8Array, mode: str, occupied_thresh: float, free_thresh: float
+) -> Image.Image:
     """Image (top row = highest y) of int8 map data as nav2's map_saver writes it."""
     d = np.asarray(data, dtype=np.int16)[::-1]
     unknown = (d < 0) | (d > 100)
@@ -278,7 +294,9 @@ def write_map(
     if mode not in MODES:
         raise InputError(f"unknown map mode {mode!r} (expected one of {', '.join(MODES)})")
     if not (0.0 <= free_thresh < occupied_thresh <= 1.0):
-        raise InputError(f"thresholds must satisfy 0 <= free ({free_thresh}) < occupied ({occupied_thresh}) <= 1")
+        raise InputError(
+            f"thresholds must satisfy 0 <= free ({free_thresh}) < occupied ({occupied_thresh}) <= 1"
+        )
     arr = np.asarray(data)
     if arr.shape != spec.shape:
         raise InputError(f"map data shape {arr.shape} does not match the spec {spec.shape}")
@@ -290,10 +308,15 @@ def write_map(
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     image_path = p.with_suffix("." + fmt)
-    img = encode_image(arr.astype(np.int16).astype(np.int8) if arr.dtype != np.int8 else arr,
-                       mode, occupied_thresh, free_thresh)
+    img = encode_image(
+        arr.astype(np.int16).astype(np.int8) if arr.dtype != np.int8 else arr,
+        mode,
+        occupied_thresh,
+        free_thresh,
+    )
     img.save(image_path, format="PPM" if fmt == "pgm" else "PNG")
     ox, oy, oyaw = spec.origin
+    yaml_free = min(free_thresh, TRINARY_YAML_FREE_THRESH) if mode == "trinary" else free_thresh
     text = (
         f"image: {image_path.name}\n"
         f"mode: {mode}\n"
@@ -301,7 +324,7 @@ def write_map(
         f"origin: [{ox!r}, {oy!r}, {oyaw!r}]\n"
         f"negate: 0\n"
         f"occupied_thresh: {occupied_thresh!r}\n"
-        f"free_thresh: {free_thresh!r}\n"
+        f"free_thresh: {yaml_free!r}\n"
     )
     p.write_text(text)
     return p

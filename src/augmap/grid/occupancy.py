@@ -59,8 +59,9 @@ class LogOddsParams:
 class OccupancyLayer:
     """A log-odds grid (``[iy, ix]``, float32) with beam updates and ROS conversions."""
 
-    def __init__(self, spec: GridSpec, params: LogOddsParams | None = None,
-                 logodds: F32Array | None = None) -> None:
+    def __init__(
+        self, spec: GridSpec, params: LogOddsParams | None = None, logodds: F32Array | None = None
+    ) -> None:
         self.spec = spec
         self.params = params or LogOddsParams()
         if logodds is None:
@@ -119,7 +120,7 @@ class OccupancyLayer:
         range_max: float,
         range_min: float = 0.0,
     ) -> int:
-        """Insert a planar scan taken at (x, y, yaw); invalid ranges are dropped, max range clears."""
+        """Insert a planar scan taken at (x, y, yaw): invalid ranges dropped, max range clears."""
         r = np.asarray(ranges, dtype=np.float64)
         a = np.asarray(angles, dtype=np.float64) + sensor_yaw
         finite = np.isfinite(r)
@@ -148,10 +149,14 @@ class OccupancyLayer:
         return logodds_to_int8(self.logodds)
 
     def to_trinary(self) -> Int8Array:
-        return logodds_to_trinary(self.logodds, self.params.occupied_thresh, self.params.free_thresh)
+        return logodds_to_trinary(
+            self.logodds, self.params.occupied_thresh, self.params.free_thresh
+        )
 
     @staticmethod
-    def from_int8(spec: GridSpec, data: Int8Array, params: LogOddsParams | None = None) -> OccupancyLayer:
+    def from_int8(
+        spec: GridSpec, data: Int8Array, params: LogOddsParams | None = None
+    ) -> OccupancyLayer:
         return OccupancyLayer(spec, params, int8_to_logodds(data))
 
 
@@ -167,7 +172,9 @@ def logodds_to_int8(l: F32Array) -> Int8Array:
     return out
 
 
-def logodds_to_trinary(l: F32Array, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> Int8Array:
+def logodds_to_trinary(
+    l: F32Array, occupied_thresh: float = 0.65, free_thresh: float = 0.25
+) -> Int8Array:
     """-1 / 0 / 100 by probability thresholds (p > occupied -> 100, p < free -> 0)."""
     p = logodds_to_probability(l)
     out = np.full(l.shape, UNKNOWN, dtype=np.int8)
@@ -188,7 +195,9 @@ def int8_to_logodds(data: Int8Array, p_min: float = 0.01, p_max: float = 0.99) -
     return out
 
 
-def int8_to_trinary(data: Int8Array, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> Int8Array:
+def int8_to_trinary(
+    data: Int8Array, occupied_thresh: float = 0.65, free_thresh: float = 0.25
+) -> Int8Array:
     """Classify ROS int8 values with nav2's saver rule (<= free -> 0, >= occupied -> 100)."""
     d = np.asarray(data)
     out = np.full(d.shape, UNKNOWN, dtype=np.int8)

@@ -2,7 +2,9 @@
 
 All coordinates here are *continuous cell coordinates* (cell (i, j) covers [i, i+1) x [j, j+1));
 :class:`augmap.grid.spec.GridSpec.world_to_grid` converts metres to them. A segment visits every
-cell whose interior it passes through, in order; the part outside the grid is clipped away.
+cell whose interior it passes through, in order (a segment through a lattice corner steps
+diagonally: the two cells beside the corner share only a point with it); the part outside the
+grid is clipped away.
 """
 
 from __future__ import annotations
@@ -12,6 +14,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 from numba import njit
+
+# crossings closer than this (in segment parameter) count as one lattice-corner crossing
+_TIE = 1e-9
 
 
 @njit(cache=True, inline="always")
@@ -67,8 +72,11 @@ def _trace(
         return 0, False
     dx = x1 - x0
     dy = y1 - y0
-    px = x0 + t0 * dx
-    py = y0 + t0 * dy
+    # the start cell is taken just inside the clipped segment, so that entering the grid
+    # exactly at a lattice corner does not pick a cell the segment only touches
+    ts = t0 + min(_TIE, 0.5 * (t1 - t0))
+    px = x0 + ts * dx
+    py = y0 + ts * dy
     ix = min(max(int(math.floor(px)), 0), w - 1)
     iy = min(max(int(math.floor(py)), 0), h - 1)
     if dx > 0:
@@ -101,15 +109,23 @@ def _trace(
     out_y[n] = iy
     n += 1
     while n < cap:
-        if tmx < tmy:
+        if tmx < tmy - _TIE:
             if tmx >= t1:
                 break
             ix += sx
             tmx += tdx
-        else:
+        elif tmy < tmx - _TIE:
             if tmy >= t1:
                 break
             iy += sy
+            tmy += tdy
+        else:
+            # exactly through a lattice corner: the two side cells are only touched at a point
+            if tmx >= t1:
+                break
+            ix += sx
+            iy += sy
+            tmx += tdx
             tmy += tdy
         if ix < 0 or ix >= w or iy < 0 or iy >= h:
             break
@@ -117,14 +133,14 @@ def _trace(
         out_y[n] = iy
         n += 1
     ends_inside = (
-        t1 >= 1.0
-        and int(math.floor(x1)) == out_x[n - 1]
-        and int(math.floor(y1)) == out_y[n - 1]
+        t1 >= 1.0 and int(math.floor(x1)) == out_x[n - 1] and int(math.floor(y1)) == out_y[n - 1]
     )
     return n, ends_inside
 
 
-def trace_cells(x0: float, y0: float, x1: float, y1: float, width: int, height: int) -> npt.NDArray[np.int64]:
+def trace_cells(
+    x0: float, y0: float, x1: float, y1: float, width: int, height: int
+) -> npt.NDArray[np.int64]:
     """Cells (N, 2) as (ix, iy) visited by a segment in cell coordinates, in order, clipped."""
     cap = int(abs(math.floor(x1) - math.floor(x0)) + abs(math.floor(y1) - math.floor(y0))) + 3
     cap = min(cap, width + height + 3)

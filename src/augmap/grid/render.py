@@ -31,7 +31,7 @@ def layer_rgb(data: npt.ArrayLike) -> npt.NDArray[np.uint8]:
 
 
 def costmap_rgb(cost: npt.ArrayLike) -> npt.NDArray[np.uint8]:
-    """(H, W, 3) picture of a nav2 costmap (uint8): free white, graded blue-magenta, lethal black."""
+    """(H, W, 3) picture of a nav2 costmap (uint8): free white, graded magenta, lethal black."""
     c = np.asarray(cost).astype(np.int16)
     rgb = np.full((*c.shape, 3), 255, dtype=np.uint8)
     graded = (c >= 1) & (c <= 252)
@@ -61,7 +61,9 @@ class MapPicture:
         pic.path(points, colour=(0, 120, 255)); pic.pose(x, y, yaw); pic.save("map.png")
     """
 
-    def __init__(self, spec: GridSpec, rgb: npt.NDArray[np.uint8], scale: int | None = None) -> None:
+    def __init__(
+        self, spec: GridSpec, rgb: npt.NDArray[np.uint8], scale: int | None = None
+    ) -> None:
         if rgb.shape[:2] != spec.shape:
             raise ValueError(f"picture shape {rgb.shape[:2]} != spec shape {spec.shape}")
         if scale is None:
@@ -71,7 +73,9 @@ class MapPicture:
         self.scale = int(scale)
         img = Image.fromarray(np.ascontiguousarray(rgb[::-1]), mode="RGB")
         if self.scale != 1:
-            img = img.resize((spec.width * self.scale, spec.height * self.scale), Image.Resampling.NEAREST)
+            img = img.resize(
+                (spec.width * self.scale, spec.height * self.scale), Image.Resampling.NEAREST
+            )
         self.image = img
         self.draw = ImageDraw.Draw(img)
 
@@ -103,11 +107,20 @@ class MapPicture:
         elif pts:
             self.point(np.asarray(points).reshape(-1, 2)[0], colour)
 
-    def point(self, xy: Sequence[float] | npt.ArrayLike, colour: RGB = (255, 0, 0), radius: float = 3) -> None:
-        (px, py), = self.to_px(np.asarray(xy, dtype=float).reshape(1, 2))
+    def point(
+        self, xy: Sequence[float] | npt.ArrayLike, colour: RGB = (255, 0, 0), radius: float = 3
+    ) -> None:
+        ((px, py),) = self.to_px(np.asarray(xy, dtype=float).reshape(1, 2))
         self.draw.ellipse([px - radius, py - radius, px + radius, py + radius], fill=colour)
 
-    def pose(self, x: float, y: float, yaw: float, colour: RGB = (220, 0, 0), length_m: float | None = None) -> None:
+    def pose(
+        self,
+        x: float,
+        y: float,
+        yaw: float,
+        colour: RGB = (220, 0, 0),
+        length_m: float | None = None,
+    ) -> None:
         """An arrow at (x, y) pointing along yaw."""
         length = length_m if length_m is not None else max(0.3, 8 * self.spec.resolution)
         tip = (x + length * math.cos(yaw), y + length * math.sin(yaw))
@@ -116,13 +129,25 @@ class MapPicture:
         r = 3
         self.draw.ellipse([p0[0] - r, p0[1] - r, p0[0] + r, p0[1] + r], outline=colour, width=2)
 
-    def polygon(self, points: npt.ArrayLike, outline: RGB = (255, 140, 0), fill: RGB | None = None, width: int = 2) -> None:
+    def polygon(
+        self,
+        points: npt.ArrayLike,
+        outline: RGB = (255, 140, 0),
+        fill: RGB | None = None,
+        width: int = 2,
+    ) -> None:
         pts = self.to_px(points)
         if len(pts) >= 3:
             self.draw.polygon(pts, outline=outline, fill=fill, width=width)
 
-    def text(self, xy: Sequence[float] | npt.ArrayLike, label: str, colour: RGB = (20, 20, 160), size: int = 12) -> None:
-        (px, py), = self.to_px(np.asarray(xy, dtype=float).reshape(1, 2))
+    def text(
+        self,
+        xy: Sequence[float] | npt.ArrayLike,
+        label: str,
+        colour: RGB = (20, 20, 160),
+        size: int = 12,
+    ) -> None:
+        ((px, py),) = self.to_px(np.asarray(xy, dtype=float).reshape(1, 2))
         self.draw.text((px + 3, py - size - 2), label, fill=colour, font=_font(size))
 
     def title(self, label: str, size: int = 14) -> None:
@@ -136,7 +161,9 @@ class MapPicture:
         return p
 
 
-def save_layer_png(path: str | Path, spec: GridSpec, data: npt.ArrayLike, title: str | None = None) -> Path:
+def save_layer_png(
+    path: str | Path, spec: GridSpec, data: npt.ArrayLike, title: str | None = None
+) -> Path:
     """Write the plain picture of an int8 layer."""
     pic = MapPicture.of_layer(spec, data)
     if title:

@@ -97,7 +97,9 @@ class GridSpec:
 
     # -- construction ---------------------------------------------------------------------------
     @staticmethod
-    def covering(bbox: BBox, resolution: float, margin: float = 0.0, frame_id: str = "map") -> GridSpec:
+    def covering(
+        bbox: BBox, resolution: float, margin: float = 0.0, frame_id: str = "map"
+    ) -> GridSpec:
         """An axis-aligned spec whose cells cover ``bbox`` (+ margin), origin on the bbox corner."""
         xmin, ymin, xmax, ymax = bbox
         xmin -= margin
@@ -123,7 +125,7 @@ class GridSpec:
 
     # -- coordinates ----------------------------------------------------------------------------
     def world_to_grid(self, xy: npt.ArrayLike) -> FloatArray:
-        """Map-frame metres (N, 2) -> continuous cell coordinates (N, 2) (cell (i, j) = [i, i+1))."""
+        """Map-frame metres (N, 2) -> continuous cell coordinates (N, 2); cell i covers [i, i+1)."""
         p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         c, s = self._rot()
         dx = p[:, 0] - self.origin[0]
@@ -173,7 +175,12 @@ class GridSpec:
     def _grid_bbox(self, bbox: BBox) -> tuple[float, float, float, float]:
         xmin, ymin, xmax, ymax = bbox
         g = self.world_to_grid([[xmin, ymin], [xmax, ymin], [xmin, ymax], [xmax, ymax]])
-        return float(g[:, 0].min()), float(g[:, 1].min()), float(g[:, 0].max()), float(g[:, 1].max())
+        return (
+            float(g[:, 0].min()),
+            float(g[:, 1].min()),
+            float(g[:, 0].max()),
+            float(g[:, 1].max()),
+        )
 
     def window(self, bbox: BBox) -> Window:
         """The cells touched by a map-frame bbox, clipped to the grid (possibly empty)."""
@@ -194,10 +201,11 @@ class GridSpec:
             (new_spec, (dx, dy)): old cell (ix, iy) is new cell (ix + dx, iy + dy).
         """
         gx0, gy0, gx1, gy1 = self._grid_bbox(bbox)
-        lo_x = min(0, math.floor(gx0))
-        lo_y = min(0, math.floor(gy0))
-        hi_x = max(self.width, math.floor(gx1) + 1)
-        hi_y = max(self.height, math.floor(gy1) + 1)
+        eps = 1e-6  # a bbox edge exactly on a cell edge must stay inside after rounding
+        lo_x = min(0, math.floor(gx0 - eps))
+        lo_y = min(0, math.floor(gy0 - eps))
+        hi_x = max(self.width, math.floor(gx1 + eps) + 1)
+        hi_y = max(self.height, math.floor(gy1 + eps) + 1)
         dx, dy = -lo_x, -lo_y
         new_origin = self.grid_to_world([[lo_x, lo_y]])[0]
         spec = GridSpec(
@@ -230,7 +238,9 @@ class GridSpec:
         )
 
 
-def embed(src: npt.NDArray[np.generic], offset: tuple[int, int], shape: tuple[int, int], fill: float) -> npt.NDArray[np.generic]:
+def embed(
+    src: npt.NDArray[np.generic], offset: tuple[int, int], shape: tuple[int, int], fill: float
+) -> npt.NDArray[np.generic]:
     """Place an ``[iy, ix]`` array into a larger one of ``shape`` at cell offset (dx, dy)."""
     out = np.full(shape, fill, dtype=src.dtype)
     dx, dy = offset
