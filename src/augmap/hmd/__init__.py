@@ -1,0 +1,1 @@
+"""The AR headset as a mapping sensor: meshes, alignment to the robot map, the virtual 3D LiDAR."""

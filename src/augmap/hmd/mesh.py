@@ -1,0 +1,608 @@
+"""Headset meshes: loading, frame conversion to REP 103, validation, and ray casting.
+
+A headset's spatial mesh (HoloLens / Windows Mixed Reality, Unity, Magic Leap, a phone scanner)
+arrives as OBJ, PLY, GLB/GLTF or STL in the device's own conventions, mostly y-up. It is converted
+once, here, into a right-handed z-up frame (REP 103) so that everything downstream measures
+heights along +z.
+
+Ray casting goes through one small interface, :class:`RayEngine`, with three backends:
+
+* ``"embree"``: Intel Embree through ``trimesh.ray.ray_pyembree`` (``embreex``, a core dependency);
+* ``"open3d"``: Open3D's ``RaycastingScene`` (optional extra ``open3d``; fastest where installed);
+* ``"numpy"``: a chunked, vectorised Moller-Trumbore over all triangles, for small meshes and as the
+  reference the fast engines are tested against.
+
+``"auto"`` picks open3d, then embree, then numpy, whichever is importable (``bench/hmd.py``
+measures them on the same rays).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+import numpy.typing as npt
+import trimesh
+
+from augmap.errors import InputError, NotAvailableError
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl")
+UP_AXES = ("x", "y", "z", "-x", "-y", "-z")
+BACKENDS = ("auto", "embree", "open3d", "numpy")
+
+#: Rotation taking each named up axis to +z (columns are the images of +x, +y, +z).
+#: ``y``: +Y -> +Z keeping +X, i.e. (x, y, z) -> (x, -z, y), the HoloLens / WMR convention.
+_UP_ROTATIONS: dict[str, FloatArray] = {
+    "z": np.eye(3),
+    "-z": np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]),
+    "y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
+    "-y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
+    "x": np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]]),
+    "-x": np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]]),
+}
+
+
+def up_transform(up: str = "z", left_handed: bool = False) -> FloatArray:
+    """4x4 transform from a mesh frame with the given up axis and handedness to z-up right-handed.
+
+    Args:
+        up: the mesh's up axis, one of ``x, y, z, -x, -y, -z``.
+        left_handed: the mesh is left-handed (Unity exports): Z is mirrored before the rotation.
+    """
+    if up not in _UP_ROTATIONS:
+        raise InputError(f"up axis must be one of {', '.join(UP_AXES)}, got {up!r}")
+    m = np.eye(4)
+    m[:3, :3] = _UP_ROTATIONS[up]
+    if left_handed:
+        m[:3, :3] = m[:3, :3] @ np.diag([1.0, 1.0, -1.0])
+    return m
+
+
+def read_transform(path: str | Path) -> FloatArray:
+    """Read a 4x4 affine transform: 16 numbers (``#`` comments allowed) or a ``.npy`` file.
+
+    The last row must be ``0 0 0 1`` and the 3x3 part invertible; a scale (e.g. mm -> m) is
+    allowed, a projection is not.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: transform file not found")
+    if p.suffix.lower() == ".npy":
+        try:
+            values = np.load(p, allow_pickle=False).astype(np.float64).reshape(-1)
+        except (ValueError, OSError) as e:
+            raise InputError(f"{p}: cannot read a 4x4 matrix from .npy: {e}") from e
+    else:
+        numbers: list[float] = []
+        text = p.read_text(encoding="utf-8", errors="replace")
+        for lineno, raw in enumerate(text.splitlines(), 1):
+            line = raw.split("#", 1)[0].replace(",", " ").replace("[", " ").replace("]", " ")
+            for tok in line.split():
+                try:
+                    numbers.append(float(tok))
+                except ValueError:
+                    raise InputError(f"{p}:{lineno}: not a number: {tok!r}") from None
+        values = np.asarray(numbers, dtype=np.float64)
+    if values.size != 16:
+        raise InputError(f"{p}: a transform needs 16 numbers (4x4), got {values.size}")
+    m = values.reshape(4, 4)
+    return validate_transform(m, str(p))
+
+
+def validate_transform(m: npt.ArrayLike, where: str = "transform") -> FloatArray:
+    """Check a 4x4 affine transform (finite, last row 0 0 0 1, invertible) and return it."""
+    a = np.asarray(m, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise InputError(f"{where}: a transform must be 4x4, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise InputError(f"{where}: transform has non-finite entries")
+    if not np.allclose(a[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise InputError(f"{where}: last row must be 0 0 0 1, got {a[3].tolist()}")
+    if abs(np.linalg.det(a[:3, :3])) < 1e-12:
+        raise InputError(f"{where}: the 3x3 part is singular")
+    return a
+
+
+@dataclass(frozen=True, slots=True)
+class LoadReport:
+    """What :func:`load_mesh` found and did.
+
+    Attributes:
+        path: the file read.
+        vertices: vertex count of the returned mesh.
+        faces: face count of the returned mesh.
+        dropped_nonfinite: faces dropped because a vertex is NaN or infinite.
+        dropped_out_of_range: faces dropped because an index is negative or >= the vertex count.
+        dropped_degenerate: faces dropped because two indices repeat or the area is ~zero.
+        transform: the 4x4 applied to the file's coordinates (file frame -> returned frame).
+    """
+
+    path: str
+    vertices: int
+    faces: int
+    dropped_nonfinite: int = 0
+    dropped_out_of_range: int = 0
+    dropped_degenerate: int = 0
+    transform: tuple[tuple[float, ...], ...] = field(
+        default_factory=lambda: tuple(tuple(r) for r in np.eye(4).tolist())
+    )
+
+    @property
+    def dropped(self) -> int:
+        return self.dropped_nonfinite + self.dropped_out_of_range + self.dropped_degenerate
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "path": self.path,
+            "vertices": self.vertices,
+            "faces": self.faces,
+            "dropped_nonfinite": self.dropped_nonfinite,
+            "dropped_out_of_range": self.dropped_out_of_range,
+            "dropped_degenerate": self.dropped_degenerate,
+            "transform": [list(r) for r in self.transform],
+        }
+
+
+def _read_geometry(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Raw vertices and faces of a mesh file (scenes flattened with their node transforms)."""
+    try:
+        loaded = trimesh.load(str(p), process=False, force=None)
+    except Exception as e:  # trimesh raises many types for broken files
+        if p.suffix.lower() == ".obj":
+            # trimesh's OBJ reader fails on out-of-range indices; read strictly to count them
+            # (or to name the bad line).
+            return _read_obj_strict(p)
+        raise InputError(f"{p}: cannot read mesh: {type(e).__name__}: {e}") from e
+    if isinstance(loaded, trimesh.Scene):
+        meshes = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
+        if not meshes:
+            raise InputError(f"{p}: the scene holds no triangle mesh")
+        verts: list[FloatArray] = []
+        faces: list[npt.NDArray[np.int64]] = []
+        base = 0
+        for g in meshes:
+            v = np.asarray(g.vertices, dtype=np.float64)
+            verts.append(v)
+            faces.append(np.asarray(g.faces, dtype=np.int64) + base)
+            base += len(v)
+        return np.concatenate(verts), np.concatenate(faces)
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise InputError(f"{p}: holds {type(loaded).__name__}, not a triangle mesh (no faces)")
+    v = np.asarray(loaded.vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
+    return v, f
+
+
+def _read_obj_strict(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Vertices and (fan-triangulated) faces of an OBJ, keeping out-of-range indices for counting.
+
+    Raises :class:`InputError` naming the line of a malformed ``v`` or ``f`` record.
+    """
+    verts: list[tuple[float, float, float]] = []
+    faces: list[tuple[int, int, int]] = []
+    text = p.read_text(encoding="utf-8", errors="replace")
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        parts = raw.split("#", 1)[0].split()
+        if not parts:
+            continue
+        if parts[0] == "v":
+            if len(parts) < 4:
+                raise InputError(f"{p}:{lineno}: vertex needs 3 coordinates: {raw.strip()!r}")
+            try:
+                verts.append((float(parts[1]), float(parts[2]), float(parts[3])))
+            except ValueError:
+                raise InputError(f"{p}:{lineno}: bad vertex coordinate: {raw.strip()!r}") from None
+        elif parts[0] == "f":
+            if len(parts) < 4:
+                raise InputError(f"{p}:{lineno}: face needs >= 3 vertices: {raw.strip()!r}")
+            idx: list[int] = []
+            for tok in parts[1:]:
+                try:
+                    k = int(tok.split("/", 1)[0])
+                except ValueError:
+                    raise InputError(f"{p}:{lineno}: bad face index {tok!r}") from None
+                # OBJ is 1-based; negative indices count back from the latest vertex.
+                idx.append(k - 1 if k > 0 else (len(verts) + k if k < 0 else -1))
+            for j in range(1, len(idx) - 1):
+                faces.append((idx[0], idx[j], idx[j + 1]))
+    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    return v, f
+
+
+def clean_mesh(
+    vertices: npt.ArrayLike,
+    faces: npt.ArrayLike,
+    where: str = "mesh",
+    area_eps: float = 1e-12,
+) -> tuple[trimesh.Trimesh, LoadReport]:
+    """Validate raw arrays and build a mesh, dropping broken faces with counts.
+
+    Raises :class:`InputError` when nothing usable remains (empty mesh, all faces broken).
+    """
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces).reshape(-1, 3)
+    if len(v) == 0 or len(f) == 0:
+        raise InputError(f"{where}: empty mesh ({len(v)} vertices, {len(f)} faces)")
+    f = f.astype(np.int64)
+    in_range = ((f >= 0) & (f < len(v))).all(axis=1)
+    n_range = int((~in_range).sum())
+    f = f[in_range]
+    finite_v: npt.NDArray[np.bool_] = np.asarray(np.isfinite(v).all(axis=1))
+    finite_f = np.asarray(finite_v[f].all(axis=1)) if len(f) else np.zeros(0, dtype=bool)
+    n_nonfinite = int((~finite_f).sum())
+    f = f[finite_f]
+    if len(f):
+        rep = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+        tri = v[f]
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area2 = np.linalg.norm(cross, axis=1)
+        good = ~rep & (area2 > 2.0 * area_eps)
+    else:
+        good = np.zeros(0, dtype=bool)
+    n_degen = int((~good).sum())
+    f = f[good]
+    if len(f) == 0:
+        raise InputError(
+            f"{where}: no valid faces remain (out of range {n_range}, non-finite {n_nonfinite}, "
+            f"degenerate {n_degen})"
+        )
+    # Non-finite vertices no face uses would poison bounds: replace them by a used vertex.
+    if not finite_v.all():
+        v = v.copy()
+        v[~finite_v] = v[f[0, 0]]
+    mesh = trimesh.Trimesh(vertices=v, faces=f, process=False, validate=False)
+    report = LoadReport(
+        path=where,
+        vertices=len(v),
+        faces=len(f),
+        dropped_nonfinite=n_nonfinite,
+        dropped_out_of_range=n_range,
+        dropped_degenerate=n_degen,
+    )
+    return mesh, report
+
+
+def transform_mesh(mesh: trimesh.Trimesh, transform: npt.ArrayLike) -> trimesh.Trimesh:
+    """A new mesh with vertices mapped by a 4x4 affine; winding is flipped for reflections."""
+    m = np.asarray(transform, dtype=np.float64)
+    v = np.asarray(mesh.vertices, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    if np.linalg.det(m[:3, :3]) < 0:
+        f = np.ascontiguousarray(f[:, ::-1])
+    return trimesh.Trimesh(vertices=v, faces=f, process=False, validate=False)
+
+
+def load_mesh_with_report(
+    path: str | Path,
+    up: str = "z",
+    left_handed: bool = False,
+    transform: npt.ArrayLike | str | Path | None = None,
+) -> tuple[trimesh.Trimesh, LoadReport]:
+    """Load a mesh into a z-up right-handed frame and report what was dropped.
+
+    Args:
+        path: OBJ, PLY, GLB/GLTF or STL file (metres).
+        up: the file's up axis (``x, y, z, -x, -y, -z``); ``y`` for HoloLens / WMR / glTF exports.
+        left_handed: the file is left-handed (Unity): Z is mirrored first.
+        transform: a 4x4 matrix (or a file holding one) applied instead of ``up``/``left_handed``.
+
+    Returns:
+        (mesh, report). Faces with NaN/inf vertices, out-of-range indices or zero area are
+        dropped and counted; an empty or wholly broken mesh raises :class:`InputError`.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: mesh file not found")
+    if p.suffix.lower() not in MESH_SUFFIXES:
+        raise InputError(
+            f"{p}: unsupported mesh format {p.suffix!r} (use {', '.join(MESH_SUFFIXES)})"
+        )
+    if transform is not None and (up != "z" or left_handed):
+        raise InputError("give either a transform or up/left_handed, not both")
+    if transform is None:
+        m = up_transform(up, left_handed)
+    elif isinstance(transform, str | Path):
+        m = read_transform(transform)
+    else:
+        m = validate_transform(transform)
+    v, f = _read_geometry(p)
+    # Apply the frame change to the raw vertices first so validation sees the final geometry.
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = v @ m[:3, :3].T + m[:3, 3]
+    if np.linalg.det(m[:3, :3]) < 0:
+        f = np.ascontiguousarray(f[:, ::-1])
+    mesh, report = clean_mesh(v, f, where=str(p))
+    report = LoadReport(
+        path=str(p),
+        vertices=report.vertices,
+        faces=report.faces,
+        dropped_nonfinite=report.dropped_nonfinite,
+        dropped_out_of_range=report.dropped_out_of_range,
+        dropped_degenerate=report.dropped_degenerate,
+        transform=tuple(tuple(float(x) for x in r) for r in m),
+    )
+    mesh.metadata["load_report"] = report
+    mesh.metadata["file_name"] = p.name
+    return mesh, report
+
+
+def load_mesh(
+    path: str | Path,
+    up: str = "z",
+    left_handed: bool = False,
+    transform: npt.ArrayLike | str | Path | None = None,
+) -> trimesh.Trimesh:
+    """Load and validate a mesh (see :func:`load_mesh_with_report`).
+
+    The :class:`LoadReport` is kept in ``mesh.metadata["load_report"]``.
+    """
+    mesh, _ = load_mesh_with_report(path, up=up, left_handed=left_handed, transform=transform)
+    return mesh
+
+
+def load_report(mesh: trimesh.Trimesh) -> LoadReport | None:
+    """The :class:`LoadReport` of a mesh from :func:`load_mesh`, or None."""
+    r = mesh.metadata.get("load_report")
+    return r if isinstance(r, LoadReport) else None
+
+
+# ------------------------------------------------------------------------------------------------
+# Ray casting
+
+
+class RayHits(NamedTuple):
+    """First hits of N rays.
+
+    Attributes:
+        distance: (N,) float64, metres along the (unit) direction; ``inf`` for a miss.
+        points: (N, 3) float64 hit points in the mesh frame; NaN for a miss.
+        triangle: (N,) int64 index of the face hit; -1 for a miss.
+    """
+
+    distance: FloatArray
+    points: FloatArray
+    triangle: IntArray
+
+    @property
+    def hit(self) -> npt.NDArray[np.bool_]:
+        return self.triangle >= 0
+
+
+class RayEngine(Protocol):
+    """First-hit ray casting against one mesh (in the mesh's frame)."""
+
+    name: str
+    mesh: trimesh.Trimesh
+
+    def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
+        """First hit of each ray. ``origins`` (N, 3) or (3,), ``directions`` (N, 3) unit."""
+        ...
+
+
+def _prepare_rays(
+    origins: npt.ArrayLike, directions: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    if len(o) == 1 and len(d) != 1:
+        o = np.broadcast_to(o, d.shape)
+    if o.shape != d.shape:
+        raise InputError(f"origins {o.shape} and directions {d.shape} do not match")
+    return np.ascontiguousarray(o), np.ascontiguousarray(d)
+
+
+def _hits_from_distance(o: FloatArray, d: FloatArray, dist: FloatArray, tri: IntArray) -> RayHits:
+    pts = o + d * np.where(np.isfinite(dist), dist, np.nan)[:, None]
+    return RayHits(dist, pts, tri)
+
+
+class EmbreeEngine:
+    """Intel Embree (via trimesh + embreex). Single precision inside, as Embree is."""
+
+    name = "embree"
+
+    def __init__(self, mesh: trimesh.Trimesh) -> None:
+        try:
+            from trimesh.ray import ray_pyembree
+        except ImportError as e:  # pragma: no cover - embreex is a core dependency
+            raise NotAvailableError(f"embree backend needs embreex: {e}") from e
+        if not getattr(ray_pyembree, "exists", True):  # pragma: no cover
+            raise NotAvailableError("embree backend needs embreex (not importable)")
+        self.mesh = mesh
+        self._rmi = ray_pyembree.RayMeshIntersector(mesh, scale_to_box=True)
+
+    def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
+        o, d = _prepare_rays(origins, directions)
+        n = len(o)
+        dist = np.full(n, np.inf)
+        tri = np.full(n, -1, dtype=np.int64)
+        pts = np.full((n, 3), np.nan)
+        if n == 0:
+            return RayHits(dist, pts, tri)
+        index_tri, index_ray, loc = self._rmi.intersects_id(
+            o, d, multiple_hits=False, return_locations=True
+        )
+        if len(index_ray):
+            ir = np.asarray(index_ray, dtype=np.int64)
+            tri[ir] = np.asarray(index_tri, dtype=np.int64)
+            pts[ir] = loc
+            dist[ir] = np.einsum("ij,ij->i", loc - o[ir], d[ir])
+        return RayHits(dist, pts, tri)
+
+
+class Open3DEngine:
+    """Open3D's ``RaycastingScene`` (optional extra ``open3d``; float32 inside)."""
+
+    name = "open3d"
+
+    def __init__(self, mesh: trimesh.Trimesh) -> None:
+        try:
+            o3d: Any = importlib.import_module("open3d")
+        except ImportError as e:
+            raise NotAvailableError(
+                "open3d backend needs the optional extra: pip install 'augmap[open3d]'"
+            ) from e
+        self.mesh = mesh
+        self._o3d = o3d
+        self._scene = o3d.t.geometry.RaycastingScene()
+        verts = o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32))
+        faces = o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32))
+        self._scene.add_triangles(verts, faces)
+        self._invalid = int(self._scene.INVALID_ID)
+
+    def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
+        o, d = _prepare_rays(origins, directions)
+        if len(o) == 0:
+            return RayHits(np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
+        rays = np.concatenate([o, d], axis=1).astype(np.float32)
+        ans = self._scene.cast_rays(self._o3d.core.Tensor(rays))
+        t = ans["t_hit"].numpy().astype(np.float64)
+        prim = ans["primitive_ids"].numpy().astype(np.int64)
+        miss = (prim == self._invalid) | ~np.isfinite(t)
+        prim[miss] = -1
+        t[miss] = np.inf
+        return _hits_from_distance(o, d, t, prim)
+
+
+class NumpyEngine:
+    """Moller-Trumbore against every triangle, vectorised in chunks of rays (small meshes).
+
+    Memory per chunk is about ``chunk_elements`` float64 temporaries of (rays x triangles).
+    """
+
+    name = "numpy"
+
+    def __init__(self, mesh: trimesh.Trimesh, chunk_elements: int = 2_000_000,
+                 eps: float = 1e-12) -> None:
+        self.mesh = mesh
+        tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
+        self._v0 = tri[:, 0]
+        self._e1 = tri[:, 1] - tri[:, 0]
+        self._e2 = tri[:, 2] - tri[:, 0]
+        self._chunk = max(1, chunk_elements // max(1, len(tri)))
+        self._eps = eps
+
+    def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
+        o, d = _prepare_rays(origins, directions)
+        n = len(o)
+        dist = np.full(n, np.inf)
+        tri = np.full(n, -1, dtype=np.int64)
+        e1, e2, v0, eps = self._e1, self._e2, self._v0, self._eps
+        for s in range(0, n, self._chunk):
+            oc = o[s : s + self._chunk, None, :]
+            dc = d[s : s + self._chunk, None, :]
+            pvec = np.cross(dc, e2[None])
+            det = np.einsum("rtk,tk->rt", pvec, e1)
+            ok = np.abs(det) > eps
+            inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
+            tvec = oc - v0[None]
+            u = np.einsum("rtk,rtk->rt", tvec, pvec) * inv
+            qvec = np.cross(tvec, e1[None])
+            v = np.einsum("rtk,rk->rt", qvec, dc[:, 0, :]) * inv
+            t = np.einsum("rtk,tk->rt", qvec, e2) * inv
+            good = ok & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t > eps)
+            t = np.where(good, t, np.inf)
+            k = np.argmin(t, axis=1)
+            tk = t[np.arange(len(k)), k]
+            hit = np.isfinite(tk)
+            dist[s : s + self._chunk] = tk
+            tri[s : s + self._chunk] = np.where(hit, k, -1)
+        return _hits_from_distance(o, d, dist, tri)
+
+
+def available_backends() -> list[str]:
+    """The ray-engine backends importable here, fastest first."""
+    out: list[str] = []
+    if importlib.util.find_spec("open3d") is not None:
+        out.append("open3d")
+    try:
+        from trimesh.ray import ray_pyembree
+
+        if getattr(ray_pyembree, "exists", True):
+            out.append("embree")
+    except ImportError:  # pragma: no cover
+        pass
+    out.append("numpy")
+    return out
+
+
+def make_engine(mesh: trimesh.Trimesh, backend: str = "auto") -> RayEngine:
+    """A first-hit ray engine on ``mesh``.
+
+    Args:
+        mesh: triangle mesh (its frame is the frame of rays and hits).
+        backend: ``auto`` (open3d, else embree, else numpy), ``embree``, ``open3d`` or ``numpy``.
+    Raises:
+        NotAvailableError: the requested backend is not installed.
+    """
+    if backend not in BACKENDS:
+        raise InputError(f"ray backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if len(mesh.faces) == 0:
+        raise InputError("cannot cast rays into a mesh without faces")
+    if backend == "auto":
+        backend = available_backends()[0]
+    if backend == "open3d":
+        return Open3DEngine(mesh)
+    if backend == "embree":
+        return EmbreeEngine(mesh)
+    return NumpyEngine(mesh)
+
+
+def unit_directions(yaw: npt.ArrayLike, pitch: npt.ArrayLike) -> FloatArray:
+    """(N, 3) unit vectors at heading ``yaw`` (about +z from +x) and elevation ``pitch`` (up +)."""
+    y = np.asarray(yaw, dtype=np.float64).reshape(-1)
+    p = np.asarray(pitch, dtype=np.float64).reshape(-1)
+    cp = np.cos(p)
+    return np.stack([cp * np.cos(y), cp * np.sin(y), np.sin(p)], axis=1)
+
+
+def mesh_bounds_xy(mesh: trimesh.Trimesh) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) of the mesh's vertices used by faces, metres."""
+    v = np.asarray(mesh.vertices)[np.unique(np.asarray(mesh.faces).reshape(-1))]
+    lo = v.min(axis=0)
+    hi = v.max(axis=0)
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def face_normals_z(mesh: trimesh.Trimesh) -> FloatArray:
+    """Z component of each face's unit normal (right-hand winding)."""
+    tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    return np.asarray(np.divide(n[:, 2], norm, out=np.zeros(len(n)), where=norm > 0), np.float64)
+
+
+def estimate_floor_z(
+    mesh: trimesh.Trimesh, bin_m: float = 0.02, min_normal_z: float = 0.9, lowest_share: float = 0.5
+) -> float:
+    """Height of the floor: the dominant up-facing surface.
+
+    Up-facing faces (normal z >= ``min_normal_z``) are binned by height, weighted by area. The
+    floor is the lowest bin holding at least ``lowest_share`` of the largest bin's area (so a big
+    table top in a partial scan does not win over the floor), refined to the area-weighted mean
+    height of that bin and its neighbours.
+    """
+    tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(n, axis=1)
+    nz = np.divide(n[:, 2], area2, out=np.zeros(len(n)), where=area2 > 0)
+    up = nz >= min_normal_z
+    if not up.any():
+        raise InputError("cannot find a floor: the mesh has no up-facing surface")
+    z = tri[up, :, 2].mean(axis=1)
+    w = area2[up]
+    lo = float(z.min())
+    idx = np.floor((z - lo) / bin_m).astype(np.int64)
+    hist = np.bincount(idx, weights=w)
+    strong = np.flatnonzero(hist >= lowest_share * hist.max())
+    b = int(strong[0])
+    sel = np.abs(idx - b) <= 1
+    return float(np.average(z[sel], weights=w[sel]))

@@ -1,0 +1,47 @@
+"""Small synthetic meshes for the headset tests (built in metres, z up)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+
+def box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> trimesh.Trimesh:
+    """An axis-aligned closed box, outward normals."""
+    ext = np.subtract(hi, lo)
+    m = trimesh.creation.box(extents=ext)
+    m.apply_translation(np.add(lo, hi) / 2.0)
+    return m
+
+
+def room(
+    size: tuple[float, float] = (6.0, 4.0),
+    height: float = 2.5,
+    table: bool = True,
+) -> trimesh.Trimesh:
+    """A room [0, sx] x [0, sy] with a floor at z = 0, four walls, a ceiling, and a table.
+
+    The table top spans x in [2, 3], y in [1.5, 2.5] at z = 0.72..0.75 on one central leg of
+    0.1 m x 0.1 m: an overhang that a 2D LiDAR at 0.2 m would miss except for the leg.
+    """
+    sx, sy = size
+    parts = [
+        box((0, 0, -0.05), (sx, sy, 0.0)),  # floor slab
+        box((0, 0, height), (sx, sy, height + 0.05)),  # ceiling
+        box((-0.1, 0, 0), (0, sy, height)),
+        box((sx, 0, 0), (sx + 0.1, sy, height)),
+        box((0, -0.1, 0), (sx, 0, height)),
+        box((0, sy, 0), (sx, sy + 0.1, height)),
+    ]
+    if table:
+        parts += [
+            box((2.0, 1.5, 0.72), (3.0, 2.5, 0.75)),
+            box((2.45, 1.95, 0.0), (2.55, 2.05, 0.72)),
+        ]
+    return trimesh.util.concatenate(parts)
+
+
+@pytest.fixture
+def room_mesh() -> trimesh.Trimesh:
+    return room()
