@@ -1,0 +1,683 @@
+"""A* on a nav2-valued costmap (numba, binary heap), with optional line-of-sight smoothing.
+
+The graph: one node per cell of a ``uint8`` costmap on a :class:`~augmap.grid.spec.GridSpec`
+(``[iy, ix]``, nav2 values: 0 free, 1..252 graded, 253 inscribed, 254 lethal, 255 unknown),
+8-connected by default (4 as an option). Each cell has a *travel multiplier*
+``m = 1 + w * cost / 252`` (``w`` = :attr:`AStarConfig.cost_weight`, nav2 Smac's
+``cost_travel_multiplier``); cells at or above :attr:`AStarConfig.lethal_cost` (inscribed and
+lethal by default) and unknown cells (unless ``allow_unknown``) are not traversable.
+
+A step between neighbouring cell centres costs ``step_length * (m_from + m_to) / 2``: the line
+integral of the multiplier along the step, so a path's cost is the same read either way and the
+same integral prices the straight segments of a smoothed path. A diagonal step is allowed only
+when both cells it passes between are traversable (no corner cutting). The heuristic is the
+Euclidean distance to the goal (the paper's ``f = g + h``), admissible and consistent because
+``m >= 1``; ``"octile"`` (8-connected) or ``"manhattan"`` (4-connected) are tighter options.
+
+Lengths and costs are reported in metres (cost = metres weighted by the multipliers), cells as
+``(ix, iy)``, points as map-frame cell centres.
+
+Example::
+
+    planner = AStarPlanner(AStarConfig(cost_weight=2.0))
+    path = planner.plan(costmap, spec, start=(1.0, 2.0), goal=(8.5, 4.0))
+    path = smooth_path(path, costmap, spec)          # optional line-of-sight shortcuts
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from augmap.errors import AugmapError, InputError
+from augmap.grid.spec import GridSpec
+
+U8Array = npt.NDArray[np.uint8]
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+
+FREE_SPACE = 0
+MAX_GRADED = 252
+INSCRIBED = 253
+LETHAL = 254
+NO_INFORMATION = 255
+
+Heuristic = Literal["euclidean", "octile", "manhattan"]
+NoPathReason = Literal[
+    "start_outside", "goal_outside", "start_blocked", "goal_blocked", "unreachable"
+]
+
+_HEURISTICS: dict[str, int] = {"euclidean": 0, "octile": 1, "manhattan": 2}
+_SQRT2 = math.sqrt(2.0)
+
+
+class NoPathError(AugmapError):
+    """No path exists; :attr:`reason` says why (start/goal outside or blocked, or unreachable)."""
+
+    def __init__(self, reason: NoPathReason, message: str, expanded: int = 0) -> None:
+        super().__init__(message)
+        self.reason: NoPathReason = reason
+        self.expanded = expanded
+
+
+@dataclass(frozen=True, slots=True)
+class AStarConfig:
+    """How the costmap becomes a graph.
+
+    Attributes:
+        connectivity: 8 (default) or 4 neighbours.
+        cost_weight: ``w`` in ``m = 1 + w * cost / 252``; 0 plans the shortest collision-free path.
+        lethal_cost: cells with cost >= this are obstacles (253: inscribed too, 254: lethal only).
+        allow_unknown: plan through unknown (255) cells, priced as ``unknown_cost``.
+        unknown_cost: graded cost given to unknown cells when they are allowed (0..252).
+        heuristic: ``"euclidean"`` (default), ``"octile"`` (8-connected) or ``"manhattan"`` (4).
+    """
+
+    connectivity: int = 8
+    cost_weight: float = 2.0
+    lethal_cost: int = INSCRIBED
+    allow_unknown: bool = False
+    unknown_cost: int = MAX_GRADED
+    heuristic: Heuristic = "euclidean"
+
+    def __post_init__(self) -> None:
+        if self.connectivity not in (4, 8):
+            raise InputError(f"connectivity must be 4 or 8, got {self.connectivity!r}")
+        if not (math.isfinite(self.cost_weight) and self.cost_weight >= 0):
+            raise InputError(f"cost_weight must be a finite number >= 0, got {self.cost_weight!r}")
+        if not 1 <= self.lethal_cost <= 255:
+            raise InputError(f"lethal_cost must be in 1..255, got {self.lethal_cost!r}")
+        if not 0 <= self.unknown_cost <= MAX_GRADED:
+            raise InputError(f"unknown_cost must be in 0..252, got {self.unknown_cost!r}")
+        if self.heuristic not in _HEURISTICS:
+            raise InputError(
+                f"heuristic must be one of {sorted(_HEURISTICS)}, got {self.heuristic!r}"
+            )
+        if self.heuristic == "manhattan" and self.connectivity == 8:
+            raise InputError(
+                "heuristic 'manhattan' overestimates on an 8-connected grid; use 4 or 'octile'"
+            )
+
+    def multipliers(self) -> FloatArray:
+        """(256,) travel multiplier per cost value; ``inf`` marks a non-traversable value."""
+        c = np.arange(256, dtype=np.float64)
+        lut = 1.0 + self.cost_weight * np.minimum(c, MAX_GRADED) / MAX_GRADED
+        lut[c >= self.lethal_cost] = np.inf
+        if self.allow_unknown:
+            lut[NO_INFORMATION] = 1.0 + self.cost_weight * self.unknown_cost / MAX_GRADED
+        else:
+            lut[NO_INFORMATION] = np.inf
+        return lut
+
+    def traversable(self, costmap: U8Array) -> npt.NDArray[np.bool_]:
+        """Boolean mask ``[iy, ix]`` of the cells a path may use."""
+        return np.isfinite(self.multipliers()[np.asarray(costmap, dtype=np.uint8)])
+
+
+@dataclass(frozen=True)
+class Path:
+    """A planned path.
+
+    Attributes:
+        cells: (N, 2) int64 cells (ix, iy), start first; after smoothing only the waypoints.
+        points: (N, 2) float64 map-frame metres of those cells' centres.
+        length_m: Euclidean length of the polyline (m).
+        cost: the multiplier-weighted length (m); equals ``length_m`` on free cells.
+        expanded: nodes A* closed to find it.
+        time_s: wall time of the search (and of the smoothing, when smoothed).
+        smoothed: whether line-of-sight shortcuts were applied.
+    """
+
+    cells: IntArray
+    points: FloatArray
+    length_m: float
+    cost: float
+    expanded: int
+    time_s: float = 0.0
+    smoothed: bool = False
+    config: AStarConfig = field(default_factory=AStarConfig)
+
+    def __len__(self) -> int:
+        return int(self.cells.shape[0])
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary (the ``augmap plan`` output)."""
+        return {
+            "length_m": self.length_m,
+            "cost": self.cost,
+            "cells": self.cells.tolist(),
+            "points": [[float(x), float(y)] for x, y in self.points],
+            "expanded": self.expanded,
+            "time_s": self.time_s,
+            "smoothed": self.smoothed,
+        }
+
+    def dense_cells(self) -> IntArray:
+        """Every cell the path passes through (the smoothed segments traversed), in order."""
+        if len(self) < 2:
+            return self.cells.copy()
+        return _dense_cells(self.cells.astype(np.int64))
+
+
+# ---------------------------------------------------------------------------------------------
+# numba kernels
+# ---------------------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _less(fa: float, ha: float, fb: float, hb: float) -> bool:
+    # order by f, ties to the node nearer the goal (deeper), which keeps open grids cheap
+    return fa < fb or (fa == fb and ha < hb)
+
+
+@njit(cache=True)
+def _sift_up(hf: FloatArray, hh: FloatArray, hn: npt.NDArray[np.int32], i: int) -> None:
+    f = hf[i]
+    h = hh[i]
+    n = hn[i]
+    while i > 0:
+        p = (i - 1) >> 1
+        if _less(f, h, hf[p], hh[p]):
+            hf[i] = hf[p]
+            hh[i] = hh[p]
+            hn[i] = hn[p]
+            i = p
+        else:
+            break
+    hf[i] = f
+    hh[i] = h
+    hn[i] = n
+
+
+@njit(cache=True)
+def _sift_down(hf: FloatArray, hh: FloatArray, hn: npt.NDArray[np.int32], size: int) -> None:
+    f = hf[0]
+    h = hh[0]
+    n = hn[0]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        if c + 1 < size and _less(hf[c + 1], hh[c + 1], hf[c], hh[c]):
+            c += 1
+        if _less(hf[c], hh[c], f, h):
+            hf[i] = hf[c]
+            hh[i] = hh[c]
+            hn[i] = hn[c]
+            i = c
+        else:
+            break
+    hf[i] = f
+    hh[i] = h
+    hn[i] = n
+
+
+@njit(cache=True, inline="always")
+def _heur(kind: int, x: int, y: int, gx: int, gy: int) -> float:
+    dx = abs(x - gx)
+    dy = abs(y - gy)
+    if kind == 0:
+        return math.sqrt(dx * dx + dy * dy)
+    if kind == 1:
+        return max(dx, dy) + (1.4142135623730951 - 1.0) * min(dx, dy)
+    return float(dx + dy)
+
+
+@njit(cache=True)
+def _astar(
+    cost: U8Array,
+    lut: FloatArray,
+    start: int,
+    goal: int,
+    conn8: bool,
+    hkind: int,
+    g: FloatArray,
+    parent: npt.NDArray[np.int32],
+    state: npt.NDArray[np.int32],
+    gen: int,
+) -> tuple[bool, int, float]:
+    """Search on the flat costmap ``cost`` (H, W). Returns (found, expanded, g_goal in cells).
+
+    ``state[i] == 2 * gen`` marks an open cell (``g``/``parent`` valid), ``2 * gen + 1`` a
+    closed one; anything lower is untouched, so the work arrays never need clearing.
+    """
+    H, W = cost.shape
+    open_mark = 2 * gen
+    closed_mark = 2 * gen + 1
+    gx = goal % W
+    gy = goal // W
+    cap = 1024
+    hf = np.empty(cap, dtype=np.float64)
+    hh = np.empty(cap, dtype=np.float64)
+    hn = np.empty(cap, dtype=np.int32)
+    size = 0
+    sx = start % W
+    sy = start // W
+    g[start] = 0.0
+    parent[start] = start
+    state[start] = open_mark
+    h0 = _heur(hkind, sx, sy, gx, gy)
+    hf[0] = h0
+    hh[0] = h0
+    hn[0] = start
+    size = 1
+    expanded = 0
+    flat = cost.ravel()
+    while size > 0:
+        cur = hn[0]
+        size -= 1
+        if size > 0:
+            hf[0] = hf[size]
+            hh[0] = hh[size]
+            hn[0] = hn[size]
+            _sift_down(hf, hh, hn, size)
+        if state[cur] == closed_mark:
+            continue
+        state[cur] = closed_mark
+        expanded += 1
+        if cur == goal:
+            return True, expanded, g[cur]
+        cx = cur % W
+        cy = cur // W
+        mc = lut[flat[cur]]
+        gc = g[cur]
+        for k in range(8 if conn8 else 4):
+            if k == 0:
+                dx, dy = 1, 0
+            elif k == 1:
+                dx, dy = -1, 0
+            elif k == 2:
+                dx, dy = 0, 1
+            elif k == 3:
+                dx, dy = 0, -1
+            elif k == 4:
+                dx, dy = 1, 1
+            elif k == 5:
+                dx, dy = -1, 1
+            elif k == 6:
+                dx, dy = 1, -1
+            else:
+                dx, dy = -1, -1
+            nx = cx + dx
+            ny = cy + dy
+            if nx < 0 or nx >= W or ny < 0 or ny >= H:
+                continue
+            nb = ny * W + nx
+            if state[nb] == closed_mark:
+                continue
+            mn = lut[flat[nb]]
+            if mn == np.inf:
+                continue
+            if k >= 4:
+                # no corner cutting: both cells beside the diagonal must be traversable
+                if lut[flat[cy * W + nx]] == np.inf or lut[flat[ny * W + cx]] == np.inf:
+                    continue
+                step = 1.4142135623730951
+            else:
+                step = 1.0
+            ng = gc + step * 0.5 * (mc + mn)
+            if state[nb] == open_mark and ng >= g[nb]:
+                continue
+            g[nb] = ng
+            parent[nb] = cur
+            state[nb] = open_mark
+            hn_ = _heur(hkind, nx, ny, gx, gy)
+            if size == cap:
+                cap *= 2
+                nf = np.empty(cap, dtype=np.float64)
+                nh = np.empty(cap, dtype=np.float64)
+                nn = np.empty(cap, dtype=np.int32)
+                nf[:size] = hf[:size]
+                nh[:size] = hh[:size]
+                nn[:size] = hn[:size]
+                hf = nf
+                hh = nh
+                hn = nn
+            hf[size] = ng + hn_
+            hh[size] = hn_
+            hn[size] = nb
+            _sift_up(hf, hh, hn, size)
+            size += 1
+    return False, expanded, np.inf
+
+
+@njit(cache=True)
+def _trace_back(parent: npt.NDArray[np.int32], start: int, goal: int, W: int) -> IntArray:
+    n = 1
+    cur = goal
+    while cur != start:
+        cur = parent[cur]
+        n += 1
+    out = np.empty((n, 2), dtype=np.int64)
+    cur = goal
+    for i in range(n - 1, -1, -1):
+        out[i, 0] = cur % W
+        out[i, 1] = cur // W
+        cur = parent[cur]
+    return out
+
+
+@njit(cache=True, inline="always")
+def _next_axis(kx: int, ky: int, adx: int, ady: int) -> int:
+    """Which border a centre-to-centre segment crosses next: 0 x, 1 y, 2 both (a lattice corner).
+
+    Exact integer test: the k-th x border lies at t = (2k + 1) / (2 |dx|).
+    """
+    if adx == 0:
+        return 1
+    if ady == 0:
+        return 0
+    a = (2 * kx + 1) * ady
+    b = (2 * ky + 1) * adx
+    if a < b:
+        return 0
+    if b < a:
+        return 1
+    return 2
+
+
+@njit(cache=True)
+def _segment(cost: U8Array, lut: FloatArray, x0: int, y0: int, x1: int, y1: int) -> float:
+    """Line integral (cells) of the multiplier between two cell centres; inf if it meets an
+    obstacle (a pass exactly through a lattice corner needs both side cells traversable)."""
+    H, W = cost.shape
+    ix = x0
+    iy = y0
+    adx = abs(x1 - x0)
+    ady = abs(y1 - y0)
+    sx = 1 if x1 > x0 else -1
+    sy = 1 if y1 > y0 else -1
+    length = math.sqrt(adx * adx + ady * ady)
+    m = lut[cost[iy, ix]]
+    if m == np.inf:
+        return np.inf
+    if adx == 0 and ady == 0:
+        return 0.0
+    kx = 0
+    ky = 0
+    t = 0.0
+    total = 0.0
+    while kx < adx or ky < ady:
+        axis = _next_axis(kx, ky, adx, ady)
+        tn = (2 * kx + 1) / (2.0 * adx) if axis == 0 else (2 * ky + 1) / (2.0 * ady)
+        total += (tn - t) * length * m
+        t = tn
+        if axis == 0:
+            ix += sx
+            kx += 1
+        elif axis == 1:
+            iy += sy
+            ky += 1
+        else:
+            if lut[cost[iy, ix + sx]] == np.inf or lut[cost[iy + sy, ix]] == np.inf:
+                return np.inf
+            ix += sx
+            iy += sy
+            kx += 1
+            ky += 1
+        if ix < 0 or ix >= W or iy < 0 or iy >= H:
+            return np.inf
+        m = lut[cost[iy, ix]]
+        if m == np.inf:
+            return np.inf
+    total += (1.0 - t) * length * m
+    return total
+
+
+@njit(cache=True)
+def _smooth(cost: U8Array, lut: FloatArray, cells: IntArray, tol: float) -> IntArray:
+    """Greedy line-of-sight shortcuts: from each kept waypoint, jump to the farthest later cell
+    whose straight segment is obstacle-free and no more costly than the path it replaces."""
+    n = cells.shape[0]
+    prefix = np.zeros(n, dtype=np.float64)
+    for i in range(1, n):
+        c = _segment(cost, lut, cells[i - 1, 0], cells[i - 1, 1], cells[i, 0], cells[i, 1])
+        prefix[i] = prefix[i - 1] + c
+    keep = np.empty(n, dtype=np.int64)
+    k = 0
+    keep[k] = 0
+    k += 1
+    i = 0
+    while i < n - 1:
+        best = i + 1
+        j = i + 2
+        while j < n:
+            c = _segment(cost, lut, cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1])
+            if c == np.inf or c > (prefix[j] - prefix[i]) * (1.0 + tol) + 1e-9:
+                break
+            best = j
+            j += 1
+        keep[k] = best
+        k += 1
+        i = best
+    return cells[keep[:k]].copy()
+
+
+@njit(cache=True)
+def _polyline_cost(cost: U8Array, lut: FloatArray, cells: IntArray) -> float:
+    total = 0.0
+    for i in range(1, cells.shape[0]):
+        c = _segment(cost, lut, cells[i - 1, 0], cells[i - 1, 1], cells[i, 0], cells[i, 1])
+        total += c
+    return total
+
+
+@njit(cache=True)
+def _dense_cells(cells: IntArray) -> IntArray:
+    total = 1
+    for i in range(1, cells.shape[0]):
+        total += abs(cells[i, 0] - cells[i - 1, 0]) + abs(cells[i, 1] - cells[i - 1, 1]) + 1
+    out = np.empty((total, 2), dtype=np.int64)
+    n = 0
+    out[n, 0] = cells[0, 0]
+    out[n, 1] = cells[0, 1]
+    n += 1
+    for i in range(1, cells.shape[0]):
+        x0, y0, x1, y1 = cells[i - 1, 0], cells[i - 1, 1], cells[i, 0], cells[i, 1]
+        cap = abs(x1 - x0) + abs(y1 - y0) + 2
+        bx = np.empty(cap, dtype=np.int64)
+        by = np.empty(cap, dtype=np.int64)
+        m = _geom_segment(x0, y0, x1, y1, bx, by)
+        for q in range(1, m):
+            out[n, 0] = bx[q]
+            out[n, 1] = by[q]
+            n += 1
+    return out[:n].copy()
+
+
+@njit(cache=True)
+def _geom_segment(x0: int, y0: int, x1: int, y1: int, out_x: IntArray, out_y: IntArray) -> int:
+    """Cells visited between two cell centres (corner passes step diagonally)."""
+    ix = x0
+    iy = y0
+    adx = abs(x1 - x0)
+    ady = abs(y1 - y0)
+    sx = 1 if x1 > x0 else -1
+    sy = 1 if y1 > y0 else -1
+    n = 0
+    out_x[n] = ix
+    out_y[n] = iy
+    n += 1
+    kx = 0
+    ky = 0
+    while kx < adx or ky < ady:
+        axis = _next_axis(kx, ky, adx, ady)
+        if axis != 1:
+            ix += sx
+            kx += 1
+        if axis != 0:
+            iy += sy
+            ky += 1
+        out_x[n] = ix
+        out_y[n] = iy
+        n += 1
+    return n
+
+
+# ---------------------------------------------------------------------------------------------
+# Python API
+# ---------------------------------------------------------------------------------------------
+
+
+def _check_costmap(costmap: npt.ArrayLike, spec: GridSpec) -> U8Array:
+    c = np.asarray(costmap)
+    if c.dtype != np.uint8:
+        raise InputError(f"costmap must be uint8 nav2 costs, got dtype {c.dtype}")
+    if c.shape != spec.shape:
+        raise InputError(
+            f"costmap shape {c.shape} does not match the spec's (height, width) {spec.shape}"
+        )
+    return np.ascontiguousarray(c)
+
+
+def _cost_name(v: int) -> str:
+    return {LETHAL: "lethal", INSCRIBED: "inscribed", NO_INFORMATION: "unknown"}.get(v, "graded")
+
+
+class AStarPlanner:
+    """A* planner that keeps its work arrays between plans on same-sized costmaps.
+
+    Cheap to call every control tick (a replanner does): the per-cell arrays are allocated once
+    per costmap size and never cleared (a generation stamp tells stale entries apart).
+    """
+
+    def __init__(self, config: AStarConfig | None = None) -> None:
+        self.config = config if config is not None else AStarConfig()
+        self._lut = self.config.multipliers()
+        self._shape: tuple[int, int] = (0, 0)
+        self._g = np.empty(0, dtype=np.float64)
+        self._parent = np.empty(0, dtype=np.int32)
+        self._state = np.empty(0, dtype=np.int32)
+        self._gen = 0
+
+    def _workspace(self, shape: tuple[int, int]) -> None:
+        n = shape[0] * shape[1]
+        if shape != self._shape or self._gen > 1_000_000_000:
+            self._g = np.empty(n, dtype=np.float64)
+            self._parent = np.empty(n, dtype=np.int32)
+            self._state = np.zeros(n, dtype=np.int32)
+            self._shape = shape
+            self._gen = 0
+        self._gen += 1
+
+    def plan(
+        self,
+        costmap: npt.ArrayLike,
+        spec: GridSpec,
+        start: tuple[float, float] | npt.ArrayLike,
+        goal: tuple[float, float] | npt.ArrayLike,
+    ) -> Path:
+        """Plan between two map-frame points (m). Raises :class:`NoPathError`."""
+        s = np.asarray(start, dtype=np.float64).reshape(2)
+        t = np.asarray(goal, dtype=np.float64).reshape(2)
+        cells = spec.world_to_cell(np.stack([s, t]))
+        for name, xy, cell in (("start", s, cells[0]), ("goal", t, cells[1])):
+            if not spec.contains(cell)[0]:
+                raise NoPathError(
+                    "start_outside" if name == "start" else "goal_outside",
+                    f"{name} ({xy[0]:.3f}, {xy[1]:.3f}) m is outside the map (cell "
+                    f"({cell[0]}, {cell[1]}), map {spec.width} x {spec.height} cells, "
+                    f"bbox {tuple(round(v, 3) for v in spec.bbox())})",
+                )
+        return self.plan_cells(costmap, spec, (int(cells[0, 0]), int(cells[0, 1])),
+                               (int(cells[1, 0]), int(cells[1, 1])))
+
+    def plan_cells(
+        self, costmap: npt.ArrayLike, spec: GridSpec, start: tuple[int, int], goal: tuple[int, int]
+    ) -> Path:
+        """Plan between two cells (ix, iy). Raises :class:`NoPathError`."""
+        t0 = time.perf_counter()
+        c = _check_costmap(costmap, spec)
+        H, W = c.shape
+        for name, (ix, iy) in (("start", start), ("goal", goal)):
+            if not (0 <= ix < W and 0 <= iy < H):
+                raise NoPathError(
+                    "start_outside" if name == "start" else "goal_outside",
+                    f"{name} cell ({ix}, {iy}) is outside the map ({W} x {H} cells)",
+                )
+            v = int(c[iy, ix])
+            if not np.isfinite(self._lut[v]):
+                xy = spec.cell_to_world([[ix, iy]])[0]
+                raise NoPathError(
+                    "start_blocked" if name == "start" else "goal_blocked",
+                    f"{name} cell ({ix}, {iy}) at ({xy[0]:.3f}, {xy[1]:.3f}) m is not traversable "
+                    f"(cost {v}, {_cost_name(v)})",
+                )
+        self._workspace((H, W))
+        s = start[1] * W + start[0]
+        t = goal[1] * W + goal[0]
+        found, expanded, g_goal = _astar(
+            c, self._lut, s, t, self.config.connectivity == 8, _HEURISTICS[self.config.heuristic],
+            self._g, self._parent, self._state, self._gen,
+        )
+        if not found:
+            raise NoPathError(
+                "unreachable",
+                f"goal cell ({goal[0]}, {goal[1]}) is unreachable from start cell ({start[0]}, "
+                f"{start[1]}): {expanded} cells reachable, none is the goal",
+                expanded=int(expanded),
+            )
+        cells = _trace_back(self._parent, s, t, W)
+        return _make_path(cells, spec, float(g_goal) * spec.resolution, int(expanded),
+                          time.perf_counter() - t0, False, self.config)
+
+
+def _make_path(
+    cells: IntArray, spec: GridSpec, cost_m: float, expanded: int, time_s: float, smoothed: bool,
+    config: AStarConfig,
+) -> Path:
+    d = np.diff(cells.astype(np.float64), axis=0)
+    length = float(np.hypot(d[:, 0], d[:, 1]).sum()) * spec.resolution if len(d) else 0.0
+    return Path(cells=cells, points=spec.cell_to_world(cells), length_m=length, cost=cost_m,
+                expanded=expanded, time_s=time_s, smoothed=smoothed, config=config)
+
+
+def plan(
+    costmap: npt.ArrayLike,
+    spec: GridSpec,
+    start: tuple[float, float] | npt.ArrayLike,
+    goal: tuple[float, float] | npt.ArrayLike,
+    config: AStarConfig | None = None,
+    smooth: bool = False,
+) -> Path:
+    """One-shot A* between map-frame points (m); ``smooth`` applies :func:`smooth_path`."""
+    path = AStarPlanner(config).plan(costmap, spec, start, goal)
+    return smooth_path(path, costmap, spec) if smooth else path
+
+
+def smooth_path(path: Path, costmap: npt.ArrayLike, spec: GridSpec, tolerance: float = 0.0) -> Path:
+    """Line-of-sight shortcuts over a planned path (a separate, optional step).
+
+    From each kept waypoint the path jumps to the farthest later cell whose straight segment
+    crosses only traversable cells (corner passes need both side cells free) and costs at most
+    ``(1 + tolerance)`` times the stretch it replaces, so smoothing never cuts through graded
+    cost it would otherwise avoid. Cost is the multiplier's line integral along the segments.
+    """
+    t0 = time.perf_counter()
+    c = _check_costmap(costmap, spec)
+    if len(path) <= 2:
+        return replace(path, smoothed=True)
+    lut = path.config.multipliers()
+    cells = _smooth(c, lut, np.ascontiguousarray(path.cells, dtype=np.int64), float(tolerance))
+    cost = _polyline_cost(c, lut, cells) * spec.resolution
+    out = _make_path(cells, spec, cost, path.expanded, path.time_s + time.perf_counter() - t0, True,
+                     path.config)
+    return out
+
+
+def path_cost(cells: npt.ArrayLike, costmap: npt.ArrayLike, spec: GridSpec,
+              config: AStarConfig | None = None) -> float:
+    """Multiplier-weighted length (m) of a polyline through cell centres; inf if it is blocked."""
+    c = _check_costmap(costmap, spec)
+    cfg = config if config is not None else AStarConfig()
+    arr = np.ascontiguousarray(np.asarray(cells, dtype=np.int64).reshape(-1, 2))
+    if arr.shape[0] and not spec.contains(arr).all():
+        return math.inf
+    return float(_polyline_cost(c, cfg.multipliers(), arr)) * spec.resolution
