@@ -1,0 +1,197 @@
+"""The ``/ws`` map-delta stream: fan-out to many websocket clients with bounded queues.
+
+Every change the session reports becomes one JSON text frame, rendered once and put on each
+client's queue. A client whose queue is full (it reads slower than the map changes) is closed
+with code 1013 ("try again later") and reconnects with ``?since=<version>`` to catch up; it never
+slows the others, because nothing waits on a slow socket except that client's own writer task.
+
+Frames, server -> client (``type`` names them):
+
+- ``hello``: ``{type, version, spec, layers}`` on connect.
+- ``delta``: ``{type, version, layer, window: [ix0, iy0, ix1, iy1], dtype: "int8"|"uint8",
+  data: base64 of the window's cells, row-major from (ix0, iy0)}``.
+- ``reset``: ``{type, version, spec}``: the grid changed size; fetch the layers again.
+- ``pose``: ``{type, version, which: "robot"|"hmd", x, y, yaw, frame_id}``.
+- ``edits`` / ``objects``: ``{type, version}``: the edit log or the object list changed.
+- ``pong``: the answer to ``{"type": "ping"}`` (with the client's ``t`` echoed).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import logging
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+log = logging.getLogger("augmap.ws")
+
+CLOSE_TOO_SLOW = 1013
+
+
+class DeltaClient:
+    """One ``/ws`` client: a bounded queue of frames and the task that writes them."""
+
+    _ids = itertools.count(1)
+
+    def __init__(
+        self,
+        send_text: Callable[[str], Awaitable[None]],
+        close: Callable[[int, str], Awaitable[None]],
+        max_queue: int,
+        send_timeout: float,
+        peer: str = "?",
+    ) -> None:
+        self.key = next(self._ids)
+        self.queue: asyncio.Queue[tuple[int, str] | None] = asyncio.Queue(maxsize=max_queue)
+        self.skip_upto = -1
+        self._send_text = send_text
+        self._close = close
+        self.send_timeout = send_timeout
+        self.peer = peer
+        self.closed = False
+        self.sent = 0
+
+    def offer(self, frame: str, version: int = 1 << 62) -> bool:
+        """Queue a frame (of a session version); False when the queue is full (too slow)."""
+        if self.closed:
+            return True
+        try:
+            self.queue.put_nowait((version, frame))
+        except asyncio.QueueFull:
+            return False
+        return True
+
+    async def writer(self) -> None:
+        try:
+            while True:
+                item = await self.queue.get()
+                if item is None or self.closed:
+                    return
+                version, frame = item
+                if version <= self.skip_upto:
+                    continue
+                await asyncio.wait_for(self._send_text(frame), timeout=self.send_timeout)
+                self.sent += 1
+        except TimeoutError:
+            log.warning(
+                "/ws client %s: a send took over %.1f s, dropped", self.peer, self.send_timeout
+            )
+            await self.close(CLOSE_TOO_SLOW, "client too slow")
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            self.closed = True
+
+    async def close(self, code: int, reason: str) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        await self.close_socket(code, reason)
+
+    async def close_socket(self, code: int, reason: str) -> None:
+        with contextlib.suppress(Exception):
+            await self._close(code, reason)
+
+
+class DeltaHub:
+    """Fan-out of delta frames to every connected ``/ws`` client.
+
+    Args:
+        max_queue: frames a client may have waiting before it is dropped as too slow.
+        send_timeout: seconds one frame may take to leave before the client is dropped.
+    """
+
+    def __init__(self, max_queue: int = 512, send_timeout: float = 5.0) -> None:
+        self.max_queue = max_queue
+        self.send_timeout = send_timeout
+        self.clients: dict[int, DeltaClient] = {}
+        self.dropped_slow = 0
+        self.broadcasts = 0
+
+    def broadcast(self, frame: dict[str, Any] | str, version: int = 1 << 62) -> None:
+        """Queue one frame (showing session ``version``) for every client (event loop thread)."""
+        text = frame if isinstance(frame, str) else json.dumps(frame, separators=(",", ":"))
+        self.broadcasts += 1
+        for c in list(self.clients.values()):
+            if not c.offer(text, version):
+                self._drop(c)
+
+    def _drop(self, c: DeltaClient) -> None:
+        self.clients.pop(c.key, None)
+        self.dropped_slow += 1
+        log.warning("/ws client %s fell %d frames behind: dropped", c.peer, self.max_queue)
+        c.closed = True
+        with contextlib.suppress(asyncio.QueueFull):
+            c.queue.put_nowait(None)
+        asyncio.get_running_loop().create_task(c.close_socket(CLOSE_TOO_SLOW, "client too slow"))
+
+    async def serve(
+        self, websocket: Any, catch_up: Callable[[], Awaitable[tuple[int, list[dict[str, Any]]]]]
+    ) -> None:
+        """Serve one Starlette websocket until it closes.
+
+        Args:
+            websocket: an accepted-or-not Starlette WebSocket.
+            catch_up: returns (version, frames): the frames a new client needs first (hello,
+                then the deltas since the version it asked for) showing the session at
+                ``version``. It is awaited after the client is registered, so no change falls
+                between the catch-up and the live stream; live frames up to ``version`` are
+                skipped.
+        """
+        from starlette.websockets import WebSocketDisconnect
+
+        await websocket.accept()
+        peer = f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
+
+        async def close(code: int, reason: str) -> None:
+            await websocket.close(code=code, reason=reason)
+
+        client = DeltaClient(websocket.send_text, close, self.max_queue, self.send_timeout, peer)
+        self.clients[client.key] = client
+        writer: asyncio.Task[None] | None = None
+        try:
+            version, first = await catch_up()
+            for f in first:
+                await asyncio.wait_for(
+                    websocket.send_text(json.dumps(f, separators=(",", ":"))),
+                    timeout=self.send_timeout,
+                )
+            # frames queued meanwhile that the catch-up already covers are skipped by the writer
+            client.skip_upto = version
+            writer = asyncio.get_running_loop().create_task(client.writer())
+            while not client.closed:
+                m = await websocket.receive()
+                if m["type"] == "websocket.disconnect":
+                    break
+                text = m.get("text") or (m.get("bytes") or b"").decode("utf-8", "replace")
+                await self._on_client_frame(client, text)
+        except (WebSocketDisconnect, RuntimeError, TimeoutError):
+            pass
+        finally:
+            self.clients.pop(client.key, None)
+            client.closed = True
+            if writer is not None:
+                writer.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await writer
+
+    async def _on_client_frame(self, client: DeltaClient, text: str) -> None:
+        if len(text) > 4096:
+            return
+        try:
+            msg = json.loads(text)
+        except json.JSONDecodeError:
+            client.offer(json.dumps({"type": "error", "error": "invalid JSON"}))
+            return
+        if isinstance(msg, dict) and msg.get("type") == "ping":
+            client.offer(
+                json.dumps({"type": "pong", "t": msg.get("t"), "server_time": time.time()})
+            )
+        else:
+            client.offer(
+                json.dumps({"type": "error", "error": "unknown frame; only ping is accepted"})
+            )
