@@ -1,0 +1,830 @@
+"""Simulated 3D worlds with ground truth: rooms, labelled objects, materials, people, changes.
+
+A world is a rectangular room (walls with door gaps, floor, ceiling) holding labelled objects
+made of boxes, cylinders and meshes. Everything is in the ``map`` frame of REP 103 (x, y on the
+floor, z up, metres, radians); the room's interior spans ``[0, size_x] x [0, size_y]``.
+
+Materials: ``opaque`` objects are seen by every sensor; ``glass`` is invisible to the 2D LiDAR,
+to depth cameras and to the headset's depth-based spatial mesh, but it is real: it is in the
+ground truth, people see it (and draw it as an edit), and the robot collides with it.
+
+Ground truth is the 2D occupancy of everything between ``z_min = 0.05`` m and the robot's height
+``z_max = 1.3`` m (so a table top at 0.75 m counts, the floor does not), plus each object's
+footprint polygon (shapely) and class.
+
+World file format (YAML, ``format: 1``)::
+
+    format: 1
+    name: classroom
+    room:
+      size: [9.0, 5.5]            # interior x and y extent (m); the room is [0, 9] x [0, 5.5]
+      height: 2.8                 # ceiling height (m)
+      wall_thickness: 0.15        # walls are built outside the interior
+      doors:                      # gaps in the walls
+        - {wall: south, at: 7.9, width: 0.9, height: 2.1}
+          # wall: south (y = 0) | north (y = size_y) | west (x = 0) | east (x = size_x)
+          # at: the gap's centre along the wall (x for south/north, y for west/east)
+    objects:
+      - id: table_1               # unique name
+        class: table              # semantic class (free text; used by detectors and the report)
+        shape: table              # box | cylinder | table | chair | mesh
+        pose: [2.0, 1.6, 0.0]     # x, y of the footprint centre (m), yaw (rad)
+        size: [1.2, 0.6, 0.75]    # length (along the object's x), width, height (m)
+        leg: 0.05                 # table / chair only: leg section (m), default 0.05 / 0.03
+        z: 0.0                    # optional: height of the object's base above the floor
+        material: opaque          # opaque | glass
+      - {id: bin_1, class: bin, shape: cylinder, pose: [0.4, 5.1, 0], size: [0.3, 0.3, 0.5]}
+      - {id: statue, class: statue, shape: mesh, file: statue.stl, pose: [1, 1, 0], scale: 1.0}
+          # file: relative to the YAML; its z axis is up and its base sits at z = 0
+    people:                       # pedestrians during the patrol
+      - id: student_1
+        path: [[8.0, 0.6], [8.0, 4.8]]   # way points (m)
+        speed: 1.2                # m/s
+        start: 3.0                # seconds after the patrol starts
+        mode: pingpong            # pingpong (there and back) | cycle (closed loop) | once
+        radius: 0.22              # body radius (m)
+        height: 1.7
+    changes:                      # scripted changes, seconds after the patrol starts
+      - {time: 25.0, action: move, object: chair_3, pose: [3.0, 2.2, 0.3]}
+      - {time: 40.0, action: add, object: {id: bag_1, class: bag, shape: box,
+                                           pose: [5.6, 2.3, 0.4], size: [0.35, 0.25, 0.4]}}
+      - {time: 60.0, action: remove, object: bin_1}
+    robot:
+      start: [0.8, 0.8, 0.0]      # x, y, yaw of the robot when the world starts
+      radius: 0.2                 # footprint radius (m), for collisions and inflation
+      explore: [[...], ...]       # the route the robot maps along (way points, m)
+      patrol: [[...], ...]        # patrol way points, visited in a loop (m)
+    hmd:                          # the headset wearer during mapping
+      path: [[...], ...]
+      speed: 0.7
+      start: 0.0                  # seconds after the mapping starts
+    edits:                        # scripted human edits, as in ``augmap merge --edits`` JSON
+      - {op: line, action: occupy, points: [[6.5, 3.6], [6.5, 5.5]], thickness: 0.05,
+         author: wearer, time: 20.0}   # time: seconds after the mapping starts
+
+Every error names the file, the line, the key path and the offending value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+
+from augmap.errors import InputError
+from augmap.geometry import Pose2
+from augmap.grid.spec import GridSpec
+
+Material = Literal["opaque", "glass"]
+MATERIALS: tuple[str, ...] = ("opaque", "glass")
+SHAPES: tuple[str, ...] = ("box", "cylinder", "table", "chair", "mesh")
+WALLS: tuple[str, ...] = ("south", "north", "west", "east")
+PERSON_MODES: tuple[str, ...] = ("pingpong", "cycle", "once")
+ACTIONS: tuple[str, ...] = ("add", "move", "remove")
+BAND: tuple[float, float] = (0.05, 1.3)
+STRUCTURE_CLASSES: tuple[str, ...] = ("wall", "floor", "ceiling")
+FloatArray = npt.NDArray[np.float64]
+Int8Array = npt.NDArray[np.int8]
+Point = tuple[float, float]
+
+
+# ----------------------------------------------------------------------------------------------
+# Geometry of objects
+
+
+@dataclass(frozen=True, slots=True)
+class Part:
+    """One primitive of an object, in the object's frame (x along its length, z up, metres).
+
+    ``kind`` is ``box`` (``size`` = full extents, ``centre`` its centre), ``cylinder`` (vertical;
+    ``size`` = (diameter, diameter, height)) or ``mesh`` (``vertices``/``faces`` in object frame).
+    """
+
+    kind: str
+    centre: tuple[float, float, float]
+    size: tuple[float, float, float]
+    vertices: FloatArray | None = None
+    faces: npt.NDArray[np.int64] | None = None
+
+    @property
+    def z_range(self) -> tuple[float, float]:
+        if self.kind == "mesh" and self.vertices is not None:
+            return float(self.vertices[:, 2].min()), float(self.vertices[:, 2].max())
+        return self.centre[2] - self.size[2] / 2.0, self.centre[2] + self.size[2] / 2.0
+
+
+@dataclass(frozen=True)
+class WorldObject:
+    """A labelled object: class, shape, pose, size and material.
+
+    Attributes:
+        id: unique name in the world.
+        cls: semantic class.
+        shape: box | cylinder | table | chair | mesh.
+        pose: footprint centre and heading on the floor (map frame).
+        size: (length, width, height) in metres; a mesh's is its bounding box after scaling.
+        material: opaque | glass.
+        z: height of the base above the floor (m).
+        leg: leg section of tables and chairs (m).
+        mesh_vertices, mesh_faces: a mesh object's geometry in its own frame (z up, base z = 0).
+    """
+
+    id: str
+    cls: str
+    shape: str
+    pose: Pose2
+    size: tuple[float, float, float]
+    material: str = "opaque"
+    z: float = 0.0
+    leg: float = 0.05
+    mesh_vertices: FloatArray | None = field(default=None, repr=False, compare=False)
+    mesh_faces: npt.NDArray[np.int64] | None = field(default=None, repr=False, compare=False)
+
+    def moved(self, pose: Pose2) -> WorldObject:
+        return replace(self, pose=pose)
+
+    def parts(self) -> list[Part]:
+        """The primitives in the object's frame; tables and chairs are built from boxes."""
+        sx, sy, sz = self.size
+        z0 = self.z
+        if self.shape == "box":
+            return [Part("box", (0.0, 0.0, z0 + sz / 2), (sx, sy, sz))]
+        if self.shape == "cylinder":
+            return [Part("cylinder", (0.0, 0.0, z0 + sz / 2), (sx, sy, sz))]
+        if self.shape == "mesh":
+            assert self.mesh_vertices is not None and self.mesh_faces is not None
+            v = self.mesh_vertices.copy()
+            v[:, 2] += z0
+            return [Part("mesh", (0.0, 0.0, z0), (sx, sy, sz), v, self.mesh_faces)]
+        leg = self.leg
+        if self.shape == "table":
+            top = min(0.04, sz / 4)
+            parts = [Part("box", (0.0, 0.0, z0 + sz - top / 2), (sx, sy, top))]
+            leg_h = sz - top
+            for ex in (-1, 1):
+                for ey in (-1, 1):
+                    cx = ex * (sx / 2 - leg / 2 - 0.02)
+                    cy = ey * (sy / 2 - leg / 2 - 0.02)
+                    parts.append(Part("box", (cx, cy, z0 + leg_h / 2), (leg, leg, leg_h)))
+            return parts
+        # chair: seat at 0.45 m (or half the height), a backrest along the -x edge, four legs.
+        seat_z = min(0.45, sz * 0.5)
+        seat_t = 0.04
+        parts = [Part("box", (0.0, 0.0, z0 + seat_z - seat_t / 2), (sx, sy, seat_t))]
+        back_t = 0.04
+        back_h = sz - seat_z
+        parts.append(Part("box", (-sx / 2 + back_t / 2, 0.0, z0 + seat_z + back_h / 2),
+                          (back_t, sy, back_h)))
+        leg_h = seat_z - seat_t
+        for ex in (-1, 1):
+            for ey in (-1, 1):
+                cx = ex * (sx / 2 - leg / 2)
+                cy = ey * (sy / 2 - leg / 2)
+                parts.append(Part("box", (cx, cy, z0 + leg_h / 2), (leg, leg, leg_h)))
+        return parts
+
+    @property
+    def z_range(self) -> tuple[float, float]:
+        zs = [p.z_range for p in self.parts()]
+        return min(z[0] for z in zs), max(z[1] for z in zs)
+
+    def footprint(self, band: tuple[float, float] = BAND) -> Any:
+        """The shapely polygon of the object's parts that reach into the height band (map frame).
+
+        Returns an empty polygon when nothing of the object lies in the band. Mesh parts
+        contribute the convex hull of their vertices inside the band.
+        """
+        from shapely import affinity
+        from shapely.geometry import MultiPoint, Point, Polygon, box
+        from shapely.ops import unary_union
+
+        polys = []
+        for p in self.parts():
+            z0, z1 = p.z_range
+            if z1 < band[0] or z0 > band[1]:
+                continue
+            if p.kind == "box":
+                poly = box(p.centre[0] - p.size[0] / 2, p.centre[1] - p.size[1] / 2,
+                           p.centre[0] + p.size[0] / 2, p.centre[1] + p.size[1] / 2)
+            elif p.kind == "cylinder":
+                poly = Point(p.centre[0], p.centre[1]).buffer(p.size[0] / 2, quad_segs=16)
+            else:
+                assert p.vertices is not None
+                v = p.vertices
+                inside = (v[:, 2] >= band[0]) & (v[:, 2] <= band[1])
+                if inside.sum() < 3:
+                    continue
+                poly = MultiPoint([tuple(q) for q in v[inside, :2]]).convex_hull
+                if not isinstance(poly, Polygon):
+                    continue
+            polys.append(poly)
+        if not polys:
+            return Polygon()
+        shape = unary_union(polys)
+        shape = affinity.rotate(shape, self.pose.yaw, origin=(0, 0), use_radians=True)
+        return affinity.translate(shape, self.pose.x, self.pose.y)
+
+
+@dataclass(frozen=True, slots=True)
+class Wall:
+    """A straight wall segment (a box): from ``start`` to ``end`` on the floor, centre line."""
+
+    start: Point
+    end: Point
+    thickness: float
+    height: float
+    z: float = 0.0
+
+    def box(self) -> tuple[Pose2, tuple[float, float, float]]:
+        (x0, y0), (x1, y1) = self.start, self.end
+        length = math.hypot(x1 - x0, y1 - y0)
+        pose = Pose2((x0 + x1) / 2, (y0 + y1) / 2, math.atan2(y1 - y0, x1 - x0))
+        return pose, (length, self.thickness, self.height)
+
+
+@dataclass(frozen=True, slots=True)
+class Door:
+    wall: str
+    at: float
+    width: float
+    height: float = 2.1
+
+
+@dataclass(frozen=True)
+class Person:
+    """A pedestrian walking a scripted path at constant speed (times after the patrol starts)."""
+
+    id: str
+    path: tuple[Point, ...]
+    speed: float = 1.2
+    start: float = 0.0
+    mode: str = "pingpong"
+    radius: float = 0.22
+    height: float = 1.7
+
+    def state(self, t: float) -> tuple[float, float, float, float] | None:
+        """(x, y, vx, vy) at time t (s after the patrol starts), or None when not in the room."""
+        if t < self.start:
+            return None
+        pts = np.asarray(self.path, dtype=np.float64)
+        if self.mode == "cycle":
+            pts = np.vstack([pts, pts[:1]])
+        seg = np.diff(pts, axis=0)
+        lens = np.hypot(seg[:, 0], seg[:, 1])
+        total = float(lens.sum())
+        s = (t - self.start) * self.speed
+        direction = 1.0
+        if self.mode == "once":
+            if s > total:
+                return None
+        elif self.mode == "cycle":
+            s = math.fmod(s, total)
+        else:
+            s = math.fmod(s, 2 * total)
+            if s > total:
+                s = 2 * total - s
+                direction = -1.0
+        cum = np.concatenate([[0.0], np.cumsum(lens)])
+        i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(lens) - 1)
+        u = (s - cum[i]) / lens[i] if lens[i] > 0 else 0.0
+        p = pts[i] + u * seg[i]
+        v = direction * self.speed * seg[i] / max(lens[i], 1e-9)
+        return float(p[0]), float(p[1]), float(v[0]), float(v[1])
+
+
+@dataclass(frozen=True)
+class Change:
+    """A scripted change: ``add`` an object, ``move`` one to ``pose``, or ``remove`` one."""
+
+    time: float
+    action: str
+    object_id: str
+    obj: WorldObject | None = None
+    pose: Pose2 | None = None
+
+
+@dataclass(frozen=True)
+class RobotSetup:
+    start: Pose2
+    radius: float
+    explore: tuple[Point, ...]
+    patrol: tuple[Point, ...]
+
+
+@dataclass(frozen=True)
+class WearerSetup:
+    path: tuple[Point, ...]
+    speed: float = 0.7
+    start: float = 0.0
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground truth on a grid.
+
+    Attributes:
+        spec: the grid.
+        occupancy: int8 ``[iy, ix]``: 100 where anything lies in the band (walls, objects, glass),
+            0 elsewhere inside the room, -1 outside the room's interior and walls.
+        region: bool ``[iy, ix]``: the room's interior, where maps are compared.
+        footprints: object id -> (class, shapely polygon) of each object in the band.
+        band: the height band (m).
+    """
+
+    spec: GridSpec
+    occupancy: Int8Array
+    region: npt.NDArray[np.bool_]
+    footprints: dict[str, tuple[str, Any]]
+    band: tuple[float, float]
+
+    def object_mask(self, object_id: str) -> npt.NDArray[np.bool_]:
+        """Cells covered by one object's footprint."""
+        return rasterize(self.spec, [self.footprints[object_id][1]])
+
+
+@dataclass(frozen=True)
+class World:
+    """A room with objects, people, scripted changes and the robot's and wearer's routes."""
+
+    name: str
+    size: tuple[float, float]
+    height: float
+    wall_thickness: float
+    doors: tuple[Door, ...]
+    objects: tuple[WorldObject, ...]
+    people: tuple[Person, ...] = ()
+    changes: tuple[Change, ...] = ()
+    robot: RobotSetup = field(
+        default_factory=lambda: RobotSetup(Pose2(0.5, 0.5, 0.0), 0.2, (), ()))
+    hmd: WearerSetup = field(default_factory=lambda: WearerSetup(()))
+    edits: tuple[dict[str, Any], ...] = ()
+    source: Path | None = None
+
+    # -- contents over time -----------------------------------------------------------------
+    def objects_at(self, t: float | None) -> tuple[WorldObject, ...]:
+        """The objects present ``t`` seconds after the patrol starts (None: before any change)."""
+        objs = {o.id: o for o in self.objects}
+        if t is None:
+            return tuple(objs.values())
+        for ch in sorted(self.changes, key=lambda c: c.time):
+            if ch.time > t:
+                break
+            if ch.action == "add" and ch.obj is not None:
+                objs[ch.obj.id] = ch.obj
+            elif ch.action == "remove":
+                objs.pop(ch.object_id, None)
+            elif ch.action == "move" and ch.pose is not None and ch.object_id in objs:
+                objs[ch.object_id] = objs[ch.object_id].moved(ch.pose)
+        return tuple(objs.values())
+
+    def all_objects(self) -> tuple[WorldObject, ...]:
+        """Every object that ever exists (the initial ones, then those scripted changes add)."""
+        extra = tuple(c.obj for c in self.changes if c.action == "add" and c.obj is not None)
+        return self.objects + extra
+
+    def classes(self) -> tuple[str, ...]:
+        """Class names by class id: 0 is ``none``, then structure, objects (sorted), ``person``."""
+        obj = sorted({o.cls for o in self.all_objects()} - set(STRUCTURE_CLASSES) - {"person"})
+        return ("none", *STRUCTURE_CLASSES, *obj, "person")
+
+    def walls(self) -> tuple[Wall, ...]:
+        """Wall segments (outside the interior) with gaps for the doors, plus lintels."""
+        sx, sy = self.size
+        t = self.wall_thickness
+        h = self.height
+        sides = {
+            "south": ((-t, -t / 2), (sx + t, -t / 2)),
+            "north": ((-t, sy + t / 2), (sx + t, sy + t / 2)),
+            "west": ((-t / 2, -t), (-t / 2, sy + t)),
+            "east": ((sx + t / 2, -t), (sx + t / 2, sy + t)),
+        }
+        out: list[Wall] = []
+        for name, (a, b) in sides.items():
+            horizontal = name in ("south", "north")
+            lo, hi = (a[0], b[0]) if horizontal else (a[1], b[1])
+            fixed = a[1] if horizontal else a[0]
+            gaps = sorted((d.at - d.width / 2, d.at + d.width / 2, d.height)
+                          for d in self.doors if d.wall == name)
+
+            def seg(u0: float, u1: float, z: float, height: float,
+                    horizontal: bool = horizontal, fixed: float = fixed) -> Wall:
+                if horizontal:
+                    return Wall((u0, fixed), (u1, fixed), t, height, z)
+                return Wall((fixed, u0), (fixed, u1), t, height, z)
+
+            cur = lo
+            for g0, g1, gh in gaps:
+                if g0 > cur:
+                    out.append(seg(cur, g0, 0.0, h))
+                if gh < h:
+                    out.append(seg(g0, g1, gh, h - gh))
+                cur = max(cur, g1)
+            if cur < hi:
+                out.append(seg(cur, hi, 0.0, h))
+        return tuple(out)
+
+    def bounds(self, margin: float = 0.0) -> tuple[float, float, float, float]:
+        """The room with its walls (+ margin), map frame (xmin, ymin, xmax, ymax)."""
+        t = self.wall_thickness + margin
+        return (-t, -t, self.size[0] + t, self.size[1] + t)
+
+    def grid_spec(self, resolution: float = 0.05, margin: float = 0.5) -> GridSpec:
+        """A grid covering the room and its walls."""
+        return GridSpec.covering(self.bounds(), resolution, margin)
+
+    # -- ground truth -------------------------------------------------------------------------
+    def ground_truth(self, spec: GridSpec, t: float | None = None,
+                     band: tuple[float, float] = BAND) -> GroundTruth:
+        """The 2D occupancy of everything in the height band, on ``spec``, at patrol time t.
+
+        A cell is occupied when an obstacle's footprint overlaps it (the polygon grown by half a
+        cell), as a sensor hit on the obstacle's surface lands in such a cell.
+        """
+        from shapely.geometry import box
+
+        objs = self.objects_at(t)
+        footprints = {o.id: (o.cls, o.footprint(band)) for o in objs}
+        walls = []
+        for w in self.walls():
+            if w.z > band[1] or w.z + w.height < band[0]:
+                continue
+            pose, size = w.box()
+            walls.append(_rect(pose, size[0], size[1]))
+        shapes = [p for _, p in footprints.values() if not p.is_empty] + walls
+        occ = rasterize(spec, shapes, grow=spec.resolution / 2)
+        region = rasterize(spec, [box(0.0, 0.0, self.size[0], self.size[1])])
+        outer = rasterize(spec, [box(*self.bounds())])
+        data = np.full(spec.shape, -1, dtype=np.int8)
+        data[outer | region] = 0
+        data[occ & (outer | region)] = 100
+        return GroundTruth(spec, data, region, footprints, band)
+
+    def object(self, object_id: str) -> WorldObject:
+        for o in self.all_objects():
+            if o.id == object_id:
+                return o
+        raise KeyError(object_id)
+
+
+def _rect(pose: Pose2, length: float, width: float) -> Any:
+    from shapely.geometry import Polygon
+
+    hx, hy = length / 2, width / 2
+    corners = pose.apply([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+    return Polygon(corners)
+
+
+def rasterize(spec: GridSpec, shapes: Iterable[Any], grow: float = 0.0) -> npt.NDArray[np.bool_]:
+    """Cells whose centres lie inside any of the shapely polygons (optionally grown), ``[iy, ix]``.
+
+    Uses OpenCV's scan-line fill with sub-cell precision on the grid's continuous coordinates.
+    """
+    import cv2
+    from shapely.geometry import MultiPolygon, Polygon
+
+    mask = np.zeros(spec.shape, dtype=np.uint8)
+    shift = 4
+    scale = float(1 << shift)
+
+    def to_px(coords: Sequence[tuple[float, ...]]) -> npt.NDArray[np.int32]:
+        g = spec.world_to_grid(np.asarray(coords, dtype=np.float64)[:, :2]) - 0.5
+        return np.round(g * scale).astype(np.int32)
+
+    for shp in shapes:
+        s = shp.buffer(grow, join_style="mitre") if grow > 0 else shp
+        if s.is_empty:
+            continue
+        polys = list(s.geoms) if isinstance(s, MultiPolygon) else [s]
+        for p in polys:
+            if not isinstance(p, Polygon) or p.is_empty:
+                continue
+            cv2.fillPoly(mask, [to_px(list(p.exterior.coords))], 1, lineType=cv2.LINE_8,
+                         shift=shift)
+            for hole in p.interiors:
+                cv2.fillPoly(mask, [to_px(list(hole.coords))], 0, lineType=cv2.LINE_8,
+                             shift=shift)
+    return mask.astype(bool)
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading and validation
+
+
+class _Map(dict):  # type: ignore[type-arg]
+    """A YAML mapping that remembers the line of each key (1-based)."""
+
+    lines: dict[Any, int]
+    line: int
+
+
+class _LineLoader(yaml.SafeLoader):
+    pass
+
+
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> _Map:
+    loader.flatten_mapping(node)
+    out = _Map()
+    out.lines = {}
+    out.line = node.start_mark.line + 1
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node, deep=True)  # type: ignore[no-untyped-call]
+        out[key] = loader.construct_object(value_node, deep=True)  # type: ignore[no-untyped-call]
+        out.lines[key] = key_node.start_mark.line + 1
+    return out
+
+
+_LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+class _Ctx:
+    """Where in the file a value came from, for error messages."""
+
+    def __init__(self, file: str) -> None:
+        self.file = file
+
+    def fail(self, node: Any, key: str | int | None, path: str, msg: str, value: Any) -> InputError:
+        line = None
+        if isinstance(node, _Map):
+            line = node.lines.get(key, node.line) if key is not None else node.line
+        where = f"{self.file}: line {line}: " if line else f"{self.file}: "
+        return InputError(f"{where}{path}: {msg}, got {value!r}")
+
+
+def _get(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ..., ) -> Any:
+    if not isinstance(node, dict):
+        raise ctx.fail(None, None, path, "expected a mapping", node)
+    if key not in node:
+        if default is ...:
+            raise ctx.fail(node, None, f"{path}.{key}" if path else key, "missing key", None)
+        return default
+    return node[key]
+
+
+def _number(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ..., *,
+            positive: bool = False, nonneg: bool = False) -> float:
+    v = _get(ctx, node, key, path, default)
+    p = f"{path}.{key}" if path else key
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ctx.fail(node, key, p, "expected a finite number", v)
+    if positive and v <= 0:
+        raise ctx.fail(node, key, p, "must be > 0", v)
+    if nonneg and v < 0:
+        raise ctx.fail(node, key, p, "must be >= 0", v)
+    return float(v)
+
+
+def _vector(ctx: _Ctx, node: Any, key: str, path: str, n: int, default: Any = ..., *,
+            positive: bool = False) -> tuple[float, ...]:
+    v = _get(ctx, node, key, path, default)
+    p = f"{path}.{key}" if path else key
+    ok = isinstance(v, list | tuple) and len(v) == n and all(
+        not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in v)
+    if not ok:
+        raise ctx.fail(node, key, p, f"expected a list of {n} finite numbers", v)
+    if positive and any(x <= 0 for x in v):
+        raise ctx.fail(node, key, p, "every value must be > 0", v)
+    return tuple(float(x) for x in v)
+
+
+def _points(ctx: _Ctx, node: Any, key: str, path: str, min_len: int = 1,
+            default: Any = ...) -> tuple[Point, ...]:
+    v = _get(ctx, node, key, path, default)
+    p = f"{path}.{key}" if path else key
+    if not isinstance(v, list) or len(v) < min_len:
+        raise ctx.fail(node, key, p, f"expected a list of at least {min_len} [x, y] points", v)
+    out: list[Point] = []
+    for i, q in enumerate(v):
+        ok = isinstance(q, list | tuple) and len(q) == 2 and all(
+            not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in q)
+        if not ok:
+            raise ctx.fail(node, key, f"{p}[{i}]", "expected [x, y] finite numbers", q)
+        out.append((float(q[0]), float(q[1])))
+    return tuple(out)
+
+
+def _string(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ...,
+            choices: Sequence[str] | None = None) -> str:
+    v = _get(ctx, node, key, path, default)
+    p = f"{path}.{key}" if path else key
+    if not isinstance(v, str) or not v:
+        raise ctx.fail(node, key, p, "expected a non-empty string", v)
+    if choices is not None and v not in choices:
+        raise ctx.fail(node, key, p, f"must be one of {', '.join(choices)}", v)
+    return v
+
+
+def _parse_object(ctx: _Ctx, node: Any, path: str, base: Path | None) -> WorldObject:
+    if not isinstance(node, dict):
+        raise ctx.fail(None, None, path, "expected a mapping", node)
+    known = {"id", "class", "shape", "pose", "size", "leg", "z", "material", "file", "scale"}
+    for k in node:
+        if k not in known:
+            names = ", ".join(sorted(known))
+            raise ctx.fail(node, k, f"{path}.{k}", f"unknown key (known: {names})", k)
+    oid = _string(ctx, node, "id", path)
+    cls = _string(ctx, node, "class", path)
+    shape = _string(ctx, node, "shape", path, choices=SHAPES)
+    x, y, yaw = _vector(ctx, node, "pose", path, 3)
+    material = _string(ctx, node, "material", path, "opaque", MATERIALS)
+    z = _number(ctx, node, "z", path, 0.0, nonneg=True)
+    leg_default = 0.03 if shape == "chair" else 0.05
+    leg = _number(ctx, node, "leg", path, leg_default, positive=True)
+    verts = faces = None
+    if shape == "mesh":
+        fname = _string(ctx, node, "file", path)
+        scale = _number(ctx, node, "scale", path, 1.0, positive=True)
+        fpath = Path(fname) if base is None or Path(fname).is_absolute() else base / fname
+        verts, faces = _load_mesh(ctx, node, f"{path}.file", fpath)
+        verts = verts * scale
+        verts[:, 2] -= verts[:, 2].min()
+        ext = verts.max(axis=0) - verts.min(axis=0)
+        size = (float(ext[0]), float(ext[1]), float(ext[2]))
+    else:
+        size = _vector(ctx, node, "size", path, 3, positive=True)  # type: ignore[assignment]
+        if shape in ("table", "chair") and 2 * leg >= min(size[0], size[1]):
+            raise ctx.fail(node, "leg", f"{path}.leg", "legs wider than the object", leg)
+    return WorldObject(oid, cls, shape, Pose2(x, y, yaw), size, material, z, leg, verts, faces)
+
+
+def _load_mesh(ctx: _Ctx, node: Any, path: str,
+               fpath: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    import trimesh
+
+    if not fpath.is_file():
+        raise ctx.fail(node, "file", path, "mesh file not found", str(fpath))
+    try:
+        m = trimesh.load(fpath, force="mesh")
+    except Exception as e:  # trimesh raises many kinds
+        raise ctx.fail(node, "file", path, f"cannot read mesh ({e})", str(fpath)) from e
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise ctx.fail(node, "file", path, "mesh has no faces", str(fpath))
+    v = np.asarray(m.vertices, dtype=np.float64)
+    if not np.isfinite(v).all():
+        raise ctx.fail(node, "file", path, "mesh has non-finite vertices", str(fpath))
+    v = v.copy()
+    v[:, :2] -= (v[:, :2].min(axis=0) + v[:, :2].max(axis=0)) / 2
+    return v, np.asarray(m.faces, dtype=np.int64)
+
+
+def parse_world(doc: Any, source: str | Path = "<world>") -> World:
+    """Build a :class:`World` from a parsed YAML document, validating every field."""
+    src_path = Path(source) if not str(source).startswith("<") else None
+    ctx = _Ctx(str(source))
+    base = src_path.parent if src_path is not None else None
+    if not isinstance(doc, dict):
+        raise InputError(f"{source}: expected a YAML mapping at the top, got {type(doc).__name__}")
+    known = {"format", "name", "room", "objects", "people", "changes", "robot", "hmd", "edits"}
+    for k in doc:
+        if k not in known:
+            raise ctx.fail(doc, k, str(k), f"unknown key (known: {', '.join(sorted(known))})", k)
+    fmt = _get(ctx, doc, "format", "", 1)
+    if fmt != 1:
+        raise ctx.fail(doc, "format", "format", "unsupported world format (this reader knows 1)",
+                       fmt)
+    name = _string(ctx, doc, "name", "", src_path.stem if src_path else "world")
+    room = _get(ctx, doc, "room", "")
+    sx, sy = _vector(ctx, room, "size", "room", 2, positive=True)
+    height = _number(ctx, room, "height", "room", 2.8, positive=True)
+    wall_t = _number(ctx, room, "wall_thickness", "room", 0.15, positive=True)
+    doors: list[Door] = []
+    for i, d in enumerate(_get(ctx, room, "doors", "room", []) or []):
+        p = f"room.doors[{i}]"
+        wall = _string(ctx, d, "wall", p, choices=WALLS)
+        at = _number(ctx, d, "at", p)
+        width = _number(ctx, d, "width", p, 0.9, positive=True)
+        dh = _number(ctx, d, "height", p, min(2.1, height), positive=True)
+        extent = sx if wall in ("south", "north") else sy
+        if at - width / 2 < 0 or at + width / 2 > extent:
+            raise ctx.fail(d, "at", f"{p}.at",
+                           f"door does not fit in the {wall} wall (0..{extent})", at)
+        doors.append(Door(wall, at, width, dh))
+
+    objects: list[WorldObject] = []
+    ids: set[str] = set()
+    raw_objects = _get(ctx, doc, "objects", "", [])
+    if not isinstance(raw_objects, list):
+        raise ctx.fail(doc, "objects", "objects", "expected a list", raw_objects)
+    for i, o in enumerate(raw_objects):
+        obj = _parse_object(ctx, o, f"objects[{i}]", base)
+        if obj.id in ids:
+            raise ctx.fail(o, "id", f"objects[{i}].id", "duplicate object id", obj.id)
+        ids.add(obj.id)
+        objects.append(obj)
+
+    people: list[Person] = []
+    for i, q in enumerate(_get(ctx, doc, "people", "", []) or []):
+        p = f"people[{i}]"
+        people.append(Person(
+            _string(ctx, q, "id", p),
+            _points(ctx, q, "path", p, 2),
+            _number(ctx, q, "speed", p, 1.2, positive=True),
+            _number(ctx, q, "start", p, 0.0, nonneg=True),
+            _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
+            _number(ctx, q, "radius", p, 0.22, positive=True),
+            _number(ctx, q, "height", p, 1.7, positive=True),
+        ))
+
+    changes: list[Change] = []
+    for i, c in enumerate(_get(ctx, doc, "changes", "", []) or []):
+        p = f"changes[{i}]"
+        t = _number(ctx, c, "time", p, nonneg=True)
+        action = _string(ctx, c, "action", p, choices=ACTIONS)
+        if action == "add":
+            obj = _parse_object(ctx, _get(ctx, c, "object", p), f"{p}.object", base)
+            if obj.id in ids:
+                raise ctx.fail(c, "object", f"{p}.object.id", "duplicate object id", obj.id)
+            ids.add(obj.id)
+            changes.append(Change(t, action, obj.id, obj=obj))
+        else:
+            oid = _string(ctx, c, "object", p)
+            if oid not in ids:
+                raise ctx.fail(c, "object", f"{p}.object", "no object with this id", oid)
+            pose = None
+            if action == "move":
+                pose = Pose2(*_vector(ctx, c, "pose", p, 3))
+            changes.append(Change(t, action, oid, pose=pose))
+
+    robot_node = _get(ctx, doc, "robot", "", None)
+    if robot_node is None:
+        robot = RobotSetup(Pose2(0.5, 0.5, 0.0), 0.2, (), ())
+    else:
+        robot = RobotSetup(
+            Pose2(*_vector(ctx, robot_node, "start", "robot", 3)),
+            _number(ctx, robot_node, "radius", "robot", 0.2, positive=True),
+            _points(ctx, robot_node, "explore", "robot", 1, []) if "explore" in robot_node else (),
+            _points(ctx, robot_node, "patrol", "robot", 2) if "patrol" in robot_node else (),
+        )
+    hmd_node = _get(ctx, doc, "hmd", "", None)
+    hmd = WearerSetup(())
+    if hmd_node is not None:
+        hmd = WearerSetup(
+            _points(ctx, hmd_node, "path", "hmd", 1),
+            _number(ctx, hmd_node, "speed", "hmd", 0.7, positive=True),
+            _number(ctx, hmd_node, "start", "hmd", 0.0, nonneg=True),
+        )
+    edits: list[dict[str, Any]] = []
+    for i, e in enumerate(_get(ctx, doc, "edits", "", []) or []):
+        p = f"edits[{i}]"
+        _string(ctx, e, "op", p)
+        _string(ctx, e, "action", p)
+        _number(ctx, e, "time", p, 0.0, nonneg=True)
+        edits.append(_plain(e))
+
+    world = World(name, (sx, sy), height, wall_t, tuple(doors), tuple(objects), tuple(people),
+                  tuple(changes), robot, hmd, tuple(edits), src_path)
+    _check_inside(ctx, doc, world)
+    return world
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _check_inside(ctx: _Ctx, doc: Any, w: World) -> None:
+    """Objects, routes and paths must lie inside the room."""
+    sx, sy = w.size
+
+    def inside(x: float, y: float) -> bool:
+        return -1e-9 <= x <= sx + 1e-9 and -1e-9 <= y <= sy + 1e-9
+
+    for i, o in enumerate(w.objects):
+        if not inside(o.pose.x, o.pose.y):
+            node = doc["objects"][i]
+            raise ctx.fail(node, "pose", f"objects[{i}].pose",
+                           f"outside the room [0, {sx}] x [0, {sy}]",
+                           [o.pose.x, o.pose.y, o.pose.yaw])
+    if not inside(w.robot.start.x, w.robot.start.y):
+        raise ctx.fail(doc["robot"], "start", "robot.start", "outside the room",
+                       [w.robot.start.x, w.robot.start.y])
+    for key, pts in (("explore", w.robot.explore), ("patrol", w.robot.patrol)):
+        for j, (x, y) in enumerate(pts):
+            if not inside(x, y):
+                raise ctx.fail(doc["robot"], key, f"robot.{key}[{j}]", "outside the room", [x, y])
+
+
+def load_world(path: str | Path) -> World:
+    """Read and validate a world file (see the module docstring for the format)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: world file not found")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{p}: cannot read world file ({e})") from e
+    try:
+        doc = yaml.load(text, Loader=_LineLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        raise InputError(f"{p}: {where}invalid YAML ({getattr(e, 'problem', e)})") from e
+    return parse_world(doc, p)
