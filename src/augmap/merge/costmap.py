@@ -301,10 +301,14 @@ def inflate(
     return out
 
 
-def _check_radii(resolution: float, robot_radius: float, inflation_radius: float,
-                 cost_scaling_factor: float) -> None:
-    for name, v in (("robot_radius", robot_radius), ("inflation_radius", inflation_radius),
-                    ("cost_scaling_factor", cost_scaling_factor)):
+def _check_radii(
+    resolution: float, robot_radius: float, inflation_radius: float, cost_scaling_factor: float
+) -> None:
+    for name, v in (
+        ("robot_radius", robot_radius),
+        ("inflation_radius", inflation_radius),
+        ("cost_scaling_factor", cost_scaling_factor),
+    ):
         if not math.isfinite(float(v)) or float(v) < 0:
             raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
     if not (math.isfinite(resolution) and resolution > 0):
@@ -323,6 +327,7 @@ def build_costmap(
     unknown: str = "unknown",
     keepout: npt.ArrayLike | None = None,
     *,
+    obstacles: npt.ArrayLike | None = None,
     lethal_threshold: int = 100,
     trinary: bool = True,
     inflate_unknown: bool = False,
@@ -339,6 +344,8 @@ def build_costmap(
         cost_scaling_factor: nav2's exponential decay rate (1/m).
         unknown: "unknown" (255), "free" (0) or "lethal" (254) for cells with no information.
         keepout: optional mask on ``spec`` (bool, or int8 0..100 as a nav2 keep-out mask).
+        obstacles: optional bool mask of extra lethal cells inflated like map obstacles (live
+            obstacles such as predicted people, an obstacle layer over the static map).
         lethal_threshold, trinary: nav2 StaticLayer parameters.
         inflate_unknown: let graded inflation overwrite unknown cells (nav2's parameter).
         inflate_keepout: treat keep-out cells as obstacles for inflation too.
@@ -348,6 +355,13 @@ def build_costmap(
     if data.shape != spec.shape:
         raise InputError(f"occupancy shape {data.shape} does not match the spec {spec.shape}")
     base = static_costs(data, unknown, lethal_threshold, trinary)
+    if obstacles is not None:
+        ob = np.asarray(obstacles, dtype=np.bool_)
+        if ob.shape != spec.shape:
+            raise InputError(
+                f"obstacles mask shape {ob.shape} does not match the spec {spec.shape}"
+            )
+        base[ob] = LETHAL_OBSTACLE
     kcost: U8Array | None = None
     if keepout is not None:
         k = np.asarray(keepout)
@@ -356,8 +370,15 @@ def build_costmap(
         kcost = keepout_costs(k)
         if inflate_keepout:
             apply_keepout(base, kcost)
-    cost = inflate(base, spec.resolution, robot_radius, inflation_radius, cost_scaling_factor,
-                   inflate_unknown, backend)
+    cost = inflate(
+        base,
+        spec.resolution,
+        robot_radius,
+        inflation_radius,
+        cost_scaling_factor,
+        inflate_unknown,
+        backend,
+    )
     if kcost is not None:
         apply_keepout(cost, kcost)
     return cost
@@ -374,6 +395,7 @@ def costmap_window(
     unknown: str = "unknown",
     keepout: npt.ArrayLike | None = None,
     *,
+    obstacles: npt.ArrayLike | None = None,
     lethal_threshold: int = 100,
     trinary: bool = True,
     inflate_unknown: bool = False,
@@ -390,17 +412,35 @@ def costmap_window(
     data = np.asarray(occ)
     rc = inflation_cells(spec.resolution, robot_radius, inflation_radius)
     h, w = spec.shape
-    write = Window(max(0, window.ix0 - rc), max(0, window.iy0 - rc),
-                   min(w, window.ix1 + rc), min(h, window.iy1 + rc))
-    read = Window(max(0, write.ix0 - rc), max(0, write.iy0 - rc),
-                  min(w, write.ix1 + rc), min(h, write.iy1 + rc))
+    write = Window(
+        max(0, window.ix0 - rc),
+        max(0, window.iy0 - rc),
+        min(w, window.ix1 + rc),
+        min(h, window.iy1 + rc),
+    )
+    read = Window(
+        max(0, write.ix0 - rc),
+        max(0, write.iy0 - rc),
+        min(w, write.ix1 + rc),
+        min(h, write.iy1 + rc),
+    )
     sub_spec = GridSpec(spec.resolution, read.width, read.height)
     sub_keep = None if keepout is None else np.asarray(keepout)[read.slices]
+    sub_obs = None if obstacles is None else np.asarray(obstacles)[read.slices]
     sub = build_costmap(
-        data[read.slices], sub_spec, robot_radius, inflation_radius, cost_scaling_factor,
-        unknown, sub_keep, lethal_threshold=lethal_threshold, trinary=trinary,
-        inflate_unknown=inflate_unknown, inflate_keepout=inflate_keepout, backend="scipy"
-        if read.width * read.height < _AUTO_NUMBA_CELLS else "numba",
+        data[read.slices],
+        sub_spec,
+        robot_radius,
+        inflation_radius,
+        cost_scaling_factor,
+        unknown,
+        sub_keep,
+        obstacles=sub_obs,
+        lethal_threshold=lethal_threshold,
+        trinary=trinary,
+        inflate_unknown=inflate_unknown,
+        inflate_keepout=inflate_keepout,
+        backend="scipy" if read.width * read.height < _AUTO_NUMBA_CELLS else "numba",
     )
     oy, ox = write.iy0 - read.iy0, write.ix0 - read.ix0
     out[write.slices] = sub[oy : oy + write.height, ox : ox + write.width]
@@ -432,9 +472,12 @@ def keepout_mask_int8(keepout: npt.ArrayLike) -> I8Array:
     return np.clip(k.astype(np.int16), 0, 100).astype(np.int8)
 
 
-def filter_info_yaml(mask_yaml_name: str, frame_id: str = "map",
-                     mask_topic: str = "/keepout_filter_mask",
-                     info_topic: str = "/costmap_filter_info") -> str:
+def filter_info_yaml(
+    mask_yaml_name: str,
+    frame_id: str = "map",
+    mask_topic: str = "/keepout_filter_mask",
+    info_topic: str = "/costmap_filter_info",
+) -> str:
     """nav2 params for the filter mask server and CostmapFilterInfo server (type 0 keep-out)."""
     return (
         "# nav2 keep-out filter: launch nav2_map_server's map_server (filter_mask_server) and\n"
@@ -444,16 +487,16 @@ def filter_info_yaml(mask_yaml_name: str, frame_id: str = "map",
         "  ros__parameters:\n"
         "    use_sim_time: false\n"
         "    type: 0\n"
-        f"    filter_info_topic: \"{info_topic}\"\n"
-        f"    mask_topic: \"{mask_topic}\"\n"
+        f'    filter_info_topic: "{info_topic}"\n'
+        f'    mask_topic: "{mask_topic}"\n'
         "    base: 0.0\n"
         "    multiplier: 1.0\n"
         "filter_mask_server:\n"
         "  ros__parameters:\n"
         "    use_sim_time: false\n"
-        f"    frame_id: \"{frame_id}\"\n"
-        f"    topic_name: \"{mask_topic}\"\n"
-        f"    yaml_filename: \"{mask_yaml_name}\"\n"
+        f'    frame_id: "{frame_id}"\n'
+        f'    topic_name: "{mask_topic}"\n'
+        f'    yaml_filename: "{mask_yaml_name}"\n'
     )
 
 

@@ -1,0 +1,330 @@
+"""Per-cell merge of the map layers into the augmented map, with provenance.
+
+Inputs, all on one :class:`GridSpec` (``[iy, ix]``):
+
+- ``robot``, ``hmd``, ``objects``, ``dynamic``: ROS int8 (-1 unknown, 0..100 occupancy);
+  a sensor cell is *occupied* at or above ``MergeThresholds.occupied`` (65), *free* at or below
+  ``MergeThresholds.free`` (25) and unknown otherwise (as map_server's thresholds);
+- ``edits``: the human decision codes of :mod:`augmap.edits.log` (0 none, 1 free,
+  2 occupied, 3 unknown).
+
+Output: the augmented map (ROS int8) and ``provenance`` (uint8 :class:`Source`: which layer
+decided the cell). The policies (:class:`Policy`), each a pure function of the inputs:
+
+``default``
+    a human edit wins; otherwise occupied if any sensor layer says occupied (the HMD adds what
+    the LiDAR cannot see: glass, table tops), free if none says occupied and one says free, else
+    unknown. Output is trinary (-1/0/100). Provenance of an occupied cell: the first of robot,
+    hmd, objects, dynamic that says occupied; of a free cell the first of robot, hmd, objects.
+``human>hmd>robot``
+    a human edit wins; then a dynamic obstacle; then the first *known* (occupied or free) of
+    objects, hmd, robot: the headset's fresh free space may erase a stale robot obstacle.
+    Trinary output.
+``human>robot``
+    a human edit wins, else the robot's classification (HMD, objects, dynamic ignored). Trinary.
+``max``
+    a human edit wins, else the largest raw value of the sensor layers, unknown (-1) lowest, as
+    multi-robot map merging (m-explore) combines grids; graded values are kept.
+``robot_only``
+    the robot layer unchanged (a baseline for comparisons).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum, StrEnum
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from augmap.errors import InputError
+from augmap.grid.spec import Window
+
+I8Array = npt.NDArray[np.int8]
+U8Array = npt.NDArray[np.uint8]
+
+
+class Source(IntEnum):
+    """Which layer decided a cell of the augmented map."""
+
+    NONE = 0
+    ROBOT = 1
+    HMD = 2
+    HUMAN = 3
+    OBJECTS = 4
+    DYNAMIC = 5
+
+
+class Policy(StrEnum):
+    DEFAULT = "default"
+    HUMAN_HMD_ROBOT = "human>hmd>robot"
+    HUMAN_ROBOT = "human>robot"
+    MAX = "max"
+    ROBOT_ONLY = "robot_only"
+
+    @staticmethod
+    def parse(name: str | Policy) -> Policy:
+        if isinstance(name, Policy):
+            return name
+        try:
+            return Policy(name)
+        except ValueError:
+            names = ", ".join(p.value for p in Policy)
+            raise InputError(f"unknown merge policy {name!r} (expected one of {names})") from None
+
+
+_POLICY_CODE = {
+    Policy.DEFAULT: 0,
+    Policy.HUMAN_HMD_ROBOT: 1,
+    Policy.HUMAN_ROBOT: 2,
+    Policy.MAX: 3,
+    Policy.ROBOT_ONLY: 4,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class MergeThresholds:
+    """Sensor classification: occupied at >= ``occupied``, free at <= ``free`` (0..100)."""
+
+    occupied: int = 65
+    free: int = 25
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.free < self.occupied <= 100:
+            raise InputError(
+                f"merge thresholds must satisfy 0 <= free ({self.free}) < occupied "
+                f"({self.occupied}) <= 100"
+            )
+
+
+@njit(cache=True, inline="always")
+def _cls(v: int, occ_t: int, free_t: int) -> int:
+    """1 occupied, 0 free, -1 unknown."""
+    if v < 0 or v > 100:
+        return -1
+    if v >= occ_t:
+        return 1
+    if v <= free_t:
+        return 0
+    return -1
+
+
+@njit(cache=True)
+def _merge(
+    robot: npt.NDArray[np.int8],
+    hmd: npt.NDArray[np.int8],
+    edits: npt.NDArray[np.uint8],
+    objects: npt.NDArray[np.int8],
+    dynamic: npt.NDArray[np.int8],
+    has_r: bool,
+    has_h: bool,
+    has_e: bool,
+    has_o: bool,
+    has_d: bool,
+    policy: int,
+    occ_t: int,
+    free_t: int,
+    out: npt.NDArray[np.int8],
+    prov: npt.NDArray[np.uint8],
+) -> None:
+    h, w = out.shape
+    for y in range(h):
+        for x in range(w):
+            e = edits[y, x] if has_e else 0
+            if policy != 4 and e != 0:
+                out[y, x] = 0 if e == 1 else (100 if e == 2 else -1)
+                prov[y, x] = 3
+                continue
+            rv = int(robot[y, x]) if has_r else -1
+            if policy == 4:
+                out[y, x] = rv
+                prov[y, x] = 1 if 0 <= rv <= 100 else 0
+                continue
+            rc = _cls(rv, occ_t, free_t)
+            if policy == 2:
+                out[y, x] = 100 if rc == 1 else (0 if rc == 0 else -1)
+                prov[y, x] = 1 if rc >= 0 else 0
+                continue
+            hv = int(hmd[y, x]) if has_h else -1
+            ov = int(objects[y, x]) if has_o else -1
+            dv = int(dynamic[y, x]) if has_d else -1
+            if policy == 3:
+                best = -1
+                src = 0
+                if 0 <= rv <= 100 and rv > best:
+                    best = rv
+                    src = 1
+                if 0 <= hv <= 100 and hv > best:
+                    best = hv
+                    src = 2
+                if 0 <= ov <= 100 and ov > best:
+                    best = ov
+                    src = 4
+                if 0 <= dv <= 100 and dv > best:
+                    best = dv
+                    src = 5
+                out[y, x] = best
+                prov[y, x] = src
+                continue
+            hc = _cls(hv, occ_t, free_t)
+            oc = _cls(ov, occ_t, free_t)
+            dc = _cls(dv, occ_t, free_t)
+            if policy == 1:
+                if dc == 1:
+                    out[y, x] = 100
+                    prov[y, x] = 5
+                elif oc >= 0:
+                    out[y, x] = 100 if oc == 1 else 0
+                    prov[y, x] = 4
+                elif hc >= 0:
+                    out[y, x] = 100 if hc == 1 else 0
+                    prov[y, x] = 2
+                elif rc >= 0:
+                    out[y, x] = 100 if rc == 1 else 0
+                    prov[y, x] = 1
+                else:
+                    out[y, x] = -1
+                    prov[y, x] = 0
+                continue
+            # default
+            if rc == 1:
+                out[y, x] = 100
+                prov[y, x] = 1
+            elif hc == 1:
+                out[y, x] = 100
+                prov[y, x] = 2
+            elif oc == 1:
+                out[y, x] = 100
+                prov[y, x] = 4
+            elif dc == 1:
+                out[y, x] = 100
+                prov[y, x] = 5
+            elif rc == 0:
+                out[y, x] = 0
+                prov[y, x] = 1
+            elif hc == 0:
+                out[y, x] = 0
+                prov[y, x] = 2
+            elif oc == 0:
+                out[y, x] = 0
+                prov[y, x] = 4
+            else:
+                out[y, x] = -1
+                prov[y, x] = 0
+
+
+_DUMMY_I8 = np.full((1, 1), -1, dtype=np.int8)
+_DUMMY_U8 = np.zeros((1, 1), dtype=np.uint8)
+
+
+def merge_into(
+    out: I8Array,
+    prov: U8Array,
+    window: Window | None,
+    robot: I8Array | None = None,
+    hmd: I8Array | None = None,
+    edits: U8Array | None = None,
+    objects: I8Array | None = None,
+    dynamic: I8Array | None = None,
+    policy: str | Policy = Policy.DEFAULT,
+    thresholds: MergeThresholds | None = None,
+) -> None:
+    """Recompute ``out`` / ``prov`` (full-size arrays) inside ``window`` (None: everywhere).
+
+    Layers are full-size arrays on the same spec, or None (all unknown / no edits).
+    """
+    pol = Policy.parse(policy)
+    th = thresholds or MergeThresholds()
+    win = window if window is not None else Window(0, 0, out.shape[1], out.shape[0])
+    if win.empty:
+        return
+    sl = win.slices
+    for name, arr in (
+        ("robot", robot),
+        ("hmd", hmd),
+        ("edits", edits),
+        ("objects", objects),
+        ("dynamic", dynamic),
+    ):
+        if arr is not None and arr.shape != out.shape:
+            raise InputError(f"layer '{name}' has shape {arr.shape}, expected {out.shape}")
+
+    def part_i8(a: I8Array | None) -> I8Array:
+        return _DUMMY_I8 if a is None else a[sl]
+
+    _merge(
+        part_i8(robot),
+        part_i8(hmd),
+        _DUMMY_U8 if edits is None else edits[sl],
+        part_i8(objects),
+        part_i8(dynamic),
+        robot is not None,
+        hmd is not None,
+        edits is not None,
+        objects is not None,
+        dynamic is not None,
+        _POLICY_CODE[pol],
+        int(th.occupied),
+        int(th.free),
+        out[sl],
+        prov[sl],
+    )
+
+
+def merge_layers(
+    robot: I8Array | None = None,
+    hmd: I8Array | None = None,
+    edits: U8Array | None = None,
+    objects: I8Array | None = None,
+    dynamic: I8Array | None = None,
+    policy: str | Policy = Policy.DEFAULT,
+    thresholds: MergeThresholds | None = None,
+    shape: tuple[int, int] | None = None,
+) -> tuple[I8Array, U8Array]:
+    """The augmented map (int8) and provenance (uint8 Source) of whole layers."""
+    if shape is None:
+        for a in (robot, hmd, edits, objects, dynamic):
+            if a is not None:
+                shape = (int(a.shape[0]), int(a.shape[1]))
+                break
+    if shape is None:
+        raise InputError("merge_layers needs at least one layer or a shape")
+    out = np.empty(shape, dtype=np.int8)
+    prov = np.empty(shape, dtype=np.uint8)
+    merge_into(out, prov, None, robot, hmd, edits, objects, dynamic, policy, thresholds)
+    return out, prov
+
+
+# colours of merged.png / provenance.png (RGB)
+SOURCE_COLOURS: dict[int, tuple[int, int, int]] = {
+    Source.NONE: (205, 205, 205),
+    Source.ROBOT: (40, 40, 40),
+    Source.HMD: (0, 140, 255),
+    Source.HUMAN: (230, 120, 0),
+    Source.OBJECTS: (0, 170, 80),
+    Source.DYNAMIC: (220, 0, 60),
+}
+
+
+def provenance_rgb(prov: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """(H, W, 3) picture of a provenance array: one colour per source."""
+    p = np.asarray(prov, dtype=np.uint8)
+    lut = np.zeros((256, 3), dtype=np.uint8)
+    for k, c in SOURCE_COLOURS.items():
+        lut[int(k)] = c
+    return lut[p]
+
+
+def merged_rgb(aug: npt.ArrayLike, prov: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """(H, W, 3) picture of the augmented map coloured by source: free cells white, occupied and
+    unknown cells tinted by who decided them (robot obstacles black, HMD blue, human orange...)."""
+    a = np.asarray(aug).astype(np.int16)
+    rgb = provenance_rgb(prov).astype(np.float32)
+    free = (a >= 0) & (a <= 25)
+    white = np.array([255, 255, 255], dtype=np.float32)
+    # free cells: white, lightly tinted by their source so edits and HMD areas stay visible
+    rgb[free] = white * 0.8 + rgb[free] * 0.2
+    unknown = (a < 0) | (a > 100)
+    rgb[unknown & (np.asarray(prov) == Source.NONE)] = (205, 205, 205)
+    return rgb.astype(np.uint8)

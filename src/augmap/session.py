@@ -1,0 +1,1062 @@
+"""Session: every map layer on one GridSpec, the merge, the costmap, the event stream, the store.
+
+The session is the only thing that mutates map state; the simulator and the server drive one.
+
+Construction::
+
+    s = Session(spec, db="run.sqlite", policy="default", robot_radius=0.2, inflation_radius=0.5)
+    s = Session.open("run.sqlite")                 # restores the same augmented map bit for bit
+    s = Session.open_or_create("run.sqlite", spec)  # open if the file holds a session, else create
+
+``Session(spec, db=None, policy="default", robot_radius=0.0, inflation_radius=0.0,
+cost_scaling_factor=3.0, unknown="unknown", inflate_keepout=False, merge_thresholds=(65, 25),
+hmd_params=None, synchronous="FULL")``; with ``db=None`` nothing is persisted.
+``Session(spec, db=path)`` refuses a file that already holds a session (use ``Session.open``).
+
+Layers (``layer(name, window=None) -> np.ndarray``, a copy, ``[iy, ix]``):
+
+==============  =======  ===========================================================
+``robot``       int8     the robot's SLAM map (ROS values)
+``hmd``         int8     the headset's virtual-LiDAR layer (from its log-odds)
+``edits``       int8     human decisions: 0 free, 100 occupied, -1 none or "unknown"
+``objects``     int8     object footprints: 100 occupy, 0 free, -1 elsewhere
+``dynamic``     int8     live obstacles (predicted people): 100, else -1
+``augmented``   int8     the merge (see :mod:`augmap.merge.policy`)
+``costmap``     uint8    nav2 costs (also ``costmap()``)
+``keepout``     int8     keep-out mask, 100 / 0 (also ``keepout_mask()``)
+``provenance``  uint8    :class:`augmap.merge.policy.Source` per cell (also ``provenance()``)
+==============  =======  ===========================================================
+
+Updates (each one SQLite transaction, committed before it returns, when a db is set; each
+returns the :class:`ChangeEvent` list it emitted, except ``apply_edits`` which returns ids):
+
+- ``set_robot_map(data_int8, spec=None)``: same spec: replaced (only changed cells recomputed);
+  another spec (the map grew or moved): every layer is re-homed (HMD log-odds shifted, or
+  resampled when the lattices differ), edits and objects re-rasterised from metres;
+- ``set_hmd_layer(data_int8)``; ``add_hmd_observation(origins, endpoints, hits=None)`` (beams
+  in map-frame metres, log-odds update of the HMD layer);
+- ``apply_edits(edits, author="anonymous") -> list[int]``: edits as :class:`Edit` values,
+  :class:`ParsedEdit`, JSON dicts or an EDITS.json document; validated all-or-nothing (an edit
+  wholly outside the map is rejected naming its index); durable when the ids are returned;
+- ``undo(author=None)``, ``redo(author=None)`` (global or per author; see
+  :mod:`augmap.edits.log`); an empty list when there was nothing to undo/redo;
+- ``set_objects(objects)``: the whole current list of :class:`ObjectFootprint`;
+- ``set_dynamic(cells_or_mask, ttl=1.0, source="default")``: replaces that source's live
+  obstacles: a bool mask on the spec, (N, 2) int cells (ix, iy) or (N, 2) float map-frame metres;
+  they expire after ``ttl`` seconds (checked on every call; ``expire()`` forces it). Dynamic
+  obstacles are transient: they are not stored, and they are lethal in the costmap even where a
+  human edit says free (the augmented map keeps the human decision);
+- ``set_robot_pose(Pose2)``, ``set_hmd_pose(4x4 or Pose2)``: live state (events only, not stored);
+- ``configure(policy=..., robot_radius=..., ...)``: change settings, full recompute.
+
+Events: ``ChangeEvent(version, layer, window, time)``; one update increments ``version`` once
+and emits one event per layer it changed ("robot", "hmd", "edits", "objects", "dynamic",
+"augmented", "costmap", "keepout", "robot_pose", "hmd_pose", and "spec" when the grid changed;
+windows are in cells of the current spec, pose events have an empty window).
+``subscribe(callback) -> unsubscribe``; callbacks run in the updating thread after the lock is
+released. ``changes_since(version)`` returns the retained events after ``version``; when
+``version`` is older than what is retained, one full-window event per layer at the current
+version (a reconnecting client must refetch everything); the same when ``version`` is ahead of
+the session (a client of an earlier run of a reopened session: transient updates such as poses
+and dynamic obstacles are not stored, so versions restart from the last stored update).
+``instance`` is a random id per Session object, to tell runs apart.
+
+Reading: ``spec``, ``version``, ``costmap()``, ``keepout_mask()``, ``provenance()``,
+``edits(include_undone=False) -> list[dict]`` (EDITS.json items with id, author, time, active),
+``edit_records()``, ``objects()``, ``robot_pose``, ``hmd_pose``, ``settings()``.
+
+Every method is thread-safe (one re-entrant lock). Updates recompute only their dirty window:
+merge inside it, costmap inside it grown by the inflation radius.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.edits.log import EditLog, EditRaster, EditRecord
+from augmap.edits.ops import Edit, ParsedEdit, check_inside, fill_polygon, parse_edit, parse_edits
+from augmap.edits.store import Store
+from augmap.errors import InputError, StateError
+from augmap.geometry import Pose2, pose3_to_pose2
+from augmap.grid.occupancy import (
+    LogOddsParams,
+    OccupancyLayer,
+    int8_to_logodds,
+    logodds_to_int8,
+)
+from augmap.grid.spec import GridSpec, Window
+from augmap.merge.costmap import UNKNOWN_OPTIONS, build_costmap, costmap_window, inflation_cells
+from augmap.merge.policy import MergeThresholds, Policy, merge_into
+
+I8Array = npt.NDArray[np.int8]
+U8Array = npt.NDArray[np.uint8]
+BoolArray = npt.NDArray[np.bool_]
+
+LAYERS = (
+    "robot",
+    "hmd",
+    "edits",
+    "objects",
+    "dynamic",
+    "augmented",
+    "costmap",
+    "keepout",
+    "provenance",
+)
+OBJECT_ACTIONS = ("occupy", "free", "keepout", "ignore")
+EVENT_HISTORY = 4096
+HMD_P_MIN = 0.001  # int8 0 / 100 -> log-odds that convert back to exactly 0 / 100
+EMPTY = Window(0, 0, 0, 0)
+
+
+@dataclass(frozen=True, slots=True)
+class ChangeEvent:
+    """``layer`` changed inside ``window`` (cells) at ``version`` (UNIX ``time``)."""
+
+    version: int
+    layer: str
+    window: Window
+    time: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "version": self.version,
+            "layer": self.layer,
+            "window": self.window.as_list(),
+            "time": self.time,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectFootprint:
+    """An object's footprint on the map (map-frame metres) and what it does to the map.
+
+    ``action``: "occupy" (an obstacle the LiDAR may not see, e.g. a table top), "free",
+    "keepout" (the robot must not enter, e.g. a staircase) or "ignore" (a label only).
+    """
+
+    id: str
+    class_name: str
+    polygon: tuple[tuple[float, float], ...]
+    action: str = "occupy"
+
+    def __post_init__(self) -> None:
+        pts = tuple((float(x), float(y)) for x, y in self.polygon)
+        object.__setattr__(self, "polygon", pts)
+        if len(pts) < 3:
+            raise InputError(
+                f"object {self.id!r}: field 'polygon' needs >= 3 points, got {len(pts)}"
+            )
+        if not all(math.isfinite(v) for p in pts for v in p):
+            raise InputError(f"object {self.id!r}: field 'polygon' must hold finite numbers")
+        if self.action not in OBJECT_ACTIONS:
+            raise InputError(
+                f"object {self.id!r}: field 'action' must be one of "
+                f"{', '.join(OBJECT_ACTIONS)}, got {self.action!r}"
+            )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "class_name": self.class_name,
+            "polygon": [list(p) for p in self.polygon],
+            "action": self.action,
+        }
+
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> ObjectFootprint:
+        return ObjectFootprint(
+            str(d["id"]),
+            str(d["class_name"]),
+            tuple(tuple(p) for p in d["polygon"]),  # type: ignore[misc]
+            str(d.get("action", "occupy")),
+        )
+
+    def bbox(self) -> tuple[float, float, float, float]:
+        a = np.asarray(self.polygon)
+        return (
+            float(a[:, 0].min()),
+            float(a[:, 1].min()),
+            float(a[:, 0].max()),
+            float(a[:, 1].max()),
+        )
+
+
+@dataclass
+class _Dynamic:
+    cells: npt.NDArray[np.int64]  # (N, 2) ix, iy on the current spec
+    expires: float
+    window: Window
+
+
+@dataclass
+class _Settings:
+    policy: Policy = Policy.DEFAULT
+    robot_radius: float = 0.0
+    inflation_radius: float = 0.0
+    cost_scaling_factor: float = 3.0
+    unknown: str = "unknown"
+    inflate_keepout: bool = False
+    thresholds: MergeThresholds = field(default_factory=MergeThresholds)
+    hmd_params: LogOddsParams = field(default_factory=LogOddsParams)
+
+    def to_json(self) -> dict[str, Any]:
+        p = self.hmd_params
+        return {
+            "policy": self.policy.value,
+            "robot_radius": self.robot_radius,
+            "inflation_radius": self.inflation_radius,
+            "cost_scaling_factor": self.cost_scaling_factor,
+            "unknown": self.unknown,
+            "inflate_keepout": self.inflate_keepout,
+            "merge_thresholds": [self.thresholds.occupied, self.thresholds.free],
+            "hmd_params": [p.p_hit, p.p_miss, p.p_min, p.p_max, p.occupied_thresh, p.free_thresh],
+        }
+
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> _Settings:
+        th = d.get("merge_thresholds", [65, 25])
+        hp = d.get("hmd_params")
+        return _Settings(
+            Policy.parse(d.get("policy", "default")),
+            float(d.get("robot_radius", 0.0)),
+            float(d.get("inflation_radius", 0.0)),
+            float(d.get("cost_scaling_factor", 3.0)),
+            str(d.get("unknown", "unknown")),
+            bool(d.get("inflate_keepout", False)),
+            MergeThresholds(int(th[0]), int(th[1])),
+            LogOddsParams(*hp) if hp else LogOddsParams(),
+        )
+
+    def check(self) -> None:
+        for name in ("robot_radius", "inflation_radius", "cost_scaling_factor"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.unknown not in UNKNOWN_OPTIONS:
+            raise InputError(
+                f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {self.unknown!r}"
+            )
+
+
+def _check_layer(data: npt.ArrayLike, spec: GridSpec, what: str) -> I8Array:
+    a = np.asarray(data)
+    if a.shape != spec.shape:
+        raise InputError(
+            f"{what}: shape {a.shape} does not match the spec {spec.shape} (height, width)"
+        )
+    if a.dtype != np.int8:
+        if not np.issubdtype(a.dtype, np.integer):
+            raise InputError(f"{what}: expected int8 ROS values, got dtype {a.dtype}")
+        if a.size and (a.min() < -1 or a.max() > 100):
+            raise InputError(f"{what}: values must be -1 or 0..100, got {a.min()}..{a.max()}")
+        a = a.astype(np.int8)
+    return np.ascontiguousarray(a)
+
+
+def _diff_window(a: npt.NDArray[Any], b: npt.NDArray[Any]) -> Window:
+    d = a != b
+    rows = np.flatnonzero(d.any(axis=1))
+    if len(rows) == 0:
+        return EMPTY
+    cols = np.flatnonzero(d[rows[0] : rows[-1] + 1].any(axis=0))
+    return Window(int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+
+
+def _union(a: Window, b: Window) -> Window:
+    return b if a.empty else a.union(b)
+
+
+def _overlaps(a: Window, b: Window) -> bool:
+    return not (
+        a.empty or b.empty or a.ix1 <= b.ix0 or a.ix0 >= b.ix1 or a.iy1 <= b.iy0 or a.iy0 >= b.iy1
+    )
+
+
+class Session:
+    """All layers of one map, the merge, the costmap, change events and persistence."""
+
+    def __init__(
+        self,
+        spec: GridSpec,
+        db: str | Path | None = None,
+        policy: str = "default",
+        robot_radius: float = 0.0,
+        inflation_radius: float = 0.0,
+        cost_scaling_factor: float = 3.0,
+        unknown: str = "unknown",
+        inflate_keepout: bool = False,
+        merge_thresholds: tuple[int, int] = (65, 25),
+        hmd_params: LogOddsParams | None = None,
+        synchronous: str = "FULL",
+    ) -> None:
+        settings = _Settings(
+            Policy.parse(policy),
+            float(robot_radius),
+            float(inflation_radius),
+            float(cost_scaling_factor),
+            unknown,
+            bool(inflate_keepout),
+            MergeThresholds(*merge_thresholds),
+            hmd_params or LogOddsParams(),
+        )
+        settings.check()
+        store = Store.create(db, spec, settings.to_json(), synchronous) if db is not None else None
+        self._init(spec, settings, store)
+        self._full_recompute()
+
+    def _init(self, spec: GridSpec, settings: _Settings, store: Store | None) -> None:
+        self._lock = threading.RLock()
+        self._spec = spec
+        self._settings = settings
+        self._store = store
+        self._robot: I8Array = np.full(spec.shape, -1, dtype=np.int8)
+        self._hmd = OccupancyLayer(spec, settings.hmd_params)
+        self._hmd_i8: I8Array = np.full(spec.shape, -1, dtype=np.int8)
+        self._log = EditLog()
+        self._raster = EditRaster(spec)
+        self._objects: list[ObjectFootprint] = []
+        self._obj: I8Array = np.full(spec.shape, -1, dtype=np.int8)
+        self._obj_keep: BoolArray = np.zeros(spec.shape, dtype=np.bool_)
+        self._dyn: I8Array = np.full(spec.shape, -1, dtype=np.int8)
+        self._dyn_obs: BoolArray = np.zeros(spec.shape, dtype=np.bool_)
+        self._dyn_entries: dict[str, _Dynamic] = {}
+        self._keep: BoolArray = np.zeros(spec.shape, dtype=np.bool_)
+        self._aug: I8Array = np.full(spec.shape, -1, dtype=np.int8)
+        self._prov: U8Array = np.zeros(spec.shape, dtype=np.uint8)
+        self._cost: U8Array = np.zeros(spec.shape, dtype=np.uint8)
+        self._version = 0
+        self.instance = uuid.uuid4().hex
+        self._events: deque[ChangeEvent] = deque(maxlen=EVENT_HISTORY)
+        self._subs: list[Callable[[ChangeEvent], None]] = []
+        self.robot_pose: Pose2 | None = None
+        self.hmd_pose: Pose2 | None = None
+        self.hmd_pose3: npt.NDArray[np.float64] | None = None
+
+    # ------------------------------------------------------------------------------------------
+    # opening
+    # ------------------------------------------------------------------------------------------
+    @classmethod
+    def open(cls, db_path: str | Path, synchronous: str = "FULL") -> Session:
+        """Restore a session from its database (the same augmented map, bit for bit)."""
+        store = Store.open(db_path, synchronous)
+        try:
+            spec = GridSpec.from_dict(store.meta("spec"))
+            settings = _Settings.from_json(store.meta("settings", {}))
+            self = cls.__new__(cls)
+            self._init(spec, settings, store)
+            robot = store.layer("robot")
+            if robot is not None:
+                self._robot = robot[1].astype(np.int8)
+            hmd = store.layer("hmd")
+            if hmd is not None:
+                self._hmd.logodds = hmd[1].astype(np.float32)
+            for win, patch in store.hmd_patches():
+                self._hmd.logodds[win.slices] = patch
+            self._hmd_i8 = logodds_to_int8(self._hmd.logodds)
+            self._log = EditLog(store.edits())
+            self._raster = EditRaster.build(spec, self._log.records)
+            self._objects = [ObjectFootprint.from_json(o) for o in store.objects()]
+            self._paint_objects(spec.full_window())
+            self._version = int(store.meta("version", 0))
+            self._full_recompute()
+        except BaseException:
+            store.close()
+            raise
+        return self
+
+    @classmethod
+    def open_or_create(cls, db_path: str | Path, spec: GridSpec, **kwargs: Any) -> Session:
+        """Open ``db_path`` if it holds a session, else create one on ``spec`` with ``kwargs``."""
+        p = Path(db_path)
+        if p.is_file() and p.stat().st_size > 0:
+            return cls.open(p)
+        return cls(spec, db=p, **kwargs)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._store is not None:
+                self._store.close()
+                self._store = None
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------------
+    # reading
+    # ------------------------------------------------------------------------------------------
+    @property
+    def spec(self) -> GridSpec:
+        return self._spec
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    @property
+    def db_path(self) -> Path | None:
+        return None if self._store is None else self._store.path
+
+    def settings(self) -> dict[str, Any]:
+        return self._settings.to_json()
+
+    def layer(self, name: str, window: Window | None = None) -> npt.NDArray[Any]:
+        """A copy of a layer (see the table in the module docstring), optionally one window."""
+        self._expire_and_notify()
+        with self._lock:
+            arr: npt.NDArray[Any]
+            if name == "robot":
+                arr = self._robot
+            elif name == "hmd":
+                arr = self._hmd_i8
+            elif name == "edits":
+                arr = self._raster.ros_values()
+            elif name == "objects":
+                arr = self._obj
+            elif name == "dynamic":
+                arr = self._dyn
+            elif name == "augmented":
+                arr = self._aug
+            elif name == "costmap":
+                arr = self._cost
+            elif name == "keepout":
+                arr = np.where(self._keep, np.int8(100), np.int8(0)).astype(np.int8)
+            elif name == "provenance":
+                arr = self._prov
+            else:
+                raise InputError(f"unknown layer {name!r} (expected one of {', '.join(LAYERS)})")
+            return (arr if window is None else arr[window.slices]).copy()
+
+    def costmap(self, window: Window | None = None) -> U8Array:
+        return self.layer("costmap", window)
+
+    def keepout_mask(self, window: Window | None = None) -> I8Array:
+        return self.layer("keepout", window)
+
+    def provenance(self, window: Window | None = None) -> U8Array:
+        return self.layer("provenance", window)
+
+    def hmd_logodds(self) -> npt.NDArray[np.float32]:
+        with self._lock:
+            return self._hmd.logodds.copy()
+
+    def edit_records(self) -> list[EditRecord]:
+        with self._lock:
+            return self._log.records
+
+    def edits(self, include_undone: bool = False) -> list[dict[str, Any]]:
+        """The edit log in EDITS.json form (with id, author, time, active)."""
+        with self._lock:
+            return [r.to_json() for r in self._log.records if include_undone or r.active]
+
+    def objects(self) -> list[ObjectFootprint]:
+        with self._lock:
+            return list(self._objects)
+
+    # ------------------------------------------------------------------------------------------
+    # events
+    # ------------------------------------------------------------------------------------------
+    def subscribe(self, callback: Callable[[ChangeEvent], None]) -> Callable[[], None]:
+        """Call ``callback(event)`` for every future event; returns the unsubscribe function."""
+        with self._lock:
+            self._subs.append(callback)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if callback in self._subs:
+                    self._subs.remove(callback)
+
+        return unsubscribe
+
+    def changes_since(self, version: int) -> list[ChangeEvent]:
+        """Events after ``version`` (or a full refresh when they are no longer retained)."""
+        with self._lock:
+            if version == self._version:
+                return []
+            oldest = self._events[0].version if self._events else self._version + 1
+            if version + 1 < oldest or version > self._version:
+                now = time.time()
+                full = self._spec.full_window()
+                return [ChangeEvent(self._version, name, full, now) for name in ("spec", *LAYERS)]
+            return [e for e in self._events if e.version > version]
+
+    def _emit(self, changes: Iterable[tuple[str, Window]]) -> list[ChangeEvent]:
+        """Record one version's events (under the lock); notify later with _notify."""
+        now = time.time()
+        self._version += 1
+        events = [ChangeEvent(self._version, name, win, now) for name, win in changes]
+        self._events.extend(events)
+        return events
+
+    def _notify(self, events: list[ChangeEvent]) -> list[ChangeEvent]:
+        with self._lock:
+            subs = list(self._subs)
+        for e in events:
+            for cb in subs:
+                cb(e)
+        return events
+
+    # ------------------------------------------------------------------------------------------
+    # recomputation
+    # ------------------------------------------------------------------------------------------
+    def _costmap_kwargs(self) -> dict[str, Any]:
+        s = self._settings
+        return {
+            "robot_radius": s.robot_radius,
+            "inflation_radius": s.inflation_radius,
+            "cost_scaling_factor": s.cost_scaling_factor,
+            "unknown": s.unknown,
+            "inflate_keepout": s.inflate_keepout,
+        }
+
+    def _full_recompute(self) -> None:
+        self._keep = self._raster.keepout | self._obj_keep
+        merge_into(
+            self._aug,
+            self._prov,
+            None,
+            self._robot,
+            self._hmd_i8,
+            self._raster.codes,
+            self._obj,
+            self._dyn,
+            self._settings.policy,
+            self._settings.thresholds,
+        )
+        self._dyn_obs = self._dyn == 100
+        self._cost = build_costmap(
+            self._aug,
+            self._spec,
+            keepout=self._keep,
+            obstacles=self._dyn_obs,
+            **self._costmap_kwargs(),
+        )
+
+    def _recompute(self, window: Window) -> list[tuple[str, Window]]:
+        """Merge + costmap inside ``window``; returns the augmented and costmap windows."""
+        if window.empty:
+            return []
+        sl = window.slices
+        self._keep[sl] = self._raster.keepout[sl] | self._obj_keep[sl]
+        merge_into(
+            self._aug,
+            self._prov,
+            window,
+            self._robot,
+            self._hmd_i8,
+            self._raster.codes,
+            self._obj,
+            self._dyn,
+            self._settings.policy,
+            self._settings.thresholds,
+        )
+        cwin = costmap_window(
+            self._aug,
+            self._spec,
+            window,
+            self._cost,
+            keepout=self._keep,
+            obstacles=self._dyn_obs,
+            **self._costmap_kwargs(),
+        )
+        return [("augmented", window), ("costmap", cwin)]
+
+    def _grown(self, window: Window) -> Window:
+        rc = inflation_cells(
+            self._spec.resolution, self._settings.robot_radius, self._settings.inflation_radius
+        )
+        h, w = self._spec.shape
+        return Window(
+            max(0, window.ix0 - rc),
+            max(0, window.iy0 - rc),
+            min(w, window.ix1 + rc),
+            min(h, window.iy1 + rc),
+        )
+
+    def _save_version(self, cur: Any) -> None:
+        Store.put_meta(cur, "version", self._version + 1)
+
+    # ------------------------------------------------------------------------------------------
+    # robot map
+    # ------------------------------------------------------------------------------------------
+    def set_robot_map(self, data: npt.ArrayLike, spec: GridSpec | None = None) -> list[ChangeEvent]:
+        """Replace the robot layer; a different ``spec`` re-homes every layer onto it."""
+        self._expire_and_notify()
+        with self._lock:
+            new_spec = spec or self._spec
+            arr = _check_layer(data, new_spec, "robot map")
+            if new_spec != self._spec:
+                events = self._rehome(new_spec, arr)
+            else:
+                win = _diff_window(self._robot, arr)
+                if self._store is not None:
+                    with self._store.tx() as cur:
+                        Store.put_layer(cur, "robot", self._spec, arr)
+                        self._save_version(cur)
+                self._robot = arr.copy()
+                changes = (
+                    [("robot", win), *self._recompute(win)] if not win.empty else [("robot", win)]
+                )
+                events = self._emit(changes)
+        return self._notify(events)
+
+    def _rehome(self, spec: GridSpec, robot: I8Array) -> list[ChangeEvent]:
+        old = self._spec
+        offset = _lattice_offset(old, spec)
+        if offset is not None:
+            hmd = _shift(self._hmd.logodds, offset, spec.shape, 0.0)
+        else:
+            hmd = _resample(self._hmd.logodds, old, spec, 0.0)
+        hmd = hmd.astype(np.float32)
+        if self._store is not None:
+            with self._store.tx() as cur:
+                Store.put_meta(cur, "spec", spec.to_dict())
+                Store.put_layer(cur, "robot", spec, robot)
+                self._store.put_hmd_snapshot(cur, spec, hmd)
+                self._save_version(cur)
+        # dynamic cells follow the lattice when it is shared, else they are dropped
+        entries: dict[str, _Dynamic] = {}
+        if offset is not None:
+            dx, dy = offset
+            for k, e in self._dyn_entries.items():
+                c = e.cells + np.array([dx, dy], dtype=np.int64)
+                c = c[spec.contains(c)]
+                entries[k] = _Dynamic(c, e.expires, _cells_window(c))
+        self._spec = spec
+        self._robot = robot.copy()
+        self._hmd = OccupancyLayer(spec, self._settings.hmd_params, hmd)
+        self._hmd_i8 = logodds_to_int8(self._hmd.logodds)
+        self._raster = EditRaster.build(spec, self._log.records)
+        self._obj = np.full(spec.shape, -1, dtype=np.int8)
+        self._obj_keep = np.zeros(spec.shape, dtype=np.bool_)
+        self._paint_objects(spec.full_window())
+        self._dyn = np.full(spec.shape, -1, dtype=np.int8)
+        self._dyn_entries = entries
+        for e in entries.values():
+            if len(e.cells):
+                self._dyn[e.cells[:, 1], e.cells[:, 0]] = 100
+        self._keep = np.zeros(spec.shape, dtype=np.bool_)
+        self._aug = np.full(spec.shape, -1, dtype=np.int8)
+        self._prov = np.zeros(spec.shape, dtype=np.uint8)
+        self._full_recompute()
+        full = spec.full_window()
+        return self._emit([("spec", full), *((name, full) for name in LAYERS)])
+
+    # ------------------------------------------------------------------------------------------
+    # HMD
+    # ------------------------------------------------------------------------------------------
+    def set_hmd_layer(self, data: npt.ArrayLike) -> list[ChangeEvent]:
+        """Replace the HMD layer with an int8 grid on the session's spec."""
+        self._expire_and_notify()
+        with self._lock:
+            arr = _check_layer(data, self._spec, "hmd layer")
+            logodds = int8_to_logodds(arr, HMD_P_MIN, 1.0 - HMD_P_MIN).astype(np.float32)
+            if self._store is not None:
+                with self._store.tx() as cur:
+                    self._store.put_hmd_snapshot(cur, self._spec, logodds)
+                    self._save_version(cur)
+            new_i8 = logodds_to_int8(logodds)
+            win = _diff_window(self._hmd_i8, new_i8)
+            self._hmd.logodds = logodds
+            self._hmd_i8 = new_i8
+            events = self._emit([("hmd", win), *self._recompute(win)])
+        return self._notify(events)
+
+    def add_hmd_observation(
+        self,
+        origins: npt.ArrayLike,
+        endpoints: npt.ArrayLike,
+        hits: npt.ArrayLike | None = None,
+    ) -> list[ChangeEvent]:
+        """Insert HMD virtual-LiDAR beams (map-frame metres) into the HMD log-odds layer.
+
+        Args:
+            origins: (2,) or (N, 2) beam origins (the wearer's position projected on the floor).
+            endpoints: (N, 2) beam ends (obstacle points, or range ends).
+            hits: (N,) bool, False where the beam found no obstacle (clears only).
+        """
+        self._expire_and_notify()
+        ends = np.asarray(endpoints, dtype=np.float64).reshape(-1, 2)
+        org = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
+        if org.shape[0] not in (1, ends.shape[0]):
+            raise InputError(
+                f"origins must be (2,) or (N, 2) with N = {ends.shape[0]}, got {org.shape}"
+            )
+        with self._lock:
+            pts = np.concatenate([org, ends])
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            if len(pts) == 0:
+                return []
+            win = self._spec.window(
+                (
+                    float(pts[:, 0].min()),
+                    float(pts[:, 1].min()),
+                    float(pts[:, 0].max()),
+                    float(pts[:, 1].max()),
+                )
+            )
+            if win.empty:
+                return []
+            before = self._hmd.logodds[win.slices].copy()
+            self._hmd.update_beams(org, ends, hits)
+            patch = self._hmd.logodds[win.slices]
+            if self._store is not None:
+                try:
+                    with self._store.tx() as cur:
+                        if self._store.hmd_patch_bytes > max(
+                            1 << 20, self._hmd.logodds.nbytes // 4
+                        ):
+                            self._store.put_hmd_snapshot(cur, self._spec, self._hmd.logodds)
+                        else:
+                            self._store.add_hmd_patch(cur, win, patch)
+                        self._save_version(cur)
+                except BaseException:
+                    self._hmd.logodds[win.slices] = before
+                    raise
+            self._hmd_i8[win.slices] = logodds_to_int8(patch)
+            events = self._emit([("hmd", win), *self._recompute(win)])
+        return self._notify(events)
+
+    # ------------------------------------------------------------------------------------------
+    # edits
+    # ------------------------------------------------------------------------------------------
+    def _coerce_edits(self, edits: Any, author: str) -> list[tuple[Edit, str]]:
+        if isinstance(edits, dict):
+            parsed: list[Any] = parse_edits(edits)
+        elif isinstance(edits, Edit | ParsedEdit):
+            parsed = [edits]
+        else:
+            parsed = list(edits)
+        out: list[tuple[Edit, str]] = []
+        for i, item in enumerate(parsed):
+            if isinstance(item, dict):
+                item = parse_edit(item, i)
+            if isinstance(item, ParsedEdit):
+                out.append((item.edit, item.author or author))
+            elif isinstance(item, Edit):
+                out.append((item, author))
+            else:
+                raise InputError(f"edits[{i}]: expected an edit, got {type(item).__name__}")
+        return out
+
+    def apply_edits(self, edits: Any, author: str = "anonymous") -> list[int]:
+        """Accept edits (all or none); returns their ids once they are durable."""
+        if not isinstance(author, str) or not author:
+            raise InputError(f"author must be a non-empty string, got {author!r}")
+        self._expire_and_notify()
+        items = self._coerce_edits(edits, author)
+        with self._lock:
+            for i, (e, _) in enumerate(items):
+                check_inside(e, self._spec, f"edits[{i}]")
+            saved = self._log.records
+            new: list[EditRecord] = []
+            changed: dict[int, EditRecord] = {}
+            now = time.time()
+            for e, a in items:
+                rec, ended = self._log.append(e, a, now)
+                new.append(rec)
+                changed.update({r.id: r for r in ended})
+            if self._store is not None:
+                try:
+                    with self._store.tx() as cur:
+                        for r in [*changed.values(), *new]:
+                            Store.put_edit(cur, r)
+                        self._save_version(cur)
+                except BaseException:
+                    self._log = EditLog(saved)
+                    raise
+            win = EMPTY
+            for r in new:
+                win = _union(win, self._raster.apply(r))
+            events = self._emit([("edits", win), ("keepout", win), *self._recompute(win)])
+        self._notify(events)
+        return [r.id for r in new]
+
+    def _undo_redo(self, redo: bool, author: str | None) -> list[ChangeEvent]:
+        self._expire_and_notify()
+        with self._lock:
+            saved = self._log.records
+            rec = self._log.redo(author) if redo else self._log.undo(author)
+            if rec is None:
+                return []
+            if self._store is not None:
+                try:
+                    with self._store.tx() as cur:
+                        Store.put_edit(cur, rec)
+                        self._save_version(cur)
+                except BaseException:
+                    self._log = EditLog(saved)
+                    raise
+            win = self._raster.window_of(rec)
+            self._raster.repaint(win, self._log.records)
+            events = self._emit([("edits", win), ("keepout", win), *self._recompute(win)])
+        return self._notify(events)
+
+    def undo(self, author: str | None = None) -> list[ChangeEvent]:
+        """Undo the latest active edit (of ``author``); [] when there is nothing to undo."""
+        return self._undo_redo(False, author)
+
+    def redo(self, author: str | None = None) -> list[ChangeEvent]:
+        """Redo the latest undone edit (of ``author``) still redoable; [] when there is none."""
+        return self._undo_redo(True, author)
+
+    # ------------------------------------------------------------------------------------------
+    # objects
+    # ------------------------------------------------------------------------------------------
+    def _paint_objects(self, window: Window) -> None:
+        if window.empty:
+            return
+        sl = window.slices
+        self._obj[sl] = -1
+        self._obj_keep[sl] = False
+        for o in self._objects:
+            if o.action == "ignore":
+                continue
+            ow = self._spec.window(o.bbox())
+            clip = Window(
+                max(ow.ix0, window.ix0),
+                max(ow.iy0, window.iy0),
+                min(ow.ix1, window.ix1),
+                min(ow.iy1, window.iy1),
+            )
+            if clip.empty:
+                continue
+            g = self._spec.world_to_grid(np.asarray(o.polygon)) - np.array([clip.ix0, clip.iy0])
+            mask = fill_polygon(g, clip.width, clip.height)
+            if o.action == "keepout":
+                self._obj_keep[clip.slices][mask] = True
+            else:
+                self._obj[clip.slices][mask] = 100 if o.action == "occupy" else 0
+
+    def set_objects(self, objects: Sequence[ObjectFootprint | dict[str, Any]]) -> list[ChangeEvent]:
+        """Replace the object list (footprints in map-frame metres)."""
+        self._expire_and_notify()
+        objs = [
+            o if isinstance(o, ObjectFootprint) else ObjectFootprint.from_json(o) for o in objects
+        ]
+        with self._lock:
+            old = set(self._objects)
+            new = set(objs)
+            win = EMPTY
+            for o in old ^ new:
+                win = _union(win, self._spec.window(o.bbox()))
+            if self._store is not None:
+                with self._store.tx() as cur:
+                    Store.put_objects(cur, [o.to_json() for o in objs])
+                    self._save_version(cur)
+            self._objects = objs
+            self._paint_objects(win)
+            events = self._emit([("objects", win), ("keepout", win), *self._recompute(win)])
+        return self._notify(events)
+
+    # ------------------------------------------------------------------------------------------
+    # dynamic obstacles
+    # ------------------------------------------------------------------------------------------
+    def set_dynamic(
+        self,
+        cells_or_mask: npt.ArrayLike,
+        ttl: float = 1.0,
+        source: str = "default",
+        now: float | None = None,
+    ) -> list[ChangeEvent]:
+        """Replace ``source``'s live obstacles for ``ttl`` seconds (see the module docstring)."""
+        if not (math.isfinite(ttl) and ttl > 0):
+            raise InputError(f"ttl must be a positive number of seconds, got {ttl!r}")
+        t = time.time() if now is None else float(now)
+        a = np.asarray(cells_or_mask)
+        with self._lock:
+            if a.dtype == np.bool_ and a.shape == self._spec.shape:
+                iy, ix = np.nonzero(a)
+                cells = np.stack([ix, iy], axis=1).astype(np.int64)
+            elif a.size == 0:
+                cells = np.zeros((0, 2), dtype=np.int64)
+            elif a.ndim == 2 and a.shape[1] == 2:
+                if np.issubdtype(a.dtype, np.integer):
+                    cells = a.astype(np.int64)
+                elif np.issubdtype(a.dtype, np.floating):
+                    if not np.isfinite(a).all():
+                        raise InputError("dynamic obstacle points must be finite")
+                    cells = self._spec.world_to_cell(a)
+                else:
+                    raise InputError(f"dynamic cells: unsupported dtype {a.dtype}")
+                cells = cells[self._spec.contains(cells)]
+            else:
+                raise InputError(
+                    f"dynamic obstacles: expected a bool mask of shape {self._spec.shape}, "
+                    f"or (N, 2) cells or points, got shape {a.shape} dtype {a.dtype}"
+                )
+            entry = _Dynamic(cells, t + ttl, _cells_window(cells))
+            old = self._dyn_entries.get(source)
+            win = entry.window if old is None else _union(old.window, entry.window)
+            self._dyn_entries[source] = entry
+            events = self._emit(self._repaint_dynamic(win))
+        return self._notify(events)
+
+    def _repaint_dynamic(self, win: Window) -> list[tuple[str, Window]]:
+        if win.empty:
+            return [("dynamic", win)]
+        self._dyn[win.slices] = -1
+        for e in self._dyn_entries.values():
+            if len(e.cells) and _overlaps(e.window, win):
+                self._dyn[e.cells[:, 1], e.cells[:, 0]] = 100
+        self._dyn_obs[win.slices] = self._dyn[win.slices] == 100
+        return [("dynamic", win), *self._recompute(win)]
+
+    def expire(self, now: float | None = None) -> list[ChangeEvent]:
+        """Drop dynamic obstacles whose time to live has passed."""
+        t = time.time() if now is None else float(now)
+        with self._lock:
+            gone = [k for k, e in self._dyn_entries.items() if e.expires <= t]
+            if not gone:
+                return []
+            win = EMPTY
+            for k in gone:
+                win = _union(win, self._dyn_entries.pop(k).window)
+            events = self._emit(self._repaint_dynamic(win))
+        return self._notify(events)
+
+    def _expire_and_notify(self) -> None:
+        if self._dyn_entries:
+            self.expire()
+
+    # ------------------------------------------------------------------------------------------
+    # poses and settings
+    # ------------------------------------------------------------------------------------------
+    def set_robot_pose(self, pose: Pose2) -> list[ChangeEvent]:
+        with self._lock:
+            self.robot_pose = pose
+            events = self._emit([("robot_pose", EMPTY)])
+        return self._notify(events)
+
+    def set_hmd_pose(self, pose: Pose2 | npt.ArrayLike) -> list[ChangeEvent]:
+        """The headset pose in the map frame: a Pose2 or a 4x4 map<-hmd matrix (REP 103)."""
+        with self._lock:
+            if isinstance(pose, Pose2):
+                self.hmd_pose = pose
+                self.hmd_pose3 = None
+            else:
+                m = np.asarray(pose, dtype=np.float64)
+                if m.shape != (4, 4) or not np.isfinite(m).all():
+                    raise InputError(
+                        f"hmd pose must be a Pose2 or a finite 4x4 matrix, got shape {m.shape}"
+                    )
+                self.hmd_pose3 = m.copy()
+                self.hmd_pose = pose3_to_pose2(m)
+            events = self._emit([("hmd_pose", EMPTY)])
+        return self._notify(events)
+
+    def configure(self, **kwargs: Any) -> list[ChangeEvent]:
+        """Change policy, robot_radius, inflation_radius, cost_scaling_factor, unknown,
+        inflate_keepout or merge_thresholds; recomputes the whole map."""
+        allowed = {
+            "policy",
+            "robot_radius",
+            "inflation_radius",
+            "cost_scaling_factor",
+            "unknown",
+            "inflate_keepout",
+            "merge_thresholds",
+        }
+        bad = set(kwargs) - allowed
+        if bad:
+            raise InputError(
+                f"unknown setting(s) {', '.join(sorted(bad))} "
+                f"(expected {', '.join(sorted(allowed))})"
+            )
+        with self._lock:
+            d = self._settings.to_json()
+            d.update(
+                {k: (Policy.parse(v).value if k == "policy" else v) for k, v in kwargs.items()}
+            )
+            new = _Settings.from_json(d)
+            new.check()
+            if self._store is not None:
+                with self._store.tx() as cur:
+                    Store.put_meta(cur, "settings", new.to_json())
+                    self._save_version(cur)
+            self._settings = new
+            self._full_recompute()
+            full = self._spec.full_window()
+            events = self._emit([("augmented", full), ("costmap", full)])
+        return self._notify(events)
+
+    # ------------------------------------------------------------------------------------------
+    def check_consistency(self) -> None:
+        """Raise StateError when the incremental state differs from a full recomputation."""
+        with self._lock:
+            aug = self._aug.copy()
+            prov = self._prov.copy()
+            cost = self._cost.copy()
+            self._full_recompute()
+            if not (
+                np.array_equal(aug, self._aug)
+                and np.array_equal(prov, self._prov)
+                and np.array_equal(cost, self._cost)
+            ):
+                raise StateError("incremental map state differs from a full recomputation")
+
+
+def _cells_window(cells: npt.NDArray[np.int64]) -> Window:
+    if len(cells) == 0:
+        return EMPTY
+    return Window(
+        int(cells[:, 0].min()),
+        int(cells[:, 1].min()),
+        int(cells[:, 0].max()) + 1,
+        int(cells[:, 1].max()) + 1,
+    )
+
+
+def _lattice_offset(old: GridSpec, new: GridSpec) -> tuple[int, int] | None:
+    """(dx, dy) with old cell (ix, iy) = new cell (ix + dx, iy + dy), when the lattices agree."""
+    if not math.isclose(old.resolution, new.resolution, rel_tol=1e-9) or not math.isclose(
+        old.origin[2], new.origin[2], abs_tol=1e-9
+    ):
+        return None
+    g = new.world_to_grid([old.origin[:2]])[0]
+    rx, ry = round(g[0]), round(g[1])
+    if abs(g[0] - rx) > 1e-6 or abs(g[1] - ry) > 1e-6:
+        return None
+    return int(rx), int(ry)
+
+
+def _shift(
+    src: npt.NDArray[Any], offset: tuple[int, int], shape: tuple[int, int], fill: float
+) -> npt.NDArray[Any]:
+    """Place ``src`` at cell offset (dx, dy) in a new array of ``shape`` (cropping as needed)."""
+    out = np.full(shape, fill, dtype=src.dtype)
+    dx, dy = offset
+    h, w = src.shape
+    x0, y0 = max(0, dx), max(0, dy)
+    x1, y1 = min(shape[1], dx + w), min(shape[0], dy + h)
+    if x1 > x0 and y1 > y0:
+        out[y0:y1, x0:x1] = src[y0 - dy : y1 - dy, x0 - dx : x1 - dx]
+    return out
+
+
+def _resample(src: npt.NDArray[Any], old: GridSpec, new: GridSpec, fill: float) -> npt.NDArray[Any]:
+    """Nearest-cell resampling of a layer onto another spec (centres of the new cells)."""
+    iy, ix = np.mgrid[0 : new.height, 0 : new.width]
+    centres = new.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
+    oc = old.world_to_cell(centres)
+    ok = old.contains(oc)
+    out = np.full(new.width * new.height, fill, dtype=src.dtype)
+    out[ok] = src[oc[ok, 1], oc[ok, 0]]
+    return out.reshape(new.shape)
+
+
+__all__ = ["LAYERS", "ChangeEvent", "ObjectFootprint", "Session"]
