@@ -1048,6 +1048,20 @@ def _shift(
     return out
 
 
+def rehome_layer(
+    src: npt.NDArray[Any], old: GridSpec, new: GridSpec, fill: float
+) -> npt.NDArray[Any]:
+    """A layer on spec ``old`` placed on spec ``new``: shifted exactly when both share a cell
+    lattice (same resolution and yaw, origins a whole number of cells apart), else resampled
+    to the nearest cell; cells outside the old grid get ``fill``."""
+    if old == new:
+        return src.copy()
+    offset = _lattice_offset(old, new)
+    if offset is not None:
+        return _shift(src, offset, new.shape, fill)
+    return _resample(src, old, new, fill)
+
+
 def _resample(src: npt.NDArray[Any], old: GridSpec, new: GridSpec, fill: float) -> npt.NDArray[Any]:
     """Nearest-cell resampling of a layer onto another spec (centres of the new cells)."""
     iy, ix = np.mgrid[0 : new.height, 0 : new.width]
@@ -1059,4 +1073,4 @@ def _resample(src: npt.NDArray[Any], old: GridSpec, new: GridSpec, fill: float) 
     return out.reshape(new.shape)
 
 
-__all__ = ["LAYERS", "ChangeEvent", "ObjectFootprint", "Session"]
+__all__ = ["LAYERS", "ChangeEvent", "ObjectFootprint", "Session", "rehome_layer"]

@@ -317,14 +317,26 @@ def provenance_rgb(prov: npt.ArrayLike) -> npt.NDArray[np.uint8]:
 
 
 def merged_rgb(aug: npt.ArrayLike, prov: npt.ArrayLike) -> npt.NDArray[np.uint8]:
-    """(H, W, 3) picture of the augmented map coloured by source: free cells white, occupied and
-    unknown cells tinted by who decided them (robot obstacles black, HMD blue, human orange...)."""
+    """(H, W, 3) picture of the augmented map coloured by source.
+
+    Occupied cells take their source's colour (robot black, HMD blue, human orange, objects
+    green, dynamic red); free cells are white, lightly tinted when a source other than the robot
+    freed them; unknown cells are grey (tinted orange when a human set them unknown).
+    """
     a = np.asarray(aug).astype(np.int16)
-    rgb = provenance_rgb(prov).astype(np.float32)
-    free = (a >= 0) & (a <= 25)
+    p = np.asarray(prov, dtype=np.uint8)
+    colour = provenance_rgb(p).astype(np.float32)
+    rgb = np.empty_like(colour)
     white = np.array([255, 255, 255], dtype=np.float32)
-    # free cells: white, lightly tinted by their source so edits and HMD areas stay visible
-    rgb[free] = white * 0.8 + rgb[free] * 0.2
-    unknown = (a < 0) | (a > 100)
-    rgb[unknown & (np.asarray(prov) == Source.NONE)] = (205, 205, 205)
-    return rgb.astype(np.uint8)
+    grey = np.array([205, 205, 205], dtype=np.float32)
+    free = (a >= 0) & (a < 50)
+    occupied = (a >= 50) & (a <= 100)
+    unknown = ~(free | occupied)
+    rgb[occupied] = colour[occupied]
+    plain = (p == Source.ROBOT) | (p == Source.NONE)
+    tint = np.where(plain, 0.0, 0.3).astype(np.float32)[..., None]
+    mixed_free = white * (1 - tint) + colour * tint
+    rgb[free] = mixed_free[free]
+    mixed_unknown = grey * (1 - tint) + colour * tint
+    rgb[unknown] = mixed_unknown[unknown]
+    return np.asarray(np.clip(rgb, 0, 255), dtype=np.uint8)

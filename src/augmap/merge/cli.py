@@ -1,0 +1,154 @@
+"""``augmap merge``: robot map + HMD map + human edits -> augmented map, costmap, keep-out mask."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Optional
+
+import typer
+
+from augmap.errors import InputError
+
+if TYPE_CHECKING:
+    from augmap.session import ObjectFootprint
+
+
+def merge(
+    robot: Annotated[Path, typer.Option("--robot", help="robot map (map_server YAML)")],
+    out: Annotated[Path, typer.Option("--out", help="output folder")],
+    hmd: Annotated[Optional[Path], typer.Option("--hmd", help="HMD map (map_server YAML)")] = None,  # noqa: UP045
+    edits: Annotated[Optional[Path], typer.Option("--edits", help="EDITS.json")] = None,  # noqa: UP045
+    objects: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            "--objects", help='OBJECTS.json: {"objects": [{id, class_name, polygon, action}]}'
+        ),
+    ] = None,
+    policy: Annotated[str, typer.Option("--policy", help="merge policy")] = "default",
+    robot_radius: Annotated[
+        float, typer.Option("--robot-radius", help="inscribed radius (m)")
+    ] = 0.0,
+    inflation_radius: Annotated[
+        float, typer.Option("--inflation-radius", help="inflation radius (m)")
+    ] = 0.0,
+    cost_scaling_factor: Annotated[
+        float, typer.Option("--cost-scaling-factor", help="nav2 exponential decay (1/m)")
+    ] = 3.0,
+    unknown: Annotated[
+        str, typer.Option("--unknown", help="unknown cells in the costmap: unknown | free | lethal")
+    ] = "unknown",
+    author: Annotated[str, typer.Option("--author", help="author of edits that name none")] = "cli",
+) -> None:
+    """Merge layers into augmented.yaml/.pgm, costmap.yaml/.png (nav2's published scaling, raw
+    mode), keepout.yaml/.pgm + keepout_filter_info.yaml, merged.png (colours by source),
+    provenance.png, costmap_view.png and stats.json."""
+    import numpy as np
+
+    from augmap.edits.ops import load_edits_file
+    from augmap.grid.mapio import read_map, write_map
+    from augmap.grid.render import MapPicture, costmap_rgb
+    from augmap.merge.costmap import costmap_to_occupancy_grid, write_keepout_mask
+    from augmap.merge.policy import Policy, Source, merged_rgb, provenance_rgb
+    from augmap.session import Session, rehome_layer
+
+    pol = Policy.parse(policy)
+    robot_map = read_map(robot)
+    spec = robot_map.spec
+    parsed = load_edits_file(edits) if edits is not None else []
+    objs = _load_objects(objects) if objects is not None else []
+    session = Session(
+        spec,
+        policy=pol.value,
+        robot_radius=robot_radius,
+        inflation_radius=inflation_radius,
+        cost_scaling_factor=cost_scaling_factor,
+        unknown=unknown,
+    )
+    session.set_robot_map(robot_map.data)
+    if hmd is not None:
+        hmd_map = read_map(hmd)
+        session.set_hmd_layer(rehome_layer(hmd_map.data, hmd_map.spec, spec, -1))
+    if parsed:
+        try:
+            session.apply_edits(parsed, author=author)
+        except InputError as e:
+            raise InputError(f"{edits}: {e}") from None
+    if objs:
+        session.set_objects(objs)
+
+    out.mkdir(parents=True, exist_ok=True)
+    aug = session.layer("augmented")
+    prov = session.provenance()
+    cost = session.costmap()
+    keep = session.keepout_mask()
+    write_map(out / "augmented.yaml", aug, spec, mode="trinary")
+    write_map(
+        out / "costmap.yaml", costmap_to_occupancy_grid(cost), spec, mode="raw", image_format="png"
+    )
+    write_keepout_mask(out / "keepout.yaml", keep == 100, spec)
+    pic = MapPicture(spec, merged_rgb(aug, prov))
+    pic.tint(keep == 100, (200, 0, 200), 0.45)  # keep-out zones, magenta
+    pic.save(out / "merged.png")
+    MapPicture(spec, provenance_rgb(prov)).save(out / "provenance.png")
+    MapPicture(spec, costmap_rgb(cost)).save(out / "costmap_view.png")
+    counts = np.bincount(prov.ravel(), minlength=len(Source))
+    stats = {
+        "robot": str(robot),
+        "hmd": str(hmd) if hmd else None,
+        "edits": len(parsed),
+        "objects": len(objs),
+        "policy": pol.value,
+        "width": spec.width,
+        "height": spec.height,
+        "resolution": spec.resolution,
+        "provenance": {s.name.lower(): int(counts[s]) for s in Source},
+        "augmented": {
+            "free": int((aug == 0).sum()),
+            "occupied": int((aug == 100).sum()),
+            "unknown": int((aug == -1).sum()),
+        },
+        "costmap": {
+            "lethal": int((cost == 254).sum()),
+            "inscribed": int((cost == 253).sum()),
+            "graded": int(((cost >= 1) & (cost <= 252)).sum()),
+            "unknown": int((cost == 255).sum()),
+        },
+        "keepout_cells": int((keep == 100).sum()),
+    }
+    (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+    typer.echo(
+        f"wrote {out}/augmented.yaml, costmap.yaml, keepout.yaml, merged.png, provenance.png"
+    )
+
+
+def _load_objects(path: Path) -> list[ObjectFootprint]:
+    from augmap.session import ObjectFootprint
+
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as e:
+        raise InputError(f"{path}: cannot read objects file ({e.strerror})") from e
+    except json.JSONDecodeError as e:
+        raise InputError(
+            f"{path}: not valid JSON: line {e.lineno} column {e.colno}: {e.msg}"
+        ) from e
+    items = doc.get("objects") if isinstance(doc, dict) else None
+    if not isinstance(items, list):
+        raise InputError(f'{path}: expected {{"objects": [...]}}')
+    out: list[ObjectFootprint] = []
+    for i, o in enumerate(items):
+        if not isinstance(o, dict):
+            raise InputError(f"{path}: objects[{i}]: expected an object, got {type(o).__name__}")
+        for key in ("id", "class_name", "polygon"):
+            if key not in o:
+                raise InputError(f"{path}: objects[{i}]: missing field '{key}'")
+        try:
+            out.append(ObjectFootprint.from_json(o))
+        except (TypeError, ValueError) as e:
+            raise InputError(f"{path}: objects[{i}]: {e}") from None
+    return out
+
+
+def register(app: typer.Typer) -> None:
+    app.command("merge")(merge)
