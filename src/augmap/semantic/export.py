@@ -1,0 +1,245 @@
+"""Export of fused objects: GeoJSON next to the map YAML, and a semantic map picture.
+
+The GeoJSON is a FeatureCollection in the map frame (metres, not WGS84: ``crs`` names the
+frame), one Polygon feature per object with properties ``id, class, action, confidence,
+area_m2, centroid, views, first_seen, last_seen``; the collection carries the grid's ``spec``
+so a reader can place it on the map YAML it sits beside. :func:`read_geojson` reads it back
+(also hand-written files), checking each field.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.errors import InputError
+from augmap.grid.render import RGB, MapPicture, layer_rgb
+from augmap.grid.spec import GridSpec
+from augmap.semantic.fusion import ACTIONS, SemanticObject, action_for
+
+FORMAT = "augmap.objects/1"
+
+_PALETTE: dict[str, RGB] = {
+    "table": (230, 120, 20),
+    "chair": (30, 140, 230),
+    "desk": (160, 90, 30),
+    "cabinet": (120, 60, 160),
+    "person": (220, 20, 60),
+    "door": (40, 170, 70),
+    "bin": (110, 110, 20),
+    "box": (200, 170, 40),
+    "bag": (200, 60, 160),
+    "glass_partition": (0, 190, 190),
+}
+
+
+def class_colour(name: str) -> RGB:
+    """A stable colour per class (fixed for common classes, hashed otherwise)."""
+    if name in _PALETTE:
+        return _PALETTE[name]
+    h = int(hashlib.md5(name.encode()).hexdigest()[:6], 16) / float(0xFFFFFF)
+    r, g, b = colorsys.hsv_to_rgb(h, 0.75, 0.85)
+    return (int(r * 255), int(g * 255), int(b * 255))
+
+
+def _ring(coords: Any) -> list[list[float]]:
+    return [[round(float(x), 6), round(float(y), 6)] for x, y in coords]
+
+
+def objects_to_geojson(
+    objects: Sequence[SemanticObject], spec: GridSpec | None = None, **properties: Any
+) -> dict[str, Any]:
+    """A GeoJSON FeatureCollection of object footprints (map-frame metres)."""
+    feats = []
+    for o in objects:
+        poly = o.polygon
+        rings = [_ring(poly.exterior.coords)] + [_ring(i.coords) for i in poly.interiors]
+        feats.append(
+            {
+                "type": "Feature",
+                "id": o.id,
+                "geometry": {"type": "Polygon", "coordinates": rings},
+                "properties": {
+                    "id": o.id,
+                    "class": o.class_name,
+                    "action": o.action,
+                    "confidence": round(o.confidence, 4),
+                    "area_m2": round(o.area, 6),
+                    "centroid": [round(o.centroid[0], 6), round(o.centroid[1], 6)],
+                    "views": o.views,
+                    "first_seen": o.first_seen,
+                    "last_seen": o.last_seen,
+                    "cells": o.cells,
+                },
+            }
+        )
+    doc: dict[str, Any] = {
+        "type": "FeatureCollection",
+        "format": FORMAT,
+        "crs": {"type": "name", "properties": {"name": spec.frame_id if spec else "map"}},
+        "features": feats,
+    }
+    if spec is not None:
+        doc["spec"] = spec.to_dict()
+    doc.update(properties)
+    return doc
+
+
+def write_geojson(
+    path: str | Path,
+    objects: Sequence[SemanticObject],
+    spec: GridSpec | None = None,
+    **properties: Any,
+) -> Path:
+    """Write :func:`objects_to_geojson` to ``path`` (e.g. ``map.objects.geojson``)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(
+        json.dumps(objects_to_geojson(objects, spec, **properties), indent=1) + "\n",
+        encoding="utf-8",
+    )
+    return p
+
+
+@dataclass(frozen=True)
+class ObjectRecord:
+    """An object read from GeoJSON: what the merge and the metrics need."""
+
+    id: int
+    class_name: str
+    polygon: Any
+    action: str
+    confidence: float = 1.0
+    properties: dict[str, Any] | None = None
+
+    def footprint_points(self) -> list[tuple[float, float]]:
+        return [(float(x), float(y)) for x, y in list(self.polygon.exterior.coords)[:-1]]
+
+
+def read_geojson(path: str | Path) -> list[ObjectRecord]:
+    """Read object footprints from a GeoJSON FeatureCollection (Polygon features).
+
+    Each feature needs a Polygon geometry with at least 3 distinct points and a ``class``
+    property; ``id`` (feature or property), ``action`` (default from the class table) and
+    ``confidence`` are optional. Errors name the file, the feature index and the field.
+    """
+    from shapely.geometry import Polygon
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: objects file does not exist")
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise InputError(f"{p}:{e.lineno}: not valid JSON: {e.msg}") from e
+    if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
+        raise InputError(
+            f"{p}: field type must be 'FeatureCollection', got "
+            f"{doc.get('type') if isinstance(doc, dict) else type(doc).__name__!r}"
+        )
+    feats = doc.get("features")
+    if not isinstance(feats, list):
+        raise InputError(f"{p}: field features must be a list")
+    out = []
+    for i, f in enumerate(feats):
+        where = f"{p}: features[{i}]"
+        if not isinstance(f, dict):
+            raise InputError(f"{where}: must be an object")
+        geom = f.get("geometry")
+        if not isinstance(geom, dict) or geom.get("type") != "Polygon":
+            raise InputError(
+                f"{where}.geometry.type must be 'Polygon', got "
+                f"{geom.get('type') if isinstance(geom, dict) else geom!r}"
+            )
+        coords = geom.get("coordinates")
+        try:
+            rings = [[(float(x), float(y)) for x, y, *_ in ring] for ring in coords]  # type: ignore[union-attr]
+        except (TypeError, ValueError) as e:
+            raise InputError(
+                f"{where}.geometry.coordinates: not a list of [x, y] rings ({e})"
+            ) from e
+        if not rings or len({pt for pt in rings[0]}) < 3:
+            raise InputError(
+                f"{where}.geometry.coordinates: the outer ring needs >= 3 distinct points"
+            )
+        poly = Polygon(rings[0], rings[1:])
+        if not np.isfinite(np.asarray(rings[0])).all():
+            raise InputError(f"{where}.geometry.coordinates: non-finite coordinate")
+        props = f.get("properties") or {}
+        if not isinstance(props, dict):
+            raise InputError(f"{where}.properties must be an object")
+        cls = props.get("class", props.get("class_name"))
+        if not isinstance(cls, str) or not cls:
+            raise InputError(f"{where}.properties.class must be a non-empty string, got {cls!r}")
+        raw_id: Any = props.get("id", f.get("id", i + 1))
+        try:
+            rid = int(raw_id)
+        except (TypeError, ValueError) as e:
+            raise InputError(f"{where}.properties.id must be an integer, got {raw_id!r}") from e
+        action = props.get("action", action_for(cls))
+        if action not in ACTIONS:
+            raise InputError(
+                f"{where}.properties.action must be one of {', '.join(ACTIONS)}, got {action!r}"
+            )
+        conf = props.get("confidence", 1.0)
+        try:
+            conf = float(conf)
+        except (TypeError, ValueError) as e:
+            raise InputError(f"{where}.properties.confidence must be a number, got {conf!r}") from e
+        out.append(ObjectRecord(rid, cls, poly, action, conf, props))
+    return out
+
+
+def semantic_picture(
+    spec: GridSpec,
+    objects: Sequence[SemanticObject],
+    base: npt.ArrayLike | None = None,
+    labels: npt.ArrayLike | None = None,
+    class_names: Sequence[str] = (),
+    title: str | None = None,
+    scale: int | None = None,
+) -> MapPicture:
+    """A map picture: the base layer (int8), fused class cells tinted, footprints outlined with
+    ``class #id`` labels and a legend."""
+    data = np.full(spec.shape, -1, dtype=np.int8) if base is None else np.asarray(base)
+    pic = MapPicture(spec, layer_rgb(data), scale)
+    if labels is not None:
+        lab = np.asarray(labels)
+        for k, name in enumerate(class_names):
+            m = lab == k
+            if m.any():
+                pic.tint(m, class_colour(name), alpha=0.45)
+    for o in objects:
+        col = class_colour(o.class_name)
+        pic.polygon(np.asarray(o.polygon.exterior.coords), outline=col, width=2)
+        pic.text(o.centroid, f"{o.class_name} #{o.id}", colour=col)
+    names = sorted({o.class_name for o in objects} | set(class_names))
+    y = 22 if title else 4
+    for name in names:
+        pic.draw.rectangle([4, y, 14, y + 10], fill=class_colour(name))
+        pic.draw.text((18, y - 2), name, fill=(0, 0, 0))
+        y += 14
+    if title:
+        pic.title(title)
+    return pic
+
+
+def save_semantic_png(
+    path: str | Path,
+    spec: GridSpec,
+    objects: Sequence[SemanticObject],
+    base: npt.ArrayLike | None = None,
+    labels: npt.ArrayLike | None = None,
+    class_names: Sequence[str] = (),
+    title: str | None = None,
+) -> Path:
+    """Write :func:`semantic_picture` as PNG."""
+    return semantic_picture(spec, objects, base, labels, class_names, title).save(path)

@@ -1,0 +1,839 @@
+"""Multi-view semantic fusion: per-cell class evidence over frames, objects as fused instances.
+
+Each frame's depth is projected into the map (:mod:`augmap.semantic.projection`) and the
+detections' masks label the points. Per cell and frame:
+
+- a cell with at least ``min_points`` points inside the obstacle band is *observed*; if a share
+  ``label_fraction`` of them carries class k, the cell gets positive evidence for k (measurement
+  probability ``p_hit``), every other class gets negative evidence (``p_miss``);
+- a cell where only floor points (below the band) land is *seen empty*: negative evidence
+  (``p_empty``) for every class, so objects that left fade away;
+- log-odds are clamped to [logit(p_min), logit(p_max)], so a cell can always change its mind.
+
+This is the binary-Bayes form of Kimera's per-voxel semantic update, on 2D cells; the negative
+evidence makes false detections fade when later views see the same place without them.
+
+A cell holds class k when P_k >= ``threshold`` and k is its best class. Objects are the
+8-connected same-class cell groups. After each frame, new groups are associated with the
+existing objects by cell overlap (then by centroid distance), so an object keeps its id while
+views complete its footprint; groups that merge keep the oldest id, a split keeps the id on the
+larger part. Each object carries id, class, footprint polygon (shapely, exact union of its
+cells), centroid, area, confidence (mean P of its cells), number of views and first/last seen.
+
+The class -> action table decides how objects enter the merge, in the session's vocabulary:
+"occupy" (tables, chairs: an obstacle footprint the LiDAR may miss), "free" (passable: doors,
+rugs), "keepout", "ignore" (a label only), plus "dynamic" (people: not a footprint but live
+obstacle cells, :meth:`SemanticFusion.dynamic_mask`, for ``Session.set_dynamic``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+from scipy import ndimage
+
+from augmap.errors import InputError
+from augmap.grid.occupancy import logit
+from augmap.grid.spec import GridSpec, Window, embed
+from augmap.semantic.camera import Intrinsics
+from augmap.semantic.detectors import Detection
+from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera
+
+F32Array = npt.NDArray[np.float32]
+Action = Literal["occupy", "free", "keepout", "ignore", "dynamic"]
+ACTIONS: tuple[str, ...] = ("occupy", "free", "keepout", "ignore", "dynamic")
+
+DEFAULT_ACTIONS: dict[str, Action] = {
+    "person": "dynamic",
+    "people": "dynamic",
+    "pedestrian": "dynamic",
+    "dog": "dynamic",
+    "cat": "dynamic",
+    "robot": "dynamic",
+    "door": "free",
+    "doorway": "free",
+    "open_door": "free",
+    "rug": "free",
+    "carpet": "free",
+    "mat": "free",
+    "floor": "ignore",
+    "ceiling": "ignore",
+    "wall": "ignore",
+    "window": "ignore",
+}
+"""Classes not listed here (table, chair, desk, cabinet, ...) default to "occupy"."""
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+@njit(cache=True)
+def _frame_counts(
+    depth: npt.NDArray[np.float32],
+    lab: npt.NDArray[np.int32],
+    model: int,
+    p: npt.NDArray[np.float64],
+    t: npt.NDArray[np.float64],
+    stride: int,
+    zlo: float,
+    zhi: float,
+    max_range: float,
+    g: npt.NDArray[np.float64],
+    gw: int,
+    gh: int,
+    k_all: int,
+) -> tuple[
+    npt.NDArray[np.int32],
+    npt.NDArray[np.int32],
+    npt.NDArray[np.int32],
+    int,
+    int,
+    int,
+    int,
+    int,
+    int,
+]:
+    """Project a frame and count, per cell of its bounding window, band points, floor points and
+    band points of each class (see :func:`augmap.semantic.projection.project` for the models).
+
+    ``g`` = (origin x, origin y, cos yaw, sin yaw, 1 / resolution). Returns (n_band (h, w),
+    n_floor (h, w), n_lab (K, h, w), ix0, iy0, ix1, iy1, points, labelled points).
+    """
+    h, w = depth.shape
+    a0, a1, cx, cy = p[0], p[1], p[2], p[3]
+    ox, oy, gc, gs, ires = g[0], g[1], g[2], g[3], g[4]
+    cap = ((h + stride - 1) // stride) * ((w + stride - 1) // stride)
+    cix = np.empty(cap, dtype=np.int32)
+    ciy = np.empty(cap, dtype=np.int32)
+    ccl = np.empty(cap, dtype=np.int32)  # -2 floor, -1 band unlabelled, k band of class k
+    n = 0
+    nl = 0
+    ix0, iy0, ix1, iy1 = gw, gh, -1, -1
+    for v in range(0, h, stride):
+        for u in range(0, w, stride):
+            d = depth[v, u]
+            if not (d > 0.0) or not (d <= max_range):
+                continue
+            if model == 0:
+                x = (u - cx) / a0 * d
+                y = (v - cy) / a1 * d
+                z = float(d)
+            else:
+                theta = (u - cx) * a0
+                phi = (v - cy) * a1
+                r = d * math.cos(phi)
+                x = r * math.sin(theta)
+                y = d * math.sin(phi)
+                z = r * math.cos(theta)
+            mz = t[2, 0] * x + t[2, 1] * y + t[2, 2] * z + t[2, 3]
+            if mz > zhi:
+                continue
+            mx = t[0, 0] * x + t[0, 1] * y + t[0, 2] * z + t[0, 3] - ox
+            my = t[1, 0] * x + t[1, 1] * y + t[1, 2] * z + t[1, 3] - oy
+            gx = (gc * mx + gs * my) * ires
+            gy = (-gs * mx + gc * my) * ires
+            if not (gx >= 0.0 and gy >= 0.0 and gx < gw and gy < gh):
+                continue
+            ix = int(gx)
+            iy = int(gy)
+            cix[n] = ix
+            ciy[n] = iy
+            if mz >= zlo:
+                k = lab[v, u] if lab.shape[0] > 1 else -1
+                ccl[n] = k
+                if k >= 0:
+                    nl += 1
+            else:
+                ccl[n] = -2
+            ix0 = min(ix0, ix)
+            iy0 = min(iy0, iy)
+            ix1 = max(ix1, ix + 1)
+            iy1 = max(iy1, iy + 1)
+            n += 1
+    if n == 0:
+        z2 = np.zeros((0, 0), dtype=np.int32)
+        return z2, z2, np.zeros((0, 0, 0), dtype=np.int32), 0, 0, 0, 0, 0, 0
+    ww = ix1 - ix0
+    hh = iy1 - iy0
+    n_band = np.zeros((hh, ww), dtype=np.int32)
+    n_floor = np.zeros((hh, ww), dtype=np.int32)
+    n_lab = np.zeros((max(k_all, 1), hh, ww), dtype=np.int32)
+    for i in range(n):
+        lx = cix[i] - ix0
+        ly = ciy[i] - iy0
+        k = ccl[i]
+        if k == -2:
+            n_floor[ly, lx] += 1
+        else:
+            n_band[ly, lx] += 1
+            if k >= 0:
+                n_lab[k, ly, lx] += 1
+    return n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, n, nl
+
+
+def action_for(
+    class_name: str, table: Mapping[str, str] | None = None, default: str = "occupy"
+) -> str:
+    """The merge action of a class: the table's entry, else the built-in one, else ``default``."""
+    if table is not None and class_name in table:
+        return table[class_name]
+    return DEFAULT_ACTIONS.get(class_name, default)
+
+
+@dataclass(frozen=True, slots=True)
+class FusionParams:
+    """Parameters of :class:`SemanticFusion` (probabilities, metres, counts).
+
+    Attributes:
+        p_hit: P(class | labelled points in the cell) of one observation.
+        p_miss: P(class | cell observed holding something else).
+        p_empty: P(class | only floor seen in the cell).
+        p_min, p_max: clamps of the per-class probability.
+        threshold: a cell holds its best class when its probability reaches this.
+        band: (zmin, zmax) obstacle height band, map z (m); points below zmin are floor.
+        min_points: points a cell needs in one frame to count as observed (or seen empty).
+        label_fraction: share of a cell's band points that must carry a class for positive
+            evidence.
+        min_cells: smaller groups are tracked but not reported as objects.
+        min_views: objects seen in fewer frames are not reported.
+        associate_distance: a new group with no overlap takes the id of a lost object of the same
+            class whose centroid is within this distance (m).
+        model: projection model, "pinhole" or "angle".
+        stride: project every stride-th pixel row and column.
+        max_range: ignore depth beyond this (m).
+    """
+
+    p_hit: float = 0.75
+    p_miss: float = 0.4
+    p_empty: float = 0.4
+    p_min: float = 0.05
+    p_max: float = 0.98
+    threshold: float = 0.6
+    band: tuple[float, float] = (0.05, 2.0)
+    min_points: int = 2
+    label_fraction: float = 0.3
+    min_cells: int = 2
+    min_views: int = 1
+    associate_distance: float = 0.3
+    model: Model = "pinhole"
+    stride: int = 1
+    max_range: float = 8.0
+
+    def __post_init__(self) -> None:
+        for name in ("p_hit", "p_miss", "p_empty", "p_min", "p_max", "threshold"):
+            v = getattr(self, name)
+            if not 0.0 < v < 1.0:
+                raise InputError(f"fusion parameter {name} must be in (0, 1), got {v!r}")
+        if self.p_hit <= 0.5 or self.p_miss >= 0.5 or self.p_empty >= 0.5:
+            raise InputError("fusion needs p_hit > 0.5 and p_miss, p_empty < 0.5")
+        if self.band[0] > self.band[1]:
+            raise InputError(f"fusion band must have zmin <= zmax, got {self.band!r}")
+
+
+@dataclass(frozen=True)
+class SemanticObject:
+    """A fused object in the map frame.
+
+    Attributes:
+        id: stable id (> 0).
+        class_name: class.
+        polygon: footprint, shapely Polygon (map metres; exact union of the object's cells).
+        centroid: (x, y) metres.
+        area: m^2.
+        confidence: mean class probability over its cells.
+        views: frames that gave it positive evidence.
+        first_seen, last_seen: stamps of the first and latest such frame.
+        action: how the merge treats it ("occupy", "free", "keepout", "ignore", "dynamic").
+        cells: number of cells.
+    """
+
+    id: int
+    class_name: str
+    polygon: Any
+    centroid: tuple[float, float]
+    area: float
+    confidence: float
+    views: int
+    first_seen: float
+    last_seen: float
+    action: str
+    cells: int
+
+    def footprint_points(self) -> list[tuple[float, float]]:
+        """The exterior ring (x, y) in metres, without the repeated closing point."""
+        coords = list(self.polygon.exterior.coords)
+        return [(float(x), float(y)) for x, y in coords[:-1]]
+
+
+@dataclass
+class _Record:
+    id: int
+    cls: int
+    first_seen: float
+    last_seen: float
+    views: int
+    cells: int
+    centroid: tuple[float, float]
+    confidence: float
+    window: Window
+    version: int = 0
+
+
+@dataclass
+class FrameUpdate:
+    """What one :meth:`SemanticFusion.integrate` call did."""
+
+    points: int
+    labelled_points: int
+    observed_cells: int
+    empty_cells: int
+    window: Window | None
+    objects_seen: list[int] = field(default_factory=list)
+
+
+def _cell_polygon_grid(mask: npt.NDArray[np.bool_]) -> Any:
+    """Exact union of the true cells of ``mask`` as a shapely geometry in cell coordinates."""
+    import shapely
+
+    m = np.asarray(mask, dtype=bool)
+    pad = np.zeros((m.shape[0], m.shape[1] + 2), dtype=np.int8)
+    pad[:, 1:-1] = m
+    d = np.diff(pad, axis=1)
+    ry, rx0 = np.nonzero(d == 1)
+    _, rx1 = np.nonzero(d == -1)
+    boxes = shapely.box(rx0, ry, rx1, ry + 1)
+    geom = shapely.union_all(boxes)
+    if geom.geom_type != "Polygon":
+        # 8-connected through corners: join at the touching corners
+        geom = geom.buffer(1e-3, join_style="mitre").buffer(-1e-3 * 0.5, join_style="mitre")
+        if geom.geom_type != "Polygon":
+            geom = max(geom.geoms, key=lambda g: g.area)
+    return geom
+
+
+class SemanticFusion:
+    """Per-cell class evidence over many RGB-D views, and the objects it defines.
+
+    Args:
+        spec: the map grid (shared with the other layers).
+        params: fusion parameters.
+        actions: class -> action overrides (see :data:`DEFAULT_ACTIONS`).
+        classes: classes to register up front (more are added as detections name them).
+
+    Example::
+
+        fusion = SemanticFusion(spec)
+        for frame in frames:
+            fusion.integrate(frame.depth, detector.detect(frame), intr, robot_pose, mount)
+        objs = fusion.objects()
+    """
+
+    def __init__(
+        self,
+        spec: GridSpec,
+        params: FusionParams | None = None,
+        actions: Mapping[str, str] | None = None,
+        classes: Sequence[str] = (),
+    ) -> None:
+        self.spec = spec
+        self.params = params or FusionParams()
+        if actions is not None:
+            bad = {k: v for k, v in actions.items() if v not in ACTIONS}
+            if bad:
+                raise InputError(f"unknown action(s) {bad}; expected one of {', '.join(ACTIONS)}")
+        self.actions: dict[str, str] = dict(actions or {})
+        self.class_names: list[str] = []
+        self._class_index: dict[str, int] = {}
+        self.evidence: F32Array = np.zeros((0, *spec.shape), dtype=np.float32)
+        """(K, H, W) float32 log-odds of each class per cell."""
+        self.obstacle: F32Array = np.zeros(spec.shape, dtype=np.float32)
+        """(H, W) float32 log-odds that a cell holds something in the band (any class or none)."""
+        self.hits: npt.NDArray[np.int32] = np.zeros(spec.shape, dtype=np.int32)
+        """(H, W) int32 number of band points that ever landed in each cell."""
+        self.labels: npt.NDArray[np.int16] = np.full(spec.shape, -1, dtype=np.int16)
+        """(H, W) class index held by each cell (-1 none)."""
+        self.ids: npt.NDArray[np.int32] = np.zeros(spec.shape, dtype=np.int32)
+        """(H, W) object id of each cell (0 none)."""
+        self._records: dict[int, _Record] = {}
+        self._next_id = 1
+        self._touched: Window | None = None
+        self._frames = 0
+        self._poly_cache: dict[int, tuple[int, Any]] = {}
+        p = self.params
+        self._l_hit = float(logit(p.p_hit))
+        self._l_miss = float(logit(p.p_miss))
+        self._l_empty = float(logit(p.p_empty))
+        self._l_min = float(logit(p.p_min))
+        self._l_max = float(logit(p.p_max))
+        self._l_thr = float(logit(p.threshold))
+        for c in classes:
+            self.class_id(c)
+
+    # -- classes --------------------------------------------------------------------------------
+    def class_id(self, name: str) -> int:
+        """The index of a class, registering it (a new evidence plane at p = 0.5) if new."""
+        k = self._class_index.get(name)
+        if k is None:
+            k = len(self.class_names)
+            self.class_names.append(name)
+            self._class_index[name] = k
+            self.evidence = np.concatenate(
+                [self.evidence, np.zeros((1, *self.spec.shape), dtype=np.float32)], axis=0
+            )
+        return k
+
+    @property
+    def frames(self) -> int:
+        return self._frames
+
+    # -- updates --------------------------------------------------------------------------------
+    def integrate(
+        self,
+        depth: npt.ArrayLike,
+        detections: Sequence[Detection],
+        intr: Intrinsics,
+        pose: PoseLike,
+        mount: npt.ArrayLike | None = None,
+        stamp: float | None = None,
+    ) -> FrameUpdate:
+        """Fuse one frame.
+
+        Args:
+            depth: (H, W) float32 metres aligned to the colour image the detections came from.
+            detections: masks in that image (may be empty: obstacle and negative evidence only).
+            intr: the colour camera.
+            pose: robot pose (Pose2 map <- base_link) or a 4x4 (see
+                :func:`~augmap.semantic.projection.map_from_camera`).
+            mount: 4x4 base_link <- camera optical.
+            stamp: time of the frame (defaults to the frame count).
+        """
+        p = self.params
+        t = float(self._frames if stamp is None else stamp)
+        self._frames += 1
+        d = np.asarray(depth)
+        if d.ndim != 2 or d.shape != intr.shape:
+            raise InputError(f"depth image shape {d.shape} != intrinsics image shape {intr.shape}")
+        det_cls = np.array([self.class_id(x.class_name) for x in detections], dtype=np.int32)
+        k_all = len(self.class_names)
+        if len(detections):
+            lab = _class_image(detections, det_cls, intr.shape)
+        else:
+            lab = np.full((1, 1), -1, dtype=np.int32)
+        tm = map_from_camera(pose, mount)
+        if p.model == "pinhole":
+            params = np.array([intr.fx, intr.fy, intr.cx, intr.cy])
+        else:
+            params = np.array([intr.hfov / intr.width, intr.vfov / intr.height, intr.cx, intr.cy])
+        ox, oy, oyaw = self.spec.origin
+        g = np.array([ox, oy, math.cos(oyaw), math.sin(oyaw), 1.0 / self.spec.resolution])
+        n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, npts, nlab = _frame_counts(
+            np.ascontiguousarray(d, dtype=np.float32),
+            lab,
+            0 if p.model == "pinhole" else 1,
+            params,
+            np.ascontiguousarray(tm),
+            int(p.stride),
+            float(p.band[0]),
+            float(p.band[1]),
+            float(p.max_range),
+            g,
+            self.spec.width,
+            self.spec.height,
+            k_all,
+        )
+        if npts == 0:
+            self._refresh_objects(None, None, t)
+            return FrameUpdate(0, 0, 0, 0, None)
+        win = Window(int(ix0), int(iy0), int(ix1), int(iy1))
+        return self._apply_counts(win, n_band, n_floor, n_lab[:k_all], int(npts), int(nlab), t)
+
+    def integrate_points(
+        self,
+        pts: MapPoints,
+        detections: Sequence[Detection],
+        image_shape: tuple[int, int],
+        stamp: float,
+    ) -> FrameUpdate:
+        """Fuse already projected points (``pts.pixel`` indexes the detections' masks; points
+        above the band are ignored, those below it are floor)."""
+        p = self.params
+        det_cls = np.array([self.class_id(d.class_name) for d in detections], dtype=np.int32)
+        k_all = len(self.class_names)
+        keep = pts.z <= p.band[1]
+        cells = self.spec.world_to_cell(pts.xy[keep])
+        inside = self.spec.contains(cells)
+        if not inside.any():
+            self._refresh_objects(None, None, stamp)
+            return FrameUpdate(0, 0, 0, 0, None)
+        if detections:
+            lab = _class_image(detections, det_cls, image_shape)
+            pcls = lab.reshape(-1)[pts.pixel[keep][inside]]
+        else:
+            pcls = np.full(int(inside.sum()), -1, dtype=np.int32)
+        cells, z = cells[inside], pts.z[keep][inside]
+        ix0, iy0 = cells.min(axis=0)
+        ix1, iy1 = cells.max(axis=0) + 1
+        win = Window(int(ix0), int(iy0), int(ix1), int(iy1))
+        w, h = win.width, win.height
+        local = (cells[:, 1] - iy0) * w + (cells[:, 0] - ix0)
+        band = z >= p.band[0]
+        n_band = np.bincount(local[band], minlength=w * h).reshape(h, w)
+        n_floor = np.bincount(local[~band], minlength=w * h).reshape(h, w)
+        lab_sel = band & (pcls >= 0)
+        n_lab = np.bincount(local[lab_sel] * k_all + pcls[lab_sel], minlength=w * h * k_all)
+        n_lab = n_lab.reshape(h, w, k_all).transpose(2, 0, 1)
+        return self._apply_counts(
+            win, n_band, n_floor, n_lab, len(cells), int(np.count_nonzero(lab_sel)), stamp
+        )
+
+    def _apply_counts(
+        self,
+        win: Window,
+        n_band: npt.NDArray[np.integer[Any]],
+        n_floor: npt.NDArray[np.integer[Any]],
+        n_lab: npt.NDArray[np.integer[Any]],
+        npts: int,
+        nlab: int,
+        stamp: float,
+    ) -> FrameUpdate:
+        """The per-cell Bayes update from one frame's counts inside ``win``."""
+        p = self.params
+        observed = n_band >= p.min_points
+        empty = (~observed) & (n_floor >= p.min_points) & (n_band == 0)
+        need = np.maximum(1.0, p.label_fraction * n_band)
+        positive = observed[None] & (n_lab >= need[None])
+        upd = np.where(
+            positive,
+            np.float32(self._l_hit),
+            np.where(observed[None], np.float32(self._l_miss), np.float32(0.0)),
+        )
+        upd = upd + np.where(empty, np.float32(self._l_empty), np.float32(0.0))[None]
+        ev = self.evidence[(slice(None), *win.slices)]
+        ev += upd.astype(np.float32)
+        np.clip(ev, self._l_min, self._l_max, out=ev)
+        ob = self.obstacle[win.slices]
+        ob += np.where(
+            observed,
+            np.float32(self._l_hit),
+            np.where(empty, np.float32(self._l_empty), np.float32(0.0)),
+        )
+        np.clip(ob, self._l_min, self._l_max, out=ob)
+        self.hits[win.slices] += n_band.astype(np.int32)
+        self._touched = win.union(self._touched)
+        seen = self._refresh_objects(win, positive, stamp)
+        return FrameUpdate(npts, nlab, int(observed.sum()), int(empty.sum()), win, seen)
+
+    def _refresh_objects(
+        self, win: Window | None, positive: npt.NDArray[np.bool_] | None, stamp: float
+    ) -> list[int]:
+        """Relabel cells in the touched region and associate groups with existing objects."""
+        if self._touched is None or not self.class_names:
+            return []
+        crop = self._touched
+        sl = crop.slices
+        ev = self.evidence[(slice(None), *sl)]
+        best = ev.argmax(axis=0)
+        bestl = np.take_along_axis(ev, best[None], axis=0)[0]
+        lab = np.where(bestl >= self._l_thr, best, -1).astype(np.int16)
+        self.labels[sl] = lab
+        old_ids = self.ids[sl].copy()
+        new_ids = np.zeros_like(old_ids)
+        pos_crop = None
+        if win is not None and positive is not None:
+            pos_crop = np.zeros((positive.shape[0], crop.height, crop.width), dtype=bool)
+            pos_crop[
+                :, win.iy0 - crop.iy0 : win.iy1 - crop.iy0, win.ix0 - crop.ix0 : win.ix1 - crop.ix0
+            ] = positive
+        res = self.spec.resolution
+        # cell centres of the crop in map metres (for centroids)
+        gx = np.arange(crop.ix0, crop.ix1, dtype=np.float64) + 0.5
+        gy = np.arange(crop.iy0, crop.iy1, dtype=np.float64) + 0.5
+        ox, oy, oyaw = self.spec.origin
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        wx = ox + res * (c * gx[None, :] - s * gy[:, None])
+        wy = oy + res * (s * gx[None, :] + c * gy[:, None])
+        prob = 1.0 / (1.0 + np.exp(-bestl))
+        old_records = self._records
+        records: dict[int, _Record] = {}
+        seen: list[int] = []
+        # records fully outside the crop stay as they are
+        for old_id, r in old_records.items():
+            if not _overlaps(r.window, crop):
+                records[old_id] = r
+        for k in np.unique(lab[lab >= 0]).tolist():
+            comp, n = ndimage.label(lab == k, structure=_EIGHT)
+            if n == 0:
+                continue
+            flat = comp.reshape(-1)
+            sel = flat > 0
+            cnt = np.bincount(flat, minlength=n + 1)
+            cx = np.bincount(flat, weights=wx.reshape(-1), minlength=n + 1)
+            cy = np.bincount(flat, weights=wy.reshape(-1), minlength=n + 1)
+            conf = np.bincount(flat, weights=prob.reshape(-1), minlength=n + 1)
+            if pos_crop is not None and k < pos_crop.shape[0]:
+                viewed = np.bincount(flat[pos_crop[k].reshape(-1) & sel], minlength=n + 1) > 0
+            else:
+                viewed = np.zeros(n + 1, dtype=bool)
+            # overlap with previous objects of the same class
+            o = old_ids.reshape(-1)
+            pair = sel & (o > 0)
+            match: dict[int, int] = {}
+            if pair.any():
+                cand_c = flat[pair]
+                cand_o = o[pair]
+                same = np.array(
+                    [
+                        old_records[int(i)].cls == k if int(i) in old_records else False
+                        for i in np.unique(cand_o)
+                    ],
+                    dtype=bool,
+                )
+                uo = np.unique(cand_o)
+                ok_ids = set(uo[same].tolist())
+                keep = np.isin(cand_o, list(ok_ids)) if ok_ids else np.zeros(cand_o.shape, bool)
+                if keep.any():
+                    key = cand_c[keep].astype(np.int64) * (int(cand_o.max()) + 1) + cand_o[keep]
+                    uk, uc = np.unique(key, return_counts=True)
+                    comps_k = uk // (int(cand_o.max()) + 1)
+                    olds_k = uk % (int(cand_o.max()) + 1)
+                    # largest overlap first; ties go to the oldest id
+                    order = np.lexsort((olds_k, -uc))
+                    used: set[int] = set()
+                    for j in order.tolist():
+                        ci, oi = int(comps_k[j]), int(olds_k[j])
+                        if ci in match or oi in used:
+                            continue
+                        match[ci] = oi
+                        used.add(oi)
+            slices = ndimage.find_objects(comp)
+            for ci in range(1, n + 1):
+                sl_c = slices[ci - 1]
+                if sl_c is None:
+                    continue
+                centroid = (float(cx[ci] / cnt[ci]), float(cy[ci] / cnt[ci]))
+                rid: int | None = match.get(ci)
+                if rid is None:
+                    rid = self._nearest_lost(k, centroid, old_records, records, match)
+                wnd = Window(
+                    crop.ix0 + sl_c[1].start,
+                    crop.iy0 + sl_c[0].start,
+                    crop.ix0 + sl_c[1].stop,
+                    crop.iy0 + sl_c[0].stop,
+                )
+                prev = old_records.get(rid) if rid is not None else None
+                if prev is None or rid in records:
+                    rid = self._next_id
+                    self._next_id += 1
+                    rec = _Record(rid, k, stamp, stamp, 0, 0, centroid, 0.0, wnd)
+                else:
+                    rec = replace(prev)
+                rec.cells = int(cnt[ci])
+                rec.centroid = centroid
+                rec.confidence = float(conf[ci] / cnt[ci])
+                rec.window = wnd
+                rec.version += 1
+                if viewed[ci]:
+                    rec.views += 1
+                    rec.last_seen = stamp
+                    seen.append(rec.id)
+                records[rec.id] = rec
+                sub = comp[sl_c] == ci
+                new_ids[sl_c][sub] = rec.id
+        self.ids[sl] = new_ids
+        self._records = records
+        for rid in list(self._poly_cache):
+            if rid not in records:
+                del self._poly_cache[rid]
+        return seen
+
+    def _nearest_lost(
+        self,
+        k: int,
+        centroid: tuple[float, float],
+        old: dict[int, _Record],
+        taken: dict[int, _Record],
+        match: dict[int, int],
+    ) -> int | None:
+        used = set(match.values())
+        best, best_d = None, self.params.associate_distance
+        for rid, r in old.items():
+            if r.cls != k or rid in taken or rid in used:
+                continue
+            d = math.hypot(r.centroid[0] - centroid[0], r.centroid[1] - centroid[1])
+            if d <= best_d:
+                best, best_d = rid, d
+        return best
+
+    # -- growth ---------------------------------------------------------------------------------
+    def grow_to(self, spec: GridSpec, offset: tuple[int, int]) -> None:
+        """Re-home every layer on a larger spec (from :meth:`GridSpec.grow`)."""
+        dx, dy = offset
+        self.evidence = (
+            np.stack([embed(e, offset, spec.shape, 0.0) for e in self.evidence])
+            if len(self.evidence)
+            else np.zeros((0, *spec.shape), dtype=np.float32)
+        )  # type: ignore[assignment]
+        self.obstacle = embed(self.obstacle, offset, spec.shape, 0.0)  # type: ignore[assignment]
+        self.hits = embed(self.hits, offset, spec.shape, 0)  # type: ignore[assignment]
+        self.labels = embed(self.labels, offset, spec.shape, -1)  # type: ignore[assignment]
+        self.ids = embed(self.ids, offset, spec.shape, 0)  # type: ignore[assignment]
+
+        def shift(w: Window) -> Window:
+            return Window(w.ix0 + dx, w.iy0 + dy, w.ix1 + dx, w.iy1 + dy)
+
+        for r in self._records.values():
+            r.window = shift(r.window)
+            r.version += 1
+        if self._touched is not None:
+            self._touched = shift(self._touched)
+        self._poly_cache.clear()
+        self.spec = spec
+
+    # -- outputs --------------------------------------------------------------------------------
+    def probability(self, class_name: str) -> npt.NDArray[np.float32]:
+        """(H, W) probability of one class per cell (0.5 where never observed)."""
+        k = self._class_index.get(class_name)
+        if k is None:
+            raise InputError(
+                f"unknown class {class_name!r}; known: {', '.join(self.class_names) or 'none'}"
+            )
+        return (1.0 / (1.0 + np.exp(-self.evidence[k]))).astype(np.float32)
+
+    def class_mask(self, class_name: str) -> npt.NDArray[np.bool_]:
+        """(H, W) cells labelled with ``class_name``."""
+        k = self._class_index.get(class_name)
+        if k is None:
+            return np.zeros(self.spec.shape, dtype=bool)
+        return np.asarray(self.labels == k)
+
+    def obstacle_int8(self) -> npt.NDArray[np.int8]:
+        """The band obstacle evidence as ROS int8 (-1 never observed, 0..100)."""
+        from augmap.grid.occupancy import logodds_to_int8
+
+        return logodds_to_int8(self.obstacle)
+
+    def object_mask(self, object_id: int) -> npt.NDArray[np.bool_]:
+        """(H, W) cells of one object."""
+        return np.asarray(self.ids == int(object_id))
+
+    def _polygon(self, r: _Record) -> Any:
+        import shapely
+        from shapely import affinity
+
+        cached = self._poly_cache.get(r.id)
+        if cached is not None and cached[0] == r.version:
+            return cached[1]
+        w = r.window
+        sub = self.ids[w.slices] == r.id
+        g = _cell_polygon_grid(sub)
+        ox, oy, oyaw = self.spec.origin
+        res = self.spec.resolution
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        g = affinity.affine_transform(
+            g,
+            [
+                res * c,
+                -res * s,
+                res * s,
+                res * c,
+                ox + res * (c * w.ix0 - s * w.iy0),
+                oy + res * (s * w.ix0 + c * w.iy0),
+            ],
+        )
+        g = shapely.normalize(g)
+        self._poly_cache[r.id] = (r.version, g)
+        return g
+
+    def objects(self, include_small: bool = False) -> list[SemanticObject]:
+        """The fused objects, by id (groups below ``min_cells``/``min_views`` only when asked)."""
+        p = self.params
+        out = []
+        area_cell = self.spec.resolution**2
+        for rid in sorted(self._records):
+            r = self._records[rid]
+            if not include_small and (r.cells < p.min_cells or r.views < p.min_views):
+                continue
+            name = self.class_names[r.cls]
+            out.append(
+                SemanticObject(
+                    id=r.id,
+                    class_name=name,
+                    polygon=self._polygon(r),
+                    centroid=r.centroid,
+                    area=r.cells * area_cell,
+                    confidence=r.confidence,
+                    views=r.views,
+                    first_seen=r.first_seen,
+                    last_seen=r.last_seen,
+                    action=action_for(name, self.actions),
+                    cells=r.cells,
+                )
+            )
+        return out
+
+    def footprints(self, include_ignored: bool = False) -> list[Any]:
+        """The objects as the merge's inputs (``Session.set_objects``).
+
+        Returns ``augmap.session.ObjectFootprint(id, class_name, polygon, action)`` values (id
+        as a string) when that module is importable, else plain tuples with the same fields.
+        "dynamic" objects are left out (see :meth:`dynamic_mask`), and "ignore" ones unless
+        ``include_ignored``.
+        """
+        ctor: Any = None
+        try:
+            from augmap.session import ObjectFootprint
+
+            ctor = ObjectFootprint
+        except ImportError:
+            ctor = None
+        out: list[Any] = []
+        for o in self.objects():
+            if o.action == "dynamic" or (o.action == "ignore" and not include_ignored):
+                continue
+            args = (str(o.id), o.class_name, tuple(o.footprint_points()), o.action)
+            out.append(ctor(*args) if ctor is not None else args)
+        return out
+
+    def dynamic_mask(self) -> npt.NDArray[np.bool_]:
+        """(H, W) cells of the objects whose action is "dynamic" (people), for
+        ``Session.set_dynamic``."""
+        ids = [o.id for o in self.objects() if o.action == "dynamic"]
+        if not ids:
+            return np.zeros(self.spec.shape, dtype=bool)
+        return np.isin(self.ids, ids)
+
+    def to_geojson(self, **properties: Any) -> dict[str, Any]:
+        """The objects as a GeoJSON FeatureCollection (see :mod:`augmap.semantic.export`)."""
+        from augmap.semantic.export import objects_to_geojson
+
+        return objects_to_geojson(self.objects(), self.spec, **properties)
+
+
+def _class_image(
+    detections: Sequence[Detection], det_cls: npt.NDArray[np.int32], shape: tuple[int, int]
+) -> npt.NDArray[np.int32]:
+    """(H, W) class index per pixel (-1 none); overlapping masks go to the higher score. Only
+    each mask's box is touched."""
+    lab = np.full(shape, -1, dtype=np.int32)
+    for i in sorted(range(len(detections)), key=lambda j: detections[j].score):
+        det = detections[i]
+        if det.mask.shape != shape:
+            raise InputError(
+                f"detection {i} ({det.class_name}) mask shape {det.mask.shape} != "
+                f"image shape {shape}"
+            )
+        x0, y0, x1, y1 = det.box
+        sy = slice(max(0, int(math.floor(y0))), min(shape[0], int(math.ceil(y1))))
+        sx = slice(max(0, int(math.floor(x0))), min(shape[1], int(math.ceil(x1))))
+        sub = lab[sy, sx]
+        sub[det.mask[sy, sx]] = det_cls[i]
+    return lab
+
+
+def _overlaps(a: Window, b: Window) -> bool:
+    return a.ix0 < b.ix1 and b.ix0 < a.ix1 and a.iy0 < b.iy1 and b.iy0 < a.iy1
