@@ -43,8 +43,9 @@ def single_obstacle(n: int = 41) -> tuple[np.ndarray, GridSpec]:
 @pytest.mark.parametrize("backend", ["scipy", "numba"])
 def test_inflation_matches_nav2_formula_around_one_obstacle(backend: str) -> None:
     occ, spec = single_obstacle()
-    cost = build_costmap(occ, spec, robot_radius=0.22, inflation_radius=0.6,
-                         cost_scaling_factor=2.5, backend=backend)
+    cost = build_costmap(
+        occ, spec, robot_radius=0.22, inflation_radius=0.6, cost_scaling_factor=2.5, backend=backend
+    )
     c = occ.shape[0] // 2
     rc = math.ceil(0.6 / RES)
     iy, ix = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
@@ -143,7 +144,10 @@ def test_backends_agree(args: tuple[int, int, int, float, float]) -> None:
 
 @given(
     st.integers(min_value=0, max_value=2**31 - 1),
-    st.integers(0, 59), st.integers(0, 59), st.integers(1, 12), st.integers(1, 12),
+    st.integers(0, 59),
+    st.integers(0, 59),
+    st.integers(1, 12),
+    st.integers(1, 12),
 )
 @settings(max_examples=40, deadline=None)
 def test_window_update_equals_full_rebuild(seed: int, x0: int, y0: int, ww: int, wh: int) -> None:
