@@ -1,0 +1,112 @@
+"""``augmap slam`` and ``augmap eval relations``: thin wrappers over :mod:`augmap.slam`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from augmap.errors import InputError
+
+eval_app = typer.Typer(help="Evaluate results against ground truth.", no_args_is_help=True)
+
+
+def slam(
+    log: Annotated[Path, typer.Argument(help="CARMEN log (.clf/.log, .gz/.bz2) or ROS bag")],
+    out: Annotated[Path, typer.Option("--out", help="output folder")],
+    config: Annotated[Optional[Path], typer.Option("--config", help="YAML config")] = None,  # noqa: UP045
+    resolution: Annotated[Optional[float], typer.Option(help="cell size (m)")] = None,  # noqa: UP045
+    frame: Annotated[str, typer.Option(help="trajectory frame: robot | laser")] = "robot",
+    skip_bad_lines: Annotated[
+        bool, typer.Option("--skip-bad-lines", help="count malformed lines, do not stop")
+    ] = False,
+    max_scans: Annotated[Optional[int], typer.Option(help="use the first N scans")] = None,  # noqa: UP045
+    no_loop_closure: Annotated[bool, typer.Option("--no-loop-closure",
+                                                  help="local SLAM only")] = False,
+    scan_topic: Annotated[Optional[str], typer.Option(help="bag: LaserScan topic")] = None,  # noqa: UP045
+    odom_topic: Annotated[Optional[str], typer.Option(help="bag: Odometry topic")] = None,  # noqa: UP045
+    quiet: Annotated[bool, typer.Option("--quiet", help="no progress bar")] = False,
+) -> None:
+    """Build a map and a trajectory from a laser log: map.yaml/pgm/png, trajectory.txt (TUM),
+    posegraph.json, stats.json."""
+    from augmap.slam.config import SlamConfig
+    from augmap.slam.run import load_scans, run_mapper, write_outputs
+
+    if frame not in ("robot", "laser"):
+        raise InputError(f"--frame must be robot or laser, got {frame!r}")
+    if max_scans is not None and max_scans <= 0:
+        raise InputError(f"--max-scans must be > 0, got {max_scans}")
+    cfg = SlamConfig.from_yaml(config) if config is not None else SlamConfig()
+    changes: dict[str, object] = {}
+    if resolution is not None:
+        changes["resolution"] = resolution
+    if no_loop_closure:
+        changes["loop_enabled"] = False
+    if changes:
+        cfg = cfg.replace(**changes)
+    loaded = load_scans(log, skip_bad_lines=skip_bad_lines, scan_topic=scan_topic,
+                        odom_topic=odom_topic)
+    scans = loaded.scans[:max_scans] if max_scans else loaded.scans
+    if loaded.bad_lines:
+        typer.echo(f"skipped {len(loaded.bad_lines)} bad lines (first: {loaded.bad_lines[0][1]})",
+                   err=True)
+    if quiet:
+        mapper, stats = run_mapper(scans, cfg)
+    else:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        with Progress(TextColumn("slam"), BarColumn(), MofNCompleteColumn(),
+                      TextColumn("{task.fields[rate]}"),
+                      TimeRemainingColumn(), transient=False) as prog:
+            task = prog.add_task("slam", total=len(scans), rate="")
+            import time
+
+            t0 = time.perf_counter()
+
+            def tick(i: int) -> None:
+                if i % 25 == 0 or i == len(scans):
+                    dt = max(time.perf_counter() - t0, 1e-9)
+                    prog.update(task, completed=i, rate=f"{i / dt:7.0f} scans/s")
+
+            mapper, stats = run_mapper(scans, cfg, progress=tick)
+    stats["input"] = str(log)
+    stats["bad_lines"] = len(loaded.bad_lines)
+    paths = write_outputs(mapper, out, stats, frame=frame, resolution=resolution)
+    typer.echo(f"{stats['scans']} scans, {stats['inserted']} inserted, {stats['loop_closures']} "
+               f"loop closures, {stats['wall_s']:.1f} s wall, real-time factor "
+               f"{stats['realtime_factor']}")
+    typer.echo(f"wrote {paths['map']}, {paths['trajectory']}, {paths['png']}")
+
+
+@eval_app.command("relations")
+def eval_relations(
+    trajectory: Annotated[Path, typer.Argument(help="TUM trajectory (t x y z qx qy qz qw)")],
+    relations: Annotated[Path, typer.Argument(help="relations file (t1 t2 x y z roll pitch yaw)")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Relation error of a trajectory (Kuemmerle et al. 2009): mean/std translation and rotation."""
+    from augmap.slam.evaluate import evaluate_relations, read_relations, read_tum, relation_report
+
+    res = relation_report(evaluate_relations(read_tum(trajectory), read_relations(relations)))
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    typer.echo(f"relations: {res['n']} matched, {res['missing']} missing")
+    if res["n"]:
+        typer.echo(f"translation: {res['trans_mean']:.4f} +- {res['trans_std']:.4f} m "
+                   f"(squared {res['trans2_mean']:.6f} m^2)")
+        typer.echo(f"rotation:    {res['rot_mean']:.3f} +- {res['rot_std']:.3f} deg "
+                   f"(squared {res['rot2_mean']:.4f} deg^2)")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("slam")(slam)
+    app.add_typer(eval_app, name="eval")

@@ -1,0 +1,180 @@
+"""SLAM configuration: one set of documented defaults for every log, loadable from YAML.
+
+Defaults follow Cartographer's 2D trajectory builder and pose graph (``trajectory_builder_2d.lua``,
+``pose_graph.lua``) where they carry over; the graph's noise model is expressed as standard
+deviations (GTSAM) instead of Ceres weights. ``SlamConfig.to_yaml()`` writes the file with each
+field's documentation as a comment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from augmap.errors import InputError
+
+
+def _f(default: Any, doc: str) -> Any:
+    return field(default=default, metadata={"doc": doc})
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Every tunable of the mapper (units: metres, degrees, seconds, scans)."""
+
+    # -- range data ------------------------------------------------------------------------------
+    resolution: float = _f(0.05, "submap and output map cell size (m)")
+    min_range: float = _f(0.0, "returns at or below this range are dropped (m)")
+    max_range: float = _f(30.0, "returns beyond this range are not used as hits (m)")
+    no_return_margin: float = _f(0.05, "readings >= range_max - margin are no-returns (m)")
+    missing_data_ray_length: float = _f(
+        0.0, "free-space ray length for no-return beams; 0 = no-returns clear nothing (m)")
+    voxel_filter_size: float = _f(0.025, "one return per voxel of this size (m)")
+    # -- motion filter (which scans become graph nodes) -------------------------------------------
+    motion_max_distance: float = _f(0.2, "a scan becomes a node after this travel (m)")
+    motion_max_angle: float = _f(1.0, "... or this rotation (deg)")
+    motion_max_time: float = _f(5.0, "... or this time since the last node (s)")
+    # -- submaps ---------------------------------------------------------------------------------
+    submap_scans: int = _f(90, "scans inserted into a submap before the next one starts; each "
+                               "submap holds 2x this many")
+    p_hit: float = _f(0.55, "hit probability of submap cells")
+    p_miss: float = _f(0.49, "miss probability of submap cells")
+    p_min: float = _f(0.1, "lower probability clamp; unknown cells read as this")
+    p_max: float = _f(0.9, "upper probability clamp")
+    # -- local matching --------------------------------------------------------------------------
+    csm_enabled: bool = _f(True, "real-time correlative search before refinement")
+    csm_linear_window: float = _f(0.1, "correlative search half window, with odometry (m)")
+    csm_angular_window: float = _f(20.0, "correlative search half window, with odometry (deg)")
+    csm_linear_window_no_odom: float = _f(0.3, "half window when the log has no odometry (m)")
+    csm_angular_window_no_odom: float = _f(35.0, "half window without odometry (deg)")
+    csm_translation_cost: float = _f(0.1, "score *= exp(-(w_t |dt| + w_r |dtheta|)^2): w_t")
+    csm_rotation_cost: float = _f(0.1, "... w_r (per rad)")
+    local_occupied_weight: float = _f(1.0, "refinement: weight of the grid term")
+    local_translation_weight: float = _f(10.0, "refinement: weight pulling to the predicted "
+                                               "translation")
+    local_rotation_weight: float = _f(40.0, "refinement: weight pulling to the initial yaw")
+    local_iterations: int = _f(20, "refinement iterations")
+    # -- loop closure ----------------------------------------------------------------------------
+    loop_enabled: bool = _f(True, "search loop closures against finished submaps")
+    loop_min_score: float = _f(0.55, "accept a branch-and-bound match above this score")
+    loop_max_distance: float = _f(15.0, "only pairs of node and submap origin this close (m)")
+    loop_sampling_ratio: float = _f(0.3, "fraction of candidate pairs searched, per submap")
+    loop_linear_window: float = _f(7.0, "largest linear half window of the search (m)")
+    loop_angular_window: float = _f(30.0, "largest angular half window (deg)")
+    loop_min_linear_window: float = _f(1.0, "half window right after a loop closure (m)")
+    loop_min_angular_window: float = _f(10.0, "angular half window right after a closure (deg)")
+    loop_window_growth: float = _f(0.05, "window growth per metre travelled without a "
+                                         "closure (m/m; the angle grows in proportion)")
+    loop_depth: int = _f(7, "branch-and-bound pyramid depth (coarsest cell = 2^(d-1) cells)")
+    loop_max_point_range: float = _f(15.0, "points farther than this are not used in the "
+                                           "loop-closure search (m)")
+    loop_occupied_weight: float = _f(20.0, "loop refinement: grid weight")
+    loop_translation_weight: float = _f(10.0, "loop refinement: translation prior weight")
+    loop_rotation_weight: float = _f(1.0, "loop refinement: rotation prior weight")
+    loop_iterations: int = _f(10, "loop refinement iterations")
+    # -- pose graph ------------------------------------------------------------------------------
+    optimize_every_n_nodes: int = _f(90, "optimise the graph after this many new nodes; 0 = only "
+                                         "at the end")
+    optimize_iterations: int = _f(10, "Levenberg-Marquardt iterations per optimisation")
+    final_iterations: int = _f(200, "iterations of the final optimisation")
+    intra_sigma_xy: float = _f(0.002, "node-in-submap constraint std (m)")
+    intra_sigma_yaw: float = _f(0.036, "node-in-submap constraint std (deg)")
+    loop_sigma_xy: float = _f(0.002, "loop-closure constraint std (m)")
+    loop_sigma_yaw: float = _f(0.036, "loop-closure constraint std (deg)")
+    loop_huber: float = _f(1.0, "Huber threshold of loop closures (whitened units)")
+    local_sigma_xy: float = _f(0.0005, "consecutive-node local-SLAM constraint std (m)")
+    local_sigma_yaw: float = _f(0.01, "consecutive-node local-SLAM constraint std (deg)")
+    odom_sigma_xy: float = _f(0.05, "consecutive-node odometry constraint std (m); 0 = off")
+    odom_sigma_yaw: float = _f(2.0, "consecutive-node odometry constraint std (deg)")
+    # -- output map ------------------------------------------------------------------------------
+    map_p_hit: float = _f(0.7, "output map: hit probability")
+    map_p_miss: float = _f(0.4, "output map: miss probability")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool):
+                continue
+            if isinstance(v, int | float) and not math.isfinite(float(v)):
+                raise InputError(f"config field {f.name} = {v!r}: must be finite")
+        positive = ("resolution", "max_range", "submap_scans", "loop_depth", "local_iterations",
+                    "final_iterations", "loop_max_distance", "loop_max_point_range")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise InputError(f"config field {name} = {getattr(self, name)!r}: must be > 0")
+        for name in ("p_hit", "p_miss", "p_min", "p_max", "map_p_hit", "map_p_miss",
+                     "loop_min_score"):
+            v = getattr(self, name)
+            if not 0.0 < v < 1.0:
+                raise InputError(f"config field {name} = {v!r}: must be in (0, 1)")
+        if not self.p_min < self.p_miss < 0.5 < self.p_hit < self.p_max:
+            raise InputError("config: need p_min < p_miss < 0.5 < p_hit < p_max, got "
+                             f"{self.p_min}, {self.p_miss}, {self.p_hit}, {self.p_max}")
+        if not 0.0 <= self.loop_sampling_ratio <= 1.0:
+            raise InputError(f"config field loop_sampling_ratio = {self.loop_sampling_ratio!r}: "
+                             "must be in [0, 1]")
+        if self.loop_depth > 12:
+            raise InputError(f"config field loop_depth = {self.loop_depth}: must be <= 12")
+
+    # -- I/O -------------------------------------------------------------------------------------
+    @staticmethod
+    def from_dict(d: dict[str, Any], source: str = "config") -> SlamConfig:
+        known = {f.name: f for f in fields(SlamConfig)}
+        kwargs: dict[str, Any] = {}
+        for k, v in d.items():
+            if k not in known:
+                raise InputError(f"{source}: unknown field {k!r}")
+            default = known[k].default
+            assert default is not MISSING
+            if isinstance(default, bool):
+                if not isinstance(v, bool):
+                    raise InputError(f"{source}: field {k} = {v!r}: expected true/false")
+            elif isinstance(default, int):
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise InputError(f"{source}: field {k} = {v!r}: expected an integer")
+            elif isinstance(default, float):
+                if isinstance(v, bool) or not isinstance(v, int | float):
+                    raise InputError(f"{source}: field {k} = {v!r}: expected a number")
+                v = float(v)
+            kwargs[k] = v
+        try:
+            return SlamConfig(**kwargs)
+        except InputError as e:
+            raise InputError(f"{source}: {e}") from None
+
+    @staticmethod
+    def from_yaml(path: str | Path) -> SlamConfig:
+        p = Path(path)
+        if not p.is_file():
+            raise InputError(f"{p}: no such config file")
+        try:
+            doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except yaml.YAMLError as e:
+            raise InputError(f"{p}: not valid YAML: {e}") from None
+        if doc is None:
+            doc = {}
+        if not isinstance(doc, dict):
+            raise InputError(f"{p}: expected a mapping of config fields, got {type(doc).__name__}")
+        if "slam" in doc and isinstance(doc["slam"], dict) and len(doc) == 1:
+            doc = doc["slam"]
+        return SlamConfig.from_dict(doc, str(p))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def to_yaml(self) -> str:
+        lines = ["# augmap SLAM configuration (units: m, deg, s)"]
+        for f in fields(self):
+            v = getattr(self, f.name)
+            val = ("true" if v else "false") if isinstance(v, bool) else repr(v)
+            lines.append(f"{f.name}: {val}  # {f.metadata.get('doc', '')}")
+        return "\n".join(lines) + "\n"
+
+    def replace(self, **changes: Any) -> SlamConfig:
+        d = self.to_dict()
+        d.update(changes)
+        return SlamConfig.from_dict(d, "config")

@@ -1,0 +1,218 @@
+"""The benchmark's relation-based error (Kuemmerle et al. 2009) and TUM trajectory files.
+
+For each relation (t1, t2, delta*) - the pose at t2 in the frame of the pose at t1 - the estimate
+gives delta = x1^-1 (+) x2, and the error is epsilon = delta*^-1 (+) delta; the metric is the mean
+(and population std) of |trans(epsilon)| in metres and |yaw(epsilon)| in degrees, plus the means
+of their squares. Cartographer's tool composes the other way (delta (+) delta*^-1); both are
+reported, the headline is Kuemmerle's.
+
+Timestamps are matched as integer microseconds parsed from the text (exact), falling back to the
+nearest scan within 1 ms; rounding to milliseconds picks the wrong scan on Intel, where hundreds of
+scans are < 1 ms apart.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.errors import InputError
+from augmap.geometry import Pose2, quat_to_yaw, wrap_angles, yaw_to_quat
+from augmap.slam.logs import open_text
+
+F64Array = npt.NDArray[np.float64]
+
+
+def stamp_us(text: str) -> int:
+    """Integer microseconds of a decimal timestamp string (exact; rounds beyond 6 decimals)."""
+    t = text.strip()
+    neg = t.startswith("-")
+    if neg:
+        t = t[1:]
+    if "e" in t.lower():
+        v = round(float(t) * 1e6)
+        return -v if neg else v
+    whole, _, frac = t.partition(".")
+    if not whole:
+        whole = "0"
+    if not (whole.isdigit() and (frac.isdigit() or frac == "")):
+        raise ValueError(f"not a timestamp: {text!r}")
+    us = int(whole) * 1_000_000 + int((frac + "000000")[:6])
+    if len(frac) > 6 and int(frac[6]) >= 5:
+        us += 1
+    return -us if neg else us
+
+
+@dataclass(frozen=True, slots=True)
+class Relation:
+    """A ground-truth relative pose: the pose at t2 in the frame of the pose at t1."""
+
+    t1: str
+    t2: str
+    delta: Pose2
+    line: int
+
+
+def read_relations(path: str | Path) -> list[Relation]:
+    """Read a relations file (``t1 t2 x y z roll pitch yaw`` per line, ``#`` comments skipped)."""
+    p = Path(path)
+    out: list[Relation] = []
+    names = ("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw")
+    with open_text(p) as f:
+        for lineno, line in enumerate(f, start=1):
+            tok = line.split()
+            if not tok or tok[0].startswith("#"):
+                continue
+            if len(tok) < 8:
+                raise InputError(f"{p}:{lineno}: expected 8 fields (t1 t2 x y z roll pitch yaw), "
+                                 f"got {len(tok)}")
+            vals = []
+            for k, name in enumerate(names):
+                try:
+                    v = float(tok[k])
+                    if k < 2:
+                        stamp_us(tok[k])
+                except ValueError:
+                    raise InputError(
+                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number") from None
+                if not math.isfinite(v):
+                    raise InputError(f"{p}:{lineno}: field {name} = {tok[k]!r} is not finite")
+                vals.append(v)
+            out.append(Relation(tok[0], tok[1], Pose2(vals[2], vals[3], vals[7]), lineno))
+    if not out:
+        raise InputError(f"{p}: no relations found")
+    return out
+
+
+def write_tum(path: str | Path, trajectory: list[tuple[str, Pose2]]) -> Path:
+    """TUM trajectory ``t x y z qx qy qz qw``, one line per pose, timestamp text verbatim."""
+    p = Path(path)
+    lines = []
+    for text, pose in trajectory:
+        q = yaw_to_quat(pose.yaw)
+        lines.append(f"{text} {pose.x:.6f} {pose.y:.6f} 0.000000 "
+                     f"{q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}")
+    p.write_text("\n".join(lines) + ("\n" if lines else ""), encoding="utf-8")
+    return p
+
+
+def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
+    """Read a TUM trajectory (file order kept; ``#`` comments skipped)."""
+    p = Path(path)
+    out: list[tuple[str, Pose2]] = []
+    names = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+    with open_text(p) as f:
+        for lineno, line in enumerate(f, start=1):
+            tok = line.split()
+            if not tok or tok[0].startswith("#"):
+                continue
+            if len(tok) < 8:
+                raise InputError(f"{p}:{lineno}: expected 8 fields (t x y z qx qy qz qw), "
+                                 f"got {len(tok)}")
+            vals = []
+            for k, name in enumerate(names):
+                try:
+                    v = float(tok[k])
+                    if k == 0:
+                        stamp_us(tok[0])
+                except ValueError:
+                    raise InputError(
+                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number") from None
+                if not math.isfinite(v):
+                    raise InputError(f"{p}:{lineno}: field {name} = {tok[k]!r} is not finite")
+                vals.append(v)
+            if vals[4] == vals[5] == vals[6] == vals[7] == 0.0:
+                raise InputError(f"{p}:{lineno}: quaternion is all zeros")
+            out.append((tok[0], Pose2(vals[1], vals[2], quat_to_yaw(vals[4:8]))))
+    if not out:
+        raise InputError(f"{p}: no poses found")
+    return out
+
+
+def _match_indices(keys: npt.NDArray[np.int64], queries: npt.NDArray[np.int64],
+                   tol_us: int) -> npt.NDArray[np.int64]:
+    """Index into ``keys`` of each query: exact key (first occurrence), else nearest within tol."""
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    pos = np.searchsorted(sk, queries, side="left")
+    out = np.full(len(queries), -1, dtype=np.int64)
+    n = len(sk)
+    for side in (0, -1):
+        cand = np.clip(pos + side, 0, n - 1)
+        d = np.abs(sk[cand] - queries)
+        big = np.iinfo(np.int64).max
+        best_d = np.where(out >= 0, np.abs(keys[np.clip(out, 0, None)] - queries), big)
+        better = (d <= tol_us) & (d < best_d)
+        out = np.where(better, order[cand], out)
+    # exact hits: first occurrence in file order among equal keys
+    exact = (pos < n) & (sk[np.clip(pos, 0, n - 1)] == queries)
+    out = np.where(exact, order[np.clip(pos, 0, n - 1)], out)
+    return out
+
+
+def _compose_arrays(a: F64Array, b: F64Array) -> F64Array:
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
+                     wrap_angles(a[:, 2] + b[:, 2])], axis=1)
+
+
+def _inverse_arrays(a: F64Array) -> F64Array:
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.stack([-c * a[:, 0] - s * a[:, 1], s * a[:, 0] - c * a[:, 1], -a[:, 2]], axis=1)
+
+
+def evaluate_relations(trajectory: list[tuple[str, Pose2]], relations: list[Relation],
+                       tolerance_s: float = 1e-3) -> dict[str, Any]:
+    """The relation error of a trajectory (see the module doc). Missing timestamps are counted.
+
+    Returns a dict with ``n``, ``missing``, ``trans_mean``, ``trans_std``, ``rot_mean``,
+    ``rot_std`` (deg), ``trans2_mean`` (m^2), ``rot2_mean`` (deg^2), the same for Cartographer's
+    composition under ``carto_*``, ``trans_max``, ``trans_median`` and per-relation arrays under
+    ``per_relation`` (translational error, NaN when missing).
+    """
+    if not trajectory:
+        raise InputError("empty trajectory")
+    keys = np.array([stamp_us(t) for t, _ in trajectory], dtype=np.int64)
+    poses = np.array([[p.x, p.y, p.yaw] for _, p in trajectory], dtype=np.float64)
+    q1 = np.array([stamp_us(r.t1) for r in relations], dtype=np.int64)
+    q2 = np.array([stamp_us(r.t2) for r in relations], dtype=np.int64)
+    tol = round(tolerance_s * 1e6)
+    i1 = _match_indices(keys, q1, tol)
+    i2 = _match_indices(keys, q2, tol)
+    ok = (i1 >= 0) & (i2 >= 0)
+    truth = np.array([[r.delta.x, r.delta.y, r.delta.yaw] for r in relations], dtype=np.float64)
+    res: dict[str, Any] = {"n": int(ok.sum()), "missing": int((~ok).sum())}
+    per = np.full(len(relations), np.nan)
+    if ok.any():
+        x1, x2, ts = poses[i1[ok]], poses[i2[ok]], truth[ok]
+        delta = _compose_arrays(_inverse_arrays(x1), x2)
+        e = _compose_arrays(_inverse_arrays(ts), delta)
+        ec = _compose_arrays(delta, _inverse_arrays(ts))
+        for prefix, err in (("", e), ("carto_", ec)):
+            tr = np.hypot(err[:, 0], err[:, 1])
+            rot = np.degrees(np.abs(wrap_angles(err[:, 2])))
+            res[f"{prefix}trans_mean"] = float(tr.mean())
+            res[f"{prefix}trans_std"] = float(tr.std())
+            res[f"{prefix}rot_mean"] = float(rot.mean())
+            res[f"{prefix}rot_std"] = float(rot.std())
+            res[f"{prefix}trans2_mean"] = float((tr**2).mean())
+            res[f"{prefix}rot2_mean"] = float((rot**2).mean())
+            if prefix == "":
+                res["trans_median"] = float(np.median(tr))
+                res["trans_max"] = float(tr.max())
+                per[ok] = tr
+    else:
+        for k in ("trans_mean", "trans_std", "rot_mean", "rot_std", "trans2_mean", "rot2_mean"):
+            res[k] = float("nan")
+    res["per_relation"] = per
+    return res
+
+
+def relation_report(res: dict[str, Any]) -> dict[str, Any]:
+    """The JSON-serialisable part of :func:`evaluate_relations`'s result."""
+    return {k: v for k, v in res.items() if k != "per_relation"}

@@ -1,0 +1,398 @@
+"""CARMEN log reader: laser scans with their odometry, in file order.
+
+Supported messages (plain, ``.gz`` or ``.bz2`` files):
+
+* ``FLASER`` / ``RLASER``: ``n r1..rn laser_x laser_y laser_theta odom_x odom_y odom_theta
+  ipc_timestamp hostname logger_timestamp``; the beams span 180 degrees starting at -90 degrees
+  (1 degree for 180 beams, 0.5 degree for 360/361 beams), as the SICK LMS logs of the
+  Freiburg/Radish benchmark were recorded.
+* ``ROBOTLASER1`` / ``ROBOTLASER2``: ``laser_type start_angle fov angular_resolution max_range
+  accuracy remission_mode n r1..rn m e1..em laser_x laser_y laser_theta robot_x robot_y robot_theta
+  tv rv forward_safety side_safety turn_axis ipc_timestamp hostname logger_timestamp``; the start
+  angle and resolution are taken per line (they change within the hospital log).
+* ``ODOM x y theta tv rv accel ...`` and ``PARAM name value ...`` are kept as side records.
+
+A scan's timestamp is its ``ipc_timestamp``; the original token is kept verbatim in
+``timestamp_text`` because the benchmark's relations refer to it at microsecond precision. The
+file order is the physical order: timestamps of real logs run backwards and collide, so nothing here
+sorts or interpolates by time.
+
+Range semantics: readings ``>= range_max`` are no-returns (the SICK sentinel, 81.83 or 81.91 on
+the benchmark logs, 50.0 on ACES); FLASER lines carry no maximum range, so the reader takes the
+log's ``PARAM`` value if there is one, else the most frequent saturated reading of the file.
+"""
+
+from __future__ import annotations
+
+import bz2
+import gzip
+import io
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, overload
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.errors import InputError
+from augmap.geometry import Pose2
+
+F32Array = npt.NDArray[np.float32]
+
+LASER_MESSAGES = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2")
+DEFAULT_MESSAGES = ("FLASER", "ROBOTLASER1")
+
+
+@dataclass(frozen=True, eq=False)
+class ScanRecord:
+    """One planar laser scan with the robot's odometry at that instant.
+
+    Attributes:
+        timestamp: seconds (the log's ipc_timestamp, or the message stamp of a bag).
+        timestamp_text: the timestamp exactly as written in the log (all its decimals).
+        ranges: (n,) float32 ranges in metres; NaN/inf/<= range_min/>= range_max are invalid.
+        angle_min: angle of the first beam in the laser frame (rad).
+        angle_increment: angle between beams (rad, signed).
+        range_min: readings at or below it are invalid (m).
+        range_max: readings at or above it are no-returns (m).
+        odom: robot pose from odometry (odom frame), or None when the log has none.
+        laser_offset: the laser's pose in the robot frame.
+        index: position of the scan among the log's scans (0-based, file order).
+        line: 1-based line number in the file (0 for bag messages).
+        source: message type (FLASER, ROBOTLASER1, sensor_msgs/LaserScan, ...).
+    """
+
+    timestamp: float
+    timestamp_text: str
+    ranges: F32Array
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    odom: Pose2 | None
+    laser_offset: Pose2 = field(default_factory=Pose2)
+    index: int = 0
+    line: int = 0
+    source: str = "FLASER"
+
+    @property
+    def n_beams(self) -> int:
+        return int(self.ranges.shape[0])
+
+    def angles(self) -> npt.NDArray[np.float64]:
+        """Beam angles in the laser frame (rad)."""
+        return self.angle_min + self.angle_increment * np.arange(self.n_beams, dtype=np.float64)
+
+    @property
+    def laser_pose(self) -> Pose2 | None:
+        """The laser's pose in the odometry frame, when there is odometry."""
+        return None if self.odom is None else self.odom @ self.laser_offset
+
+
+@dataclass(frozen=True, slots=True)
+class OdomRecord:
+    """An ``ODOM`` line: robot pose and velocities."""
+
+    timestamp: float
+    timestamp_text: str
+    pose: Pose2
+    tv: float
+    rv: float
+    line: int
+
+
+@dataclass
+class CarmenLog:
+    """The scans of a log (iterable, indexable) plus its odometry, parameters and bad lines."""
+
+    path: Path
+    scans: list[ScanRecord]
+    odometry: list[OdomRecord]
+    params: dict[str, str]
+    bad_lines: list[tuple[int, str]]
+    has_odometry: bool
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    def __iter__(self) -> Iterator[ScanRecord]:
+        return iter(self.scans)
+
+    @overload
+    def __getitem__(self, i: int) -> ScanRecord: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[ScanRecord]: ...
+    def __getitem__(self, i: int | slice) -> ScanRecord | list[ScanRecord]:
+        return self.scans[i]
+
+    @property
+    def duration(self) -> float:
+        """Log duration in seconds (last minus first scan timestamp; 0 for < 2 scans)."""
+        if len(self.scans) < 2:
+            return 0.0
+        ts = np.array([s.timestamp for s in self.scans])
+        return float(ts.max() - ts.min())
+
+
+def open_text(path: str | Path) -> IO[str]:
+    """Open a text file, decompressing gzip or bzip2 by their magic bytes."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    with open(p, "rb") as f:
+        magic = f.read(3)
+    if magic[:2] == b"\x1f\x8b":
+        return io.TextIOWrapper(gzip.open(p, "rb"), encoding="utf-8", errors="replace")
+    if magic == b"BZh":
+        return io.TextIOWrapper(bz2.open(p, "rb"), encoding="utf-8", errors="replace")
+    return open(p, encoding="utf-8", errors="replace")
+
+
+class _BadLineError(Exception):
+    def __init__(self, field_name: str, value: str, why: str = "") -> None:
+        super().__init__(field_name, value, why)
+        self.field_name = field_name
+        self.value = value
+        self.why = why
+
+    def describe(self) -> str:
+        extra = f" ({self.why})" if self.why else ""
+        return f"field {self.field_name} = {self.value!r}{extra}"
+
+
+def _num(tok: list[str], i: int, name: str) -> float:
+    if i >= len(tok):
+        raise _BadLineError(name, "<missing>", f"line has only {len(tok)} fields")
+    try:
+        v = float(tok[i])
+    except ValueError:
+        raise _BadLineError(name, tok[i], "not a number") from None
+    if not math.isfinite(v):
+        raise _BadLineError(name, tok[i], "not finite")
+    return v
+
+
+def _count(tok: list[str], i: int, name: str, limit: int = 100_000) -> int:
+    if i >= len(tok):
+        raise _BadLineError(name, "<missing>", f"line has only {len(tok)} fields")
+    try:
+        n = int(tok[i])
+    except ValueError:
+        raise _BadLineError(name, tok[i], "not an integer") from None
+    if n < 0 or n > limit:
+        raise _BadLineError(name, tok[i], f"must be in [0, {limit}]")
+    return n
+
+
+def _ranges(tok: list[str], start: int, n: int) -> F32Array:
+    if start + n > len(tok):
+        raise _BadLineError("range_readings", f"{len(tok) - start} values", f"expected {n}")
+    try:
+        r = np.array(tok[start : start + n], dtype=np.float32)
+    except ValueError:
+        for k in range(start, start + n):
+            try:
+                float(tok[k])
+            except ValueError:
+                raise _BadLineError(f"range[{k - start}]", tok[k], "not a number") from None
+        raise
+    return r
+
+
+def _stamp(tok: list[str], i: int) -> tuple[float, str]:
+    v = _num(tok, i, "ipc_timestamp")
+    return v, tok[i]
+
+
+def _flaser_angles(n: int) -> tuple[float, float]:
+    """(angle_min, increment) of an n-beam FLASER line spanning 180 degrees from -90 degrees."""
+    if n <= 1:
+        return -math.pi / 2, 0.0
+    inc = math.pi / (n - 1) if n % 2 == 1 else math.pi / n
+    return -math.pi / 2, inc
+
+
+@dataclass
+class _RawScan:
+    stamp: float
+    text: str
+    ranges: F32Array
+    angle_min: float
+    angle_inc: float
+    range_max: float | None
+    laser: Pose2
+    robot: Pose2
+    line: int
+    source: str
+
+
+def _parse_flaser(tok: list[str], lineno: int) -> _RawScan:
+    n = _count(tok, 1, "num_readings")
+    r = _ranges(tok, 2, n)
+    k = 2 + n
+    if len(tok) < k + 7:
+        raise _BadLineError("fields", str(len(tok)), f"FLASER with {n} readings needs {k + 9}")
+    laser = Pose2(_num(tok, k, "x"), _num(tok, k + 1, "y"), _num(tok, k + 2, "theta"))
+    odom = Pose2(_num(tok, k + 3, "odom_x"), _num(tok, k + 4, "odom_y"),
+                 _num(tok, k + 5, "odom_theta"))
+    stamp, text = _stamp(tok, k + 6)
+    amin, inc = _flaser_angles(n)
+    return _RawScan(stamp, text, r, amin, inc, None, laser, odom, lineno, tok[0])
+
+
+def _parse_robotlaser(tok: list[str], lineno: int) -> _RawScan:
+    start = _num(tok, 2, "start_angle")
+    _num(tok, 3, "field_of_view")
+    res = _num(tok, 4, "angular_resolution")
+    max_range = _num(tok, 5, "maximum_range")
+    n = _count(tok, 8, "num_readings")
+    r = _ranges(tok, 9, n)
+    m = _count(tok, 9 + n, "num_remissions")
+    k = 10 + n + m
+    if len(tok) < k + 12:
+        raise _BadLineError("fields", str(len(tok)),
+                            f"ROBOTLASER1 with {n} readings needs {k + 14}")
+    laser = Pose2(_num(tok, k, "laser_pose_x"), _num(tok, k + 1, "laser_pose_y"),
+                  _num(tok, k + 2, "laser_pose_theta"))
+    robot = Pose2(_num(tok, k + 3, "robot_pose_x"), _num(tok, k + 4, "robot_pose_y"),
+                  _num(tok, k + 5, "robot_pose_theta"))
+    stamp, text = _stamp(tok, k + 11)
+    if max_range <= 0:
+        raise _BadLineError("maximum_range", tok[5], "must be > 0")
+    return _RawScan(stamp, text, r, start, res, max_range, laser, robot, lineno, tok[0])
+
+
+def _sentinel_range(raws: list[_RawScan]) -> float:
+    """The no-return value of a log without a max-range field: its most frequent saturated
+    reading."""
+    if not raws:
+        return math.inf
+    allr = np.concatenate([s.ranges for s in raws])
+    allr = allr[np.isfinite(allr)]
+    if allr.size == 0:
+        return math.inf
+    top = float(allr.max())
+    # The sentinel is written often and identically; a genuine farthest reading is rare.
+    vals, counts = np.unique(allr[allr >= 0.9 * top], return_counts=True)
+    best = int(np.argmax(counts))
+    if counts[best] >= max(3, allr.size // 10000):
+        return float(vals[best])
+    return top + 1e-3
+
+
+def read_carmen(
+    path: str | Path,
+    skip_bad_lines: bool = False,
+    messages: tuple[str, ...] = DEFAULT_MESSAGES,
+    range_max: float | None = None,
+    range_min: float = 0.0,
+) -> CarmenLog:
+    """Read the laser scans of a CARMEN log, in file order.
+
+    Args:
+        path: the log (plain, .gz or .bz2).
+        skip_bad_lines: count malformed lines (``CarmenLog.bad_lines``) instead of raising.
+        messages: which laser messages become scans (default FLASER and ROBOTLASER1).
+        range_max: no-return threshold for messages without a max-range field (FLASER/RLASER);
+            default the log's ``PARAM`` laser max range, else its saturated reading.
+        range_min: readings at or below it are invalid.
+    Raises:
+        InputError: naming the file, line, field and value of the first malformed line (unless
+            skip_bad_lines), or when the file holds no laser message at all.
+    """
+    p = Path(path)
+    for m in messages:
+        if m not in LASER_MESSAGES:
+            raise InputError(
+                f"unknown CARMEN laser message {m!r}; known: {', '.join(LASER_MESSAGES)}")
+    raws: list[_RawScan] = []
+    odometry: list[OdomRecord] = []
+    params: dict[str, str] = {}
+    bad: list[tuple[int, str]] = []
+    with open_text(p) as f:
+        for lineno, line in enumerate(f, start=1):
+            tok = line.split()
+            if not tok or tok[0].startswith("#"):
+                continue
+            kind = tok[0]
+            try:
+                if kind in messages:
+                    if kind in ("FLASER", "RLASER"):
+                        raws.append(_parse_flaser(tok, lineno))
+                    else:
+                        raws.append(_parse_robotlaser(tok, lineno))
+                elif kind == "ODOM":
+                    pose = Pose2(_num(tok, 1, "x"), _num(tok, 2, "y"), _num(tok, 3, "theta"))
+                    tv, rv = _num(tok, 4, "tv"), _num(tok, 5, "rv")
+                    stamp, text = _stamp(tok, 7)
+                    odometry.append(OdomRecord(stamp, text, pose, tv, rv, lineno))
+                elif kind == "PARAM":
+                    if len(tok) < 3:
+                        raise _BadLineError("param_value", "<missing>")
+                    params[tok[1]] = tok[2]
+            except _BadLineError as e:
+                msg = f"{p}:{lineno}: bad {kind} line: {e.describe()}"
+                if not skip_bad_lines:
+                    raise InputError(msg) from None
+                bad.append((lineno, msg))
+    if not raws:
+        raise InputError(f"{p}: no laser scans ({'/'.join(messages)}) found")
+
+    if range_max is None:
+        for key in ("laser_front_laser_max_range", "robot_front_laser_max",
+                    "laser_front_laser_maxrange"):
+            if key in params:
+                try:
+                    range_max = float(params[key])
+                except ValueError:
+                    raise InputError(
+                        f"{p}: PARAM {key} = {params[key]!r} is not a number") from None
+                break
+    flaser_max = range_max if range_max is not None else _sentinel_range(
+        [s for s in raws if s.range_max is None])
+
+    # The laser offset on the robot: constant on real logs; take the median when lines agree to
+    # 1 mm / 0.1 degree (removes the logs' 6-decimal rounding), else keep each line's own.
+    offs = np.array([(s.robot.between(s.laser)).as_array() for s in raws])
+    med = np.median(offs, axis=0)
+    constant = bool(
+        np.all(np.abs(offs[:, :2] - med[:2]) < 1e-3)
+        and np.all(np.abs(np.angle(np.exp(1j * (offs[:, 2] - med[2])))) < 1.75e-3)
+    )
+    const_off = Pose2(*med)
+    odo = np.array([s.robot.as_array() for s in raws])
+    has_odom = bool(np.ptp(odo, axis=0).max() > 0) if len(raws) > 1 else True
+
+    scans: list[ScanRecord] = []
+    for i, s in enumerate(raws):
+        scans.append(
+            ScanRecord(
+                timestamp=s.stamp,
+                timestamp_text=s.text,
+                ranges=s.ranges,
+                angle_min=s.angle_min,
+                angle_increment=s.angle_inc,
+                range_min=range_min,
+                range_max=s.range_max if s.range_max is not None else flaser_max,
+                odom=s.robot if has_odom else None,
+                laser_offset=const_off if constant else Pose2(*offs[i]),
+                index=i,
+                line=s.line,
+                source=s.source,
+            )
+        )
+    return CarmenLog(p, scans, odometry, params, bad, has_odom)
+
+
+def valid_mask(scan: ScanRecord) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """(hit, no_return) beam masks: finite returns inside (range_min, range_max), and no-returns.
+
+    NaN, negative and <= range_min readings are neither; +inf and >= range_max are no-returns.
+    """
+    r = scan.ranges
+    with np.errstate(invalid="ignore"):
+        hit = np.isfinite(r) & (r > scan.range_min) & (r < scan.range_max)
+        nor = (np.isposinf(r) | (r >= scan.range_max)) & ~np.isnan(r)
+    return hit, nor

@@ -1,0 +1,466 @@
+"""The SLAM pipeline: scans in, robot poses and the robot map out (Hess et al. 2016 structure).
+
+Per scan (local SLAM, in the *local* frame):
+
+1. the returns (within ``max_range``) are moved into the robot frame through the laser offset and
+   voxel-filtered; no-return beams never become hits;
+2. the pose is predicted from the scan-to-scan odometry delta (or, without odometry, by repeating
+   the last matched motion);
+3. a real-time correlative search around the prediction, then a bicubic least-squares refinement,
+   matches the scan against the older of the two active submaps;
+4. the motion filter decides whether the scan becomes a graph node; nodes are inserted into both
+   active submaps (a new submap starts every ``submap_scans`` insertions and the older one is
+   finished at twice that, building its branch-and-bound pyramid).
+
+Back end: each node gets intra-submap constraints, a local-SLAM constraint to the previous node
+(and an odometry one), and is searched by branch-and-bound against nearby finished submaps; a
+finished submap is searched against older nearby nodes. Matches above ``loop_min_score`` become
+Huber-robust loop closures; the graph is optimised with GTSAM every ``optimize_every_n_nodes``.
+
+Every input scan gets a pose: its local pose composed with the optimisation correction of the
+bracketing nodes (interpolated by scan index, never by time, since real logs' timestamps run
+backwards).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.geometry import Pose2, wrap_angle
+from augmap.grid.occupancy import LogOddsParams, OccupancyLayer
+from augmap.grid.spec import GridSpec
+from augmap.slam.config import SlamConfig
+from augmap.slam.logs import ScanRecord
+from augmap.slam.matching import (
+    angular_step,
+    branch_and_bound,
+    correlative_match,
+    refine_pose,
+)
+from augmap.slam.posegraph import Constraint, PoseGraph
+from augmap.slam.submaps import ProbabilityParams, Submap
+
+F64Array = npt.NDArray[np.float64]
+
+__all__ = ["Mapper", "Node", "SlamConfig", "voxel_filter"]
+
+
+def voxel_filter(points: F64Array, size: float) -> F64Array:
+    """Keep the first point (in beam order) of each ``size`` voxel; order preserved."""
+    if size <= 0 or len(points) < 2:
+        return points
+    keys = np.floor(points / size).astype(np.int64)
+    k = keys[:, 0] * 73856093 ^ keys[:, 1] * 19349663
+    _, first = np.unique(k, return_index=True)
+    return points[np.sort(first)]
+
+
+@dataclass
+class Node:
+    """A scan inserted into the map (a pose-graph node)."""
+
+    id: int
+    scan_index: int
+    timestamp: float
+    local: Pose2
+    points: F64Array  # returns in the robot frame
+    frees: F64Array  # no-return ray ends in the robot frame
+    sensor: tuple[float, float]  # laser position in the robot frame
+    loop_points: F64Array
+    loop_step: float
+    submaps: list[int] = field(default_factory=list)
+
+
+@dataclass
+class _Tracked:
+    timestamp: float
+    timestamp_text: str
+    local: Pose2
+    node: int  # last node at or before this scan, -1 if none
+    inserted: bool
+    laser_offset: Pose2
+
+
+class _Sampler:
+    """Cartographer's fixed-ratio sampler: pulses so that pulses / samples stays at ``ratio``."""
+
+    __slots__ = ("n", "pulses", "ratio")
+
+    def __init__(self, ratio: float) -> None:
+        self.ratio = ratio
+        self.n = 0
+        self.pulses = 0
+
+    def pulse(self) -> bool:
+        self.n += 1
+        if self.pulses < self.ratio * self.n:
+            self.pulses += 1
+            return True
+        return False
+
+
+class Mapper:
+    """Online 2D LiDAR SLAM: feed scans in file order with :meth:`add_scan`, then :meth:`finish`.
+
+    Poses are the robot's (the frame the odometry refers to) in the map frame; the map frame is
+    the odometry frame at the first scan (identity when there is no odometry).
+    """
+
+    def __init__(self, config: SlamConfig | None = None) -> None:
+        self.config = config or SlamConfig()
+        c = self.config
+        self._pparams = ProbabilityParams(c.p_hit, c.p_miss, c.p_min, c.p_max)
+        self.graph = PoseGraph()
+        self.submaps: list[Submap] = []
+        self.active: list[Submap] = []
+        self.nodes: list[Node] = []
+        self.scans: list[_Tracked] = []
+        self._samplers: dict[int, _Sampler] = {}
+        self._last_local: Pose2 | None = None
+        self._last_delta = Pose2()
+        self._last_odom: Pose2 | None = None
+        self._last_node_local: Pose2 | None = None
+        self._last_node_time = 0.0
+        self._travel_since_closure = 0.0
+        self._nodes_since_opt = 0
+        self._finished = False
+        self._prev_node_odom: Pose2 | None = None
+        self.timing: dict[str, float] = {"local": 0.0, "insert": 0.0, "loop": 0.0, "optimize": 0.0}
+        self.counts: dict[str, int] = {"loop_searches": 0, "loop_closures": 0, "csm": 0,
+                                       "no_points": 0}
+
+    # ------------------------------------------------------------------------------------------
+    # helpers
+    def _points(self, scan: ScanRecord) -> tuple[F64Array, F64Array]:
+        """(returns, no-return ray ends) in the robot frame."""
+        c = self.config
+        r = scan.ranges.astype(np.float64)
+        a = scan.angles()
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(r)
+            lo = max(c.min_range, scan.range_min)
+            nor_thr = scan.range_max - c.no_return_margin
+            hit = finite & (r > lo) & (r < nor_thr) & (r <= c.max_range)
+            nor = (np.isposinf(r) | (finite & ((r >= nor_thr) | (r > c.max_range))))
+        cs, sn = np.cos(a), np.sin(a)
+        hp = np.stack([r[hit] * cs[hit], r[hit] * sn[hit]], axis=1)
+        off = scan.laser_offset
+        hp = off.apply(hp) if len(hp) else np.zeros((0, 2))
+        hp = voxel_filter(hp, c.voxel_filter_size)
+        if c.missing_data_ray_length > 0 and nor.any():
+            L = c.missing_data_ray_length
+            fp = off.apply(np.stack([L * cs[nor], L * sn[nor]], axis=1))
+        else:
+            fp = np.zeros((0, 2))
+        return hp, fp
+
+    def _correction(self) -> Pose2:
+        """map <- local transform of the current estimate (from the newest optimised submap)."""
+        for sm in reversed(self.submaps):
+            g = self.graph.submaps.get(sm.index)
+            if g is not None:
+                return g @ sm.local_pose.inverse()
+        return Pose2()
+
+    def _loop_window(self) -> tuple[float, float]:
+        c = self.config
+        lin = min(c.loop_linear_window,
+                  c.loop_min_linear_window + c.loop_window_growth * self._travel_since_closure)
+        span = max(c.loop_linear_window - c.loop_min_linear_window, 1e-9)
+        frac = (lin - c.loop_min_linear_window) / span
+        ang = c.loop_min_angular_window + frac * (c.loop_angular_window - c.loop_min_angular_window)
+        return lin, math.radians(ang)
+
+    # ------------------------------------------------------------------------------------------
+    def add_scan(self, scan: ScanRecord) -> Pose2:
+        """Track one scan (file order); returns the robot pose in the map frame."""
+        if self._finished:
+            raise RuntimeError("Mapper.finish() was called; create a new Mapper")
+        c = self.config
+        t0 = time.perf_counter()
+        pts, frees = self._points(scan)
+        odom = scan.odom
+        # -- prediction
+        if self._last_local is None:
+            local = odom if odom is not None else Pose2()
+            pred = local
+        else:
+            if odom is not None and self._last_odom is not None:
+                delta = self._last_odom.between(odom)
+            else:
+                delta = self._last_delta
+            pred = self._last_local @ delta
+            local = pred
+            matching = self.active[0] if self.active else None
+            if matching is not None and len(pts) >= 10:
+                local = self._match_local(matching, pts, pred, odom is not None)
+            elif len(pts) < 10:
+                self.counts["no_points"] += 1
+        if self._last_local is not None:
+            self._last_delta = self._last_local.between(local)
+        self._last_local = local
+        self._last_odom = odom
+        self.timing["local"] += time.perf_counter() - t0
+        # -- motion filter
+        insert = len(pts) >= 10 and (
+            self._last_node_local is None
+            or self._last_node_local.between(local).translation_norm() > c.motion_max_distance
+            or abs(wrap_angle(local.yaw - self._last_node_local.yaw))
+            > math.radians(c.motion_max_angle)
+            or abs(scan.timestamp - self._last_node_time) > c.motion_max_time
+        )
+        if insert:
+            self._insert_node(scan, local, pts, frees)
+        node = self.nodes[-1].id if self.nodes else -1
+        self.scans.append(_Tracked(scan.timestamp, scan.timestamp_text, local, node, insert,
+                                   scan.laser_offset))
+        return self._correction() @ local
+
+    def _match_local(self, sm: Submap, pts: F64Array, pred: Pose2, has_odom: bool) -> Pose2:
+        c = self.config
+        inv = sm.local_pose.inverse()
+        p_s = inv @ pred
+        init = (p_s.x, p_s.y, p_s.yaw)
+        use_csm = c.csm_enabled or not has_odom
+        if use_csm:
+            lin = c.csm_linear_window if has_odom else c.csm_linear_window_no_odom
+            ang = c.csm_angular_window if has_odom else c.csm_angular_window_no_odom
+            m = correlative_match(sm.grid, sm.origin, sm.resolution, pts, init, lin,
+                                  math.radians(ang), None, c.csm_translation_cost,
+                                  c.csm_rotation_cost, c.p_min)
+            self.counts["csm"] += 1
+            init = (m.x, m.y, m.yaw)
+        r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, init,
+                        target=(init[0], init[1]), occupied_weight=c.local_occupied_weight,
+                        translation_weight=c.local_translation_weight,
+                        rotation_weight=c.local_rotation_weight,
+                        max_iterations=c.local_iterations, p_min=c.p_min)
+        return sm.local_pose @ Pose2(r.x, r.y, r.yaw)
+
+    def _insert_node(self, scan: ScanRecord, local: Pose2, pts: F64Array, frees: F64Array) -> None:
+        c = self.config
+        t0 = time.perf_counter()
+        if self._last_node_local is not None:
+            self._travel_since_closure += self._last_node_local.between(local).translation_norm()
+        prev = self.nodes[-1] if self.nodes else None
+        # submap life cycle (Cartographer's ActiveSubmaps2D)
+        if not self.active or self.active[-1].num_scans >= c.submap_scans:
+            corr = self._correction()
+            sm = Submap(len(self.submaps), local, c.resolution, self._pparams)
+            self.submaps.append(sm)
+            self.active.append(sm)
+            self.graph.add_submap(sm.index, corr @ sm.local_pose)
+            self._samplers[sm.index] = _Sampler(c.loop_sampling_ratio)
+        off = scan.laser_offset
+        rng = np.hypot(pts[:, 0] - off.x, pts[:, 1] - off.y)
+        lp = pts[rng <= c.loop_max_point_range]
+        if len(lp) < 10:
+            lp = pts
+        node = Node(len(self.nodes), len(self.scans), scan.timestamp, local, pts, frees,
+                    (off.x, off.y), lp, angular_step(lp, c.resolution))
+        self.nodes.append(node)
+        corr = self._correction()
+        self.graph.add_node(node.id, corr @ local)
+        sid = node.id + 1
+        for sm in self.active:
+            rel = sm.local_pose.between(local)
+            sm.insert(rel, pts, frees, node.sensor, sid)
+            sm.node_ids.append(node.id)
+            node.submaps.append(sm.index)
+            self.graph.add(Constraint("intra", ("s", sm.index), ("x", node.id), rel,
+                                      (c.intra_sigma_xy, c.intra_sigma_xy,
+                                       math.radians(c.intra_sigma_yaw))))
+        if prev is not None:
+            self.graph.add(Constraint("local", ("x", prev.id), ("x", node.id),
+                                      prev.local.between(local),
+                                      (c.local_sigma_xy, c.local_sigma_xy,
+                                       math.radians(c.local_sigma_yaw))))
+            if c.odom_sigma_xy > 0 and scan.odom is not None and self._prev_node_odom is not None:
+                self.graph.add(Constraint("odom", ("x", prev.id), ("x", node.id),
+                                          self._prev_node_odom.between(scan.odom),
+                                          (c.odom_sigma_xy, c.odom_sigma_xy,
+                                           math.radians(c.odom_sigma_yaw))))
+        self._prev_node_odom = scan.odom
+        self._last_node_local = local
+        self._last_node_time = scan.timestamp
+        finished: Submap | None = None
+        if len(self.active) == 2 and self.active[0].num_scans >= 2 * c.submap_scans:
+            finished = self.active.pop(0)
+            finished.finish(c.loop_depth)
+        self.timing["insert"] += time.perf_counter() - t0
+        if c.loop_enabled:
+            t1 = time.perf_counter()
+            self._search_node(node)
+            if finished is not None:
+                self._search_submap(finished)
+            self.timing["loop"] += time.perf_counter() - t1
+        self._nodes_since_opt += 1
+        if c.optimize_every_n_nodes > 0 and self._nodes_since_opt >= c.optimize_every_n_nodes:
+            self.optimize(c.optimize_iterations)
+
+    # ------------------------------------------------------------------------------------------
+    # loop closure
+    def _node_global(self, n: Node) -> Pose2:
+        g = self.graph.nodes.get(n.id)
+        return g if g is not None else self._correction() @ n.local
+
+    def _try_match(self, sm: Submap, n: Node, lin: float, ang: float) -> bool:
+        c = self.config
+        assert sm.precomputed is not None
+        gs = self.graph.submaps[sm.index]
+        gn = self._node_global(n)
+        rel = gs.between(gn)
+        self.counts["loop_searches"] += 1
+        m = branch_and_bound(sm.precomputed, n.loop_points, (rel.x, rel.y, rel.yaw), lin, ang,
+                             c.loop_min_score, n.loop_step)
+        if m is None:
+            return False
+        r = refine_pose(sm.grid, sm.origin, sm.resolution, n.points, (m.x, m.y, m.yaw),
+                        target=(m.x, m.y), occupied_weight=c.loop_occupied_weight,
+                        translation_weight=c.loop_translation_weight,
+                        rotation_weight=c.loop_rotation_weight,
+                        max_iterations=c.loop_iterations, p_min=c.p_min)
+        self.graph.add(Constraint("loop", ("s", sm.index), ("x", n.id), Pose2(r.x, r.y, r.yaw),
+                                  (c.loop_sigma_xy, c.loop_sigma_xy,
+                                   math.radians(c.loop_sigma_yaw)), c.loop_huber, m.score))
+        self.counts["loop_closures"] += 1
+        self._travel_since_closure = 0.0
+        return True
+
+    def _search_node(self, n: Node) -> None:
+        c = self.config
+        gn = self._node_global(n)
+        lin, ang = self._loop_window()
+        for sm in self.submaps:
+            if not sm.finished or sm.index in n.submaps:
+                continue
+            gs = self.graph.submaps[sm.index]
+            if math.hypot(gs.x - gn.x, gs.y - gn.y) > c.loop_max_distance:
+                continue
+            if not self._samplers[sm.index].pulse():
+                continue
+            self._try_match(sm, n, lin, ang)
+
+    def _search_submap(self, sm: Submap) -> None:
+        c = self.config
+        gs = self.graph.submaps[sm.index]
+        lin, ang = self._loop_window()
+        members = set(sm.node_ids)
+        sampler = self._samplers[sm.index]
+        for n in self.nodes:
+            if n.id in members or n.id > sm.node_ids[-1]:
+                continue
+            gn = self._node_global(n)
+            if math.hypot(gs.x - gn.x, gs.y - gn.y) > c.loop_max_distance:
+                continue
+            if not sampler.pulse():
+                continue
+            self._try_match(sm, n, lin, ang)
+
+    # ------------------------------------------------------------------------------------------
+    def optimize(self, iterations: int) -> None:
+        t0 = time.perf_counter()
+        self.graph.optimize(iterations)
+        self._nodes_since_opt = 0
+        self.timing["optimize"] += time.perf_counter() - t0
+
+    def finish(self) -> None:
+        """Final optimisation (``final_iterations``); afterwards poses are final."""
+        if self._finished:
+            return
+        if self.nodes:
+            self.optimize(self.config.final_iterations)
+        self._finished = True
+
+    # ------------------------------------------------------------------------------------------
+    # results
+    @property
+    def loop_closures(self) -> int:
+        return self.counts["loop_closures"]
+
+    def node_poses(self) -> list[Pose2]:
+        """Global (map-frame) pose of every node, current estimate."""
+        return [self._node_global(n) for n in self.nodes]
+
+    @property
+    def poses(self) -> list[Pose2]:
+        """Robot pose in the map frame of every scan added so far, in input order."""
+        if not self.scans:
+            return []
+        if not self.nodes:
+            return [s.local for s in self.scans]
+        g = self.node_poses()
+        corr = [gp @ n.local.inverse() for gp, n in zip(g, self.nodes, strict=True)]
+        node_scan = np.array([n.scan_index for n in self.nodes])
+        out: list[Pose2] = []
+        for i, s in enumerate(self.scans):
+            a = s.node
+            if a < 0:
+                out.append(corr[0] @ s.local)
+                continue
+            b = a + 1
+            if b >= len(self.nodes) or node_scan[a] == i:
+                out.append(corr[a] @ s.local)
+                continue
+            fa = (i - node_scan[a]) / float(node_scan[b] - node_scan[a])
+            ca, cb = corr[a], corr[b]
+            dyaw = wrap_angle(cb.yaw - ca.yaw)
+            ci = Pose2(ca.x + fa * (cb.x - ca.x), ca.y + fa * (cb.y - ca.y), ca.yaw + fa * dyaw)
+            out.append(ci @ s.local)
+        return out
+
+    def trajectory(self, frame: str = "robot") -> list[tuple[str, Pose2]]:
+        """(timestamp text, pose) per scan; ``frame="laser"`` composes each scan's laser offset."""
+        if frame not in ("robot", "laser"):
+            raise ValueError(f"frame must be 'robot' or 'laser', got {frame!r}")
+        ps = self.poses
+        if frame == "laser":
+            ps = [p @ s.laser_offset for p, s in zip(ps, self.scans, strict=True)]
+        return [(s.timestamp_text, p) for s, p in zip(self.scans, ps, strict=True)]
+
+    def occupancy(self, resolution: float | None = None,
+                  margin: float = 1.0) -> tuple[GridSpec, npt.NDArray[np.int8]]:
+        """The robot map from the current node poses: (spec, int8 ROS values -1/0..100)."""
+        c = self.config
+        res = float(resolution if resolution is not None else c.resolution)
+        g = self.node_poses()
+        if not g:
+            spec = GridSpec(res, 1, 1, (0.0, 0.0, 0.0))
+            return spec, np.full((1, 1), -1, dtype=np.int8)
+        ends, origins, hits = [], [], []
+        for gp, n in zip(g, self.nodes, strict=True):
+            o = gp.apply(np.array([n.sensor]))[0]
+            for arr, h in ((n.points, True), (n.frees, False)):
+                if len(arr):
+                    ends.append(gp.apply(arr))
+                    origins.append(np.broadcast_to(o, (len(arr), 2)))
+                    hits.append(np.full(len(arr), h))
+        E = np.concatenate(ends)
+        O = np.concatenate(origins)
+        H = np.concatenate(hits)
+        allp = np.concatenate([E, O])
+        bbox = (float(allp[:, 0].min()), float(allp[:, 1].min()),
+                float(allp[:, 0].max()), float(allp[:, 1].max()))
+        spec = GridSpec.covering(bbox, res, margin)
+        layer = OccupancyLayer(spec, LogOddsParams(p_hit=c.map_p_hit, p_miss=c.map_p_miss))
+        layer.update_beams(O, E, H)
+        return spec, layer.to_int8()
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "scans": len(self.scans),
+            "inserted": len(self.nodes),
+            "submaps": len(self.submaps),
+            "loop_closures": self.loop_closures,
+            "loop_searches": self.counts["loop_searches"],
+            "optimizations": self.graph.optimizations,
+            "scans_without_points": self.counts["no_points"],
+            "timing_s": {k: round(v, 3) for k, v in self.timing.items()},
+            "submap_bytes": int(sum(s.nbytes for s in self.submaps)),
+        }

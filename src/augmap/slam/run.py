@@ -1,0 +1,124 @@
+"""Run the mapper over a whole log and write the results (the body of ``augmap slam``).
+
+Outputs in the folder: ``map.yaml`` + ``map.pgm`` (nav2 trinary), ``map.png`` (picture with the
+trajectory), ``trajectory.txt`` (TUM, one line per input scan), ``posegraph.json``, ``stats.json``
+and ``config.yaml`` (the configuration used).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import tracemalloc
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from augmap.errors import InputError
+from augmap.slam.config import SlamConfig
+from augmap.slam.logs import ScanRecord
+from augmap.slam.mapper import Mapper
+
+
+@dataclass
+class LoadedLog:
+    """Scans of a log or bag plus what the reader reported."""
+
+    path: Path
+    scans: list[ScanRecord]
+    bad_lines: list[tuple[int, str]]
+    kind: str
+
+
+def is_bag(path: Path) -> bool:
+    """ROS 1 ``.bag``, MCAP, or a ROS 2 bag folder (``metadata.yaml``)."""
+    return path.suffix in (".bag", ".mcap", ".db3") or (path.is_dir() and
+                                                         (path / "metadata.yaml").is_file())
+
+
+def load_scans(path: str | Path, skip_bad_lines: bool = False, scan_topic: str | None = None,
+               odom_topic: str | None = None) -> LoadedLog:
+    """Read a CARMEN log or a ROS bag (chosen by the path)."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such file or folder")
+    if is_bag(p):
+        from augmap.slam.bags import read_bag
+
+        bag = read_bag(p, scan_topic=scan_topic, odom_topic=odom_topic)
+        return LoadedLog(p, bag.scans, [], "bag")
+    from augmap.slam.logs import read_carmen
+
+    log = read_carmen(p, skip_bad_lines=skip_bad_lines)
+    return LoadedLog(p, log.scans, log.bad_lines, "carmen")
+
+
+def log_duration(scans: Sequence[ScanRecord]) -> float:
+    if len(scans) < 2:
+        return 0.0
+    ts = np.array([s.timestamp for s in scans])
+    return float(ts.max() - ts.min())
+
+
+def run_mapper(scans: Sequence[ScanRecord], config: SlamConfig | None = None,
+               progress: Callable[[int], None] | None = None,
+               measure_memory: bool = False) -> tuple[Mapper, dict[str, Any]]:
+    """Feed every scan, finish, and return the mapper with run statistics."""
+    if measure_memory:
+        tracemalloc.start()
+    mapper = Mapper(config)
+    t0 = time.perf_counter()
+    for i, s in enumerate(scans):
+        mapper.add_scan(s)
+        if progress is not None:
+            progress(i + 1)
+    mapper.finish()
+    wall = time.perf_counter() - t0
+    dur = log_duration(scans)
+    stats: dict[str, Any] = mapper.stats()
+    stats.update({
+        "wall_s": round(wall, 3),
+        "log_duration_s": round(dur, 3),
+        "realtime_factor": round(dur / wall, 2) if wall > 0 else None,
+    })
+    if measure_memory:
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        stats["peak_traced_mb"] = round(peak / 2**20, 1)
+    return mapper, stats
+
+
+def write_outputs(mapper: Mapper, out: str | Path, stats: dict[str, Any], frame: str = "robot",
+                  resolution: float | None = None) -> dict[str, Path]:
+    """Write map, picture, trajectory, pose graph, stats and config into ``out``."""
+    from augmap.grid.mapio import write_map
+    from augmap.grid.render import MapPicture, layer_rgb
+    from augmap.slam.evaluate import write_tum
+
+    d = Path(out)
+    d.mkdir(parents=True, exist_ok=True)
+    spec, data = mapper.occupancy(resolution)
+    paths: dict[str, Path] = {}
+    paths["map"] = write_map(d / "map.yaml", data, spec, mode="trinary")
+    traj = mapper.trajectory(frame)
+    pic = MapPicture(spec, layer_rgb(data))
+    if traj:
+        pts = np.array([[p.x, p.y] for _, p in traj])
+        pic.path(pts, colour=(0, 110, 255), width=1)
+    pic.title(f"augmap slam: {stats.get('scans', 0)} scans, {stats.get('loop_closures', 0)} "
+              "loop closures")
+    paths["png"] = pic.save(d / "map.png")
+    paths["trajectory"] = write_tum(d / "trajectory.txt", traj)
+    pg = d / "posegraph.json"
+    pg.write_text(json.dumps(mapper.graph.to_json()), encoding="utf-8")
+    paths["posegraph"] = pg
+    st = d / "stats.json"
+    st.write_text(json.dumps(stats, indent=2), encoding="utf-8")
+    paths["stats"] = st
+    cf = d / "config.yaml"
+    cf.write_text(mapper.config.to_yaml(), encoding="utf-8")
+    paths["config"] = cf
+    return paths
