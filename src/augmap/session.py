@@ -701,12 +701,14 @@ class Session:
             pts = pts[np.isfinite(pts).all(axis=1)]
             if len(pts) == 0:
                 return []
+            # one cell of margin: a beam ending exactly on a cell edge may touch the next cell
+            pad = self._spec.resolution
             win = self._spec.window(
                 (
-                    float(pts[:, 0].min()),
-                    float(pts[:, 1].min()),
-                    float(pts[:, 0].max()),
-                    float(pts[:, 1].max()),
+                    float(pts[:, 0].min()) - pad,
+                    float(pts[:, 1].min()) - pad,
+                    float(pts[:, 0].max()) + pad,
+                    float(pts[:, 1].max()) + pad,
                 )
             )
             if win.empty:
@@ -1063,13 +1065,29 @@ def rehome_layer(
 
 
 def _resample(src: npt.NDArray[Any], old: GridSpec, new: GridSpec, fill: float) -> npt.NDArray[Any]:
-    """Nearest-cell resampling of a layer onto another spec (centres of the new cells)."""
+    """Resample a layer onto another spec, keeping every observation.
+
+    Each new cell takes the old cell under its centre; then every observed old cell (value !=
+    ``fill``) is also folded, by maximum, into the new cell under its own centre, so a coarser
+    grid keeps small obstacles (conservative for occupancy: larger values are more occupied) and
+    a cell left unknown by the centre sample takes the observations inside it.
+    """
     iy, ix = np.mgrid[0 : new.height, 0 : new.width]
     centres = new.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
     oc = old.world_to_cell(centres)
     ok = old.contains(oc)
     out = np.full(new.width * new.height, fill, dtype=src.dtype)
     out[ok] = src[oc[ok, 1], oc[ok, 0]]
+    sy, sx = np.nonzero(src != fill)
+    if len(sx):
+        cells = new.world_to_cell(old.cell_to_world(np.stack([sx, sy], axis=1)))
+        inside = new.contains(cells)
+        flat = cells[inside, 1] * new.width + cells[inside, 0]
+        best = np.full(out.shape, -np.inf)
+        np.maximum.at(best, flat, src[sy[inside], sx[inside]].astype(np.float64))
+        has = np.isfinite(best)
+        take = has & ((out == fill) | (best > out))
+        out[take] = best[take].astype(src.dtype)
     return out.reshape(new.shape)
 
 
