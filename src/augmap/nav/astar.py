@@ -557,6 +557,14 @@ class AStarPlanner:
         self._state = np.empty(0, dtype=np.int32)
         self._gen = 0
 
+    def warmup(self) -> None:
+        """Load (or compile) the numba kernels now, so the first timed plan measures planning."""
+        spec = GridSpec(1.0, 4, 4)
+        cost = np.zeros(spec.shape, np.uint8)
+        cost[1, 1] = LETHAL
+        smooth_path(self.plan_cells(cost, spec, (0, 0), (3, 3)), cost, spec)
+        self._shape = (0, 0)
+
     def _workspace(self, shape: tuple[int, int]) -> None:
         n = shape[0] * shape[1]
         if shape != self._shape or self._gen > 1_000_000_000:
