@@ -19,6 +19,7 @@ def room(
     size: tuple[float, float] = (6.0, 4.0),
     height: float = 2.5,
     table: bool = True,
+    wall: float = 0.1,
 ) -> trimesh.Trimesh:
     """A room [0, sx] x [0, sy] with a floor at z = 0, four walls, a ceiling, and a table.
 
@@ -29,10 +30,10 @@ def room(
     parts = [
         box((0, 0, -0.05), (sx, sy, 0.0)),  # floor slab
         box((0, 0, height), (sx, sy, height + 0.05)),  # ceiling
-        box((-0.1, 0, 0), (0, sy, height)),
-        box((sx, 0, 0), (sx + 0.1, sy, height)),
-        box((0, -0.1, 0), (sx, 0, height)),
-        box((0, sy, 0), (sx, sy + 0.1, height)),
+        box((-wall, 0, 0), (0, sy, height)),
+        box((sx, 0, 0), (sx + wall, sy, height)),
+        box((0, -wall, 0), (sx, 0, height)),
+        box((0, sy, 0), (sx, sy + wall, height)),
     ]
     if table:
         parts += [
