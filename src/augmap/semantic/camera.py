@@ -179,9 +179,7 @@ class Intrinsics:
         }
 
 
-def _intrinsics_from_mapping(
-    doc: dict[str, Any], p: Path, width: int, height: int
-) -> Intrinsics:
+def _intrinsics_from_mapping(doc: dict[str, Any], p: Path, width: int, height: int) -> Intrinsics:
     w = doc.get("width", doc.get("image_width", width))
     h = doc.get("height", doc.get("image_height", height))
     kk = doc.get("K", doc.get("k"))

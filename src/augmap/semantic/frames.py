@@ -67,13 +67,20 @@ def read_matrix(path: str | Path, rows: int = 4, cols: int = 4, what: str = "mat
 
 
 def read_pose(path: str | Path) -> FloatArray:
-    """A 4x4 camera-to-world pose; the rotation must be orthonormal."""
+    """A 4x4 camera-to-world pose.
+
+    The rotation must be orthonormal to 1e-3 (7-Scenes poses are, to about 1e-4); it is
+    replaced by the nearest rotation matrix (SVD) so transforms stay rigid.
+    """
     m = read_matrix(path, what="pose")
     r = m[:3, :3]
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
         raise InputError(f"{path}: pose rotation is not a proper rotation matrix")
     if not np.allclose(m[3], (0, 0, 0, 1), atol=1e-6):
         raise InputError(f"{path}: pose last row must be 0 0 0 1, got {m[3].tolist()}")
+    u, _, vt = np.linalg.svd(r)
+    m[:3, :3] = u @ vt
+    m[3] = (0.0, 0.0, 0.0, 1.0)
     return m
 
 

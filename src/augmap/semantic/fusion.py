@@ -203,6 +203,8 @@ class FusionParams:
         min_views: objects seen in fewer frames are not reported.
         associate_distance: a new group with no overlap takes the id of a lost object of the same
             class whose centroid is within this distance (m).
+        merge_gap: unobserved gaps up to this many cells inside a class region are closed
+            (morphological closing), so a surface sampled in sparse rows is one object.
         model: projection model, "pinhole" or "angle".
         stride: project every stride-th pixel row and column.
         max_range: ignore depth beyond this (m).
@@ -210,7 +212,7 @@ class FusionParams:
 
     p_hit: float = 0.75
     p_miss: float = 0.4
-    p_empty: float = 0.4
+    p_empty: float = 0.3
     p_min: float = 0.05
     p_max: float = 0.98
     threshold: float = 0.6
@@ -220,6 +222,7 @@ class FusionParams:
     min_cells: int = 2
     min_views: int = 1
     associate_distance: float = 0.3
+    merge_gap: int = 1
     model: Model = "pinhole"
     stride: int = 1
     max_range: float = 8.0
@@ -565,16 +568,31 @@ class SemanticFusion:
         for old_id, r in old_records.items():
             if not _overlaps(r.window, crop):
                 records[old_id] = r
+        gap = self.params.merge_gap
+        lab_out = lab.copy()
+        probf = prob.reshape(-1)
         for k in np.unique(lab[lab >= 0]).tolist():
-            comp, n = ndimage.label(lab == k, structure=_EIGHT)
+            raw = lab == k
+            closed = raw
+            if gap > 0:
+                # close gaps of unobserved cells (sparse rows of a surface seen at a grazing
+                # angle) so one surface is one object; never over another class's cells
+                closed = ndimage.binary_closing(raw, structure=_EIGHT, iterations=gap) | raw
+                closed &= raw | (lab == -1)
+                lab_out[closed] = k
+            comp, n = ndimage.label(closed, structure=_EIGHT)
             if n == 0:
                 continue
             flat = comp.reshape(-1)
             sel = flat > 0
+            rawf = raw.reshape(-1)
             cnt = np.bincount(flat, minlength=n + 1)
             cx = np.bincount(flat, weights=wx.reshape(-1), minlength=n + 1)
             cy = np.bincount(flat, weights=wy.reshape(-1), minlength=n + 1)
-            conf = np.bincount(flat, weights=prob.reshape(-1), minlength=n + 1)
+            nraw = np.bincount(flat[rawf], minlength=n + 1)
+            conf = np.bincount(flat[rawf], weights=probf[rawf], minlength=n + 1) / np.maximum(
+                nraw, 1
+            )
             if pos_crop is not None and k < pos_crop.shape[0]:
                 viewed = np.bincount(flat[pos_crop[k].reshape(-1) & sel], minlength=n + 1) > 0
             else:
@@ -634,7 +652,7 @@ class SemanticFusion:
                     rec = replace(prev)
                 rec.cells = int(cnt[ci])
                 rec.centroid = centroid
-                rec.confidence = float(conf[ci] / cnt[ci])
+                rec.confidence = float(conf[ci])
                 rec.window = wnd
                 rec.version += 1
                 if viewed[ci]:
@@ -645,6 +663,7 @@ class SemanticFusion:
                 sub = comp[sl_c] == ci
                 new_ids[sl_c][sub] = rec.id
         self.ids[sl] = new_ids
+        self.labels[sl] = lab_out
         self._records = records
         for rid in list(self._poly_cache):
             if rid not in records:
@@ -745,7 +764,7 @@ class SemanticFusion:
                 oy + res * (s * w.ix0 + c * w.iy0),
             ],
         )
-        g = shapely.normalize(g)
+        g = shapely.normalize(shapely.simplify(g, 1e-6 * res))
         self._poly_cache[r.id] = (r.version, g)
         return g
 
