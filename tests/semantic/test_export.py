@@ -113,7 +113,7 @@ def test_hand_written_geojson_gets_default_actions(tmp_path: Path) -> None:
         )
     )
     (r,) = read_geojson(p)
-    assert (r.id, r.action, r.confidence) == (7, "free", 1.0)
+    assert (r.id, r.action, r.confidence) == (7, "passable", 1.0)
 
 
 def test_semantic_png_shows_class_colours(tmp_path: Path) -> None:

@@ -63,7 +63,7 @@ def test_more_views_complete_the_footprint() -> None:
     assert c1 < 0.3
     assert c3 > 0.9
     (obj,) = many.objects()
-    assert obj.class_name == "chair" and obj.action == "occupy"
+    assert obj.class_name == "chair" and obj.action == "occupied"
     assert object_iou(obj, TRUTH) > 0.7
     assert position_error(obj.centroid, (CX, CY)) < 0.03
     assert obj.views == 3 and obj.first_seen == 0.0 and obj.last_seen == 2.0
@@ -144,13 +144,13 @@ def test_people_are_dynamic_and_stay_out_of_the_footprints() -> None:
     person = [Box(3, "person", (CX - 0.2, CY + 1.0, 0.0), (CX + 0.2, CY + 1.3, 1.7))]
     f = fuse(CHAIR + person, [Pose2(CX - 2.0, CY + 0.5, 0.0)] * 2)
     acts = {o.class_name: o.action for o in f.objects()}
-    assert acts == {"chair": "occupy", "person": "dynamic"}
+    assert acts == {"chair": "occupied", "person": "dynamic"}
     fps = f.footprints()
     assert [fp.class_name if hasattr(fp, "class_name") else fp[1] for fp in fps] == ["chair"]
     dyn = f.dynamic_mask()
     pid = next(o.id for o in f.objects() if o.action == "dynamic")
     np.testing.assert_array_equal(dyn, f.ids == pid)
-    assert action_for("door") == "free" and action_for("sofa") == "occupy"
+    assert action_for("door") == "passable" and action_for("sofa") == "occupied"
     assert action_for("chair", {"chair": "ignore"}) == "ignore"
 
 

@@ -20,10 +20,12 @@ views complete its footprint; groups that merge keep the oldest id, a split keep
 larger part. Each object carries id, class, footprint polygon (shapely, exact union of its
 cells), centroid, area, confidence (mean P of its cells), number of views and first/last seen.
 
-The class -> action table decides how objects enter the merge, in the session's vocabulary:
-"occupy" (tables, chairs: an obstacle footprint the LiDAR may miss), "free" (passable: doors,
-rugs), "keepout", "ignore" (a label only), plus "dynamic" (people: not a footprint but live
-obstacle cells, :meth:`SemanticFusion.dynamic_mask`, for ``Session.set_dynamic``).
+The class -> action table decides how objects enter the merge: "occupied" (tables, chairs: an
+obstacle footprint the LiDAR may miss), "passable" (doors, rugs), "keepout", "ignore" (a label
+only) and "dynamic" (people: not a footprint but live obstacle cells,
+:meth:`SemanticFusion.dynamic_mask`, for ``Session.set_dynamic``).
+:meth:`SemanticFusion.footprints` turns them into the session's ``ObjectFootprint`` values
+(occupied -> "occupy", passable -> "free").
 """
 
 from __future__ import annotations
@@ -46,8 +48,15 @@ from augmap.semantic.detectors import Detection
 from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera
 
 F32Array = npt.NDArray[np.float32]
-Action = Literal["occupy", "free", "keepout", "ignore", "dynamic"]
-ACTIONS: tuple[str, ...] = ("occupy", "free", "keepout", "ignore", "dynamic")
+Action = Literal["occupied", "passable", "keepout", "ignore", "dynamic"]
+ACTIONS: tuple[str, ...] = ("occupied", "passable", "keepout", "ignore", "dynamic")
+SESSION_ACTIONS: dict[str, str] = {
+    "occupied": "occupy",
+    "passable": "free",
+    "keepout": "keepout",
+    "ignore": "ignore",
+}
+"""Object action -> ``augmap.session.ObjectFootprint.action`` ("dynamic" has none)."""
 
 DEFAULT_ACTIONS: dict[str, Action] = {
     "person": "dynamic",
@@ -56,18 +65,18 @@ DEFAULT_ACTIONS: dict[str, Action] = {
     "dog": "dynamic",
     "cat": "dynamic",
     "robot": "dynamic",
-    "door": "free",
-    "doorway": "free",
-    "open_door": "free",
-    "rug": "free",
-    "carpet": "free",
-    "mat": "free",
+    "door": "passable",
+    "doorway": "passable",
+    "open_door": "passable",
+    "rug": "passable",
+    "carpet": "passable",
+    "mat": "passable",
     "floor": "ignore",
     "ceiling": "ignore",
     "wall": "ignore",
     "window": "ignore",
 }
-"""Classes not listed here (table, chair, desk, cabinet, ...) default to "occupy"."""
+"""Classes not listed here (table, chair, desk, cabinet, ...) default to "occupied"."""
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -177,7 +186,7 @@ def _frame_counts(
 
 
 def action_for(
-    class_name: str, table: Mapping[str, str] | None = None, default: str = "occupy"
+    class_name: str, table: Mapping[str, str] | None = None, default: str = "occupied"
 ) -> str:
     """The merge action of a class: the table's entry, else the built-in one, else ``default``."""
     if table is not None and class_name in table:
@@ -251,7 +260,7 @@ class SemanticObject:
         confidence: mean class probability over its cells.
         views: frames that gave it positive evidence.
         first_seen, last_seen: stamps of the first and latest such frame.
-        action: how the merge treats it ("occupy", "free", "keepout", "ignore", "dynamic").
+        action: how the merge treats it ("occupied", "passable", "keepout", "ignore", "dynamic").
         cells: number of cells.
     """
 
@@ -362,6 +371,8 @@ class SemanticFusion:
         """(H, W) class index held by each cell (-1 none)."""
         self.ids: npt.NDArray[np.int32] = np.zeros(spec.shape, dtype=np.int32)
         """(H, W) object id of each cell (0 none)."""
+        self._raw_labels: npt.NDArray[np.int16] = np.full(spec.shape, -1, dtype=np.int16)
+        self._best_p: F32Array = np.full(spec.shape, 0.5, dtype=np.float32)
         self._records: dict[int, _Record] = {}
         self._next_id = 1
         self._touched: Window | None = None
@@ -506,128 +517,124 @@ class SemanticFusion:
     ) -> FrameUpdate:
         """The per-cell Bayes update from one frame's counts inside ``win``."""
         p = self.params
-        observed = n_band >= p.min_points
-        empty = (~observed) & (n_floor >= p.min_points) & (n_band == 0)
-        need = np.maximum(1.0, p.label_fraction * n_band)
-        positive = observed[None] & (n_lab >= need[None])
-        upd = np.where(
+        k_all = len(self.class_names)
+        sl = win.slices
+        positive = np.zeros((k_all, win.height, win.width), dtype=np.bool_)
+        n_obs, n_empty = _apply_kernel(
+            self.evidence[(slice(None), *sl)],
+            self.obstacle[sl],
+            self.hits[sl],
+            self._raw_labels[sl],
+            self._best_p[sl],
+            np.ascontiguousarray(n_band, dtype=np.int32),
+            np.ascontiguousarray(n_floor, dtype=np.int32),
+            np.ascontiguousarray(n_lab[:k_all], dtype=np.int32),
             positive,
-            np.float32(self._l_hit),
-            np.where(observed[None], np.float32(self._l_miss), np.float32(0.0)),
+            int(p.min_points),
+            float(p.label_fraction),
+            self._l_hit,
+            self._l_miss,
+            self._l_empty,
+            self._l_min,
+            self._l_max,
+            self._l_thr,
         )
-        upd = upd + np.where(empty, np.float32(self._l_empty), np.float32(0.0))[None]
-        ev = self.evidence[(slice(None), *win.slices)]
-        ev += upd.astype(np.float32)
-        np.clip(ev, self._l_min, self._l_max, out=ev)
-        ob = self.obstacle[win.slices]
-        ob += np.where(
-            observed,
-            np.float32(self._l_hit),
-            np.where(empty, np.float32(self._l_empty), np.float32(0.0)),
-        )
-        np.clip(ob, self._l_min, self._l_max, out=ob)
-        self.hits[win.slices] += n_band.astype(np.int32)
         self._touched = win.union(self._touched)
-        seen = self._refresh_objects(win, positive, stamp)
-        return FrameUpdate(npts, nlab, int(observed.sum()), int(empty.sum()), win, seen)
+        seen = self._refresh_objects(win, positive, stamp, relabelled=True)
+        return FrameUpdate(npts, nlab, int(n_obs), int(n_empty), win, seen)
 
-    def _refresh_objects(
-        self, win: Window | None, positive: npt.NDArray[np.bool_] | None, stamp: float
-    ) -> list[int]:
-        """Relabel cells in the touched region and associate groups with existing objects."""
-        if self._touched is None or not self.class_names:
-            return []
-        crop = self._touched
-        sl = crop.slices
-        ev = self.evidence[(slice(None), *sl)]
+    def _relabel(self, win: Window) -> None:
+        """Best class and its probability per cell inside ``win`` (evidence changed only there)."""
+        ev = self.evidence[(slice(None), *win.slices)]
         best = ev.argmax(axis=0)
         bestl = np.take_along_axis(ev, best[None], axis=0)[0]
-        lab = np.where(bestl >= self._l_thr, best, -1).astype(np.int16)
-        self.labels[sl] = lab
-        old_ids = self.ids[sl].copy()
+        self._raw_labels[win.slices] = np.where(bestl >= self._l_thr, best, -1)
+        self._best_p[win.slices] = 1.0 / (1.0 + np.exp(-bestl))
+
+    def _refresh_objects(
+        self,
+        win: Window | None,
+        positive: npt.NDArray[np.bool_] | None,
+        stamp: float,
+        relabelled: bool = False,
+    ) -> list[int]:
+        """Re-group labelled cells and associate the groups with the existing objects.
+
+        Evidence changed only inside ``win``, but a group there may reach out, so groups are
+        rebuilt over the whole touched region, class by class inside each class's bounding box.
+        """
+        if self._touched is None or not self.class_names:
+            return []
+        import cv2
+
+        if win is not None and not relabelled:
+            self._relabel(win)
+        crop = self._touched
+        sl = crop.slices
+        lab = self._raw_labels[sl]
+        prob = self._best_p[sl]
+        old_ids = self.ids[sl]
         new_ids = np.zeros_like(old_ids)
-        pos_crop = None
-        if win is not None and positive is not None:
-            pos_crop = np.zeros((positive.shape[0], crop.height, crop.width), dtype=bool)
-            pos_crop[
-                :, win.iy0 - crop.iy0 : win.iy1 - crop.iy0, win.ix0 - crop.ix0 : win.ix1 - crop.ix0
-            ] = positive
+        lab_out = lab.copy()
         res = self.spec.resolution
-        # cell centres of the crop in map metres (for centroids)
-        gx = np.arange(crop.ix0, crop.ix1, dtype=np.float64) + 0.5
-        gy = np.arange(crop.iy0, crop.iy1, dtype=np.float64) + 0.5
         ox, oy, oyaw = self.spec.origin
         c, s = math.cos(oyaw), math.sin(oyaw)
-        wx = ox + res * (c * gx[None, :] - s * gy[:, None])
-        wy = oy + res * (s * gx[None, :] + c * gy[:, None])
-        prob = 1.0 / (1.0 + np.exp(-bestl))
         old_records = self._records
         records: dict[int, _Record] = {}
         seen: list[int] = []
-        # records fully outside the crop stay as they are
-        for old_id, r in old_records.items():
+        for old_id, r in old_records.items():  # records outside the region stay as they are
             if not _overlaps(r.window, crop):
                 records[old_id] = r
-        gap = self.params.merge_gap
-        lab_out = lab.copy()
-        probf = prob.reshape(-1)
-        for k in np.unique(lab[lab >= 0]).tolist():
-            raw = lab == k
+        gap = int(self.params.merge_gap)
+        kernel = np.ones((3, 3), np.uint8)
+        present = np.flatnonzero(
+            np.bincount(lab[lab >= 0].ravel(), minlength=len(self.class_names))
+        )
+        for k in present.tolist():
+            raw_full = lab == k
+            rows = np.flatnonzero(raw_full.any(axis=1))
+            cols = np.flatnonzero(raw_full.any(axis=0))
+            m = gap + 1
+            y0, y1 = max(0, rows[0] - m), min(crop.height, rows[-1] + 1 + m)
+            x0, x1 = max(0, cols[0] - m), min(crop.width, cols[-1] + 1 + m)
+            sub = (slice(y0, y1), slice(x0, x1))
+            raw = raw_full[sub]
             closed = raw
             if gap > 0:
                 # close gaps of unobserved cells (sparse rows of a surface seen at a grazing
                 # angle) so one surface is one object; never over another class's cells
-                closed = ndimage.binary_closing(raw, structure=_EIGHT, iterations=gap) | raw
-                closed &= raw | (lab == -1)
-                lab_out[closed] = k
+                cl = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_CLOSE, kernel, iterations=gap)
+                closed = (cl.astype(bool) & (lab[sub] == -1)) | raw
+                lab_out[sub][closed] = k
             comp, n = ndimage.label(closed, structure=_EIGHT)
             if n == 0:
                 continue
             flat = comp.reshape(-1)
             sel = flat > 0
             rawf = raw.reshape(-1)
+            gx = np.arange(crop.ix0 + x0, crop.ix0 + x1, dtype=np.float64) + 0.5
+            gy = np.arange(crop.iy0 + y0, crop.iy0 + y1, dtype=np.float64) + 0.5
+            wx = (ox + res * (c * gx[None, :] - s * gy[:, None])).reshape(-1)
+            wy = (oy + res * (s * gx[None, :] + c * gy[:, None])).reshape(-1)
             cnt = np.bincount(flat, minlength=n + 1)
-            cx = np.bincount(flat, weights=wx.reshape(-1), minlength=n + 1)
-            cy = np.bincount(flat, weights=wy.reshape(-1), minlength=n + 1)
+            cx = np.bincount(flat, weights=wx, minlength=n + 1)
+            cy = np.bincount(flat, weights=wy, minlength=n + 1)
             nraw = np.bincount(flat[rawf], minlength=n + 1)
-            conf = np.bincount(flat[rawf], weights=probf[rawf], minlength=n + 1) / np.maximum(
-                nraw, 1
-            )
-            if pos_crop is not None and k < pos_crop.shape[0]:
-                viewed = np.bincount(flat[pos_crop[k].reshape(-1) & sel], minlength=n + 1) > 0
-            else:
-                viewed = np.zeros(n + 1, dtype=bool)
-            # overlap with previous objects of the same class
-            o = old_ids.reshape(-1)
-            pair = sel & (o > 0)
-            match: dict[int, int] = {}
-            if pair.any():
-                cand_c = flat[pair]
-                cand_o = o[pair]
-                same = np.array(
-                    [
-                        old_records[int(i)].cls == k if int(i) in old_records else False
-                        for i in np.unique(cand_o)
-                    ],
-                    dtype=bool,
-                )
-                uo = np.unique(cand_o)
-                ok_ids = set(uo[same].tolist())
-                keep = np.isin(cand_o, list(ok_ids)) if ok_ids else np.zeros(cand_o.shape, bool)
-                if keep.any():
-                    key = cand_c[keep].astype(np.int64) * (int(cand_o.max()) + 1) + cand_o[keep]
-                    uk, uc = np.unique(key, return_counts=True)
-                    comps_k = uk // (int(cand_o.max()) + 1)
-                    olds_k = uk % (int(cand_o.max()) + 1)
-                    # largest overlap first; ties go to the oldest id
-                    order = np.lexsort((olds_k, -uc))
-                    used: set[int] = set()
-                    for j in order.tolist():
-                        ci, oi = int(comps_k[j]), int(olds_k[j])
-                        if ci in match or oi in used:
-                            continue
-                        match[ci] = oi
-                        used.add(oi)
+            probf = prob[sub].reshape(-1)
+            psum = np.bincount(flat[rawf], weights=probf[rawf], minlength=n + 1)
+            conf = psum / np.maximum(nraw, 1)
+            viewed = np.zeros(n + 1, dtype=bool)
+            if win is not None and positive is not None and k < positive.shape[0]:
+                # this frame's positive cells of class k, in sub-window coordinates
+                wy0, wy1 = win.iy0 - crop.iy0 - y0, win.iy1 - crop.iy0 - y0
+                wx0, wx1 = win.ix0 - crop.ix0 - x0, win.ix1 - crop.ix0 - x0
+                py0, py1 = max(0, wy0), min(y1 - y0, wy1)
+                px0, px1 = max(0, wx0), min(x1 - x0, wx1)
+                if py1 > py0 and px1 > px0:
+                    pk = positive[k, py0 - wy0 : py1 - wy0, px0 - wx0 : px1 - wx0]
+                    cc = comp[py0:py1, px0:px1][pk]
+                    viewed[np.unique(cc[cc > 0])] = True
+            match = self._match(k, flat, sel, old_ids[sub].reshape(-1), old_records)
             slices = ndimage.find_objects(comp)
             for ci in range(1, n + 1):
                 sl_c = slices[ci - 1]
@@ -638,10 +645,10 @@ class SemanticFusion:
                 if rid is None:
                     rid = self._nearest_lost(k, centroid, old_records, records, match)
                 wnd = Window(
-                    crop.ix0 + sl_c[1].start,
-                    crop.iy0 + sl_c[0].start,
-                    crop.ix0 + sl_c[1].stop,
-                    crop.iy0 + sl_c[0].stop,
+                    crop.ix0 + x0 + sl_c[1].start,
+                    crop.iy0 + y0 + sl_c[0].start,
+                    crop.ix0 + x0 + sl_c[1].stop,
+                    crop.iy0 + y0 + sl_c[0].stop,
                 )
                 prev = old_records.get(rid) if rid is not None else None
                 if prev is None or rid in records:
@@ -660,8 +667,9 @@ class SemanticFusion:
                     rec.last_seen = stamp
                     seen.append(rec.id)
                 records[rec.id] = rec
-                sub = comp[sl_c] == ci
-                new_ids[sl_c][sub] = rec.id
+                ys = slice(y0 + sl_c[0].start, y0 + sl_c[0].stop)
+                xs = slice(x0 + sl_c[1].start, x0 + sl_c[1].stop)
+                new_ids[ys, xs][comp[sl_c] == ci] = rec.id
         self.ids[sl] = new_ids
         self.labels[sl] = lab_out
         self._records = records
@@ -669,6 +677,38 @@ class SemanticFusion:
             if rid not in records:
                 del self._poly_cache[rid]
         return seen
+
+    @staticmethod
+    def _match(
+        k: int,
+        flat: npt.NDArray[np.int32],
+        sel: npt.NDArray[np.bool_],
+        old: npt.NDArray[np.int32],
+        old_records: dict[int, _Record],
+    ) -> dict[int, int]:
+        """Component -> previous object id of class k by largest cell overlap (one-to-one)."""
+        pair = sel & (old > 0)
+        match: dict[int, int] = {}
+        if not pair.any():
+            return match
+        cand_c = flat[pair].astype(np.int64)
+        cand_o = old[pair].astype(np.int64)
+        uo = np.unique(cand_o)
+        ok = np.array([i in old_records and old_records[i].cls == k for i in uo.tolist()], bool)
+        if not ok.any():
+            return match
+        keep = np.isin(cand_o, uo[ok])
+        base = int(cand_o.max()) + 1
+        uk, uc = np.unique(cand_c[keep] * base + cand_o[keep], return_counts=True)
+        comps_k, olds_k = uk // base, uk % base
+        used: set[int] = set()
+        for j in np.lexsort((olds_k, -uc)).tolist():  # largest overlap first, ties: oldest id
+            ci, oi = int(comps_k[j]), int(olds_k[j])
+            if ci in match or oi in used:
+                continue
+            match[ci] = oi
+            used.add(oi)
+        return match
 
     def _nearest_lost(
         self,
@@ -700,6 +740,8 @@ class SemanticFusion:
         self.obstacle = embed(self.obstacle, offset, spec.shape, 0.0)  # type: ignore[assignment]
         self.hits = embed(self.hits, offset, spec.shape, 0)  # type: ignore[assignment]
         self.labels = embed(self.labels, offset, spec.shape, -1)  # type: ignore[assignment]
+        self._raw_labels = embed(self._raw_labels, offset, spec.shape, -1)  # type: ignore[assignment]
+        self._best_p = embed(self._best_p, offset, spec.shape, 0.5)  # type: ignore[assignment]
         self.ids = embed(self.ids, offset, spec.shape, 0)  # type: ignore[assignment]
 
         def shift(w: Window) -> Window:
@@ -799,8 +841,9 @@ class SemanticFusion:
         """The objects as the merge's inputs (``Session.set_objects``).
 
         Returns ``augmap.session.ObjectFootprint(id, class_name, polygon, action)`` values (id
-        as a string) when that module is importable, else plain tuples with the same fields.
-        "dynamic" objects are left out (see :meth:`dynamic_mask`), and "ignore" ones unless
+        as a string, action in the session's words: occupied -> "occupy", passable -> "free")
+        when that module is importable, else plain tuples with the same fields. "dynamic"
+        objects are left out (see :meth:`dynamic_mask`), and "ignore" ones unless
         ``include_ignored``.
         """
         ctor: Any = None
@@ -814,7 +857,7 @@ class SemanticFusion:
         for o in self.objects():
             if o.action == "dynamic" or (o.action == "ignore" and not include_ignored):
                 continue
-            args = (str(o.id), o.class_name, tuple(o.footprint_points()), o.action)
+            args = (str(o.id), o.class_name, tuple(o.footprint_points()), SESSION_ACTIONS[o.action])
             out.append(ctor(*args) if ctor is not None else args)
         return out
 
@@ -831,6 +874,64 @@ class SemanticFusion:
         from augmap.semantic.export import objects_to_geojson
 
         return objects_to_geojson(self.objects(), self.spec, **properties)
+
+
+@njit(cache=True)
+def _apply_kernel(
+    ev: npt.NDArray[np.float32],
+    ob: npt.NDArray[np.float32],
+    hits: npt.NDArray[np.int32],
+    raw_labels: npt.NDArray[np.int16],
+    best_p: npt.NDArray[np.float32],
+    n_band: npt.NDArray[np.int32],
+    n_floor: npt.NDArray[np.int32],
+    n_lab: npt.NDArray[np.int32],
+    positive: npt.NDArray[np.bool_],
+    min_points: int,
+    label_fraction: float,
+    l_hit: float,
+    l_miss: float,
+    l_empty: float,
+    l_min: float,
+    l_max: float,
+    l_thr: float,
+) -> tuple[int, int]:
+    """Per-cell binary Bayes update of every class plane and the obstacle plane inside one
+    window, then the best class and its probability per cell. Returns (observed, empty)."""
+    k_all, h, w = ev.shape
+    n_obs = 0
+    n_empty = 0
+    for y in range(h):
+        for x in range(w):
+            nb = n_band[y, x]
+            observed = nb >= min_points
+            empty = (not observed) and nb == 0 and n_floor[y, x] >= min_points
+            hits[y, x] += nb
+            if observed:
+                n_obs += 1
+                need = max(1.0, label_fraction * nb)
+                for k in range(k_all):
+                    if n_lab[k, y, x] >= need:
+                        positive[k, y, x] = True
+                        e = ev[k, y, x] + l_hit
+                    else:
+                        e = ev[k, y, x] + l_miss
+                    ev[k, y, x] = min(max(e, l_min), l_max)
+                ob[y, x] = min(max(ob[y, x] + l_hit, l_min), l_max)
+            elif empty:
+                n_empty += 1
+                for k in range(k_all):
+                    ev[k, y, x] = min(max(ev[k, y, x] + l_empty, l_min), l_max)
+                ob[y, x] = min(max(ob[y, x] + l_empty, l_min), l_max)
+            best = -1
+            bl = -np.inf
+            for k in range(k_all):
+                if ev[k, y, x] > bl:
+                    bl = ev[k, y, x]
+                    best = k
+            raw_labels[y, x] = best if (best >= 0 and bl >= l_thr) else -1
+            best_p[y, x] = 1.0 / (1.0 + math.exp(-bl)) if best >= 0 else 0.5
+    return n_obs, n_empty
 
 
 def _class_image(
