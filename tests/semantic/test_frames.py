@@ -211,3 +211,57 @@ def test_cli_bad_input(scene: Path, tmp_path: Path) -> None:
         ],
     )
     assert r.exit_code == 0, r.output
+
+
+def test_cli_with_an_onnx_detector_fuses_objects(scene: Path, tmp_path: Path) -> None:
+    from tests.semantic.test_detectors import build_model, known_outputs
+
+    out0, out1 = known_outputs()
+    model = build_model(tmp_path / "tiny.onnx", out0, out1, "{0: 'chair', 1: 'person'}")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(
+        app,
+        [
+            "semantic",
+            "project",
+            "--frames",
+            str(scene / "frames"),
+            "--out",
+            str(out),
+            "--max-frames",
+            "3",
+            "--onnx",
+            str(model),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    feats = json.loads((out / "objects.geojson").read_text())["features"]
+    classes = {f["properties"]["class"] for f in feats}
+    assert "chair" in classes
+    acts = {f["properties"]["class"]: f["properties"]["action"] for f in feats}
+    assert acts["chair"] == "occupied"
+    assert all(f["properties"]["views"] >= 1 for f in feats)
+
+
+def test_alignment_to_an_identical_colour_camera_changes_nothing(
+    scene: Path, tmp_path: Path
+) -> None:
+    from augmap.semantic.frames import project_folder
+
+    ident = np.eye(4)
+    a = project_folder(scene / "frames", max_frames=3)
+    b = project_folder(
+        scene / "frames",
+        max_frames=3,
+        color_from_depth=ident,
+        color_intrinsics=Intrinsics.from_file(scene / "camera-intrinsics.txt"),
+    )
+    assert b.stats["aligned_to_color"] and not a.stats["aligned_to_color"]
+    np.testing.assert_array_equal(a.fusion.hits, b.fusion.hits)
+    # a colour camera 2.5 cm to the side: the same surfaces, slightly different pixels
+    shifted = np.eye(4)
+    shifted[0, 3] = -0.025
+    c = project_folder(scene / "frames", max_frames=3, color_from_depth=shifted)
+    occ_a = a.fusion.obstacle_int8() >= 65
+    occ_c = c.fusion.obstacle_int8() >= 65
+    assert np.count_nonzero(occ_a & occ_c) / np.count_nonzero(occ_a | occ_c) > 0.8

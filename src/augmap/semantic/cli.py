@@ -52,6 +52,14 @@ def project_cmd(
         Optional[int],  # noqa: UP045
         typer.Option("--max-frames", help="at most this many frames"),
     ] = None,
+    color_intrinsics: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option("--color-intrinsics", help="colour camera intrinsics (align depth to it)"),
+    ] = None,
+    color_from_depth: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option("--color-from-depth", help="4x4 colour <- depth extrinsics text file"),
+    ] = None,
     onnx: Annotated[
         Optional[Path],  # noqa: UP045
         typer.Option("--onnx", help="YOLO-seg ONNX model to label the colour images"),
@@ -97,6 +105,10 @@ def project_cmd(
         max_frames,
         det,
         progress=True,
+        color_intrinsics=Intrinsics.from_file(color_intrinsics) if color_intrinsics else None,
+        color_from_depth=(
+            read_matrix(color_from_depth, what="extrinsics") if color_from_depth else None
+        ),
     )
     fusion = res.fusion
     out.mkdir(parents=True, exist_ok=True)

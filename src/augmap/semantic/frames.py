@@ -290,6 +290,8 @@ def project_folder(
     max_frames: int | None = None,
     detector: Any = None,
     progress: bool = False,
+    color_intrinsics: Intrinsics | None = None,
+    color_from_depth: FloatArray | None = None,
 ) -> ProjectionResult:
     """Project a folder of real frames into a map, as obstacle (and with a detector, object)
     evidence.
@@ -310,7 +312,14 @@ def project_folder(
         detector: an optional :class:`~augmap.semantic.detectors.Detector`; without one every
             valid depth point in the band is obstacle evidence only.
         progress: show a rich progress bar.
+        color_intrinsics, color_from_depth: when the colour camera differs from the depth
+            camera (its intrinsics, and the 4x4 colour <- depth extrinsics), each depth image
+            is aligned to colour (:func:`~augmap.semantic.camera.align_depth_to_color`) before
+            fusion, so detection masks and depth share pixels. The poses stay those of the
+            depth camera.
     """
+    from augmap.geometry import pose3_inverse
+    from augmap.semantic.camera import align_depth_to_color
     from augmap.semantic.detectors import RGBDFrame
 
     d = Path(folder)
@@ -368,13 +377,22 @@ def project_folder(
         prog = Progress(transient=True)
         prog.start()
         task = prog.add_task("projecting frames", total=len(files))
+    align = color_intrinsics is not None or color_from_depth is not None
+    ck = color_intrinsics or intrinsics
+    cfd = np.eye(4) if color_from_depth is None else np.asarray(color_from_depth, dtype=np.float64)
+    depth_from_color = pose3_inverse(cfd)
     try:
         for i in iterator:
+            dep = depths[i]
+            cam = t @ poses[i]
+            if align:
+                dep = align_depth_to_color(dep, intrinsics, ck, cfd)
+                cam = cam @ depth_from_color
             dets = []
             if detector is not None:
                 color = read_color(files[i].color) if files[i].color is not None else None
-                dets = detector.detect(RGBDFrame(color=color, depth=depths[i]))
-            upd = fusion.integrate(depths[i], dets, intrinsics, t @ poses[i], None, stamp=float(i))
+                dets = detector.detect(RGBDFrame(color=color, depth=dep))
+            upd = fusion.integrate(dep, dets, ck, cam, None, stamp=float(i))
             total += upd.points
             if prog is not None:
                 prog.advance(task)
@@ -401,6 +419,7 @@ def project_folder(
         "floor_m": fl,
         "map_from_world": t.tolist(),
         "intrinsics": intrinsics.to_dict(),
+        "aligned_to_color": align,
         "band": list(band),
         "model": model,
         "observed_cells": int(np.count_nonzero(fusion.hits)),
