@@ -175,7 +175,7 @@ def test_numpy_point_path_equals_the_fused_kernel() -> None:
         a.integrate(d, dets, SMALL, p, MOUNT)
         pts = project(d, SMALL, p, MOUNT)
         b.integrate_points(pts, dets, SMALL.shape, float(b.frames))
-        b._frames += 1
+    assert a.frames == b.frames == 3
     np.testing.assert_allclose(a.evidence, b.evidence, atol=1e-6)
     np.testing.assert_array_equal(a.ids, b.ids)
 

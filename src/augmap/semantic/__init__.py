@@ -16,7 +16,9 @@ from augmap.semantic.detectors import (
     ground_truth_detections,
 )
 from augmap.semantic.fusion import (
+    ACTIONS,
     DEFAULT_ACTIONS,
+    SESSION_ACTIONS,
     FusionParams,
     SemanticFusion,
     SemanticObject,
@@ -33,7 +35,9 @@ from augmap.semantic.projection import (
 )
 
 __all__ = [
+    "ACTIONS",
     "DEFAULT_ACTIONS",
+    "SESSION_ACTIONS",
     "Detection",
     "Detector",
     "FusionParams",

@@ -476,6 +476,7 @@ class SemanticFusion:
         """Fuse already projected points (``pts.pixel`` indexes the detections' masks; points
         above the band are ignored, those below it are floor)."""
         p = self.params
+        self._frames += 1
         det_cls = np.array([self.class_id(d.class_name) for d in detections], dtype=np.int32)
         k_all = len(self.class_names)
         keep = pts.z <= p.band[1]
