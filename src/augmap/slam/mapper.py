@@ -231,13 +231,14 @@ class Mapper:
         if use_csm:
             lin = c.csm_linear_window if has_odom else c.csm_linear_window_no_odom
             ang = c.csm_angular_window if has_odom else c.csm_angular_window_no_odom
+            step = max(angular_step(pts, sm.resolution), math.radians(c.csm_min_angle_step))
             m = correlative_match(sm.grid, sm.origin, sm.resolution, pts, init, lin,
-                                  math.radians(ang), None, c.csm_translation_cost,
+                                  math.radians(ang), step, c.csm_translation_cost,
                                   c.csm_rotation_cost, c.p_min)
             self.counts["csm"] += 1
             init = (m.x, m.y, m.yaw)
         r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, init,
-                        target=(init[0], init[1]), occupied_weight=c.local_occupied_weight,
+                        target=(p_s.x, p_s.y), occupied_weight=c.local_occupied_weight,
                         translation_weight=c.local_translation_weight,
                         rotation_weight=c.local_rotation_weight,
                         max_iterations=c.local_iterations, p_min=c.p_min)

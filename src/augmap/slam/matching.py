@@ -51,7 +51,7 @@ def angular_step(points: F64Array, resolution: float, percentile: float = 95.0) 
 # Correlative search
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def _csm_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
                 pts: F64Array, cx: float, cy: float, cyaw: float,
                 n_ang: int, dang: float, n_lin: int, w_t: float, w_r: float) -> F64Array:
@@ -61,7 +61,7 @@ def _csm_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
     nl = 2 * n_lin + 1
     out = np.zeros((na, nl, nl), dtype=np.float64)
     n = pts.shape[0]
-    for a in nb.prange(na):
+    for a in range(na):
         da = (a - n_ang) * dang
         th = cyaw + da
         c = math.cos(th)

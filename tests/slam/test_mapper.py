@@ -1,0 +1,145 @@
+"""Submap insertion, the mapper on a synthetic loop (with and without odometry), real Intel."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from augmap.geometry import Pose2
+from augmap.slam.config import SlamConfig
+from augmap.slam.evaluate import evaluate_relations, read_relations
+from augmap.slam.logs import read_carmen
+from augmap.slam.mapper import Mapper, voxel_filter
+from augmap.slam.submaps import Submap
+from tests.slam.synthetic import loop_path, make_scans
+
+
+def test_submap_insert_hit_miss_once_per_scan() -> None:
+    sm = Submap(0, Pose2(), 0.1, initial_extent=1.0)
+    hits = np.array([[2.05, 0.05], [2.06, 0.04]])  # same cell twice: one update
+    n = sm.insert(Pose2(), hits, np.zeros((0, 2)), (0.0, 0.0), 1)
+    cell = sm.grid[int((0.05 - sm.origin[1]) / 0.1), int((2.05 - sm.origin[0]) / 0.1)]
+    assert cell == pytest.approx(0.55)
+    free = sm.grid[int((0.05 - sm.origin[1]) / 0.1), int((1.05 - sm.origin[0]) / 0.1)]
+    assert free == pytest.approx(0.49)
+    assert n == 21  # 20 free cells from x=0 to 2 and one hit
+    # the grid grew to hold the beam, the origin stays in place
+    assert sm.bbox()[2] > 2.05
+    sm.insert(Pose2(), hits, np.zeros((0, 2)), (0.0, 0.0), 2)
+    cell2 = sm.grid[int((0.05 - sm.origin[1]) / 0.1), int((2.05 - sm.origin[0]) / 0.1)]
+    odds = 0.55 / 0.45
+    assert cell2 == pytest.approx(odds * odds / (1 + odds * odds), rel=1e-5)
+
+
+def test_no_return_rays_clear_but_never_mark() -> None:
+    sm = Submap(0, Pose2(), 0.1)
+    sm.insert(Pose2(), np.zeros((0, 2)), np.array([[3.0, 0.05]]), (0.0, 0.0), 1)
+    assert sm.grid.max() == pytest.approx(0.49)
+    assert (sm.grid > 0).sum() == 31
+
+
+def test_voxel_filter_keeps_one_per_voxel() -> None:
+    p = np.array([[0.0, 0.0], [0.01, 0.01], [0.31, 0.0], [0.32, 0.001]])
+    out = voxel_filter(p, 0.025)
+    assert len(out) == 2 and np.allclose(out[0], [0.0, 0.0])
+
+
+def _run(scans: list, config: SlamConfig) -> Mapper:
+    m = Mapper(config)
+    for s in scans:
+        m.add_scan(s)
+    m.finish()
+    return m
+
+
+def _errors(m: Mapper, truth: list[Pose2]) -> np.ndarray:
+    ps = m.poses
+    g = truth[0] @ ps[0].inverse()
+    return np.array([(g @ p).between(t).translation_norm() for p, t in zip(ps, truth, strict=True)])
+
+
+def test_loop_closure_on_synthetic_loop() -> None:
+    truth = loop_path()
+    scans = make_scans(truth, seed=0)
+    odo = scans[-1].odom
+    assert odo is not None
+    odom_err = (truth[0] @ scans[0].odom.inverse() @ odo).between(truth[-1]).translation_norm()
+    assert odom_err > 3.0  # the odometry alone is far off at the end of the loop
+    cfg = SlamConfig()
+    local = _run(scans, cfg.replace(loop_enabled=False))
+    full = _run(scans, cfg)
+    e_local, e_full = _errors(local, truth), _errors(full, truth)
+    assert full.loop_closures >= 5 and local.loop_closures == 0
+    assert full.graph.count("loop") == full.loop_closures
+    # measured: mean 0.060 -> 0.039 m, end 0.105 -> 0.053 m (the closure pulls the end back)
+    assert e_full.mean() < 0.8 * e_local.mean()
+    assert e_full[-1] < 0.7 * e_local[-1]
+    assert e_full[-1] < 0.08 and e_full.max() < 0.15
+    assert len(full.poses) == len(scans)
+    # every scan gets a pose, inserted or not
+    stats = full.stats()
+    assert stats["scans"] == len(scans) and 0 < stats["inserted"] < len(scans)
+
+
+def test_without_odometry_constant_velocity() -> None:
+    truth = loop_path(laps=0.3)
+    scans = make_scans(truth, seed=2, with_odom=False)
+    assert all(s.odom is None for s in scans)
+    m = _run(scans, SlamConfig())
+    e = _errors(m, truth)
+    assert e.max() < 0.15
+
+
+def test_occupancy_map_of_synthetic_world() -> None:
+    truth = loop_path(laps=0.4)
+    m = _run(make_scans(truth, seed=1), SlamConfig())
+    spec, data = m.occupancy()
+    assert data.dtype == np.int8 and data.shape == spec.shape
+    assert set(np.unique(data)).issubset(set(range(-1, 101)))
+    # the outer wall at y = 0 along the first corridor is occupied, its centre line is free
+    g = truth[0] @ m.poses[0].inverse()  # map <- truth alignment is identity at the start
+    assert g.translation_norm() < 1e-9
+    wall = spec.world_to_cell([[x, -0.01] for x in np.arange(3.0, 9.0, 0.5)])
+    cen = spec.world_to_cell([[x, 1.25] for x in np.arange(3.0, 9.0, 0.5)])
+    near_wall = [data[max(iy - 1, 0) : iy + 2, ix].max() for ix, iy in wall]
+    assert np.mean(np.array(near_wall) >= 65) > 0.8
+    assert np.all(data[cen[:, 1], cen[:, 0]] == 0) or np.mean(data[cen[:, 1], cen[:, 0]] < 25) > 0.9
+    coarse_spec, coarse = m.occupancy(resolution=0.1)
+    assert coarse_spec.resolution == 0.1 and coarse.shape[0] < data.shape[0]
+
+
+def test_trajectory_frames_and_timestamps() -> None:
+    truth = loop_path(laps=0.1)
+    scans = make_scans(truth, seed=3)
+    scans = [s.__class__(**{**s.__dict__, "laser_offset": Pose2(0.2, 0.0, 0.0)}) for s in scans]
+    m = _run(scans, SlamConfig(loop_enabled=False))
+    robot = m.trajectory("robot")
+    laser = m.trajectory("laser")
+    assert [t for t, _ in robot] == [s.timestamp_text for s in scans]
+    for (_, r), (_, la) in zip(robot, laser, strict=True):
+        assert (r @ Pose2(0.2, 0.0, 0.0)).between(la).translation_norm() < 1e-9
+    with pytest.raises(ValueError, match="frame"):
+        m.trajectory("base")
+
+
+@pytest.mark.slow
+def test_intel_first_1500_scans(dataset: Callable[..., Path]) -> None:
+    log = read_carmen(dataset("slam", "intel", "intel.clf.bz2"))
+    rel = read_relations(dataset("slam", "intel", "intel.relations"))
+    scans = log[:1500]
+    m = _run(scans, SlamConfig())
+    traj = m.trajectory()
+    keys = {t for t, _ in traj}
+    inside = [r for r in rel if r.t1 in keys and r.t2 in keys]
+    assert len(inside) > 100
+    res = evaluate_relations(traj, inside)
+    assert res["missing"] == 0
+    # measured 0.016-0.027 m over this span during development; the bound leaves some margin
+    assert res["trans_mean"] < 0.035, res
+    assert res["rot_mean"] < 0.5, res
+    assert m.loop_closures > 10
+    assert math.isfinite(m.graph.last_error or 0.0)
