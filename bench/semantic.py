@@ -63,14 +63,19 @@ def emit(
     print(json.dumps(row), flush=True)
 
 
-def timeit(fn: Callable[[], object], repeat: int) -> float:
-    """Median wall time (ms) of ``fn`` after one warm-up call."""
+BEST: dict[str, float] = {}
+
+
+def timeit(fn: Callable[[], object], repeat: int, key: str = "") -> float:
+    """Median wall time (ms) of ``fn`` after one warm-up call (the fastest run goes to BEST)."""
     fn()
     ts = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
+    if key:
+        BEST[key] = round(float(np.min(ts) * 1e3), 3)
     return float(np.median(ts) * 1e3)
 
 
@@ -103,18 +108,15 @@ def render(boxes: Boxes, t: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.n
 
 
 def ten_boxes() -> Boxes:
+    """Ten objects in two staggered rows (the back row taller), all in view."""
+    names = ("chair", "table", "cabinet", "bin", "box")
     out: Boxes = []
     for i in range(10):
-        x = 1.6 + 0.35 * (i % 5) * 2
-        y = -1.2 + 0.9 * (i // 5) * 2 + 0.2 * (i % 2)
-        out.append(
-            (
-                i + 1,
-                ("chair", "table", "cabinet", "bin", "box")[i % 5],
-                (x - 0.2, y - 0.2, 0.0),
-                (x + 0.2, y + 0.2, 0.5 + 0.1 * (i % 4)),
-            )
-        )
+        back = i >= 5
+        x = 3.4 if back else 1.8
+        y = -1.25 + 0.5 * (i % 5) + (0.0 if back else 0.25)
+        h = 1.1 if back else 0.5
+        out.append((i + 1, names[i % 5], (x - 0.15, y - 0.15, 0.0), (x + 0.15, y + 0.15, h)))
     return out
 
 
@@ -134,7 +136,7 @@ def bench_frame(repeat: int) -> None:
         aligned = align_depth_to_color(depth, DEPTH_K, COLOR_K, COLOR_FROM_DEPTH)
         fusion.integrate(aligned, dets, COLOR_K, pose, MOUNT)
 
-    ms = timeit(loop, repeat)
+    ms = timeit(loop, repeat, "frame")
     emit(
         "semantic_frame_640x480_10_masks",
         ms,
@@ -143,9 +145,12 @@ def bench_frame(repeat: int) -> None:
         ms / 10.0,
         masks=len(dets),
         mask_pixels=int(sum(d.area for d in dets)),
+        best_ms=BEST["frame"],
     )
     aligned = align_depth_to_color(depth, DEPTH_K, COLOR_K, COLOR_FROM_DEPTH)
-    a_ms = timeit(lambda: align_depth_to_color(depth, DEPTH_K, COLOR_K, COLOR_FROM_DEPTH), repeat)
+    a_ms = timeit(
+        lambda: align_depth_to_color(depth, DEPTH_K, COLOR_K, COLOR_FROM_DEPTH), repeat, "align"
+    )
     p_ms = timeit(
         lambda: align_depth_to_color_numpy(depth, DEPTH_K, COLOR_K, COLOR_FROM_DEPTH),
         max(3, repeat // 3),
@@ -157,10 +162,18 @@ def bench_frame(repeat: int) -> None:
         "numpy np.minimum.at z-buffer",
         a_ms / p_ms,
         peer_value=round(p_ms, 3),
+        best_ms=BEST["align"],
     )
-    f_ms = timeit(lambda: fusion.integrate(aligned, dets, COLOR_K, pose, MOUNT), repeat)
-    emit("fusion_integrate", f_ms, "ms", "10 ms budget (10 Hz loop)", f_ms / 10.0)
-    pr_ms = timeit(lambda: project_pinhole(aligned, COLOR_K, pose, MOUNT), repeat)
+    f_ms = timeit(lambda: fusion.integrate(aligned, dets, COLOR_K, pose, MOUNT), repeat, "fuse")
+    emit(
+        "fusion_integrate",
+        f_ms,
+        "ms",
+        "10 ms budget (10 Hz loop)",
+        f_ms / 10.0,
+        best_ms=BEST["fuse"],
+    )
+    pr_ms = timeit(lambda: project_pinhole(aligned, COLOR_K, pose, MOUNT), repeat, "proj")
 
     def numpy_project() -> np.ndarray:
         k = COLOR_K
@@ -178,6 +191,7 @@ def bench_frame(repeat: int) -> None:
         "numpy back-projection + transform",
         pr_ms / np_ms,
         peer_value=round(np_ms, 3),
+        best_ms=BEST["proj"],
     )
 
 
