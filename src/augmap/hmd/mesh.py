@@ -7,7 +7,7 @@ heights along +z.
 
 Ray casting goes through one small interface, :class:`RayEngine`, with three backends:
 
-* ``"embree"``: Intel Embree through ``trimesh.ray.ray_pyembree`` (``embreex``, a core dependency);
+* ``"embree"``: Intel Embree through ``embreex`` (a core dependency, trimesh's binding);
 * ``"open3d"``: Open3D's ``RaycastingScene`` (optional extra ``open3d``; fastest where installed);
 * ``"numpy"``: a chunked, vectorised Moller-Trumbore over all triangles, for small meshes and as the
   reference the fast engines are tested against.
@@ -405,37 +405,45 @@ def _hits_from_distance(o: FloatArray, d: FloatArray, dist: FloatArray, tri: Int
 
 
 class EmbreeEngine:
-    """Intel Embree (via trimesh + embreex). Single precision inside, as Embree is."""
+    """Intel Embree through ``embreex`` (the binding trimesh uses), called directly.
+
+    Embree works in float32: the mesh is shifted to its own corner first so coordinates stay
+    small, and distances come back in metres (sub-millimetre for rooms).
+    """
 
     name = "embree"
 
     def __init__(self, mesh: trimesh.Trimesh) -> None:
         try:
-            from trimesh.ray import ray_pyembree
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
         except ImportError as e:  # pragma: no cover - embreex is a core dependency
             raise NotAvailableError(f"embree backend needs embreex: {e}") from e
-        if not getattr(ray_pyembree, "exists", True):  # pragma: no cover
-            raise NotAvailableError("embree backend needs embreex (not importable)")
         self.mesh = mesh
-        self._rmi = ray_pyembree.RayMeshIntersector(mesh, scale_to_box=True)
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        self._shift = v.min(axis=0)
+        self._scene = rtcore_scene.EmbreeScene()
+        TriangleMesh(
+            scene=self._scene,
+            vertices=(v - self._shift).astype(np.float32),
+            indices=np.asarray(mesh.faces, dtype=np.int32),
+        )
 
     def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
         o, d = _prepare_rays(origins, directions)
-        n = len(o)
-        dist = np.full(n, np.inf)
-        tri = np.full(n, -1, dtype=np.int64)
-        pts = np.full((n, 3), np.nan)
-        if n == 0:
-            return RayHits(dist, pts, tri)
-        index_tri, index_ray, loc = self._rmi.intersects_id(
-            o, d, multiple_hits=False, return_locations=True
+        if len(o) == 0:
+            return RayHits(np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
+        res = self._scene.run(
+            np.ascontiguousarray(o - self._shift, dtype=np.float32),
+            np.ascontiguousarray(d, dtype=np.float32),
+            output=1,
         )
-        if len(index_ray):
-            ir = np.asarray(index_ray, dtype=np.int64)
-            tri[ir] = np.asarray(index_tri, dtype=np.int64)
-            pts[ir] = loc
-            dist[ir] = np.einsum("ij,ij->i", loc - o[ir], d[ir])
-        return RayHits(dist, pts, tri)
+        prim = np.asarray(res["primID"], dtype=np.int64)
+        t = np.asarray(res["tfar"], dtype=np.float64)
+        miss = prim < 0
+        t[miss] = np.inf
+        prim[miss] = -1
+        return _hits_from_distance(o, d, t, prim)
 
 
 class Open3DEngine:
@@ -523,13 +531,8 @@ def available_backends() -> list[str]:
     out: list[str] = []
     if importlib.util.find_spec("open3d") is not None:
         out.append("open3d")
-    try:
-        from trimesh.ray import ray_pyembree
-
-        if getattr(ray_pyembree, "exists", True):
-            out.append("embree")
-    except ImportError:  # pragma: no cover
-        pass
+    if importlib.util.find_spec("embreex") is not None:
+        out.append("embree")
     out.append("numpy")
     return out
 

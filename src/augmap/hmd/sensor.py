@@ -204,11 +204,13 @@ def _sweep_update(
     ray_mark: npt.NDArray[np.bool_],
     mark_x: npt.NDArray[np.float64],
     mark_y: npt.NDArray[np.float64],
+    mark_h: npt.NDArray[np.float64],
     links: npt.NDArray[np.float64],
     l_free: float,
     l_occ: float,
     l_min: float,
     l_max: float,
+    l_free_thresh: float,
     out_win: npt.NDArray[np.int64],
 ) -> int:
     """One sweep of rays into ``logodds`` (cell coordinates), each cell updated at most once.
@@ -222,7 +224,9 @@ def _sweep_update(
     table top seen earlier says nothing about it, one passing where the obstacle was says it is
     gone. Hit beats free within the sweep. Writes the changed window (ix0, iy0, ix1, iy1) to
     ``out_win``; returns the number of cells updated. ``links`` (L, 4) are segments
-    (x0, y0, x1, y1) between neighbouring in-band hits whose cells are all marked.
+    (x0, y0, x1, y1) between neighbouring in-band hits whose cells are all marked. Marks widen
+    their cell's span by the hit height ``mark_h``; a cell whose log-odds fall below
+    ``l_free_thresh`` forgets its span (the obstacle is gone).
     """
     h, w = logodds.shape
     n = ray_set.shape[0]
@@ -285,6 +289,13 @@ def _sweep_update(
                 cy = int(math.floor(mark_y[j]))
                 if ix0 <= cx < ix1 and iy0 <= cy < iy1:
                     scratch[cy - iy0, cx - ix0] |= 2
+                    hz = mark_h[j]
+                    if math.isnan(span_lo[cy, cx]):
+                        span_lo[cy, cx] = hz
+                        span_hi[cy, cx] = hz
+                    else:
+                        span_lo[cy, cx] = min(span_lo[cy, cx], hz)
+                        span_hi[cy, cx] = max(span_hi[cy, cx], hz)
                 n_prot += 1
             j += 1
         # Protected stretches around this set's in-band hits: rays that fly over a hit do not
@@ -376,7 +387,11 @@ def _sweep_update(
                 logodds[gy, gx] = l_max if v > l_max else v
             else:
                 v = logodds[gy, gx] + l_free
-                logodds[gy, gx] = l_min if v < l_min else v
+                v = l_min if v < l_min else v
+                logodds[gy, gx] = v
+                if v < l_free_thresh:
+                    span_lo[gy, gx] = np.nan
+                    span_hi[gy, gx] = np.nan
             total += 1
             tx0 = min(tx0, gx)
             ty0 = min(ty0, gy)
@@ -810,14 +825,15 @@ class VirtualLidar:
             np.ascontiguousarray(mark),
             np.ascontiguousarray(mark_xy[:, 0]),
             np.ascontiguousarray(mark_xy[:, 1]),
+            np.ascontiguousarray(np.where(mark, hz, np.nan)),
             links,
             p_.l_free,
             p_.l_occ,
             p_.l_min,
             p_.l_max,
+            float(logit(p_.free_thresh)),
             out,
         )
-        self._update_spans(mark_xy[mark], hz[mark], out)
         win = Window(int(out[0]), int(out[1]), int(out[2]), int(out[3]))
         self.last = SweepStats(len(d), int(hit.sum()), int(mark.sum()), int(n_cells), win)
         return win
@@ -848,28 +864,6 @@ class VirtualLidar:
             float(ld),
             bool(wrap),
         )
-
-    def _update_spans(
-        self, mark_g: FloatArray, mark_h: FloatArray, win: npt.NDArray[np.int64]
-    ) -> None:
-        """Widen the obstacle height span of marked cells; forget it where cells turned free."""
-        if len(mark_g):
-            cells = np.floor(mark_g).astype(np.int64)
-            inside = self.spec.contains(cells)
-            cy, cx = cells[inside, 1], cells[inside, 0]
-            hz = mark_h[inside].astype(np.float32)
-            lo = self.span_lo
-            hi = self.span_hi
-            unset = np.isnan(lo[cy, cx])
-            lo[cy[unset], cx[unset]] = np.inf
-            hi[cy[unset], cx[unset]] = -np.inf
-            np.minimum.at(lo, (cy, cx), hz)
-            np.maximum.at(hi, (cy, cx), hz)
-        if win[2] > win[0] and win[3] > win[1]:
-            sl = (slice(int(win[1]), int(win[3])), slice(int(win[0]), int(win[2])))
-            free = self.layer.logodds[sl] < np.float32(float(logit(self.config.params.free_thresh)))
-            self.span_lo[sl][free] = np.nan
-            self.span_hi[sl][free] = np.nan
 
     def layer_int8(self) -> Int8Array:
         """ROS int8 values (-1 unknown, 0..100 probability) of the layer."""
