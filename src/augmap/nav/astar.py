@@ -171,51 +171,39 @@ class Path:
 
 
 @njit(cache=True, inline="always")
-def _less(fa: float, ha: float, fb: float, hb: float) -> bool:
-    # order by f, ties to the node nearer the goal (deeper), which keeps open grids cheap
-    return fa < fb or (fa == fb and ha < hb)
-
-
-@njit(cache=True)
-def _sift_up(hf: FloatArray, hh: FloatArray, hn: npt.NDArray[np.int32], i: int) -> None:
+def _sift_up(hf: FloatArray, hn: npt.NDArray[np.int32], i: int) -> None:
     f = hf[i]
-    h = hh[i]
     n = hn[i]
     while i > 0:
         p = (i - 1) >> 1
-        if _less(f, h, hf[p], hh[p]):
+        if f < hf[p]:
             hf[i] = hf[p]
-            hh[i] = hh[p]
             hn[i] = hn[p]
             i = p
         else:
             break
     hf[i] = f
-    hh[i] = h
     hn[i] = n
 
 
-@njit(cache=True)
-def _sift_down(hf: FloatArray, hh: FloatArray, hn: npt.NDArray[np.int32], size: int) -> None:
+@njit(cache=True, inline="always")
+def _sift_down(hf: FloatArray, hn: npt.NDArray[np.int32], size: int) -> None:
     f = hf[0]
-    h = hh[0]
     n = hn[0]
     i = 0
     while True:
         c = 2 * i + 1
         if c >= size:
             break
-        if c + 1 < size and _less(hf[c + 1], hh[c + 1], hf[c], hh[c]):
+        if c + 1 < size and hf[c + 1] < hf[c]:
             c += 1
-        if _less(hf[c], hh[c], f, h):
+        if hf[c] < f:
             hf[i] = hf[c]
-            hh[i] = hh[c]
             hn[i] = hn[c]
             i = c
         else:
             break
     hf[i] = f
-    hh[i] = h
     hn[i] = n
 
 
@@ -247,37 +235,48 @@ def _astar(
 
     ``state[i] == 2 * gen`` marks an open cell (``g``/``parent`` valid), ``2 * gen + 1`` a
     closed one; anything lower is untouched, so the work arrays never need clearing.
+
+    The open list is a binary heap on f with lazy deletion (a closed cell popped again is
+    skipped), plus a LIFO stack for successors whose f equals the f being expanded: with a
+    consistent heuristic they are minimal, so they skip the heap entirely and ties go
+    depth-first, toward the goal (grids with integer-valued f have very many such ties).
     """
     H, W = cost.shape
     open_mark = 2 * gen
     closed_mark = 2 * gen + 1
     gx = goal % W
     gy = goal // W
-    cap = 1024
+    cap = 4096
     hf = np.empty(cap, dtype=np.float64)
-    hh = np.empty(cap, dtype=np.float64)
     hn = np.empty(cap, dtype=np.int32)
-    size = 0
+    stack = np.empty(1024, dtype=np.int32)
+    ns = 0
     sx = start % W
     sy = start // W
     g[start] = 0.0
     parent[start] = start
     state[start] = open_mark
-    h0 = _heur(hkind, sx, sy, gx, gy)
-    hf[0] = h0
-    hh[0] = h0
+    fcur = _heur(hkind, sx, sy, gx, gy)
+    hf[0] = fcur
     hn[0] = start
     size = 1
     expanded = 0
     flat = cost.ravel()
-    while size > 0:
-        cur = hn[0]
-        size -= 1
-        if size > 0:
-            hf[0] = hf[size]
-            hh[0] = hh[size]
-            hn[0] = hn[size]
-            _sift_down(hf, hh, hn, size)
+    DX = (1, -1, 0, 0, 1, -1, 1, -1)
+    DY = (0, 0, 1, -1, 1, 1, -1, -1)
+    nk = 8 if conn8 else 4
+    while size > 0 or ns > 0:
+        if ns > 0:
+            ns -= 1
+            cur = stack[ns]
+        else:
+            cur = hn[0]
+            fcur = hf[0]
+            size -= 1
+            if size > 0:
+                hf[0] = hf[size]
+                hn[0] = hn[size]
+                _sift_down(hf, hn, size)
         if state[cur] == closed_mark:
             continue
         state[cur] = closed_mark
@@ -288,29 +287,14 @@ def _astar(
         cy = cur // W
         mc = lut[flat[cur]]
         gc = g[cur]
-        for k in range(8 if conn8 else 4):
-            if k == 0:
-                dx, dy = 1, 0
-            elif k == 1:
-                dx, dy = -1, 0
-            elif k == 2:
-                dx, dy = 0, 1
-            elif k == 3:
-                dx, dy = 0, -1
-            elif k == 4:
-                dx, dy = 1, 1
-            elif k == 5:
-                dx, dy = -1, 1
-            elif k == 6:
-                dx, dy = 1, -1
-            else:
-                dx, dy = -1, -1
-            nx = cx + dx
-            ny = cy + dy
+        for k in range(nk):
+            nx = cx + DX[k]
+            ny = cy + DY[k]
             if nx < 0 or nx >= W or ny < 0 or ny >= H:
                 continue
             nb = ny * W + nx
-            if state[nb] == closed_mark:
+            st = state[nb]
+            if st == closed_mark:
                 continue
             mn = lut[flat[nb]]
             if mn == np.inf:
@@ -319,31 +303,34 @@ def _astar(
                 # no corner cutting: both cells beside the diagonal must be traversable
                 if lut[flat[cy * W + nx]] == np.inf or lut[flat[ny * W + cx]] == np.inf:
                     continue
-                step = 1.4142135623730951
+                ng = gc + 0.7071067811865476 * (mc + mn)
             else:
-                step = 1.0
-            ng = gc + step * 0.5 * (mc + mn)
-            if state[nb] == open_mark and ng >= g[nb]:
+                ng = gc + 0.5 * (mc + mn)
+            if st == open_mark and ng >= g[nb]:
                 continue
             g[nb] = ng
             parent[nb] = cur
             state[nb] = open_mark
-            hn_ = _heur(hkind, nx, ny, gx, gy)
+            fn = ng + _heur(hkind, nx, ny, gx, gy)
+            if fn <= fcur:
+                if ns == stack.shape[0]:
+                    grown = np.empty(2 * ns, dtype=np.int32)
+                    grown[:ns] = stack[:ns]
+                    stack = grown
+                stack[ns] = nb
+                ns += 1
+                continue
             if size == cap:
                 cap *= 2
                 nf = np.empty(cap, dtype=np.float64)
-                nh = np.empty(cap, dtype=np.float64)
                 nn = np.empty(cap, dtype=np.int32)
                 nf[:size] = hf[:size]
-                nh[:size] = hh[:size]
                 nn[:size] = hn[:size]
                 hf = nf
-                hh = nh
                 hn = nn
-            hf[size] = ng + hn_
-            hh[size] = hn_
+            hf[size] = fn
             hn[size] = nb
-            _sift_up(hf, hh, hn, size)
+            _sift_up(hf, hn, size)
             size += 1
     return False, expanded, np.inf
 
