@@ -96,7 +96,12 @@ from augmap.grid.occupancy import (
     logodds_to_int8,
 )
 from augmap.grid.spec import GridSpec, Window
-from augmap.merge.costmap import UNKNOWN_OPTIONS, build_costmap, costmap_window, inflation_cells
+from augmap.merge.costmap import (
+    UNKNOWN_OPTIONS,
+    costmap_window,
+    inflation_cells,
+    merge_costmap,
+)
 from augmap.merge.policy import MergeThresholds, Policy, merge_into
 
 I8Array = npt.NDArray[np.int8]
@@ -525,10 +530,11 @@ class Session:
 
     def _full_recompute(self) -> None:
         self._keep = self._raster.keepout | self._obj_keep
-        merge_into(
+        self._dyn_obs = self._dyn == 100
+        self._cost = merge_costmap(
+            self._spec,
             self._aug,
             self._prov,
-            None,
             self._robot,
             self._hmd_i8,
             self._raster.codes,
@@ -536,11 +542,6 @@ class Session:
             self._dyn,
             self._settings.policy,
             self._settings.thresholds,
-        )
-        self._dyn_obs = self._dyn == 100
-        self._cost = build_costmap(
-            self._aug,
-            self._spec,
             keepout=self._keep,
             obstacles=self._dyn_obs,
             **self._costmap_kwargs(),

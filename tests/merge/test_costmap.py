@@ -198,3 +198,59 @@ def test_bad_inputs_are_named() -> None:
         build_costmap(occ, spec, keepout=np.zeros((3, 3), dtype=bool))
     with pytest.raises(InputError, match="backend"):
         build_costmap(occ, spec, 0.1, 0.2, backend="gpu")
+
+
+@given(
+    st.integers(0, 2**31 - 1),
+    st.sampled_from(["default", "human>hmd>robot", "human>robot", "max", "robot_only"]),
+    st.booleans(),
+    st.sampled_from(["numba", "scipy"]),
+)
+@settings(max_examples=30, deadline=None)
+def test_fused_merge_costmap_equals_separate_passes(
+    seed: int, policy: str, inflate_keep: bool, backend: str
+) -> None:
+    from augmap.merge.costmap import merge_costmap
+    from augmap.merge.policy import merge_layers
+
+    rng = np.random.default_rng(seed)
+    shape = (37, 53)
+    spec = GridSpec(RES, 53, 37)
+    r, h, o, d = (rng.choice(np.array([-1, 0, 30, 70, 100], np.int8), shape) for _ in range(4))
+    e = rng.integers(0, 4, shape).astype(np.uint8)
+    keep = rng.random(shape) < 0.05
+    obs = rng.random(shape) < 0.02
+    aug, prov = merge_layers(r, h, e, o, d, policy=policy)
+    want = build_costmap(
+        aug,
+        spec,
+        0.1,
+        0.3,
+        keepout=keep,
+        obstacles=obs,
+        inflate_keepout=inflate_keep,
+        backend=backend,
+    )
+    out = np.empty(shape, np.int8)
+    pv = np.empty(shape, np.uint8)
+    got = merge_costmap(
+        spec,
+        out,
+        pv,
+        r,
+        h,
+        e,
+        o,
+        d,
+        policy,
+        None,
+        0.1,
+        0.3,
+        keepout=keep,
+        obstacles=obs,
+        inflate_keepout=inflate_keep,
+        backend=backend,
+    )
+    np.testing.assert_array_equal(out, aug)
+    np.testing.assert_array_equal(pv, prov)
+    np.testing.assert_array_equal(got, want)

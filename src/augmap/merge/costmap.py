@@ -41,8 +41,9 @@ CostmapFilterInfo parameters (type 0, base 0.0, multiplier 1.0) in nav2's params
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -50,6 +51,9 @@ from numba import njit
 
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec, Window
+
+if TYPE_CHECKING:
+    from augmap.merge.policy import MergeThresholds
 
 U8Array = npt.NDArray[np.uint8]
 I8Array = npt.NDArray[np.int8]
@@ -82,11 +86,21 @@ def static_costs(
         lethal_threshold: occupancy at or above which a cell is lethal (1..100).
         trinary: True: below the threshold is free; False: scaled value / threshold * 254.
     """
+    lut = static_lut(unknown, lethal_threshold, trinary)
+    src = np.ascontiguousarray(np.asarray(occ), dtype=np.int8).view(np.uint8)
+    out = np.empty(src.shape, dtype=np.uint8)
+    _apply_lut(lut, src.reshape(-1), out.reshape(-1))
+    return out
+
+
+def static_lut(
+    unknown: str = "unknown", lethal_threshold: int = 100, trinary: bool = True
+) -> U8Array:
+    """StaticLayer cost of every int8 value, indexed by the value viewed as uint8."""
     if unknown not in UNKNOWN_OPTIONS:
         raise InputError(f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {unknown!r}")
     if not 1 <= int(lethal_threshold) <= 100:
         raise InputError(f"lethal_threshold must be in 1..100, got {lethal_threshold!r}")
-    d = np.asarray(occ)
     lut = np.zeros(256, dtype=np.uint8)  # indexed by the int8 value viewed as uint8
     values = np.arange(256, dtype=np.int16)
     signed = np.where(values > 127, values - 256, values)
@@ -98,10 +112,7 @@ def static_costs(
     lut[known & (signed >= lethal_threshold)] = LETHAL_OBSTACLE
     unknown_costs = {"unknown": NO_INFORMATION, "free": FREE_SPACE, "lethal": LETHAL_OBSTACLE}
     lut[~known] = unknown_costs[unknown]
-    src = np.ascontiguousarray(d, dtype=np.int8).view(np.uint8)
-    out = np.empty(src.shape, dtype=np.uint8)
-    _apply_lut(lut, src.reshape(-1), out.reshape(-1))
-    return out
+    return lut
 
 
 @njit(cache=True)
@@ -110,23 +121,80 @@ def _apply_lut(lut: U8Array, src: U8Array, out: U8Array) -> None:
         out[i] = lut[src[i]]
 
 
+def _keepout_view(keepout: npt.ArrayLike) -> tuple[U8Array, U8Array]:
+    """(mask as uint8, cost LUT): bool True -> 254; int8 100 -> 254, 1..99 graded, else 0."""
+    k = np.ascontiguousarray(np.asarray(keepout))
+    lut = np.zeros(256, dtype=np.uint8)
+    if k.dtype == np.bool_:
+        lut[1] = LETHAL_OBSTACLE
+        return k.view(np.uint8), lut
+    v = np.arange(1, 100)
+    lut[1:100] = (v * LETHAL_OBSTACLE // 100).astype(np.uint8)
+    lut[100] = LETHAL_OBSTACLE
+    if k.dtype == np.uint8:
+        lut[101:] = LETHAL_OBSTACLE
+        return k, lut
+    return k.astype(np.int16).clip(-1, 100).astype(np.int8).view(np.uint8), lut
+
+
 def keepout_costs(keepout: npt.ArrayLike) -> U8Array:
     """Costs a keep-out mask imposes: bool True -> 254; int8 100 -> 254, 1..99 graded, else 0."""
-    k = np.asarray(keepout)
-    if k.dtype == np.bool_:
-        return np.where(k, np.uint8(LETHAL_OBSTACLE), np.uint8(0)).astype(np.uint8)
-    v = k.astype(np.int16)
-    out = np.zeros(v.shape, dtype=np.uint8)
-    graded = (v > 0) & (v < 100)
-    out[graded] = (v[graded] * LETHAL_OBSTACLE // 100).astype(np.uint8)
-    out[v >= 100] = LETHAL_OBSTACLE
+    k, lut = _keepout_view(keepout)
+    out = np.empty(k.shape, dtype=np.uint8)
+    _apply_lut(lut, k.reshape(-1), out.reshape(-1))
     return out
 
 
-def apply_keepout(cost: U8Array, keepout_cost: U8Array) -> None:
-    """Write keep-out costs over a costmap in place (max; they also replace unknown)."""
-    m = (keepout_cost > 0) & ((cost == NO_INFORMATION) | (keepout_cost > cost))
-    cost[m] = keepout_cost[m]
+def apply_keepout(cost: U8Array, keepout: npt.ArrayLike) -> None:
+    """Write a keep-out mask's costs over a costmap in place (max; they also replace unknown)."""
+    k, lut = _keepout_view(keepout)
+    _apply_keepout(cost.reshape(-1), k.reshape(-1), lut)
+
+
+@njit(cache=True)
+def _apply_keepout(cost: U8Array, k: U8Array, lut: U8Array) -> None:
+    for i in range(cost.size):
+        kc = lut[k[i]]
+        if kc > 0:
+            c = cost[i]
+            if c == 255 or kc > c:
+                cost[i] = kc
+
+
+@njit(cache=True)
+def _static_pass(
+    occ: U8Array,
+    lut: U8Array,
+    obstacles: npt.NDArray[np.bool_],
+    has_obs: bool,
+    keep: U8Array,
+    keep_lut: U8Array,
+    has_keep: bool,
+    base: U8Array,
+    g: npt.NDArray[Any],
+    cap: int,
+) -> None:
+    """base = lut[occ] (+ obstacles, + keep-out when it is inflated), all [iy, ix]; when
+    ``cap`` > 0 also the downward pass of the column distance to lethal cells into ``g``."""
+    h, w = base.shape
+    for y in range(h):
+        for x in range(w):
+            c = lut[occ[y, x]]
+            if has_obs and obstacles[y, x]:
+                c = 254
+            if has_keep:
+                kc = keep_lut[keep[y, x]]
+                if kc > 0 and (c == 255 or kc > c):
+                    c = kc
+            base[y, x] = c
+            if cap > 0:
+                if c == 254:
+                    g[y, x] = 0
+                elif y == 0:
+                    g[y, x] = cap
+                else:
+                    v = g[y - 1, x] + 1
+                    g[y, x] = v if v < cap else cap
 
 
 # ---------------------------------------------------------------------------------------------
@@ -157,41 +225,55 @@ def cost_lut(
 
 
 @njit(cache=True)
-def _vertical_distance(lethal: npt.NDArray[np.bool_], cap: int) -> npt.NDArray[np.int16]:
-    """Per column, |dy| to the nearest lethal cell, capped at ``cap`` (row-major sweeps)."""
-    h, w = lethal.shape
-    g = np.empty((h, w), dtype=np.int16)
-    for x in range(w):
-        g[0, x] = 0 if lethal[0, x] else cap
-    for y in range(1, h):
+def _vertical_distance(base: npt.NDArray[np.uint8], cap: int, g: npt.NDArray[Any]) -> None:
+    """Per column, |dy| to the nearest lethal (254) cell, capped at ``cap`` (row-major sweeps)."""
+    h, w = base.shape
+    for y in range(h):
         for x in range(w):
-            if lethal[y, x]:
+            if base[y, x] == 254:
                 g[y, x] = 0
+            elif y == 0:
+                g[y, x] = cap
             else:
                 v = g[y - 1, x] + 1
-                g[y, x] = np.int16(v if v < cap else cap)
-    for y in range(h - 2, -1, -1):
-        for x in range(w):
-            v = g[y + 1, x] + 1
-            if v < g[y, x]:
-                g[y, x] = np.int16(v)
-    return g
+                g[y, x] = v if v < cap else cap
+    _vertical_backward(g)
 
 
 @njit(cache=True)
-def _inflate_numba(
-    base: npt.NDArray[np.uint8],
-    lethal: npt.NDArray[np.bool_],
+def _vertical_backward(g: npt.NDArray[Any]) -> None:
+    """The upward pass: g = min(g, g below + 1)."""
+    h, w = g.shape
+    for y in range(h - 2, -1, -1):
+        for x in range(w):
+            v = g[y + 1, x] + 1
+            if v < g[y, x]:  # noqa: PLR1730 - a conditional store is faster here
+                g[y, x] = v
+
+
+@njit(cache=True)
+def _inflate_rows(
+    out: npt.NDArray[np.uint8],
+    g: npt.NDArray[Any],
     lut: npt.NDArray[np.uint8],
     rc: int,
     inflate_unknown: bool,
-    out: npt.NDArray[np.uint8],
 ) -> None:
-    """Bounded exact EDT (Felzenszwalb-Huttenlocher rows over capped column distances)."""
-    h, w = base.shape
-    r2 = rc * rc
-    g = _vertical_distance(lethal, rc + 1)
+    """Row pass of a bounded exact EDT (Felzenszwalb-Huttenlocher lower envelope of the
+    parabolas (x - q)^2 + g[y, q]^2 over the sites with g <= rc), writing costs in place."""
+    h, w = out.shape
+    span_of = np.empty(rc + 1, dtype=np.int64)  # floor(sqrt(rc^2 - g^2)), exactly
+    for gg in range(rc + 1):
+        reach = rc * rc - gg * gg
+        sp = int(math.sqrt(reach))
+        while (sp + 1) * (sp + 1) <= reach:
+            sp += 1
+        while sp * sp > reach:
+            sp -= 1
+        span_of[gg] = sp
     v = np.empty(w, dtype=np.int64)  # sites (columns) of the lower envelope
+    hv = np.empty(w, dtype=np.int64)  # their heights g
+    key = np.empty(w, dtype=np.int64)  # g^2 + q^2
     z = np.empty(w + 1, dtype=np.float64)  # envelope boundaries
     for y in range(h):
         n = 0  # number of parabolas in the envelope
@@ -199,34 +281,31 @@ def _inflate_numba(
             gq = np.int64(g[y, q])
             if gq > rc:
                 continue
-            fq = gq * gq
+            kq = gq * gq + q * q
             if n == 0:
                 v[0] = q
+                hv[0] = gq
+                key[0] = kq
                 z[0] = -1e30
                 z[1] = 1e30
                 n = 1
                 continue
             while True:
-                p = v[n - 1]
-                gp = np.int64(g[y, p])
-                s = ((fq + q * q) - (gp * gp + p * p)) / (2.0 * (q - p))
+                s = (kq - key[n - 1]) / (2.0 * (q - v[n - 1]))
                 if s <= z[n - 1]:  # z[0] is -inf, so this stops at the first parabola
                     n -= 1
                     continue
                 v[n] = q
+                hv[n] = gq
+                key[n] = kq
                 z[n] = s
                 z[n + 1] = 1e30
                 n += 1
                 break
         for k in range(n):
             p = v[k]
-            gp = np.int64(g[y, p])
-            reach = rc * rc - gp * gp
-            span = int(math.sqrt(reach))
-            while (span + 1) * (span + 1) <= reach:
-                span += 1
-            while span * span > reach:
-                span -= 1
+            gp = hv[k]
+            span = span_of[gp]
             lo = p - span
             zl = z[k]
             if zl > lo:
@@ -237,17 +316,22 @@ def _inflate_numba(
             if zh < hi:
                 hi = math.floor(zh)
             hi = min(hi, w - 1)
+            g2 = gp * gp
             for x in range(lo, hi + 1):
-                d2 = (x - p) * (x - p) + gp * gp
-                if d2 > r2:
-                    continue
-                c = lut[d2]
+                c = lut[(x - p) * (x - p) + g2]
                 b = out[y, x]
                 if b == 255:
                     if c >= 253 or (inflate_unknown and c > 0):
                         out[y, x] = c
                 elif c > b:
                     out[y, x] = c
+
+
+def _inflate_numba(out: U8Array, lut: U8Array, rc: int, inflate_unknown: bool) -> None:
+    """Inflate ``out`` in place (column distances are taken before any cost changes)."""
+    g = np.empty(out.shape, dtype=np.uint8 if rc + 1 <= 255 else np.int16)
+    _vertical_distance(out, rc + 1, g)
+    _inflate_rows(out, g, lut, rc, inflate_unknown)
 
 
 def _inflate_scipy(
@@ -293,11 +377,10 @@ def inflate(
     if rc == 0 or b.size == 0:
         return b.copy()
     lut = cost_lut(resolution, robot_radius, inflation_radius, cost_scaling_factor)
-    lethal = b == LETHAL_OBSTACLE
     if backend == "scipy" or (backend == "auto" and b.size < _AUTO_NUMBA_CELLS):
-        return _inflate_scipy(b, lethal, lut, rc, inflate_unknown)
+        return _inflate_scipy(b, b == LETHAL_OBSTACLE, lut, rc, inflate_unknown)
     out = b.copy()
-    _inflate_numba(b, lethal, lut, rc, inflate_unknown, out)
+    _inflate_numba(out, lut, rc, inflate_unknown)
     return out
 
 
@@ -354,33 +437,130 @@ def build_costmap(
     data = np.asarray(occ)
     if data.shape != spec.shape:
         raise InputError(f"occupancy shape {data.shape} does not match the spec {spec.shape}")
-    base = static_costs(data, unknown, lethal_threshold, trinary)
-    if obstacles is not None:
-        ob = np.asarray(obstacles, dtype=np.bool_)
-        if ob.shape != spec.shape:
-            raise InputError(
-                f"obstacles mask shape {ob.shape} does not match the spec {spec.shape}"
-            )
-        base[ob] = LETHAL_OBSTACLE
-    kcost: U8Array | None = None
-    if keepout is not None:
-        k = np.asarray(keepout)
-        if k.shape != spec.shape:
-            raise InputError(f"keepout mask shape {k.shape} does not match the spec {spec.shape}")
-        kcost = keepout_costs(k)
-        if inflate_keepout:
-            apply_keepout(base, kcost)
-    cost = inflate(
-        base,
-        spec.resolution,
+    _check_radii(spec.resolution, robot_radius, inflation_radius, cost_scaling_factor)
+    if backend not in ("auto", "scipy", "numba"):
+        raise InputError(f"backend must be auto, scipy or numba, got {backend!r}")
+    prep = _prepare(
+        spec,
         robot_radius,
         inflation_radius,
         cost_scaling_factor,
-        inflate_unknown,
+        unknown,
+        keepout,
+        obstacles,
+        lethal_threshold,
+        trinary,
+        inflate_keepout,
         backend,
     )
-    if kcost is not None:
-        apply_keepout(cost, kcost)
+    occ_u8 = np.ascontiguousarray(data, dtype=np.int8).view(np.uint8)
+    base = np.empty(spec.shape, dtype=np.uint8)
+    _static_pass(
+        occ_u8,
+        prep.slut,
+        prep.obstacles,
+        prep.has_obs,
+        prep.keep,
+        prep.keep_lut,
+        prep.inflate_keep,
+        base,
+        prep.g,
+        prep.cap,
+    )
+    return _finish(base, prep, inflate_unknown)
+
+
+@dataclass
+class _Prepared:
+    slut: U8Array
+    obstacles: npt.NDArray[np.bool_]
+    has_obs: bool
+    keep: U8Array
+    keep_lut: U8Array
+    has_keep: bool
+    inflate_keep: bool
+    rc: int
+    lut: U8Array
+    use_numba: bool
+    g: npt.NDArray[Any]
+    cap: int
+
+
+def _prepare(
+    spec: GridSpec,
+    robot_radius: float,
+    inflation_radius: float,
+    cost_scaling_factor: float,
+    unknown: str,
+    keepout: npt.ArrayLike | None,
+    obstacles: npt.ArrayLike | None,
+    lethal_threshold: int,
+    trinary: bool,
+    inflate_keepout: bool,
+    backend: str,
+) -> _Prepared:
+    _check_radii(spec.resolution, robot_radius, inflation_radius, cost_scaling_factor)
+    if backend not in ("auto", "scipy", "numba"):
+        raise InputError(f"backend must be auto, scipy or numba, got {backend!r}")
+    slut = static_lut(unknown, lethal_threshold, trinary)
+    ob = np.zeros((1, 1), dtype=np.bool_)
+    if obstacles is not None:
+        oa = np.asarray(obstacles)
+        if oa.shape != spec.shape:
+            raise InputError(
+                f"obstacles mask shape {oa.shape} does not match the spec {spec.shape}"
+            )
+        ob = np.asarray(oa, dtype=np.bool_)
+    keep_u8, keep_lut = np.zeros((1, 1), dtype=np.uint8), np.zeros(256, dtype=np.uint8)
+    if keepout is not None:
+        ka = np.asarray(keepout)
+        if ka.shape != spec.shape:
+            raise InputError(f"keepout mask shape {ka.shape} does not match the spec {spec.shape}")
+        keep_u8, keep_lut = _keepout_view(ka)
+    rc = inflation_cells(spec.resolution, robot_radius, inflation_radius)
+    if rc > 30000:
+        raise InputError(f"inflation radius of {rc} cells is beyond what a costmap can use")
+    lut = cost_lut(spec.resolution, robot_radius, inflation_radius, cost_scaling_factor)
+    size = spec.width * spec.height
+    use_numba = (
+        rc > 0
+        and size > 0
+        and (backend == "numba" or (backend == "auto" and size >= _AUTO_NUMBA_CELLS))
+    )
+    if use_numba:
+        g = np.empty(spec.shape, dtype=np.uint8 if rc + 1 <= 255 else np.int16)
+        cap = rc + 1
+    else:
+        g = np.zeros((1, 1), dtype=np.uint8)
+        cap = 0
+    return _Prepared(
+        slut,
+        ob,
+        obstacles is not None,
+        keep_u8,
+        keep_lut,
+        keepout is not None,
+        keepout is not None and inflate_keepout,
+        rc,
+        lut,
+        use_numba,
+        g,
+        cap,
+    )
+
+
+def _finish(base: U8Array, prep: _Prepared, inflate_unknown: bool) -> U8Array:
+    """Inflation (the column pass started in the static pass) and the keep-out filter."""
+    if prep.rc == 0 or base.size == 0:
+        cost = base
+    elif prep.use_numba:
+        cost = base
+        _vertical_backward(prep.g)
+        _inflate_rows(cost, prep.g, prep.lut, prep.rc, inflate_unknown)
+    else:
+        cost = _inflate_scipy(base, base == LETHAL_OBSTACLE, prep.lut, prep.rc, inflate_unknown)
+    if prep.has_keep and not prep.inflate_keep:
+        _apply_keepout(cost.reshape(-1), np.ascontiguousarray(prep.keep).reshape(-1), prep.keep_lut)
     return cost
 
 
@@ -528,3 +708,48 @@ def write_keepout_mask(
     info.parent.mkdir(parents=True, exist_ok=True)
     info.write_text(filter_info_yaml(yaml_path.name, spec.frame_id))
     return yaml_path, info
+
+
+# ---------------------------------------------------------------------------------------------
+# merge + costmap (whole-grid recomputation)
+# ---------------------------------------------------------------------------------------------
+def merge_costmap(
+    spec: GridSpec,
+    out: I8Array,
+    prov: U8Array,
+    robot: I8Array | None = None,
+    hmd: I8Array | None = None,
+    edits: U8Array | None = None,
+    objects: I8Array | None = None,
+    dynamic: I8Array | None = None,
+    policy: str = "default",
+    thresholds: MergeThresholds | None = None,
+    robot_radius: float = 0.0,
+    inflation_radius: float = 0.0,
+    cost_scaling_factor: float = 3.0,
+    unknown: str = "unknown",
+    keepout: npt.ArrayLike | None = None,
+    *,
+    obstacles: npt.ArrayLike | None = None,
+    inflate_unknown: bool = False,
+    inflate_keepout: bool = False,
+    backend: str = "auto",
+) -> U8Array:
+    """Whole-grid merge into ``out``/``prov`` (:func:`augmap.merge.policy.merge_into`) and the
+    costmap of the result (:func:`build_costmap`): what a session recomputes from scratch."""
+    from augmap.merge.policy import merge_into
+
+    merge_into(out, prov, None, robot, hmd, edits, objects, dynamic, policy, thresholds)
+    return build_costmap(
+        out,
+        spec,
+        robot_radius,
+        inflation_radius,
+        cost_scaling_factor,
+        unknown,
+        keepout,
+        obstacles=obstacles,
+        inflate_unknown=inflate_unknown,
+        inflate_keepout=inflate_keepout,
+        backend=backend,
+    )

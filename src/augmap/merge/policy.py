@@ -214,6 +214,92 @@ def _merge(
                 prov[y, x] = 0
 
 
+# Class-based policies run through a table: key = cr + 3 ch + 9 co + 27 cd + 81 e with the
+# sensor classes c (0 unknown, 1 free, 2 occupied) and the edit code e (0..3).
+_CLASS_VALUE = (-1, 0, 100)
+
+
+def _class_rule(policy: Policy, cr: int, ch: int, co: int, cd: int, e: int) -> tuple[int, int]:
+    """One cell of a class-based policy (the rules of the module docstring)."""
+    if e:
+        return (0, 100, -1)[e - 1], Source.HUMAN
+    if policy == Policy.HUMAN_ROBOT:
+        return _CLASS_VALUE[cr], (Source.ROBOT if cr else Source.NONE)
+    if policy == Policy.HUMAN_HMD_ROBOT:
+        if cd == 2:
+            return 100, Source.DYNAMIC
+        for c, s in ((co, Source.OBJECTS), (ch, Source.HMD), (cr, Source.ROBOT)):
+            if c:
+                return _CLASS_VALUE[c], s
+        return -1, Source.NONE
+    for c, s in ((cr, Source.ROBOT), (ch, Source.HMD), (co, Source.OBJECTS), (cd, Source.DYNAMIC)):
+        if c == 2:
+            return 100, s
+    for c, s in ((cr, Source.ROBOT), (ch, Source.HMD), (co, Source.OBJECTS)):
+        if c == 1:
+            return 0, s
+    return -1, Source.NONE
+
+
+def _tables(policy: Policy, th: MergeThresholds) -> tuple[U8Array, I8Array, U8Array]:
+    key = (policy, th.occupied, th.free)
+    hit = _TABLE_CACHE.get(key)
+    if hit is not None:
+        return hit
+    cls = np.zeros(256, dtype=np.uint8)  # by int8 value viewed as uint8
+    for v in range(0, 101):
+        cls[v] = 2 if v >= th.occupied else (1 if v <= th.free else 0)
+    aug = np.empty(324, dtype=np.int8)
+    prov = np.empty(324, dtype=np.uint8)
+    for k in range(324):
+        cr, ch, co, cd, e = k % 3, (k // 3) % 3, (k // 9) % 3, (k // 27) % 3, k // 81
+        a, s = _class_rule(policy, cr, ch, co, cd, e)
+        aug[k] = a
+        prov[k] = int(s)
+    _TABLE_CACHE[key] = (cls, aug, prov)
+    return cls, aug, prov
+
+
+_TABLE_CACHE: dict[tuple[Policy, int, int], tuple[U8Array, I8Array, U8Array]] = {}
+
+
+@njit(cache=True)
+def _merge_table(
+    robot: npt.NDArray[np.uint8],
+    hmd: npt.NDArray[np.uint8],
+    edits: npt.NDArray[np.uint8],
+    objects: npt.NDArray[np.uint8],
+    dynamic: npt.NDArray[np.uint8],
+    has_r: bool,
+    has_h: bool,
+    has_e: bool,
+    has_o: bool,
+    has_d: bool,
+    cls: npt.NDArray[np.uint8],
+    taug: npt.NDArray[np.int8],
+    tprov: npt.NDArray[np.uint8],
+    out: npt.NDArray[np.int8],
+    prov: npt.NDArray[np.uint8],
+) -> None:
+    h, w = out.shape
+    for y in range(h):
+        for x in range(w):
+            k = 0
+            if has_r:
+                k += cls[robot[y, x]]
+            if has_h:
+                k += 3 * cls[hmd[y, x]]
+            if has_o:
+                k += 9 * cls[objects[y, x]]
+            if has_d:
+                k += 27 * cls[dynamic[y, x]]
+            if has_e:
+                e = edits[y, x]
+                k += 81 * (e if e < 4 else 0)
+            out[y, x] = taug[k]
+            prov[y, x] = tprov[k]
+
+
 _DUMMY_I8 = np.full((1, 1), -1, dtype=np.int8)
 _DUMMY_U8 = np.zeros((1, 1), dtype=np.uint8)
 
@@ -253,6 +339,26 @@ def merge_into(
     def part_i8(a: I8Array | None) -> I8Array:
         return _DUMMY_I8 if a is None else a[sl]
 
+    if pol in (Policy.DEFAULT, Policy.HUMAN_HMD_ROBOT, Policy.HUMAN_ROBOT):
+        cls, taug, tprov = _tables(pol, th)
+        _merge_table(
+            part_i8(robot).view(np.uint8),
+            part_i8(hmd).view(np.uint8),
+            _DUMMY_U8 if edits is None else edits[sl],
+            part_i8(objects).view(np.uint8),
+            part_i8(dynamic).view(np.uint8),
+            robot is not None,
+            hmd is not None and pol != Policy.HUMAN_ROBOT,
+            edits is not None,
+            objects is not None and pol != Policy.HUMAN_ROBOT,
+            dynamic is not None and pol != Policy.HUMAN_ROBOT,
+            cls,
+            taug,
+            tprov,
+            out[sl],
+            prov[sl],
+        )
+        return
     _merge(
         part_i8(robot),
         part_i8(hmd),
