@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,18 @@ IntArray = npt.NDArray[np.int64]
 
 # Optical frame (z forward, x right, y down) expressed in a body frame (x forward, y left, z up).
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def rotate(v: FloatArray, r: FloatArray) -> FloatArray:
+    """Rotate (N, 3) vectors by a 3x3 matrix (v @ r.T) with plain column arithmetic.
+
+    Faster than a BLAS matmul for tall, thin arrays, and independent of BLAS threading.
+    """
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    out = np.empty_like(v)
+    for i in range(3):
+        out[:, i] = r[i, 0] * x + r[i, 1] * y + r[i, 2] * z
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -105,7 +118,7 @@ class RayCaster:
         """Distances (inf when nothing is hit) and face indices (-1) of the first hits.
 
         Args:
-            origins: (N, 3) ray origins, metres.
+            origins: (N, 3) ray origins, metres, or (1, 3) shared by every ray.
             dirs: (N, 3) unit directions.
         """
         n = len(dirs)
@@ -121,8 +134,9 @@ class RayCaster:
             dist[ok] = d[ok]
             face[ok] = f[ok]
             return dist, face
+        origins = np.broadcast_to(origins, dirs.shape)
         tri, ray, loc = self._embree.intersects_id(
-            origins, dirs, multiple_hits=False, return_locations=True)
+            np.ascontiguousarray(origins), dirs, multiple_hits=False, return_locations=True)
         if len(ray):
             dist[ray] = np.linalg.norm(loc - origins[ray], axis=1)
             face[ray] = tri
@@ -441,7 +455,7 @@ class Lidar2D:
         sp = self.sensor_pose(robot)
         c, s = math.cos(sp.yaw), math.sin(sp.yaw)
         rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-        dirs = self._local_dirs @ rot.T
+        dirs = rotate(self._local_dirs, rot)
         origins = np.tile([sp.x, sp.y, cfg.height], (len(dirs), 1))
         dist, inst = cast_all(scene, crowd or Crowd.empty(), origins, dirs)
         r = dist.copy()
@@ -539,6 +553,7 @@ class RgbdFrame:
     robot_pose: Pose2
 
 
+@lru_cache(maxsize=8)
 def class_colours(n: int) -> npt.NDArray[np.uint8]:
     """A fixed colour per class id (0 black)."""
     rng = np.random.default_rng(7)
@@ -556,8 +571,10 @@ class RgbdCamera:
         u, v = np.meshgrid(np.arange(cfg.width, dtype=np.float64),
                            np.arange(cfg.height, dtype=np.float64))
         rays = np.stack([(u - cfg.cx) / cfg.fx, (v - cfg.cy) / cfg.fy, np.ones_like(u)], axis=-1)
-        self._rays_optical = rays.reshape(-1, 3)  # z = 1: depth = t * 1 / |ray| scaling below
-        self._norm = np.linalg.norm(self._rays_optical, axis=1)
+        rays = rays.reshape(-1, 3)  # z = 1, so z-depth = distance / |ray|
+        norm = np.linalg.norm(rays, axis=1)
+        self._unit = rays / norm[:, None]
+        self._inv_norm = 1.0 / norm
 
     def camera_pose(self, robot: Pose2) -> FloatArray:
         """4x4 optical-frame pose in the map for a robot pose."""
@@ -574,29 +591,36 @@ class RgbdCamera:
         return m
 
     def capture(self, scene: Scene, robot: Pose2, crowd: Crowd | None = None,
-                rng: np.random.Generator | None = None, stamp: float = 0.0) -> RgbdFrame:
-        """Render depth, instances, classes and colour from the robot's true pose."""
+                rng: np.random.Generator | None = None, stamp: float = 0.0,
+                colour: bool = True) -> RgbdFrame:
+        """Render depth, instances, classes (and colour) from the robot's true pose."""
         cfg = self.config
         T = self.camera_pose(robot)
-        dirs = (self._rays_optical / self._norm[:, None]) @ T[:3, :3].T
-        origins = np.broadcast_to(T[:3, 3], dirs.shape).copy()
-        dist, inst = cast_all(scene, crowd or Crowd.empty(), origins, dirs)
-        z = dist / self._norm
+        dirs = rotate(self._unit, T[:3, :3])
+        origin = T[:3, 3].reshape(1, 3)
+        dist, inst = cast_all(scene, crowd or Crowd.empty(), origin, dirs)
+        z = dist * self._inv_norm
         valid = np.isfinite(z) & (z >= cfg.range_min) & (z <= cfg.range_max)
         if rng is not None:
             zn = z[valid]
-            z[valid] = zn + rng.normal(0.0, 1.0, len(zn)) * (cfg.sigma0 + cfg.sigma_per_m2 * zn**2)
-            valid &= rng.random(len(z)) >= cfg.invalid
+            noise = rng.standard_normal(len(zn))
+            z[valid] = zn + noise * (cfg.sigma0 + cfg.sigma_per_m2 * zn * zn)
+            if cfg.invalid > 0:
+                valid &= rng.random(len(z), dtype=np.float32) >= cfg.invalid
         depth = np.where(valid, z, np.nan).astype(np.float32).reshape(cfg.height, cfg.width)
         inst = np.where(valid, inst, 0).astype(np.int32)
         labels = scene.labels.instance_class[inst].astype(np.uint8)
-        # Class colour, darker with distance (a picture for people, not a photometric model).
-        cols = class_colours(len(scene.labels.classes))[labels].astype(np.float64)
-        lum = 0.45 + 0.55 / (1.0 + 0.25 * np.nan_to_num(z, nan=0.0, posinf=0.0))
-        rgb = np.clip(cols * lum[:, None], 0, 255).astype(np.uint8)
-        return RgbdFrame(stamp, depth, inst.reshape(cfg.height, cfg.width),
-                         labels.reshape(cfg.height, cfg.width),
-                         rgb.reshape(cfg.height, cfg.width, 3), cfg.K, T, robot)
+        h, w = cfg.height, cfg.width
+        if colour:
+            # Class colour, darker with distance (a picture for people, not a photometric model).
+            cols = class_colours(len(scene.labels.classes))[labels].astype(np.float32)
+            zz = np.where(valid, z, 0.0).astype(np.float32)
+            lum = 0.45 + 0.55 / (1.0 + 0.25 * zz)
+            rgb = np.clip(cols * lum[:, None], 0, 255).astype(np.uint8).reshape(h, w, 3)
+        else:
+            rgb = np.zeros((h, w, 3), dtype=np.uint8)
+        return RgbdFrame(stamp, depth, inst.reshape(h, w), labels.reshape(h, w), rgb, cfg.K, T,
+                         robot)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -639,12 +663,14 @@ class SpatialMeshSensor:
     """The spatial mesh a headset builds as its wearer looks around (what was seen so far)."""
 
     def __init__(self, world: World, config: HmdMeshConfig | None = None,
-                 objects: tuple[WorldObject, ...] | None = None, seed: int = 0) -> None:
+                 objects: tuple[WorldObject, ...] | None = None, seed: int = 0,
+                 labels: Labels | None = None) -> None:
         import trimesh
 
         self.config = config or HmdMeshConfig()
         cfg = self.config
-        self.scene = Scene.build(world, objects, glass=False, max_edge=cfg.max_edge)
+        self.scene = Scene.build(world, objects, glass=False, max_edge=cfg.max_edge,
+                                 labels=labels)
         rng = np.random.default_rng(seed)
         v = np.asarray(self.scene.mesh.vertices, dtype=np.float64)
         noisy = v + rng.normal(0.0, cfg.vertex_noise, v.shape)
@@ -661,7 +687,7 @@ class SpatialMeshSensor:
 
     def observe(self, head: FloatArray) -> int:
         """Cast the mapping rays from a 4x4 head pose; returns how many triangles became seen."""
-        dirs = self._dirs_body @ np.asarray(head)[:3, :3].T
+        dirs = rotate(self._dirs_body, np.asarray(head)[:3, :3])
         origins = np.broadcast_to(np.asarray(head)[:3, 3], dirs.shape).copy()
         dist, face = self.scene.caster.cast(origins, dirs)
         ok = (face >= 0) & (dist <= self.config.range_max)

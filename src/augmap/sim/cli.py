@@ -1,0 +1,63 @@
+"""``augmap demo``: the collaborative loop on a simulated world (thin over augmap.sim.demo)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``demo`` command to the root app."""
+
+    @app.command("demo")
+    def demo(
+        world: Annotated[str, typer.Option(help="built-in world name or a world YAML file")] = (
+            "classroom"),
+        seed: Annotated[int, typer.Option(help="random seed (noise, detector, people)")] = 0,
+        trials: Annotated[int, typer.Option(min=0, help="patrol trials (legs of the loop)")] = 20,
+        out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-out"),
+        quiet: Annotated[bool, typer.Option("--quiet", help="no progress display")] = False,
+    ) -> None:
+        """Run robot SLAM + headset + human edits + semantics + patrol in a simulated world.
+
+        Writes DIR/report.html, DIR/metrics.json, the maps (nav2 YAML + PGM), PNG pictures,
+        DIR/objects.geojson, DIR/events.jsonl and DIR/session.sqlite.
+        """
+        import json
+
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        from augmap.sim.demo import DemoConfig, run_demo
+        from augmap.sim.scenarios import resolve_world
+
+        w = resolve_world(world)
+        cfg = DemoConfig(world=world, seed=seed, trials=trials, out=out)
+        console = Console(stderr=True)
+        if quiet:
+            result = run_demo(w, cfg)
+        else:
+            with Progress(TextColumn("[bold]{task.fields[phase]:8}"), BarColumn(),
+                          TextColumn("{task.description}"), TimeElapsedColumn(),
+                          console=console, refresh_per_second=4) as prog:
+                tasks: dict[str, int] = {}
+
+                def update(phase: str, done: float, total: float, msg: str) -> None:
+                    if phase not in tasks:
+                        tasks[phase] = int(prog.add_task(msg, total=total, phase=phase))
+                    prog.update(tasks[phase], completed=done, total=total,  # type: ignore[arg-type]
+                                description=msg)
+
+                result = run_demo(w, cfg, update)
+        m = result.metrics
+        nav = m["navigation"]
+        console.print(
+            f"map IoU robot_only {m['map_iou']['robot_only']:.3f} -> all "
+            f"{m['map_iou']['all']:.3f}; completeness {m['semantic_completeness']['single_view']}"
+            f" -> {m['semantic_completeness']['multi_view']}; trials {nav['reached_goal']}/"
+            f"{nav['trials']} reached, {nav['collisions']} collisions; real-time factor "
+            f"{m['timing']['realtime_factor']}")
+        typer.echo(json.dumps({"report": str(result.files["report.html"]),
+                               "metrics": str(result.files["metrics"])}))

@@ -1,0 +1,305 @@
+"""``augmap demo``: the whole collaborative loop in a simulated world, measured against truth.
+
+1. **Mapping** (:mod:`augmap.sim.mapping`): the robot explores with augmap's SLAM, the headset
+   wearer's spatial mesh feeds the virtual 3D LiDAR, the wearer edits (outlines the glass and a
+   table, draws a keep-out zone), the camera's detections are fused into objects; everything
+   goes into one :class:`augmap.session.Session`.
+2. **Merge**: the session's augmented map and costmap; the map variants of the ablation
+   (robot only, + HMD, + edits, + objects) are scored against the ground truth.
+3. **Patrol** (:mod:`augmap.sim.patrol`): trials (legs of the patrol loop) planned with A* on
+   the costmap while pedestrians cross, with tracking, prediction, replanning and fuzzy
+   avoidance; the patrol reports people and changed objects (``events.jsonl``).
+4. **Outputs** in ``DIR``: ``metrics.json`` (fixed keys, see :data:`METRIC_KEYS`), ``report.html``,
+   the maps as nav2 YAML + PGM, PNG pictures, ``objects.geojson``, ``events.jsonl`` and the
+   session database ``session.sqlite`` (``augmap serve --db`` opens it).
+
+The demo never fakes a result: when a part of augmap it needs is missing it raises
+:class:`~augmap.errors.NotAvailableError` naming it, before running anything.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.errors import AugmapError
+from augmap.sim.mapping import (
+    MappingConfig,
+    MappingResult,
+    free_iou,
+    make_session,
+    merged,
+    object_classes,
+    objects_layer,
+    require,
+    run_mapping,
+)
+from augmap.sim.patrol import PatrolConfig, PatrolResult, run_patrol
+from augmap.sim.world import World
+
+#: The keys of metrics.json (fixed so they can be tracked over time).
+METRIC_KEYS: dict[str, tuple[str, ...]] = {
+    "map_iou": ("robot_only", "robot_hmd", "robot_hmd_edits", "all"),
+    "object_iou": (),
+    "semantic_completeness": ("single_view", "multi_view"),
+    "object_position_error_m": ("pinhole", "angle"),
+    "slam_ate_m": (),
+    "navigation": ("trials", "reached_goal", "collisions", "pedestrian_encounters", "avoided",
+                   "replans", "replan_time_s"),
+    "timing": ("loop_hz", "realtime_factor"),
+    "mapping_time_s": ("robot_only", "collaborative"),
+    "events": ("by_kind", "scripted_changes", "scripted_reported"),
+}
+
+#: The papers' figures, printed beside ours.
+PAPER_FIGURES: dict[str, tuple[str, float, str]] = {
+    "map_iou.all": ("global map IoU", 0.97, "Chiang & Huang 2026"),
+    "object_iou.chair": ("chair IoU", 0.973, "Chiang & Huang 2026"),
+    "semantic_completeness.single_view": ("completeness, one view", 0.687, "Chiang & Huang 2026"),
+    "semantic_completeness.multi_view": ("completeness, several views", 0.941,
+                                         "Chiang & Huang 2026"),
+    "object_position_error_m.mean": ("mean object position error (m)", 0.031,
+                                     "Chiang & Huang 2026"),
+    "navigation.reliability": ("navigation reliability", 0.98, "Chiang & Huang 2026"),
+    "navigation.avoided_ratio": ("moving obstacles avoided", 0.90, "Chiang & Huang 2026"),
+    "navigation.replan_mean_s": ("replanning time (s)", 0.42, "Chiang & Huang 2026"),
+    "timing.loop_hz": ("whole loop rate (Hz)", 10.0, "Chiang & Huang 2026"),
+    "mapping_time.claim": ("collaboration shortens mapping", math.nan, "Sidaoui et al. 2019"),
+}
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What ``augmap demo`` runs."""
+
+    world: str = "classroom"
+    seed: int = 0
+    trials: int = 20
+    out: Path = Path("demo-out")
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    patrol: PatrolConfig = field(default_factory=PatrolConfig)
+    session_db: bool = True
+
+
+@dataclass
+class DemoResult:
+    metrics: dict[str, Any]
+    mapping: MappingResult
+    patrol: PatrolResult
+    files: dict[str, Path]
+    wall_time: float
+
+
+class DemoFailedError(AugmapError):
+    """The loop ran but did not complete (e.g. no trial reached its goal)."""
+
+
+def _ate(mres: MappingResult) -> float:
+    poses = mres.mapper.poses
+    n = min(len(poses), len(mres.true_path))
+    if n == 0:
+        return math.nan
+    est = np.array([[p.x, p.y] for p in poses[:n]])
+    true = np.array([[x, y] for _, x, y in mres.true_path[:n]])
+    return float(np.sqrt(np.mean(np.sum((est - true) ** 2, axis=1))))
+
+
+def _truth_objects(world: World, mres: MappingResult) -> list[Any]:
+    from augmap.eval.metrics import TruthObject
+
+    classes = set(object_classes(world))
+    out = []
+    for oid, (cls, poly) in mres.truth.footprints.items():
+        if cls in classes and not poly.is_empty and poly.area > 0:
+            out.append(TruthObject(oid, cls, poly))
+    return out
+
+
+def _object_metrics(world: World, mres: MappingResult) -> dict[str, Any]:
+    from augmap.eval.metrics import evaluate_objects
+
+    truth = _truth_objects(world, mres)
+    out: dict[str, Any] = {}
+    reports = {}
+    for model, fusion in (("pinhole", mres.fusion), ("angle", mres.fusion_angle)):
+        fused = fusion.objects()
+        masks = {c: fusion.class_mask(c) for c in {t.class_name for t in truth}}
+        reports[model] = evaluate_objects(fused, truth, mres.spec, masks)
+    rep = reports["pinhole"]
+    by_truth = {m.truth_id: m for m in rep.matches}
+    out["object_iou"] = {t.id: round(by_truth[t.id].iou, 4) if t.id in by_truth else 0.0
+                         for t in truth}
+    comps = [by_truth[t.id].completeness if t.id in by_truth else 0.0 for t in truth]
+    multi = float(np.mean([c or 0.0 for c in comps])) if comps else math.nan
+    single_per = [float(np.mean(v)) for k, v in mres.single_view.items()
+                  if any(t.id == k for t in truth)]
+    single = float(np.mean(single_per)) if single_per else math.nan
+    out["semantic_completeness"] = {"single_view": round(single, 4),
+                                    "multi_view": round(multi, 4)}
+    pos: dict[str, dict[str, float]] = {}
+    for model, r in reports.items():
+        errs = [m.position_error for m in r.matches]
+        pos[model] = {"mean": round(float(np.mean(errs)), 4) if errs else math.nan,
+                      "max": round(float(np.max(errs)), 4) if errs else math.nan}
+    out["object_position_error_m"] = pos
+    out["_reports"] = reports
+    out["_truth"] = truth
+    return out
+
+
+def map_variants(mres: MappingResult) -> dict[str, npt.NDArray[np.int8]]:
+    """The ablation's maps: each source alone and the cumulative merges."""
+    obj = objects_layer(mres.fusion)
+    return {
+        "robot_only": merged(mres.robot, policy="robot_only"),
+        "robot_hmd": merged(mres.robot, mres.hmd),
+        "robot_hmd_edits": merged(mres.robot, mres.hmd, mres.edit_codes),
+        "all": merged(mres.robot, mres.hmd, mres.edit_codes, obj),
+        "hmd_only": merged(hmd=mres.hmd),
+        "rgbd_only": merged(objects=mres.fusion.obstacle_int8()),
+    }
+
+
+def compute_metrics(world: World, mres: MappingResult, pres: PatrolResult,
+                    cfg: DemoConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(metrics.json content, extra figures for the report)."""
+    variants = map_variants(mres)
+    ious = {k: round(free_iou(v, mres.truth), 4) for k, v in variants.items()}
+    obj = _object_metrics(world, mres)
+    lat = np.asarray(pres.replan_latencies, dtype=np.float64)
+    reached = sum(t.reached for t in pres.trials)
+    sim = mres.sim_time + pres.sim_time
+    wall = mres.wall_time + pres.wall_time
+    steps = mres.steps + pres.steps
+    scripted = pres.scripted
+    metrics: dict[str, Any] = {
+        "map_iou": {k: ious[k] for k in METRIC_KEYS["map_iou"]},
+        "object_iou": obj["object_iou"],
+        "semantic_completeness": obj["semantic_completeness"],
+        "object_position_error_m": obj["object_position_error_m"],
+        "slam_ate_m": round(_ate(mres), 4),
+        "navigation": {
+            "trials": len(pres.trials),
+            "reached_goal": int(reached),
+            "collisions": int(pres.collisions),
+            "pedestrian_encounters": int(pres.encounters),
+            "avoided": int(pres.avoided),
+            "replans": int(pres.replans),
+            "replan_time_s": {
+                "median": round(float(np.median(lat)), 5) if lat.size else math.nan,
+                "p95": round(float(np.percentile(lat, 95)), 5) if lat.size else math.nan,
+            },
+        },
+        "timing": {
+            "loop_hz": round(steps / sim, 3) if sim > 0 else math.nan,
+            "realtime_factor": round(sim / wall, 3) if wall > 0 else math.nan,
+        },
+        "mapping_time_s": dict(mres.mapping_time_s),
+        "events": {
+            "by_kind": pres.event_counts,
+            "scripted_changes": len(scripted),
+            "scripted_reported": int(sum(s["reported"] for s in scripted)),
+        },
+    }
+    extra = {
+        "ious": ious,
+        "object_reports": obj["_reports"],
+        "truth_objects": obj["_truth"],
+        "replan_mean_s": float(lat.mean()) if lat.size else math.nan,
+        "wall_loop_hz": steps / wall if wall > 0 else math.nan,
+        "sim_time": sim,
+        "wall_time": wall,
+        "mapping_wall": mres.wall_time,
+        "patrol_wall": pres.wall_time,
+        "variants": variants,
+    }
+    return metrics, extra
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _clean(v: Any) -> Any:
+    """NaN -> None (JSON null), recursively."""
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_json(path: Path, doc: Any) -> Path:
+    path.write_text(json.dumps(_clean(doc), indent=2, default=_json_default) + "\n",
+                    encoding="utf-8")
+    return path
+
+
+def run_demo(world: World, cfg: DemoConfig,
+             progress: Callable[[str, float, float, str], None] | None = None) -> DemoResult:
+    """Run the whole loop and write every output into ``cfg.out``.
+
+    Args:
+        world: the world to run in.
+        cfg: what to run.
+        progress: callback (phase, done, total, message) for a progress display.
+    Raises:
+        NotAvailableError: a part of augmap the loop needs is missing.
+        DemoFailedError: the loop ran but failed (no trial reached its goal).
+    """
+    require()
+    from augmap.sim.report import write_outputs
+
+    wall0 = time.perf_counter()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "session.sqlite"
+    for suffix in ("", "-wal", "-shm"):
+        p = Path(str(db) + suffix)
+        if p.exists():
+            p.unlink()
+    est_total = 120.0
+
+    def map_prog(t: float, msg: str) -> None:
+        if progress is not None:
+            progress("mapping", min(t, est_total), est_total, msg)
+
+    mres = run_mapping(world, cfg.mapping, cfg.seed, map_prog,
+                       lambda spec: make_session(world, spec, db if cfg.session_db else None,
+                                                 cfg.patrol.inflation_radius))
+    if progress is not None:
+        progress("mapping", est_total, est_total, f"mapped {mres.sim_time:.0f} s")
+    pcfg = PatrolConfig(**{**cfg.patrol.__dict__, "trials": cfg.trials})
+    patrol_total = pcfg.trials * 15.0
+
+    def patrol_prog(t: float, msg: str) -> None:
+        if progress is not None:
+            progress("patrol", min(t, patrol_total), patrol_total, msg)
+
+    pres = run_patrol(world, mres, mres.session, cfg.mapping, pcfg, cfg.seed, patrol_prog)
+    if progress is not None:
+        progress("patrol", patrol_total, patrol_total, "patrol done")
+    metrics, extra = compute_metrics(world, mres, pres, cfg)
+    files = write_outputs(out, world, cfg, mres, pres, metrics, extra)
+    files["metrics"] = write_json(out / "metrics.json", metrics)
+    mres.session.close()
+    result = DemoResult(metrics, mres, pres, files, time.perf_counter() - wall0)
+    nav = metrics["navigation"]
+    if nav["trials"] > 0 and nav["reached_goal"] == 0:
+        raise DemoFailedError(f"the patrol failed: no trial of {nav['trials']} reached its goal "
+                         f"(see {out / 'report.html'})")
+    return result

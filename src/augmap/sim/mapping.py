@@ -1,0 +1,443 @@
+"""The collaborative mapping phase of the demo: robot SLAM, the headset, human edits, semantics.
+
+The robot drives its exploration route (pure pursuit on its SLAM pose) and maps with augmap's
+own SLAM on the simulated scans; meanwhile the headset wearer walks and looks around, the spatial
+mesh grows, and the virtual 3D LiDAR projects what the wearer looks at (auto-mapping) into the
+HMD layer; the wearer's scripted edits enter the edit log at their times; the RGB-D camera's
+frames go through the ground-truth detector (with noise) into two semantic fusions (pinhole and
+the paper's pixel-to-angle projection). Every few simulated seconds the maps are compared with
+the ground truth, which gives the time each map needs to reach the target IoU.
+
+Map IoU here is the IoU of the *free* (traversable) cells of a map and of the ground truth
+inside the room: a cell is free in a map at or below the merge's free threshold (25) and free in
+the truth when nothing lies in the robot's height band there. A table the LiDAR sees through is
+free in the robot map and occupied in the truth, so it lowers the IoU; unexplored cells count as
+not free, so the IoU grows as mapping proceeds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.errors import NotAvailableError
+from augmap.geometry import Pose2
+from augmap.grid.occupancy import LogOddsParams, OccupancyLayer
+from augmap.grid.spec import GridSpec
+from augmap.sim.agents import DiffDriveRobot, PathFollower, Polyline, Wearer
+from augmap.sim.sensors import (
+    CameraConfig,
+    HmdMeshConfig,
+    Labels,
+    Lidar2D,
+    LidarConfig,
+    RgbdCamera,
+    RgbdFrame,
+    Scene,
+    SpatialMeshSensor,
+)
+from augmap.sim.world import GroundTruth, World
+
+Int8Array = npt.NDArray[np.int8]
+FREE_MAX = 25  # the merge's free threshold (ROS int8)
+
+#: What each phase of the demo needs from the other areas (module -> what it provides).
+REQUIRED_MODULES: dict[str, str] = {
+    "augmap.slam.mapper": "robot SLAM (Mapper)",
+    "augmap.slam.logs": "scan records (ScanRecord)",
+    "augmap.hmd.mesh": "ray engine on the spatial mesh (make_engine)",
+    "augmap.hmd.sensor": "the virtual 3D LiDAR (VirtualLidar)",
+    "augmap.edits.ops": "edit operations (parse_edit)",
+    "augmap.edits.log": "the edit log (decision codes)",
+    "augmap.session": "the session holding every layer (Session)",
+    "augmap.merge.policy": "the layer merge (merge_layers)",
+    "augmap.merge.costmap": "the costmap (build_costmap)",
+    "augmap.semantic.detectors": "the ground-truth detector (GroundTruthDetector)",
+    "augmap.semantic.fusion": "multi-view semantic fusion (SemanticFusion)",
+    "augmap.semantic.camera": "camera intrinsics (Intrinsics)",
+    "augmap.semantic.projection": "semantic projection (camera_mount, project)",
+    "augmap.eval.metrics": "map and object metrics",
+    "augmap.nav.astar": "A* planning",
+    "augmap.nav.fuzzy": "fuzzy avoidance",
+    "augmap.nav.tracking": "people tracking (Kalman)",
+    "augmap.nav.replan": "prediction -> dynamic layer, replanning",
+}
+
+
+def missing_modules(names: list[str] | None = None) -> list[str]:
+    """The required modules that cannot be imported here, as 'module (what)'."""
+    import importlib
+
+    out = []
+    for name in names if names is not None else list(REQUIRED_MODULES):
+        try:
+            importlib.import_module(name)
+        except ImportError as e:
+            out.append(f"{name} ({REQUIRED_MODULES.get(name, '?')}: {e})")
+    return out
+
+
+def require(names: list[str] | None = None) -> None:
+    """Raise NotAvailableError naming every required module that is not importable."""
+    miss = missing_modules(names)
+    if miss:
+        raise NotAvailableError(
+            "augmap demo needs parts that are not available yet: " + "; ".join(miss))
+
+
+@dataclass(frozen=True)
+class DetectorNoise:
+    """Noise of the ground-truth detector (the issue's "semantics with noise")."""
+
+    miss_rate: float = 0.05
+    mask_jitter: int = 1
+    false_positives: float = 0.05
+    confusion: float = 0.0
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Parameters of the mapping phase (times in simulated seconds)."""
+
+    dt: float = 0.1
+    resolution: float = 0.05
+    explore_speed: float = 0.35
+    hmd_period: float = 0.5
+    hmd_engine_period: float = 1.0
+    camera_period: float = 1.0
+    eval_period: float = 2.0
+    iou_target: float = 0.9
+    max_time: float = 240.0
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    hmd_mesh: HmdMeshConfig = field(default_factory=HmdMeshConfig)
+    hmd_cone_deg: float = 100.0
+    band: tuple[float, float] = (0.05, 1.3)
+    detector: DetectorNoise = field(default_factory=DetectorNoise)
+
+
+@dataclass
+class MappingResult:
+    """Everything the mapping phase produced (layers on ``spec``, map frame = world frame)."""
+
+    spec: GridSpec
+    truth: GroundTruth
+    robot: Int8Array
+    hmd: Int8Array
+    edit_codes: npt.NDArray[np.uint8]
+    keepout: npt.NDArray[np.bool_]
+    session: Any
+    fusion: Any
+    fusion_angle: Any
+    mapper: Any
+    robot_agent: DiffDriveRobot
+    est_pose: Pose2
+    mesh_sensor: SpatialMeshSensor
+    true_path: list[tuple[float, float, float]]
+    est_path: list[tuple[float, float, float]]
+    wearer_path: list[tuple[float, float, float]]
+    iou_timeline: list[tuple[float, float, float]]
+    mapping_time_s: dict[str, float | None]
+    single_view: dict[str, list[float]]
+    sim_time: float
+    wall_time: float
+    steps: int
+    frames: list[RgbdFrame]
+    labels: Labels
+
+
+def free_iou(data: Int8Array, truth: GroundTruth) -> float:
+    """IoU of free cells of a map and of the ground truth, inside the room."""
+    from augmap.eval.metrics import mask_iou
+
+    pred = (data >= 0) & (data <= FREE_MAX)
+    ref = truth.occupancy == 0
+    r = truth.region
+    return float(mask_iou(pred[r], ref[r]))
+
+
+def slam_layer(mapper: Any, spec: GridSpec) -> Int8Array:
+    """The SLAM robot map (its nodes' scans at their optimised poses) on a given spec.
+
+    Mirrors :meth:`augmap.slam.mapper.Mapper.occupancy`, which chooses its own bounding spec,
+    so that every layer of the demo shares one grid.
+    """
+    c = mapper.config
+    layer = OccupancyLayer(spec, LogOddsParams(p_hit=c.map_p_hit, p_miss=c.map_p_miss))
+    poses = mapper.node_poses()
+    if not poses:
+        return layer.to_int8()
+    ends, origins, hits = [], [], []
+    for gp, n in zip(poses, mapper.nodes, strict=True):
+        o = gp.apply(np.array([n.sensor]))[0]
+        for arr, h in ((n.points, True), (n.frees, False)):
+            if len(arr):
+                ends.append(gp.apply(arr))
+                origins.append(np.broadcast_to(o, (len(arr), 2)))
+                hits.append(np.full(len(arr), h))
+    layer.update_beams(np.concatenate(origins), np.concatenate(ends), np.concatenate(hits))
+    return layer.to_int8()
+
+
+def objects_layer(fusion: Any) -> Int8Array:
+    """Occupied footprints of the fused objects whose class blocks the robot (int8 100 / -1)."""
+    out = np.full(fusion.spec.shape, -1, dtype=np.int8)
+    ids = [o.id for o in fusion.objects() if o.action == "occupied"]
+    if ids:
+        out[np.isin(fusion.ids, ids)] = 100
+    return out
+
+
+def merged(robot: Int8Array | None = None, hmd: Int8Array | None = None,
+           edits: npt.NDArray[np.uint8] | None = None, objects: Int8Array | None = None,
+           policy: str = "default") -> Int8Array:
+    """The augmented map of the given layers under a merge policy."""
+    from augmap.merge.policy import merge_layers
+
+    aug, _ = merge_layers(robot=robot, hmd=hmd, edits=edits, objects=objects, policy=policy)
+    return aug
+
+
+def object_classes(world: World) -> list[str]:
+    """Classes the detector reports for the map (objects that depth can see)."""
+    return sorted({o.cls for o in world.all_objects() if o.material != "glass"})
+
+
+def make_detector(noise: DetectorNoise, classes: list[str], seed: int) -> Any:
+    from augmap.semantic.detectors import GroundTruthDetector
+
+    return GroundTruthDetector(
+        miss_rate=noise.miss_rate, mask_jitter=noise.mask_jitter,
+        false_positives=noise.false_positives, confusion=noise.confusion,
+        classes_of_interest=classes, vocabulary=classes, seed=seed)
+
+
+def detector_frame(frame: RgbdFrame, labels: Labels) -> Any:
+    """The semantic area's frame type from a simulated frame."""
+    from augmap.semantic.detectors import RGBDFrame
+
+    present = np.unique(frame.instance)
+    classes = {int(i): labels.classes[int(labels.instance_class[i])] for i in present if i > 0}
+    return RGBDFrame(color=frame.rgb, depth=frame.depth, instance=frame.instance,
+                     classes=classes, stamp=frame.stamp)
+
+
+def camera_mount_matrix(cfg: CameraConfig) -> npt.NDArray[np.float64]:
+    from augmap.semantic.projection import camera_mount
+
+    return camera_mount(cfg.mount[0], cfg.mount[1], cfg.mount[2], pitch=math.radians(cfg.pitch_deg))
+
+
+def intrinsics(cfg: CameraConfig) -> Any:
+    from augmap.semantic.camera import Intrinsics
+
+    return Intrinsics(cfg.fx, cfg.fy, cfg.cx, cfg.cy, cfg.width, cfg.height)
+
+
+def scan_record(scan: Any, t: float, odom: Pose2, mount_x: float) -> Any:
+    from augmap.slam.logs import ScanRecord
+
+    return ScanRecord(timestamp=t, timestamp_text=f"{t:.6f}", ranges=scan.ranges,
+                      angle_min=scan.angle_min, angle_increment=scan.angle_increment,
+                      range_min=scan.range_min, range_max=scan.range_max, odom=odom,
+                      laser_offset=Pose2(mount_x, 0.0, 0.0), source="SIM")
+
+
+def edit_codes(session: Any) -> npt.NDArray[np.uint8]:
+    """The session's edit layer as the merge's decision codes (0 none, 1 free, 2 occupied)."""
+    from augmap.edits.log import FREE, OCCUPIED
+
+    e = session.layer("edits")
+    out = np.zeros(e.shape, dtype=np.uint8)
+    out[e == 0] = FREE
+    out[e == 100] = OCCUPIED
+    return out
+
+
+def object_footprints(fusion: Any) -> list[Any]:
+    """The fused objects as the session's footprints (blocking classes occupy their cells)."""
+    from augmap.session import ObjectFootprint
+
+    actions = {"occupied": "occupy", "passable": "free"}
+    out = []
+    for o in fusion.objects():
+        act = actions.get(o.action)
+        if act is None or o.polygon.is_empty or o.polygon.geom_type != "Polygon":
+            continue
+        out.append(ObjectFootprint(str(o.id), o.class_name, tuple(o.footprint_points()), act))
+    return out
+
+
+def make_session(world: World, spec: GridSpec, db: Any = None,
+                 inflation_radius: float = 0.45) -> Any:
+    """The session the demo drives (robot radius from the world, nav2-like inflation)."""
+    from augmap.session import Session
+
+    return Session(spec, db=db, robot_radius=world.robot.radius,
+                   inflation_radius=inflation_radius, unknown="unknown")
+
+
+def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
+                progress: Callable[[float, str], None] | None = None,
+                session_factory: Callable[[GridSpec], Any] | None = None) -> MappingResult:
+    """Run the collaborative mapping phase (see the module docstring).
+
+    The layers live in a :class:`augmap.session.Session` (made by ``session_factory``, in memory
+    by default): the robot map, the HMD layer and the objects are pushed to it every
+    ``eval_period``, the edits when the wearer makes them.
+    """
+    require([m for m in REQUIRED_MODULES if not m.startswith("augmap.nav")])
+    from augmap.edits.ops import parse_edit
+    from augmap.hmd.mesh import make_engine
+    from augmap.hmd.sensor import HmdSensorConfig, VirtualLidar
+    from augmap.semantic.fusion import FusionParams, SemanticFusion
+    from augmap.slam.mapper import Mapper
+
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    spec = world.grid_spec(cfg.resolution, margin=0.5)
+    truth = world.ground_truth(spec, None, cfg.band)
+    labels = Labels.of_world(world)
+    scene = Scene.build(world, labels=labels)
+    lidar = Lidar2D(cfg.lidar)
+    camera = RgbdCamera(cfg.camera)
+    intr = intrinsics(cfg.camera)
+    mount = camera_mount_matrix(cfg.camera)
+    start = world.robot.start
+    robot = DiffDriveRobot(start, rng=np.random.default_rng(seed + 1))
+    route = [(start.x, start.y), *world.robot.explore]
+    follower = PathFollower(Polyline(route), v_max=cfg.explore_speed)
+    mapper = Mapper()
+    wearer = Wearer(world.hmd)
+    mesh_sensor = SpatialMeshSensor(world, cfg.hmd_mesh, labels=labels, seed=seed + 2)
+    vlidar = VirtualLidar(spec, HmdSensorConfig(
+        z_min=cfg.band[0], z_max=cfg.band[1], floor_z=0.0, max_distance=4.0,
+        yaw_step=math.radians(1.0), pitch_step=math.radians(1.5),
+        heading_cone=math.radians(cfg.hmd_cone_deg)))
+    engine: Any = None
+    engine_version = -1
+    session = (session_factory or (lambda s: make_session(world, s)))(spec)
+    n_edits = 0
+    pending = sorted(world.edits, key=lambda e: float(e.get("time", 0.0)))
+    classes = object_classes(world)
+    detector = make_detector(cfg.detector, classes, seed + 3)
+    fusion = SemanticFusion(spec, FusionParams(model="pinhole", band=cfg.band), classes=classes)
+    fusion_angle = SemanticFusion(spec, FusionParams(model="angle", band=cfg.band),
+                                  classes=classes)
+    single: dict[str, list[float]] = {}
+    true_path: list[tuple[float, float, float]] = []
+    est_path: list[tuple[float, float, float]] = []
+    wearer_path: list[tuple[float, float, float]] = []
+    timeline: list[tuple[float, float, float]] = []
+    reached: dict[str, float | None] = {"robot_only": None, "collaborative": None}
+    frames: list[RgbdFrame] = []
+
+    t = 0.0
+    steps = 0
+    est = start
+    odom0 = start
+    next_hmd = next_engine = next_cam = 0.0
+    next_eval = cfg.eval_period
+    while t < cfg.max_time:
+        robot_done = follower.done(est)
+        wearer_done = not wearer.active or wearer.finished(t)
+        if robot_done and wearer_done:
+            break
+        # -- robot: control on the SLAM estimate, motion, scan, SLAM
+        vl, vr = (0.0, 0.0) if robot_done else follower.command(est)
+        robot.step(vl, vr, cfg.dt)
+        t += cfg.dt
+        steps += 1
+        scan = lidar.scan(scene, robot.pose, rng=rng, stamp=t)
+        est = mapper.add_scan(scan_record(scan, t, odom0 @ robot.odom, cfg.lidar.mount_x))
+        true_path.append((t, robot.pose.x, robot.pose.y))
+        est_path.append((t, est.x, est.y))
+        # -- headset: the spatial mesh grows, the virtual LiDAR projects what the wearer sees
+        if wearer.active and not wearer_done and t >= next_hmd:
+            next_hmd += cfg.hmd_period
+            head = wearer.head_pose(t)
+            mesh_sensor.observe(head)
+            x, y, _, _ = wearer.state(t)
+            wearer_path.append((t, x, y))
+            if t >= next_engine and mesh_sensor.seen_faces > 0:
+                next_engine += cfg.hmd_engine_period
+                if mesh_sensor.version != engine_version:
+                    engine = make_engine(mesh_sensor.mesh(), "embree")
+                    engine_version = mesh_sensor.version
+            if engine is not None:
+                vlidar.observe(engine, head, floor_z=0.0)
+        # -- the wearer's edits
+        while pending and float(pending[0].get("time", 0.0)) <= t:
+            e = dict(pending.pop(0))
+            e.pop("time", None)
+            parsed = parse_edit(e, n_edits, str(world.source or world.name))
+            session.apply_edits([parsed], author=parsed.author or "wearer")
+            n_edits += 1
+        # -- semantics
+        if t >= next_cam:
+            next_cam += cfg.camera_period
+            frame = camera.capture(scene, robot.pose, rng=rng, stamp=t)
+            dets = detector.detect(detector_frame(frame, labels))
+            fusion.integrate(frame.depth, dets, intr, est, mount, stamp=t)
+            fusion_angle.integrate(frame.depth, dets, intr, est, mount, stamp=t)
+            _single_views(single, dets, frame, intr, est, mount, spec, truth, labels, cfg)
+            if len(frames) < 4 and len(dets) >= 3:
+                frames.append(frame)
+        # -- compare with the ground truth
+        if t >= next_eval:
+            next_eval += cfg.eval_period
+            _push(session, mapper, spec, vlidar, fusion, est, wearer.head_pose(t))
+            r_iou = free_iou(merged(session.layer("robot"), policy="robot_only"), truth)
+            c_iou = free_iou(session.layer("augmented"), truth)
+            timeline.append((t, r_iou, c_iou))
+            if reached["robot_only"] is None and r_iou >= cfg.iou_target:
+                reached["robot_only"] = round(t, 2)
+            if reached["collaborative"] is None and c_iou >= cfg.iou_target:
+                reached["collaborative"] = round(t, 2)
+        if progress is not None:
+            progress(t, f"mapping t={t:5.1f}s  mesh {mesh_sensor.seen_faces} faces  "
+                        f"objects {len(fusion.objects())}")
+    _push(session, mapper, spec, vlidar, fusion, est, wearer.head_pose(t))
+    return MappingResult(
+        spec, truth, session.layer("robot"), session.layer("hmd"), edit_codes(session),
+        session.keepout_mask() >= 50, session, fusion, fusion_angle, mapper, robot, est,
+        mesh_sensor, true_path, est_path, wearer_path, timeline, reached, single, t,
+        time.perf_counter() - wall0, steps, frames, labels)
+
+
+def _push(session: Any, mapper: Any, spec: GridSpec, vlidar: Any, fusion: Any, est: Pose2,
+          head: npt.NDArray[np.float64]) -> None:
+    """Send the current robot map, HMD layer, objects and poses to the session."""
+    session.set_robot_map(slam_layer(mapper, spec))
+    session.set_hmd_layer(vlidar.layer_int8())
+    session.set_objects(object_footprints(fusion))
+    session.set_robot_pose(est)
+    session.set_hmd_pose(head)
+
+
+def _single_views(single: dict[str, list[float]], dets: list[Any], frame: RgbdFrame,
+                  intr: Any, pose: Pose2, mount: npt.NDArray[np.float64], spec: GridSpec,
+                  truth: GroundTruth, labels: Labels, cfg: MappingConfig) -> None:
+    """Completeness of each object from this one view alone (a fresh fusion per detection)."""
+    from augmap.eval.metrics import semantic_completeness
+    from augmap.semantic.fusion import FusionParams, SemanticFusion
+
+    for d in dets:
+        if d.instance_id <= 0:
+            continue
+        name = labels.instance_names[d.instance_id]
+        if name not in truth.footprints or truth.footprints[name][1].is_empty:
+            continue
+        cls = truth.footprints[name][0]
+        if d.class_name != cls:
+            continue
+        one = SemanticFusion(spec, FusionParams(model="pinhole", band=cfg.band), classes=[cls])
+        one.integrate(frame.depth, [d], intr, pose, mount, stamp=frame.stamp)
+        comp = semantic_completeness(spec, one.class_mask(cls), truth.footprints[name][1])
+        single.setdefault(name, []).append(float(comp))

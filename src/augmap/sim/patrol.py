@@ -1,0 +1,336 @@
+"""The patrol phase of the demo: A* legs on the merged costmap among moving people.
+
+Each trial is one leg of the patrol loop (the next way point of ``robot.patrol``), planned by the
+replanner (:mod:`augmap.nav.replan`) on the session's costmap. Every 0.1 s tick:
+
+1. the world advances (pedestrians walk, scripted changes happen at their times);
+2. the robot's LiDAR scan goes to SLAM (still running: the robot localises as it maps);
+3. the camera frame (the detector's input resolution) goes through the ground-truth detector;
+   people are placed on the map by exact pinhole projection of their mask pixels and tracked
+   (:mod:`augmap.nav.tracking`, constant-velocity Kalman); other detections feed the patrol's
+   change monitor (:mod:`augmap.sim.events`);
+4. the people's predicted positions block cells of the dynamic layer; the replanner slows,
+   pauses or replans when they meet the path (latency measured on every plan);
+5. pure pursuit follows the path on the SLAM pose, and the fuzzy controller adds its wheel-speed
+   changes for obstacles the map does not explain (people, moved furniture) in the frontal 180
+   degrees;
+6. ground truth judges: a collision is the robot's true footprint overlapping anything in the
+   height band (glass included) or a person; an encounter is a person coming within
+   ``encounter_distance``, avoided when it ends without touching the robot.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.geometry import Pose2, wrap_angle
+from augmap.grid.spec import GridSpec
+from augmap.sim.agents import PathFollower, Polyline
+from augmap.sim.events import ChangeMonitor, scripted_reported
+from augmap.sim.mapping import (
+    MappingConfig,
+    MappingResult,
+    camera_mount_matrix,
+    detector_frame,
+    intrinsics,
+    make_detector,
+    object_classes,
+    require,
+    scan_record,
+)
+from augmap.sim.sensors import CameraConfig, Crowd, Lidar2D, RgbdCamera, Scene
+from augmap.sim.world import World
+
+
+@dataclass(frozen=True)
+class PatrolConfig:
+    """Parameters of the patrol phase."""
+
+    trials: int = 20
+    speed: float = 0.45
+    trial_timeout: float = 60.0
+    camera_scale: int = 4
+    change_period: float = 0.5
+    encounter_distance: float = 1.2
+    encounter_release: float = 1.6
+    fuzzy_range: float = 1.2
+    inflation_radius: float = 0.45
+    replan_policy: str = "pause_then_replan"
+
+
+@dataclass
+class Trial:
+    index: int
+    goal: tuple[float, float]
+    start_t: float
+    end_t: float = math.nan
+    reached: bool = False
+    collisions: int = 0
+    replans: int = 0
+    path: list[tuple[float, float]] = field(default_factory=list)
+
+
+@dataclass
+class PatrolResult:
+    trials: list[Trial]
+    collisions: int
+    encounters: int
+    avoided: int
+    replan_latencies: list[float]
+    replans: int
+    events: list[dict[str, Any]]
+    event_counts: dict[str, int]
+    scripted: list[dict[str, Any]]
+    sim_time: float
+    wall_time: float
+    steps: int
+    true_path: list[tuple[float, float, float]]
+    people_paths: dict[str, list[tuple[float, float]]]
+    dynamic: npt.NDArray[np.int8]
+    fuzzy_activations: int
+    decisions: dict[str, int]
+
+
+class _Clearance:
+    """Distance (m) from a point of the room to the nearest thing in the band (ground truth)."""
+
+    def __init__(self, world: World, t: float, band: tuple[float, float],
+                 res: float = 0.02) -> None:
+        from scipy import ndimage
+
+        self.spec = GridSpec.covering(world.bounds(0.3), res)
+        gt = world.ground_truth(self.spec, t, band)
+        blocked = (gt.occupancy == 100) | ~(gt.region | (gt.occupancy >= 0))
+        self.dist = np.asarray(ndimage.distance_transform_edt(~blocked), dtype=np.float64) * res
+
+    def at(self, x: float, y: float) -> float:
+        c = self.spec.world_to_cell([[x, y]])[0]
+        if not self.spec.contains(c)[0]:
+            return 0.0
+        return float(self.dist[c[1], c[0]])
+
+
+def _visible_fn(frame_depth: npt.NDArray[np.float32], T_map_cam: npt.NDArray[np.float64],
+                cam: CameraConfig, view: tuple[float, float],
+                height: float = 0.35) -> Callable[[npt.NDArray[np.float64]], bool]:
+    """Whether a map point (at ``height``) is in view with nothing nearer in the depth image."""
+    inv = np.linalg.inv(T_map_cam)
+
+    def visible(xy: npt.NDArray[np.float64]) -> bool:
+        p = inv[:3, :3] @ np.array([xy[0], xy[1], height]) + inv[:3, 3]
+        if p[2] <= 0:
+            return False
+        dist = float(np.linalg.norm(p))
+        if not view[0] <= dist <= view[1]:
+            return False
+        u = int(round(cam.fx * p[0] / p[2] + cam.cx))
+        v = int(round(cam.fy * p[1] / p[2] + cam.cy))
+        if not (0 <= u < cam.width and 0 <= v < cam.height):
+            return False
+        d = float(frame_depth[v, u])
+        return math.isfinite(d) and d >= p[2] - 0.25
+
+    return visible
+
+
+def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingConfig,
+               pcfg: PatrolConfig, seed: int = 0,
+               progress: Callable[[float, str], None] | None = None) -> PatrolResult:
+    """Run the patrol trials on the session's costmap (see the module docstring)."""
+    require([m for m in ("augmap.nav.astar", "augmap.nav.fuzzy", "augmap.nav.tracking",
+                         "augmap.nav.replan", "augmap.semantic.projection")])
+    from augmap.nav.astar import AStarConfig, NoPathError
+    from augmap.nav.fuzzy import FuzzyController, bearing_to_angle
+    from augmap.nav.replan import ReplanConfig, Replanner, obstacles_from_tracker
+    from augmap.nav.tracking import PeopleTracker
+    from augmap.semantic.projection import project
+
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(seed + 100)
+    dt = mcfg.dt
+    spec = mres.spec
+    band = mcfg.band
+    labels = mres.labels
+    r_robot = world.robot.radius
+    r_person = max((p.radius for p in world.people), default=0.22)
+    static_cost = np.asarray(session.costmap(), dtype=np.uint8).copy()
+    lethal_static = static_cost >= 253
+    rcfg = ReplanConfig(person_radius=r_person + r_robot + 0.05,
+                        policy=pcfg.replan_policy)  # type: ignore[arg-type]
+    replanner = Replanner(spec, lambda: static_cost, rcfg, AStarConfig(cost_weight=2.0))
+    tracker = PeopleTracker()
+    fuzzy = FuzzyController()
+    monitor = ChangeMonitor()
+    monitor.set_map([o for o in mres.fusion.objects() if o.area >= 0.03])
+    cam_cfg = mcfg.camera.scaled(pcfg.camera_scale)
+    camera = RgbdCamera(cam_cfg)
+    intr = intrinsics(cam_cfg)
+    mount = camera_mount_matrix(cam_cfg)
+    lidar = Lidar2D(mcfg.lidar)
+    detector = make_detector(mcfg.detector, [*object_classes(world), "person"], seed + 11)
+    robot = mres.robot_agent
+    mapper = mres.mapper
+    est = mres.est_pose
+    odom0 = world.robot.start
+    t_slam = mres.sim_time
+    changes = sorted(c.time for c in world.changes)
+    next_change = 0
+    scene = Scene.build(world, world.objects_at(0.0), labels=labels)
+    clearance = _Clearance(world, 0.0, band)
+    patrol = world.robot.patrol
+    n = len(patrol)
+    k0 = int(np.argmin([math.hypot(px - est.x, py - est.y) for px, py in patrol]))
+    trials: list[Trial] = []
+    true_path: list[tuple[float, float, float]] = []
+    people_paths: dict[str, list[tuple[float, float]]] = {p.id: [] for p in world.people}
+    in_contact: dict[int, bool] = {}
+    encounter: dict[int, dict[str, bool]] = {}
+    encounters = avoided = collisions = fuzzy_on = 0
+    static_contact = False
+    decisions: dict[str, int] = {}
+    dynamic_snapshot = np.full(spec.shape, -1, dtype=np.int8)
+    next_monitor = 0.0
+    t = 0.0
+    steps = 0
+    for ti in range(pcfg.trials):
+        goal = patrol[(k0 + 1 + ti) % n]
+        trial = Trial(ti, goal, t)
+        trials.append(trial)
+        try:
+            path = replanner.set_goal((est.x, est.y), goal, t)
+        except NoPathError:
+            trial.end_t = t
+            continue
+        follower = PathFollower(Polyline(path.points), v_max=pcfg.speed,
+                                goal_tolerance=rcfg.goal_tolerance * 0.8)
+        cur = path
+        trial.replans = 0
+        while t - trial.start_t < pcfg.trial_timeout:
+            while next_change < len(changes) and changes[next_change] <= t:
+                next_change += 1
+                scene = Scene.build(world, world.objects_at(t), labels=labels)
+                clearance = _Clearance(world, t, band)
+            crowd = Crowd.of_world(world, t, labels)
+            # -- sense
+            scan = lidar.scan(scene, robot.pose, crowd, rng=rng, stamp=t_slam + t)
+            est = mapper.add_scan(scan_record(scan, t_slam + t, odom0 @ robot.odom,
+                                              mcfg.lidar.mount_x))
+            frame = camera.capture(scene, robot.pose, crowd, rng=rng, stamp=t, colour=False)
+            dets = detector.detect(detector_frame(frame, labels))
+            people_xy: list[npt.NDArray[np.float64]] = []
+            others: list[tuple[str, npt.NDArray[np.float64]]] = []
+            for d in dets:
+                pts = project(frame.depth, intr, est, mount, band=(band[0], 2.0), mask=d.mask)
+                if len(pts) < 3:
+                    continue
+                xy = np.median(pts.xy, axis=0)
+                if d.class_name == "person":
+                    people_xy.append(xy)
+                else:
+                    others.append((d.class_name, xy))
+            tracks = tracker.update(t, np.asarray(people_xy, dtype=np.float64).reshape(-1, 2))
+            for tr in tracks:
+                monitor.person(t, tr.id, tr.position)
+            if t >= next_monitor:
+                next_monitor += pcfg.change_period
+                T = camera.camera_pose(est)
+                monitor.observe(t, others, _visible_fn(frame.depth, T, cam_cfg,
+                                                       monitor.view_range))
+            # -- decide
+            obstacles = obstacles_from_tracker(tracker, t, rcfg)
+            dec = replanner.step(t, (est.x, est.y), obstacles)
+            decisions[dec.action] = decisions.get(dec.action, 0) + 1
+            if dec.action == "pause" and not (dynamic_snapshot >= 0).any():
+                dynamic_snapshot = replanner.dynamic.to_int8(t)
+            if dec.action == "arrived":
+                trial.reached = True
+                break
+            if dec.action == "replan":
+                trial.replans += 1
+            if dec.path is not None and dec.path is not cur:
+                cur = dec.path
+                follower = PathFollower(Polyline(cur.points), v_max=pcfg.speed,
+                                        goal_tolerance=rcfg.goal_tolerance * 0.8)
+            if dec.action in ("pause", "blocked") or dec.speed_scale <= 0:
+                vl = vr = 0.0
+            else:
+                vl, vr = follower.command(est, dec.speed_scale)
+                dist, ang = _unexpected_obstacle(scan, est, spec, lethal_static, pcfg.fuzzy_range,
+                                                 bearing_to_angle, mcfg.lidar.mount_x)
+                if dist < pcfg.fuzzy_range:
+                    fuzzy_on += 1
+                    vl, vr = fuzzy.step(vl, vr, dist, ang, robot.params.max_wheel_speed)
+            # -- act
+            robot.step(vl, vr, dt)
+            t += dt
+            steps += 1
+            true_path.append((t, robot.pose.x, robot.pose.y))
+            trial.path.append((robot.pose.x, robot.pose.y))
+            # -- judge against the ground truth
+            touching = clearance.at(robot.pose.x, robot.pose.y) < r_robot
+            if touching and not static_contact:
+                collisions += 1
+                trial.collisions += 1
+            static_contact = touching
+            for j, p in enumerate(world.people):
+                st = p.state(t)
+                if st is None:
+                    continue
+                people_paths[p.id].append((st[0], st[1]))
+                d = math.hypot(st[0] - robot.pose.x, st[1] - robot.pose.y)
+                contact = d < r_robot + p.radius
+                if contact and not in_contact.get(j, False):
+                    collisions += 1
+                    trial.collisions += 1
+                    if j in encounter:
+                        encounter[j]["collided"] = True
+                in_contact[j] = contact
+                if j not in encounter and d < pcfg.encounter_distance:
+                    encounters += 1
+                    encounter[j] = {"collided": contact}
+                elif (j in encounter and d > pcfg.encounter_release
+                      and not encounter.pop(j)["collided"]):
+                    avoided += 1
+            if progress is not None:
+                progress(t, f"patrol trial {ti + 1}/{pcfg.trials} t={t:5.1f}s "
+                            f"reached {sum(tr.reached for tr in trials)} collisions {collisions}")
+        trial.end_t = t
+    for e in encounter.values():
+        if not e["collided"]:
+            avoided += 1
+    objs = {o.id: o for o in world.all_objects()}
+    scripted = scripted_reported(list(world.changes), objs, monitor.events)
+    lat = [e.latency_s for e in replanner.events if e.reason != "new goal"]
+    return PatrolResult(
+        trials, collisions, encounters, avoided, lat, len(lat), monitor.events, monitor.counts(),
+        scripted, t, time.perf_counter() - wall0, steps, true_path, people_paths,
+        dynamic_snapshot, fuzzy_on, decisions)
+
+
+def _unexpected_obstacle(scan: Any, est: Pose2, spec: GridSpec, lethal: npt.NDArray[np.bool_],
+                         max_range: float, to_angle: Any,
+                         mount_x: float = 0.0) -> tuple[float, float]:
+    """Nearest LiDAR return in the frontal 180 degrees that the static map does not explain."""
+    r = scan.ranges.astype(np.float64)
+    a = scan.angle_min + np.arange(len(r)) * scan.angle_increment
+    ok = np.isfinite(r) & (r > scan.range_min) & (r < max_range) & (np.abs(a) <= math.pi / 2)
+    if not ok.any():
+        return math.inf, 90.0
+    local = np.stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])], axis=1)
+    pts = (est @ Pose2(mount_x, 0.0, 0.0)).apply(local)
+    cells = spec.world_to_cell(pts)
+    inside = spec.contains(cells)
+    explained = np.zeros(len(pts), dtype=bool)
+    explained[inside] = lethal[cells[inside, 1], cells[inside, 0]]
+    if explained.all():
+        return math.inf, 90.0
+    rr, aa = r[ok][~explained], a[ok][~explained]
+    i = int(np.argmin(rr))
+    return float(rr[i]), float(np.clip(to_angle(wrap_angle(float(aa[i]))), 0.0, 180.0))
