@@ -103,7 +103,7 @@ def test_stroke_covers_brush_and_centre_line(pts: list[tuple[float, float]], wid
     spec = GridSpec(0.1, 40, 30)
     got = full_mask(StrokeEdit(Action.OCCUPY, tuple(pts), width), spec)
     c = centres(spec)
-    line = shapely.LineString(pts) if len(pts) > 1 else shapely.Point(pts[0])
+    line = shapely.LineString(pts) if len(set(pts)) > 1 else shapely.Point(pts[0])
     d = shapely.distance(shapely.points(c), line).reshape(spec.shape)
     assert got[d < width / 2 - 1e-9].all()  # the brush
     # every cell the centre line passes through
