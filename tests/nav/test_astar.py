@@ -120,7 +120,16 @@ def test_heuristics_agree_on_cost(
         return
     b = other.plan_cells(cost, spec, s, g)
     assert b.cost == pytest.approx(a.cost, rel=1e-9)
-    assert b.expanded <= a.expanded + 1
+
+
+def test_tighter_heuristic_expands_fewer_cells() -> None:
+    spec = GridSpec(1.0, 120, 120)
+    cost = np.zeros(spec.shape, np.uint8)
+    cost[20:100, 60] = 254
+    runs = {h: AStarPlanner(AStarConfig(heuristic=h)).plan_cells(cost, spec, (5, 50), (115, 70))  # type: ignore[arg-type]
+            for h in ("euclidean", "octile")}
+    assert runs["octile"].cost == pytest.approx(runs["euclidean"].cost)
+    assert runs["octile"].expanded < runs["euclidean"].expanded
 
 
 def test_free_grid_path_is_straight_and_metric() -> None:

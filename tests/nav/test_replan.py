@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pytest
+from PIL import Image
 
 from augmap.errors import InputError, StateError
 from augmap.grid.spec import GridSpec
@@ -17,6 +19,7 @@ from augmap.nav.replan import (
     ReplanConfig,
     Replanner,
     obstacles_from_tracker,
+    replan_picture,
     uncertainty_radius,
 )
 from augmap.nav.tracking import PeopleTracker, TrackerConfig
@@ -139,7 +142,7 @@ def test_step_without_goal_and_bad_provider() -> None:
         bad.set_goal((1.0, 2.0), (9.0, 2.0), 0.0)
 
 
-def test_person_crossing_pauses_then_replans_and_arrives() -> None:
+def test_person_crossing_pauses_then_replans_and_arrives(tmp_path: Path) -> None:
     """The paper's behaviour in a 10 m corridor: a person crosses ahead of the robot."""
     spec, cost = corridor()
     cfg = ReplanConfig()
@@ -151,6 +154,7 @@ def test_person_crossing_pauses_then_replans_and_arrives() -> None:
     dt, speed = 0.1, 0.5
     actions = []
     min_clearance = math.inf
+    pictured = False
     for k in range(400):
         t = k * dt
         person = np.array([4.0, 3.6 - 0.4 * max(0.0, t - 2.0)])  # walks down across the corridor
@@ -158,6 +162,13 @@ def test_person_crossing_pauses_then_replans_and_arrives() -> None:
         tracker.update(t, (person + rng.normal(0, 0.03, 2))[None] if visible else np.zeros((0, 2)))
         d = r.step(t, xy, obstacles_from_tracker(tracker, t, cfg))
         actions.append(d.action)
+        if d.action == "pause" and not pictured:
+            png = replan_picture(r, t, xy, obstacles_from_tracker(tracker, t, cfg), d).save(
+                tmp_path / "pause.png")
+            pictured = True
+            img = np.asarray(Image.open(png))
+            assert ((img[..., 0] > 200) & (img[..., 1] > 100) & (img[..., 1] < 200)
+                    & (img[..., 2] < 120)).any()  # the orange blocked cells are drawn
         if d.action == "arrived":
             break
         if visible:
@@ -165,7 +176,7 @@ def test_person_crossing_pauses_then_replans_and_arrives() -> None:
         assert d.path is not None
         xy = advance(d.path.points, xy, speed * d.speed_scale * dt)
     assert actions[-1] == "arrived"
-    assert "pause" in actions
+    assert pictured
     first_pause = actions.index("pause")
     assert "slow" in actions[:first_pause] or "pause" in actions[:first_pause + 1]
     # after the pause ends the robot replans (the paper's order), then moves on

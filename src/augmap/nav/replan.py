@@ -15,7 +15,8 @@ Pieces:
   swept discs of the predictions are blocked until ``now + ttl``; :meth:`DynamicLayer.apply`
   writes them as lethal into a copy of a nav2 costmap, :meth:`DynamicLayer.to_int8` exports an
   OccupancyGrid-valued layer for the session's merge.
-- :class:`Replanner`: the per-tick state machine the simulator's patrol loop calls.
+- :class:`Replanner`: the per-tick state machine the simulator's patrol loop calls;
+  :func:`replan_picture` draws one tick (costmap, blocked cells, predictions, path) as PNG.
 
 Driving it from a control loop (the simulator does this every tick)::
 
@@ -54,6 +55,7 @@ from augmap.grid.spec import GridSpec, Window
 from augmap.nav.astar import LETHAL, AStarConfig, AStarPlanner, NoPathError, Path, smooth_path
 
 if TYPE_CHECKING:
+    from augmap.grid.render import MapPicture
     from augmap.nav.tracking import PeopleTracker
 
 FloatArray = npt.NDArray[np.float64]
@@ -504,3 +506,30 @@ class Replanner:
             return {"count": 0.0, "mean_s": math.nan, "median_s": math.nan, "max_s": math.nan}
         return {"count": float(lat.size), "mean_s": float(lat.mean()),
                 "median_s": float(np.median(lat)), "max_s": float(lat.max())}
+
+
+def replan_picture(replanner: Replanner, now: float, robot: Sequence[float] | FloatArray,
+                   obstacles: Iterable[PredictedObstacle] = (),
+                   decision: Decision | None = None) -> MapPicture:
+    """A picture of one tick: the static costmap, the blocked dynamic cells (orange), each
+    person's predicted track (magenta), the current path (blue), the robot and the goal.
+
+    Save it with ``.save("tick.png")``; the title carries the decision when given.
+    """
+    from augmap.grid.render import MapPicture, costmap_rgb
+
+    pic = MapPicture(replanner.spec, costmap_rgb(replanner._static()))
+    pic.tint(replanner.dynamic.blocked(now), (255, 140, 0), alpha=0.55)
+    for ob in obstacles:
+        pic.path(ob.points, colour=(200, 0, 200), width=2)
+        pic.point(ob.points[0], colour=(200, 0, 200), radius=4)
+    if replanner.path is not None:
+        pic.path(replanner.path.points, colour=(0, 110, 255), width=2)
+    xy = np.asarray(robot, dtype=np.float64).reshape(-1)
+    pic.point(xy[:2], colour=(0, 170, 0), radius=5)
+    if replanner.goal is not None:
+        pic.point(replanner.goal, colour=(220, 0, 0), radius=5)
+    if decision is not None:
+        extra = f", replan {decision.latency_s * 1000:.1f} ms" if decision.latency_s else ""
+        pic.title(f"t={now:.1f} s {decision.action} x{decision.speed_scale:.1f}{extra}")
+    return pic
