@@ -103,7 +103,8 @@ def test_stroke_covers_brush_and_centre_line(pts: list[tuple[float, float]], wid
     spec = GridSpec(0.1, 40, 30)
     got = full_mask(StrokeEdit(Action.OCCUPY, tuple(pts), width), spec)
     c = centres(spec)
-    line = shapely.LineString(pts) if len(set(pts)) > 1 else shapely.Point(pts[0])
+    ref = [p for i, p in enumerate(pts) if i == 0 or p != pts[i - 1]]
+    line = shapely.LineString(ref) if len(ref) > 1 else shapely.Point(ref[0])
     d = shapely.distance(shapely.points(c), line).reshape(spec.shape)
     assert got[d < width / 2 - 1e-9].all()  # the brush
     # every cell the centre line passes through
