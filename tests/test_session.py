@@ -58,7 +58,7 @@ def test_layers_merge_and_costmap_agree_with_pure_functions() -> None:
     s.check_consistency()
     np.testing.assert_array_equal(s.layer("hmd"), hmd)  # int8 round trip is exact
     aug, prov = merge_layers(
-        s.layer("robot"), s.layer("hmd"), s._raster.codes, s.layer("objects"), s.layer("dynamic")
+        s.layer("robot"), s.layer("hmd"), s.edit_codes(), s.layer("objects"), s.layer("dynamic")
     )
     np.testing.assert_array_equal(s.layer("augmented"), aug)
     np.testing.assert_array_equal(s.provenance(), prov)

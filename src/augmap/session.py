@@ -63,7 +63,8 @@ and dynamic obstacles are not stored, so versions restart from the last stored u
 
 Reading: ``spec``, ``version``, ``costmap()``, ``keepout_mask()``, ``provenance()``,
 ``edits(include_undone=False) -> list[dict]`` (EDITS.json items with id, author, time, active),
-``edit_records()``, ``objects()``, ``robot_pose``, ``hmd_pose``, ``settings()``.
+``edit_records()``, ``edit_codes()`` (uint8 decisions 0 none / 1 free / 2 occupied / 3 unknown),
+``objects()``, ``robot_pose``, ``hmd_pose``, ``settings()``.
 
 Every method is thread-safe (one re-entrant lock). Updates recompute only their dirty window:
 merge inside it, costmap inside it grown by the inflation radius.
@@ -458,6 +459,13 @@ class Session:
     def hmd_logodds(self) -> npt.NDArray[np.float32]:
         with self._lock:
             return self._hmd.logodds.copy()
+
+    def edit_codes(self, window: Window | None = None) -> U8Array:
+        """The human decisions as merge codes (uint8: 0 none, 1 free, 2 occupied, 3 unknown);
+        unlike the int8 ``edits`` layer it tells "no decision" from "decided unknown"."""
+        with self._lock:
+            c = self._raster.codes
+            return (c if window is None else c[window.slices]).copy()
 
     def edit_records(self) -> list[EditRecord]:
         with self._lock:
