@@ -331,6 +331,11 @@ def test_bad_updates_are_rejected_with_names() -> None:
         ObjectFootprint("x", "table", ((0, 0), (1, 1)))
     with pytest.raises(InputError, match="field 'action'"):
         ObjectFootprint("x", "table", ((0, 0), (1, 0), (1, 1)), "explode")
+    with pytest.raises(InputError, match="missing field 'polygon'"):
+        s.set_objects([{"id": "a", "class_name": "table"}])
+    with pytest.raises(InputError, match="field 'polygon' must be"):
+        s.set_objects([{"id": "a", "class_name": "table", "polygon": [[0, "x"], [1, 0], [1, 1]]}])
+    assert s.apply_edits([]) == []
     with pytest.raises(InputError, match="hmd pose"):
         s.set_hmd_pose(np.eye(3))
 

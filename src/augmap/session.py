@@ -182,10 +182,25 @@ class ObjectFootprint:
 
     @staticmethod
     def from_json(d: dict[str, Any]) -> ObjectFootprint:
+        """From ``{"id", "class_name", "polygon": [[x, y], ...], "action"}`` (InputError names
+        the missing or malformed field)."""
+        if not isinstance(d, dict):
+            raise InputError(f"object: expected a JSON object, got {type(d).__name__}")
+        for key in ("id", "class_name", "polygon"):
+            if key not in d:
+                raise InputError(f"object {d.get('id')!r}: missing field '{key}'")
+        poly = d["polygon"]
+        if not isinstance(poly, list | tuple) or not all(
+            isinstance(p, list | tuple)
+            and len(p) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in p)
+            for p in poly
+        ):
+            raise InputError(f"object {d['id']!r}: field 'polygon' must be [[x, y], ...] numbers")
         return ObjectFootprint(
             str(d["id"]),
             str(d["class_name"]),
-            tuple(tuple(p) for p in d["polygon"]),  # type: ignore[misc]
+            tuple((float(x), float(y)) for x, y in poly),
             str(d.get("action", "occupy")),
         )
 
@@ -770,6 +785,8 @@ class Session:
             raise InputError(f"author must be a non-empty string, got {author!r}")
         self._expire_and_notify()
         items = self._coerce_edits(edits, author)
+        if not items:
+            return []
         with self._lock:
             for i, (e, _) in enumerate(items):
                 check_inside(e, self._spec, f"edits[{i}]")
