@@ -234,7 +234,10 @@ def test_growing_map_rehomes_layers_and_rerasterises_edits() -> None:
     s.check_consistency()
 
 
-def test_persistence_restores_bit_for_bit(tmp_path: Path) -> None:
+def test_persistence_restores_bit_for_bit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import augmap.session
+
+    monkeypatch.setattr(augmap.session, "HMD_COMPACT_MIN", 0)  # exercise snapshot compaction
     db = tmp_path / "s.sqlite"
     s = Session(SPEC, db=db, policy="human>hmd>robot", **KW)
     s.set_robot_map(robot_map())
@@ -261,6 +264,11 @@ def test_persistence_restores_bit_for_bit(tmp_path: Path) -> None:
         )
     }
     want_logodds = s.hmd_logodds()
+    con = sqlite3.connect(db)
+    patches = con.execute("SELECT COUNT(*) FROM hmd_patches").fetchone()[0]
+    snapshot = con.execute("SELECT COUNT(*) FROM layers WHERE name='hmd'").fetchone()[0]
+    con.close()
+    assert snapshot == 1 and patches < 30  # compacted on the way, patches after it replayed
     edits = s.edits(include_undone=True)
     s.close()
     r = Session.open(db)

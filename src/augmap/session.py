@@ -122,6 +122,7 @@ LAYERS = (
 )
 OBJECT_ACTIONS = ("occupy", "free", "keepout", "ignore")
 EVENT_HISTORY = 4096
+HMD_COMPACT_MIN = 1 << 20  # HMD patches (bytes) kept before they are folded into a snapshot
 HMD_P_MIN = 0.001  # int8 0 / 100 -> log-odds that convert back to exactly 0 / 100
 EMPTY = Window(0, 0, 0, 0)
 
@@ -744,7 +745,7 @@ class Session:
                 try:
                     with self._store.tx() as cur:
                         if self._store.hmd_patch_bytes > max(
-                            1 << 20, self._hmd.logodds.nbytes // 4
+                            HMD_COMPACT_MIN, self._hmd.logodds.nbytes // 4
                         ):
                             self._store.put_hmd_snapshot(cur, self._spec, self._hmd.logodds)
                         else:
