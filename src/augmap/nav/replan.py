@@ -435,7 +435,7 @@ class Replanner:
             return self._replan(now, xy, "the map now blocks the path", with_dynamic=True)
         if deviation > cfg.max_deviation:
             return self._replan(now, xy, f"robot {deviation:.2f} m off the path", with_dynamic=True)
-        blocked = self.dynamic.blocked(now)[ahead[:, 1], ahead[:, 0]]
+        blocked = self.dynamic.expiry[ahead[:, 1], ahead[:, 0]] > now  # path cells only
         conflict: float | None = None
         if blocked.any():
             k = int(np.argmax(blocked))
