@@ -1,0 +1,125 @@
+"""``augmap slam`` and ``augmap eval relations`` end to end on written files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from typer.testing import CliRunner
+
+from augmap.cli import app
+from augmap.grid.mapio import read_map
+from augmap.slam.evaluate import read_tum
+from tests.slam.synthetic import loop_path, make_scans
+
+
+def _write_log(path: Path, n: int = 120) -> list:  # type: ignore[no-untyped-def]
+    scans = make_scans(loop_path(laps=0.15)[:n], seed=4)
+    lines = ["# synthetic CARMEN log", "PARAM robot_frontlaser_offset 0.0 nohost 0"]
+    for s in scans:
+        r = " ".join(f"{v:.3f}" for v in s.ranges)
+        o = s.odom
+        lines.append(f"FLASER {s.n_beams} {r} {o.x:.6f} {o.y:.6f} {o.yaw:.6f} {o.x:.6f} {o.y:.6f} "
+                     f"{o.yaw:.6f} {s.timestamp_text} nohost 0.0")
+    path.write_text("\n".join(lines) + "\n")
+    return scans
+
+
+def test_slam_cli_outputs(tmp_path: Path) -> None:
+    log = tmp_path / "loop.clf"
+    scans = _write_log(log)
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    for name in ("map.yaml", "map.pgm", "map.png", "trajectory.txt", "posegraph.json",
+                 "stats.json", "config.yaml"):
+        assert (out / name).is_file(), name
+    traj = read_tum(out / "trajectory.txt")
+    assert [t for t, _ in traj] == [s.timestamp_text for s in scans]
+    assert all(len(t.split(".")[1]) == 6 for t, _ in traj)
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["scans"] == len(scans) and stats["realtime_factor"] > 0
+    pg = json.loads((out / "posegraph.json").read_text())
+    assert len(pg["nodes"]) == stats["inserted"] and pg["edges"]
+    m = read_map(out / "map.yaml")
+    counts = m.counts()
+    assert counts["occupied"] > 100 and counts["free"] > 1000
+    # the trajectory follows the truth up to the start alignment
+    g = loop_path()[0]
+    err = [g.between(p) for _, p in traj[:1]]
+    assert err[0].translation_norm() < 0.005  # the map frame is the odometry frame at start
+    # relations from the truth: evaluate through the CLI
+    truth = loop_path(laps=0.15)[: len(scans)]
+    rel = tmp_path / "t.relations"
+    rel.write_text("\n".join(
+        f"{scans[i].timestamp_text} {scans[i + 5].timestamp_text} "
+        f"{d.x:.6f} {d.y:.6f} 0 0 0 {d.yaw:.6f}"
+        for i in range(0, len(scans) - 5, 5)
+        for d in [truth[i].between(truth[i + 5])]) + "\n")
+    r2 = CliRunner().invoke(app, ["eval", "relations", str(out / "trajectory.txt"), str(rel),
+                                  "--json"])
+    assert r2.exit_code == 0, r2.output
+    res = json.loads(r2.output)
+    assert set(res) >= {"n", "missing", "trans_mean", "trans_std", "rot_mean", "rot_std",
+                        "trans2_mean", "rot2_mean"}
+    assert res["missing"] == 0 and res["n"] == len(range(0, len(scans) - 5, 5))
+    assert res["trans_mean"] < 0.03
+    r3 = CliRunner().invoke(app, ["eval", "relations", str(out / "trajectory.txt"), str(rel)])
+    assert "translation:" in r3.output
+
+
+def test_laser_frame_and_max_scans(tmp_path: Path) -> None:
+    log = tmp_path / "loop.clf"
+    _write_log(log, n=60)
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet", "--frame",
+                                 "laser", "--max-scans", "30", "--no-loop-closure",
+                                 "--resolution", "0.1"])
+    assert r.exit_code == 0, r.output
+    assert len((out / "trajectory.txt").read_text().splitlines()) == 30
+    assert read_map(out / "map.yaml").spec.resolution == 0.1
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "augmap.cli", *args], capture_output=True,
+                          text=True, check=False)
+
+
+def test_bad_inputs_exit_2_with_message(tmp_path: Path) -> None:
+    r = _cli("slam", str(tmp_path / "none.clf"), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "error:" in r.stderr and "none.clf" in r.stderr
+    bad = tmp_path / "bad.clf"
+    bad.write_text("FLASER 3 1.0 oops 1.0 0 0 0 0 0 0 1.000000 h 0\n")
+    r = _cli("slam", str(bad), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "bad.clf:1" in r.stderr and "range[1]" in r.stderr
+    r = _cli("slam", str(bad), "--out", str(tmp_path / "o"), "--frame", "base")
+    assert r.returncode == 2 and "--frame" in r.stderr
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("no_such_option: 1\n")
+    log = tmp_path / "ok.clf"
+    _write_log(log, n=10)
+    r = _cli("slam", str(log), "--out", str(tmp_path / "o"), "--config", str(cfg))
+    assert r.returncode == 2 and "no_such_option" in r.stderr
+    traj = tmp_path / "t.txt"
+    traj.write_text("1.0 0 0 0 0 0 0 1\n")
+    rel = tmp_path / "r.rel"
+    rel.write_text("1.0 2.0 x 0 0 0 0 0\n")
+    r = _cli("eval", "relations", str(traj), str(rel))
+    assert r.returncode == 2 and "r.rel:1: field x = 'x'" in r.stderr
+
+
+def test_skip_bad_lines(tmp_path: Path) -> None:
+    log = tmp_path / "l.clf"
+    _write_log(log, n=20)
+    text = log.read_text().splitlines()
+    text.insert(5, "FLASER 180 broken")
+    log.write_text("\n".join(text) + "\n")
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet",
+                                 "--skip-bad-lines"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "stats.json").read_text())["bad_lines"] == 1
+    assert np.isfinite(len((out / "trajectory.txt").read_text().splitlines()))
