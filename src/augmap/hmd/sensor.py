@@ -269,6 +269,20 @@ def _sweep_update(
     cap = w + h + 3
     bx = np.empty(cap, dtype=np.int64)
     by = np.empty(cap, dtype=np.int64)
+    # Scratch for one set: hit distances, zones and clear pieces (at most rays x (zones + 1)).
+    max_set = 1
+    i = 0
+    while i < n:
+        j = i
+        while j < n and ray_set[j] == ray_set[i]:
+            j += 1
+        max_set = max(max_set, j - i)
+        i = j
+    prot = np.empty(max_set, dtype=np.float64)
+    zs = np.empty(max_set, dtype=np.int64)
+    ze = np.empty(max_set, dtype=np.int64)
+    ia = np.empty(max_set * (max_set + 1), dtype=np.float64)
+    ib = np.empty(max_set * (max_set + 1), dtype=np.float64)
     for i in range(links.shape[0]):
         cnt, _ = _trace(links[i, 0], links[i, 1], links[i, 2], links[i, 3], w, h, bx, by)
         for c in range(cnt):
@@ -298,30 +312,41 @@ def _sweep_update(
                         span_hi[cy, cx] = max(span_hi[cy, cx], hz)
                 n_prot += 1
             j += 1
-        # Protected stretches around this set's in-band hits: rays that fly over a hit do not
-        # clear within hit_margin of it (the surface they fly over likely goes on a little).
-        prot = np.empty(n_prot, dtype=np.float64)
+        # Protected stretches around this set's in-band hits: a ray that flies past a hit does
+        # not clear within hit_margin of it (the surface it flies over likely goes on a little).
+        # Rays ending at the hit's distance (the same wall, other heights) are not cut.
+        if hit_margin <= 0.0:
+            n_prot = 0
         p = 0
         for r in range(i, j):
-            if ray_mark[r]:
+            if ray_mark[r] and p < n_prot:
                 prot[p] = ray_s[r]
                 p += 1
-        prot.sort()
-        cap_p = (j - i) * (n_prot + 1)
-        ia = np.empty(cap_p, dtype=np.float64)
-        ib = np.empty(cap_p, dtype=np.float64)
+        prot[:n_prot].sort()
+        # Merge the protected stretches into zones; zone z covers hits [zs[z], ze[z]).
+        nz = 0
+        t = 0
+        while t < n_prot:
+            zs[nz] = t
+            t += 1
+            while t < n_prot and prot[t] - hit_margin <= prot[t - 1] + hit_margin + 1e-3:
+                t += 1
+            ze[nz] = t
+            nz += 1
         m = 0
         for r in range(i, j):
             a = ray_a[r]
             b = ray_b[r]
             if a > b:
                 continue
-            for t in range(n_prot):
-                lo = prot[t] - hit_margin
-                hi = prot[t] + hit_margin
-                # Only rays that fly past hit t are cut; rays ending at it (other heights of the
-                # same wall) or before it keep their clearing.
-                if ray_b[r] <= prot[t] + 1e-3 or hi <= a:
+            # hits this ray flies past: prot[0:kk]
+            kk = np.searchsorted(prot[:n_prot], b - 1e-3)
+            for z in range(nz):
+                if zs[z] >= kk:
+                    break
+                lo = prot[zs[z]] - hit_margin
+                hi = prot[min(ze[z], kk) - 1] + hit_margin
+                if hi <= a:
                     continue
                 if lo > a:
                     ia[m] = a
@@ -414,7 +439,8 @@ def _link_segments(
     wrap: bool,
 ) -> npt.NDArray[np.float64]:
     """Segments (L, 4) joining in-band hits of neighbouring rays (``grid[set, pitch]`` holds the
-    ray index or -1) whose 3D hit points lie within ``link_distance``."""
+    ray index or -1) whose 3D hit points lie within ``link_distance`` (pairs inside one cell
+    are left out: their cell is marked by the hits themselves)."""
     ns, npch = grid.shape
     out = np.empty((2 * ns * npch, 4), dtype=np.float64)
     n = 0
@@ -440,7 +466,10 @@ def _link_segments(
                 dx = points[r0, 0] - points[r1, 0]
                 dy = points[r0, 1] - points[r1, 1]
                 dz = points[r0, 2] - points[r1, 2]
-                if dx * dx + dy * dy + dz * dz <= ld2:
+                same_cell = math.floor(mark_g[r0, 0]) == math.floor(mark_g[r1, 0]) and (
+                    math.floor(mark_g[r0, 1]) == math.floor(mark_g[r1, 1])
+                )
+                if not same_cell and dx * dx + dy * dy + dz * dz <= ld2:
                     out[n, 0] = mark_g[r0, 0]
                     out[n, 1] = mark_g[r0, 1]
                     out[n, 2] = mark_g[r1, 0]
