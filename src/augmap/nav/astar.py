@@ -1,4 +1,4 @@
-"""A* on a nav2-valued costmap (numba, binary heap), with optional line-of-sight smoothing.
+"""A* on a nav2-valued costmap (numba, 4-ary heap), with optional line-of-sight smoothing.
 
 The graph: one node per cell of a ``uint8`` costmap on a :class:`~augmap.grid.spec.GridSpec`
 (``[iy, ix]``, nav2 values: 0 free, 1..252 graded, 253 inscribed, 254 lethal, 255 unknown),
@@ -172,10 +172,11 @@ class Path:
 
 @njit(cache=True, inline="always")
 def _sift_up(hf: FloatArray, hn: npt.NDArray[np.int32], i: int) -> None:
+    # 4-ary heap: half the depth of a binary one, children of i are 4i+1 .. 4i+4
     f = hf[i]
     n = hn[i]
     while i > 0:
-        p = (i - 1) >> 1
+        p = (i - 1) >> 2
         if f < hf[p]:
             hf[i] = hf[p]
             hn[i] = hn[p]
@@ -192,15 +193,19 @@ def _sift_down(hf: FloatArray, hn: npt.NDArray[np.int32], size: int) -> None:
     n = hn[0]
     i = 0
     while True:
-        c = 2 * i + 1
+        c = 4 * i + 1
         if c >= size:
             break
-        if c + 1 < size and hf[c + 1] < hf[c]:
-            c += 1
-        if hf[c] < f:
-            hf[i] = hf[c]
-            hn[i] = hn[c]
-            i = c
+        m = c
+        fm = hf[c]
+        for j in range(c + 1, min(c + 4, size)):
+            if hf[j] < fm:
+                fm = hf[j]
+                m = j
+        if fm < f:
+            hf[i] = fm
+            hn[i] = hn[m]
+            i = m
         else:
             break
     hf[i] = f
@@ -236,7 +241,7 @@ def _astar(
     ``state[i] == 2 * gen`` marks an open cell (``g``/``parent`` valid), ``2 * gen + 1`` a
     closed one; anything lower is untouched, so the work arrays never need clearing.
 
-    The open list is a binary heap on f with lazy deletion (a closed cell popped again is
+    The open list is a 4-ary heap on f with lazy deletion (a closed cell popped again is
     skipped), plus a LIFO stack for successors whose f equals the f being expanded: with a
     consistent heuristic they are minimal, so they skip the heap entirely and ties go
     depth-first, toward the goal (grids with integer-valued f have very many such ties).
