@@ -271,6 +271,7 @@ def _inflate_rows(
         while sp * sp > reach:
             sp -= 1
         span_of[gg] = sp
+    thr = 1 if inflate_unknown else 253
     v = np.empty(w, dtype=np.int64)  # sites (columns) of the lower envelope
     hv = np.empty(w, dtype=np.int64)  # their heights g
     key = np.empty(w, dtype=np.int64)  # g^2 + q^2
@@ -280,6 +281,10 @@ def _inflate_rows(
         for q in range(w):
             gq = np.int64(g[y, q])
             if gq > rc:
+                continue
+            if gq == 0 and 0 < q < w - 1 and g[y, q - 1] == 0 and g[y, q + 1] == 0:
+                # inside a run of lethal cells: the run's ends dominate outside it, and the
+                # cells inside are lethal already
                 continue
             kq = gq * gq + q * q
             if n == 0:
@@ -320,10 +325,8 @@ def _inflate_rows(
             for x in range(lo, hi + 1):
                 c = lut[(x - p) * (x - p) + g2]
                 b = out[y, x]
-                if b == 255:
-                    if c >= 253 or (inflate_unknown and c > 0):
-                        out[y, x] = c
-                elif c > b:
+                # max with the static cost; unknown (255) only yields to thr and above
+                if c > b or (b == 255 and c >= thr):
                     out[y, x] = c
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -300,6 +301,60 @@ def _merge_table(
             prov[y, x] = tprov[k]
 
 
+@njit(cache=True)
+def _merge_table_flat(
+    robot: npt.NDArray[np.uint8],
+    hmd: npt.NDArray[np.uint8],
+    edits: npt.NDArray[np.uint8],
+    objects: npt.NDArray[np.uint8],
+    dynamic: npt.NDArray[np.uint8],
+    has_r: bool,
+    has_h: bool,
+    has_e: bool,
+    has_o: bool,
+    has_d: bool,
+    cls: npt.NDArray[np.uint8],
+    taug: npt.NDArray[np.int8],
+    tprov: npt.NDArray[np.uint8],
+    out: npt.NDArray[np.int8],
+    prov: npt.NDArray[np.uint8],
+) -> None:
+    """:func:`_merge_table` over whole contiguous grids seen as 1-D arrays."""
+    for i in range(out.size):
+        k = 0
+        if has_r:
+            k += cls[robot[i]]
+        if has_h:
+            k += 3 * cls[hmd[i]]
+        if has_o:
+            k += 9 * cls[objects[i]]
+        if has_d:
+            k += 27 * cls[dynamic[i]]
+        if has_e:
+            e = edits[i]
+            k += 81 * (e if e < 4 else 0)
+        out[i] = taug[k]
+        prov[i] = tprov[k]
+
+
+def _flat_inputs(
+    robot: I8Array | None,
+    hmd: I8Array | None,
+    edits: U8Array | None,
+    objects: I8Array | None,
+    dynamic: I8Array | None,
+    size: int,
+) -> tuple[U8Array, U8Array, U8Array, U8Array, U8Array]:
+    dummy = np.zeros(1, dtype=np.uint8)
+
+    def flat(a: npt.NDArray[Any] | None) -> U8Array:
+        if a is None:
+            return dummy
+        return np.ascontiguousarray(a).view(np.uint8).reshape(size)
+
+    return flat(robot), flat(hmd), flat(edits), flat(objects), flat(dynamic)
+
+
 _DUMMY_I8 = np.full((1, 1), -1, dtype=np.int8)
 _DUMMY_U8 = np.zeros((1, 1), dtype=np.uint8)
 
@@ -341,6 +396,22 @@ def merge_into(
 
     if pol in (Policy.DEFAULT, Policy.HUMAN_HMD_ROBOT, Policy.HUMAN_ROBOT):
         cls, taug, tprov = _tables(pol, th)
+        whole = window is None or win == Window(0, 0, out.shape[1], out.shape[0])
+        if whole and out.flags.c_contiguous and prov.flags.c_contiguous:
+            _merge_table_flat(
+                *_flat_inputs(robot, hmd, edits, objects, dynamic, out.size),
+                robot is not None,
+                hmd is not None and pol != Policy.HUMAN_ROBOT,
+                edits is not None,
+                objects is not None and pol != Policy.HUMAN_ROBOT,
+                dynamic is not None and pol != Policy.HUMAN_ROBOT,
+                cls,
+                taug,
+                tprov,
+                out.reshape(-1),
+                prov.reshape(-1),
+            )
+            return
         _merge_table(
             part_i8(robot).view(np.uint8),
             part_i8(hmd).view(np.uint8),
