@@ -431,6 +431,73 @@ def _sweep_update(
 
 
 @njit(cache=True)
+def _prepare_rays(
+    dist: npt.NDArray[np.float64],
+    points: npt.NDArray[np.float64],
+    tri: npt.NDArray[np.int64],
+    cosp: npt.NDArray[np.float64],
+    tanp: npt.NDArray[np.float64],
+    head_h: float,
+    floor: float,
+    max_distance: float,
+    z_min: float,
+    z_max: float,
+    clear_above_band: bool,
+    clear_on_miss: bool,
+    aff: npt.NDArray[np.float64],
+    ray_a: npt.NDArray[np.float64],
+    ray_b: npt.NDArray[np.float64],
+    ray_s: npt.NDArray[np.float64],
+    mark: npt.NDArray[np.bool_],
+    mark_g: npt.NDArray[np.float64],
+    mark_h: npt.NDArray[np.float64],
+) -> int:
+    """Per-ray clearing interval, mark flag and mark cell coordinates from first hits.
+
+    ``aff`` (2, 3) maps mesh-frame xy to cell coordinates. Returns the number of hits.
+    """
+    n = dist.shape[0]
+    hits = 0
+    for i in range(n):
+        hit = tri[i] >= 0
+        horiz = dist[i] * cosp[i] if hit else math.inf
+        if hit:
+            hits += 1
+        end = min(horiz, max_distance)
+        a = 0.0
+        b = end
+        if not (hit or clear_on_miss):
+            a = math.inf
+        elif not clear_above_band:
+            t = tanp[i]
+            if head_h <= z_max:
+                if t > 0.0:
+                    b = min(b, (z_max - head_h) / t)
+            elif t < 0.0:
+                a = max(a, (z_max - head_h) / t)
+            else:
+                a = math.inf
+        ray_a[i] = a
+        ray_b[i] = b
+        mark[i] = False
+        ray_s[i] = math.inf
+        mark_g[i, 0] = math.nan
+        mark_g[i, 1] = math.nan
+        mark_h[i] = math.nan
+        if hit and horiz <= max_distance:
+            hz = points[i, 2] - floor
+            if z_min <= hz <= z_max:
+                mark[i] = True
+                ray_s[i] = horiz
+                mark_h[i] = hz
+                x = points[i, 0]
+                y = points[i, 1]
+                mark_g[i, 0] = aff[0, 0] * x + aff[0, 1] * y + aff[0, 2]
+                mark_g[i, 1] = aff[1, 0] * x + aff[1, 1] * y + aff[1, 2]
+    return hits
+
+
+@njit(cache=True)
 def _link_segments(
     grid: npt.NDArray[np.int64],
     points: npt.NDArray[np.float64],
@@ -703,7 +770,8 @@ class VirtualLidar:
         self._ray_pitch = pp.reshape(-1)
         self._ray_set = np.repeat(np.arange(len(self._yaws), dtype=np.int64), len(self._pitches))
         self._tan_pitch = np.tan(self._ray_pitch)
-        cp = np.cos(self._ray_pitch)
+        self._cos_pitch = np.cos(self._ray_pitch)
+        cp = self._cos_pitch
         self._base = np.stack(
             [cp * np.cos(self._ray_yaw), cp * np.sin(self._ray_yaw), np.sin(self._ray_pitch)],
             axis=1,
@@ -790,49 +858,49 @@ class VirtualLidar:
             self.last = SweepStats(0, 0, 0, 0, Window(0, 0, 0, 0))
             return self.last.window
         hits = engine.intersect(p, d)
-        hit = hits.triangle >= 0
-        dist = np.where(hit, hits.distance, np.inf)
-        cosp = np.cos(self._ray_pitch[idx])
-        horiz = dist * cosp  # horizontal distance of the hit (inf for misses)
         head_h = p[2] - floor
-        end_h = np.where(np.isfinite(horiz), horiz, cfg.max_distance)
-        end_h = np.minimum(end_h, cfg.max_distance)
-        tanp = self._tan_pitch[idx]
-        hz = hits.points[:, 2] - floor  # hit heights above the floor (NaN for misses)
-        in_range = hit & (horiz <= cfg.max_distance)
-        with np.errstate(invalid="ignore"):
-            mark = in_range & (hz >= cfg.z_min) & (hz <= cfg.z_max)
-        a = np.zeros(len(d))
-        b = end_h.copy()
-        clears = hit | cfg.clear_on_miss
-        if not cfg.clear_above_band:
-            zt = cfg.z_max
-            with np.errstate(divide="ignore", invalid="ignore"):
-                s_top = (zt - head_h) / tanp  # horizontal distance where the ray crosses z_max
-            up = tanp > 0
-            down = tanp < 0
-            if head_h <= zt:
-                b = np.where(up, np.minimum(b, s_top), b)
-            else:
-                a = np.where(down, np.maximum(a, s_top), np.inf)
-        a = np.where(clears, a, np.inf)
-        # Into the map frame, then cell coordinates.
         spec = self.spec
-        yaw_map = math.atan2(t[1, 0], t[0, 0])
-        pm = t[:3, :3] @ p + t[:3, 3]
-        og = spec.world_to_grid(pm[:2].reshape(1, 2))[0]
-        _, _, yaw_head = head_heading(head)
-        set_yaw = self._yaws + yaw_head + yaw_map - spec.origin[2]
+        # mesh-frame xy -> map xy -> cell coordinates, as one 2x3 affine
+        co, so = math.cos(spec.origin[2]), math.sin(spec.origin[2])
+        to_grid = np.array([[co, so], [-so, co]]) / spec.resolution
+        aff = np.empty((2, 3))
+        aff[:, :2] = to_grid @ t[:2, :2]
+        aff[:, 2] = to_grid @ (t[:2, 3] - np.asarray(spec.origin[:2]))
+        n = len(d)
+        a = np.empty(n)
+        b = np.empty(n)
+        ray_s = np.empty(n)
+        mark = np.empty(n, dtype=np.bool_)
+        mark_xy = np.empty((n, 2))
+        mark_h = np.empty(n)
+        tanp = np.ascontiguousarray(self._tan_pitch[idx])
+        n_hits = _prepare_rays(
+            np.ascontiguousarray(hits.distance, dtype=np.float64),
+            np.ascontiguousarray(hits.points, dtype=np.float64),
+            np.ascontiguousarray(hits.triangle, dtype=np.int64),
+            np.ascontiguousarray(self._cos_pitch[idx]),
+            tanp,
+            float(head_h),
+            float(floor),
+            float(cfg.max_distance),
+            float(cfg.z_min),
+            float(cfg.z_max),
+            bool(cfg.clear_above_band),
+            bool(cfg.clear_on_miss),
+            aff,
+            a,
+            b,
+            ray_s,
+            mark,
+            mark_xy,
+            mark_h,
+        )
+        og = aff[:, :2] @ p[:2] + aff[:, 2]
+        set_yaw = self._yaws + head_heading(head)[2] + math.atan2(t[1, 0], t[0, 0]) - spec.origin[2]
         inv_res = 1.0 / spec.resolution
         set_ux = np.cos(set_yaw) * inv_res
         set_uy = np.sin(set_yaw) * inv_res
-        ray_set = self._ray_set[idx]
-        # Marks: the hit points themselves (not the set line: exact cells).
-        q = hits.points[mark]
-        qm = q @ t[:3, :3].T + t[:3, 3]
-        mark_xy = np.full((len(d), 2), np.nan)
-        if len(qm):
-            mark_xy[mark] = spec.world_to_grid(qm[:, :2])
+        ray_set = np.ascontiguousarray(self._ray_set[idx])
         links = self._links(idx, mark, hits.points, mark_xy)
         out = np.zeros(4, dtype=np.int64)
         p_ = cfg.params
@@ -843,18 +911,18 @@ class VirtualLidar:
             float(og[0]),
             float(og[1]),
             float(head_h),
-            np.ascontiguousarray(set_ux),
-            np.ascontiguousarray(set_uy),
-            np.ascontiguousarray(ray_set),
-            np.ascontiguousarray(tanp),
-            np.ascontiguousarray(a),
-            np.ascontiguousarray(b),
-            np.ascontiguousarray(np.where(mark, horiz, np.inf)),
+            set_ux,
+            set_uy,
+            ray_set,
+            tanp,
+            a,
+            b,
+            ray_s,
             float(cfg.hit_margin),
-            np.ascontiguousarray(mark),
+            mark,
             np.ascontiguousarray(mark_xy[:, 0]),
             np.ascontiguousarray(mark_xy[:, 1]),
-            np.ascontiguousarray(np.where(mark, hz, np.nan)),
+            mark_h,
             links,
             p_.l_free,
             p_.l_occ,
@@ -864,7 +932,7 @@ class VirtualLidar:
             out,
         )
         win = Window(int(out[0]), int(out[1]), int(out[2]), int(out[3]))
-        self.last = SweepStats(len(d), int(hit.sum()), int(mark.sum()), int(n_cells), win)
+        self.last = SweepStats(len(d), int(n_hits), int(mark.sum()), int(n_cells), win)
         return win
 
     def _links(
