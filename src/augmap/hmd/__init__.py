@@ -9,26 +9,41 @@
   ``augmap hmd project``.
 """
 
-from augmap.hmd.alignment import Alignment, AlignmentState, HmdAlignment, marker_alignment
-from augmap.hmd.mesh import (
-    LoadReport,
-    RayEngine,
-    RayHits,
-    available_backends,
-    estimate_floor_z,
-    load_mesh,
-    load_mesh_with_report,
-    make_engine,
-    up_transform,
-)
-from augmap.hmd.sensor import (
-    HmdMapper,
-    HmdObservation,
-    HmdSensorConfig,
-    VirtualLidar,
-    full_projection,
-    optical_to_head,
-)
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+# Names resolve on first use, so ``augmap --help`` (which imports augmap.hmd.cli) does not pull
+# trimesh and numba in.
+_WHERE = {
+    "Alignment": "alignment",
+    "AlignmentState": "alignment",
+    "HmdAlignment": "alignment",
+    "marker_alignment": "alignment",
+    "LoadReport": "mesh",
+    "RayEngine": "mesh",
+    "RayHits": "mesh",
+    "available_backends": "mesh",
+    "estimate_floor_z": "mesh",
+    "load_mesh": "mesh",
+    "load_mesh_with_report": "mesh",
+    "make_engine": "mesh",
+    "up_transform": "mesh",
+    "HmdMapper": "sensor",
+    "HmdObservation": "sensor",
+    "HmdSensorConfig": "sensor",
+    "VirtualLidar": "sensor",
+    "full_projection": "sensor",
+    "optical_to_head": "sensor",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"augmap.hmd.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'augmap.hmd' has no attribute {name!r}")
+
 
 __all__ = [
     "Alignment",
