@@ -45,9 +45,32 @@ def test_merge_real_map(tmp_path: Path, dataset: Callable[..., Path]) -> None:
     write_map(tmp_path / "hmd.yaml", hmd, hmd_spec)
     edits = tmp_path / "EDITS.json"
     edits.write_text(json.dumps(EDITS))
+    objects = tmp_path / "OBJECTS.json"
+    objects.write_text(
+        json.dumps(
+            {
+                "objects": [
+                    {
+                        "id": "t1",
+                        "class_name": "table",
+                        "polygon": [[30, 30], [31, 30], [31, 31], [30, 31]],
+                        "action": "occupy",
+                    },
+                    {
+                        "id": "s1",
+                        "class_name": "stairs",
+                        "polygon": [[40, 40], [42, 40], [42, 42]],
+                        "action": "keepout",
+                    },
+                ]
+            }
+        )
+    )
     out = tmp_path / "out"
     r = run(
         "merge",
+        "--objects",
+        str(objects),
         "--robot",
         str(robot),
         "--hmd",
@@ -87,7 +110,8 @@ def test_merge_real_map(tmp_path: Path, dataset: Callable[..., Path]) -> None:
     np.testing.assert_array_equal(cost.data, costmap_to_occupancy_grid(expected))
     stats = json.loads((out / "stats.json").read_text())
     assert stats["edits"] == 4 and stats["provenance"]["hmd"] > 0
-    assert stats["provenance"]["human"] > 0
+    assert stats["provenance"]["human"] > 0 and stats["provenance"]["objects"] == 100
+    assert stats["objects"] == 2 and keep.data[int(40.5 / 0.1), int(41.5 / 0.1)] == 100
     info = yaml.safe_load((out / "keepout_filter_info.yaml").read_text())
     assert info["costmap_filter_info_server"]["ros__parameters"]["type"] == 0
 

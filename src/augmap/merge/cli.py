@@ -25,7 +25,10 @@ def merge(
             "--objects", help='OBJECTS.json: {"objects": [{id, class_name, polygon, action}]}'
         ),
     ] = None,
-    policy: Annotated[str, typer.Option("--policy", help="merge policy")] = "default",
+    policy: Annotated[
+        str,
+        typer.Option("--policy", help="default | human>hmd>robot | human>robot | max | robot_only"),
+    ] = "default",
     robot_radius: Annotated[
         float, typer.Option("--robot-radius", help="inscribed radius (m)")
     ] = 0.0,
