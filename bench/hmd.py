@@ -12,6 +12,8 @@ measured in this run, on the real copyroom scan (30,947 faces) and its real came
   (30 Hz as the wearer looks around); peer: the same rays applied as independent beams with the
   foundation's ``OccupancyLayer.update_beams`` (the paper's per-ray update, no per-sweep
   merging), with the same engine; ratio = ours / peer (lower is better).
+- ``hmd_update_ms_cone60``: the same update in auto-mapping mode, casting only the rays inside
+  a 60 degree gaze cone (the default engine); peer: the full sweep with that engine.
 - ``hmd_full_projection_ms``: ``full_projection`` of the whole mesh at 5 cm; peer: the
   straightforward Python loop that clips each triangle to the band and fills it with
   ``cv2.fillPoly``; ratio = ours / peer. ``agree`` is the fraction of cells both call occupied
@@ -171,6 +173,22 @@ def main() -> int:
              peer="per-beam OccupancyLayer.update_beams", ratio=round(med / pmed, 3),
              peer_value=round(pmed * 1e3, 2), p95=round(float(np.percentile(ours, 95)) * 1e3, 2),
              target_ms=20.0, rays=cfg.ray_count, resolution=spec.resolution)
+
+    # -- auto-mapping: only the gaze cone is cast ------------------------------------------------
+    cone_cfg = HmdSensorConfig(floor_z=floor, heading_cone=np.radians(60.0))
+    eng = make_engine(mesh)
+    lidar = VirtualLidar(spec, cone_cfg)
+    lidar.observe(eng, poses[0])
+    cone = []
+    n_cast = []
+    for h in poses:
+        t0 = time.perf_counter()
+        lidar.observe(eng, h)
+        cone.append(time.perf_counter() - t0)
+        n_cast.append(lidar.last.rays if lidar.last else 0)
+    emit(bench="hmd_update_ms_cone60", value=round(statistics.median(cone) * 1e3, 2), unit="ms",
+         peer="full 360 x 90 sweep", ratio=round(statistics.median(cone) / med, 3),
+         rays=int(statistics.median(n_cast)), engine=eng.name, target_ms=20.0)
 
     # -- full projection ------------------------------------------------------------------------
     full_projection(mesh, spec, cfg.z_min, cfg.z_max, floor_z=floor)  # compile
