@@ -101,7 +101,8 @@ def test_rectangle_and_circle_cells_by_centre() -> None:
 @settings(max_examples=60, deadline=None)
 def test_stroke_covers_brush_and_centre_line(pts: list[tuple[float, float]], width: float) -> None:
     spec = GridSpec(0.1, 40, 30)
-    got = full_mask(StrokeEdit(Action.OCCUPY, tuple(pts), width), spec)
+    edit = StrokeEdit(Action.OCCUPY, tuple(pts), width)
+    got = full_mask(edit, spec)
     c = centres(spec)
     ref = [p for i, p in enumerate(pts) if i == 0 or p != pts[i - 1]]
     line = shapely.LineString(ref) if len(ref) > 1 else shapely.Point(ref[0])
@@ -111,6 +112,15 @@ def test_stroke_covers_brush_and_centre_line(pts: list[tuple[float, float]], wid
     for a, b in itertools.pairwise(pts):
         g = spec.world_to_grid([a, b])
         cells = trace_cells(g[0, 0], g[0, 1], g[1, 0], g[1, 1], spec.width, spec.height)
+        # a segment that only grazes the map's edge from outside touches no cell of its bbox
+        win = spec.window(edit.bbox())
+        inside = (
+            (cells[:, 0] >= win.ix0)
+            & (cells[:, 0] < win.ix1)
+            & (cells[:, 1] >= win.iy0)
+            & (cells[:, 1] < win.iy1)
+        )
+        cells = cells[inside]
         assert got[cells[:, 1], cells[:, 0]].all()
     # nothing beyond the brush but the traversed cells (which lie within a cell diagonal)
     assert not got[d > max(width / 2, spec.resolution * math.sqrt(2) / 2) + 1e-9].any()
