@@ -12,8 +12,11 @@ Ray casting goes through one small interface, :class:`RayEngine`, with three bac
 * ``"numpy"``: a chunked, vectorised Moller-Trumbore over all triangles, for small meshes and as the
   reference the fast engines are tested against.
 
-``"auto"`` picks open3d, then embree, then numpy, whichever is importable (``bench/hmd.py``
-measures them on the same rays).
+``"auto"`` picks embree, then open3d, then numpy, whichever is importable. ``bench/hmd.py``
+measures them on the same rays: on the copyroom scan (31k faces, 360 x 90 sweeps) on this 2-core
+machine embree casts 4.0 M rays/s and open3d 3.8 M rays/s, so the core dependency wins: it is
+as fast, always installed, and single-threaded (open3d's thread pool competes with the rest of
+the loop for the cores).
 """
 
 from __future__ import annotations
@@ -527,12 +530,12 @@ class NumpyEngine:
 
 
 def available_backends() -> list[str]:
-    """The ray-engine backends importable here, fastest first."""
+    """The ray-engine backends importable here, in the order ``auto`` prefers them."""
     out: list[str] = []
-    if importlib.util.find_spec("open3d") is not None:
-        out.append("open3d")
     if importlib.util.find_spec("embreex") is not None:
         out.append("embree")
+    if importlib.util.find_spec("open3d") is not None:
+        out.append("open3d")
     out.append("numpy")
     return out
 
@@ -542,7 +545,7 @@ def make_engine(mesh: trimesh.Trimesh, backend: str = "auto") -> RayEngine:
 
     Args:
         mesh: triangle mesh (its frame is the frame of rays and hits).
-        backend: ``auto`` (open3d, else embree, else numpy), ``embree``, ``open3d`` or ``numpy``.
+        backend: ``auto`` (embree, else open3d, else numpy), ``embree``, ``open3d`` or ``numpy``.
     Raises:
         NotAvailableError: the requested backend is not installed.
     """
