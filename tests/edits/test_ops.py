@@ -106,7 +106,8 @@ def test_stroke_covers_brush_and_centre_line(pts: list[tuple[float, float]], wid
     c = centres(spec)
     ref = [p for i, p in enumerate(pts) if i == 0 or p != pts[i - 1]]
     line = shapely.LineString(ref) if len(ref) > 1 else shapely.Point(ref[0])
-    d = shapely.distance(shapely.points(c), line).reshape(spec.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):  # GEOS on nearly coincident points
+        d = shapely.distance(shapely.points(c), line).reshape(spec.shape)
     assert got[d < width / 2 - 1e-9].all()  # the brush
     # every cell the centre line passes through
     for a, b in itertools.pairwise(pts):
