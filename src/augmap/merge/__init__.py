@@ -6,14 +6,24 @@ from augmap.merge.costmap import (
     NO_INFORMATION,
     build_costmap,
     costmap_to_occupancy_grid,
+    costmap_window,
+    merge_costmap,
     write_keepout_mask,
 )
+from augmap.merge.policy import MergeThresholds, Policy, Source, merge_into, merge_layers
 
 __all__ = [
     "INSCRIBED_INFLATED_OBSTACLE",
     "LETHAL_OBSTACLE",
     "NO_INFORMATION",
+    "MergeThresholds",
+    "Policy",
+    "Source",
     "build_costmap",
     "costmap_to_occupancy_grid",
+    "costmap_window",
+    "merge_costmap",
+    "merge_into",
+    "merge_layers",
     "write_keepout_mask",
 ]
