@@ -171,11 +171,8 @@ def _static_pass(
     keep_lut: U8Array,
     has_keep: bool,
     base: U8Array,
-    g: npt.NDArray[Any],
-    cap: int,
 ) -> None:
-    """base = lut[occ] (+ obstacles, + keep-out when it is inflated), all [iy, ix]; when
-    ``cap`` > 0 also the downward pass of the column distance to lethal cells into ``g``."""
+    """base = lut[occ] (+ obstacles, + keep-out when it is inflated), all [iy, ix]."""
     h, w = base.shape
     for y in range(h):
         for x in range(w):
@@ -187,14 +184,24 @@ def _static_pass(
                 if kc > 0 and (c == 255 or kc > c):
                     c = kc
             base[y, x] = c
-            if cap > 0:
-                if c == 254:
-                    g[y, x] = 0
-                elif y == 0:
-                    g[y, x] = cap
-                else:
-                    v = g[y - 1, x] + 1
-                    g[y, x] = v if v < cap else cap
+
+
+@njit(cache=True)
+def _static_trinary(occ: U8Array, unknown_cost: int, base: U8Array) -> None:
+    """The default StaticLayer (trinary, lethal at 100) without look-ups, so it vectorises:
+    (uint8 views) 0..99 -> 0, 100 -> 254, -1 (255) and invalid -> ``unknown_cost``."""
+    u = np.uint8(unknown_cost)
+    for i in range(occ.size):
+        v = occ[i]
+        base[i] = np.uint8((v == 100) * np.uint8(254) + (v > 100) * u)
+
+
+@njit(cache=True)
+def _overlay_lethal(base: U8Array, mask: U8Array) -> None:
+    """base = 254 where mask (bool as uint8), branch-free."""
+    for i in range(base.size):
+        m = mask[i]
+        base[i] = np.uint8(m * np.uint8(254) + (1 - m) * base[i])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -226,17 +233,17 @@ def cost_lut(
 
 @njit(cache=True)
 def _vertical_distance(base: npt.NDArray[np.uint8], cap: int, g: npt.NDArray[Any]) -> None:
-    """Per column, |dy| to the nearest lethal (254) cell, capped at ``cap`` (row-major sweeps)."""
+    """Per column, |dy| to the nearest lethal (254) cell, capped at ``cap``: an initial pass
+    and two min-plus-one sweeps, each a row-major loop that vectorises."""
     h, w = base.shape
     for y in range(h):
         for x in range(w):
-            if base[y, x] == 254:
-                g[y, x] = 0
-            elif y == 0:
-                g[y, x] = cap
-            else:
-                v = g[y - 1, x] + 1
-                g[y, x] = v if v < cap else cap
+            g[y, x] = (base[y, x] != 254) * cap
+    for y in range(1, h):
+        for x in range(w):
+            v = g[y - 1, x] + 1
+            if v < g[y, x]:  # noqa: PLR1730 - a conditional store is faster here
+                g[y, x] = v
     _vertical_backward(g)
 
 
@@ -458,18 +465,23 @@ def build_costmap(
     )
     occ_u8 = np.ascontiguousarray(data, dtype=np.int8).view(np.uint8)
     base = np.empty(spec.shape, dtype=np.uint8)
-    _static_pass(
-        occ_u8,
-        prep.slut,
-        prep.obstacles,
-        prep.has_obs,
-        prep.keep,
-        prep.keep_lut,
-        prep.inflate_keep,
-        base,
-        prep.g,
-        prep.cap,
-    )
+    if trinary and int(lethal_threshold) == 100 and not prep.inflate_keep:
+        _static_trinary(occ_u8.reshape(-1), int(prep.slut[255]), base.reshape(-1))
+        if prep.has_obs:
+            _overlay_lethal(
+                base.reshape(-1), np.ascontiguousarray(prep.obstacles).view(np.uint8).reshape(-1)
+            )
+    else:
+        _static_pass(
+            occ_u8,
+            prep.slut,
+            prep.obstacles,
+            prep.has_obs,
+            prep.keep,
+            prep.keep_lut,
+            prep.inflate_keep,
+            base,
+        )
     return _finish(base, prep, inflate_unknown)
 
 
@@ -487,6 +499,7 @@ class _Prepared:
     use_numba: bool
     g: npt.NDArray[Any]
     cap: int
+    keep_is_bool: bool
 
 
 def _prepare(
@@ -549,6 +562,7 @@ def _prepare(
         use_numba,
         g,
         cap,
+        keepout is not None and np.asarray(keepout).dtype == np.bool_,
     )
 
 
@@ -558,12 +572,16 @@ def _finish(base: U8Array, prep: _Prepared, inflate_unknown: bool) -> U8Array:
         cost = base
     elif prep.use_numba:
         cost = base
-        _vertical_backward(prep.g)
+        _vertical_distance(cost, prep.cap, prep.g)
         _inflate_rows(cost, prep.g, prep.lut, prep.rc, inflate_unknown)
     else:
         cost = _inflate_scipy(base, base == LETHAL_OBSTACLE, prep.lut, prep.rc, inflate_unknown)
     if prep.has_keep and not prep.inflate_keep:
-        _apply_keepout(cost.reshape(-1), np.ascontiguousarray(prep.keep).reshape(-1), prep.keep_lut)
+        keep = np.ascontiguousarray(prep.keep).reshape(-1)
+        if prep.keep_is_bool:
+            _overlay_lethal(cost.reshape(-1), keep)  # 254 beats every cost and unknown
+        else:
+            _apply_keepout(cost.reshape(-1), keep, prep.keep_lut)
     return cost
 
 

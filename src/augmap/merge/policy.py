@@ -344,15 +344,64 @@ def _flat_inputs(
     objects: I8Array | None,
     dynamic: I8Array | None,
     size: int,
+    fill: bool = False,
 ) -> tuple[U8Array, U8Array, U8Array, U8Array, U8Array]:
-    dummy = np.zeros(1, dtype=np.uint8)
+    """Whole layers as flat uint8 views; a missing one is a 1-cell dummy, or with ``fill`` a
+    full array of "unknown" (255, i.e. int8 -1) / "no edit" (0)."""
 
-    def flat(a: npt.NDArray[Any] | None) -> U8Array:
+    def flat(a: npt.NDArray[Any] | None, empty: int) -> U8Array:
         if a is None:
-            return dummy
+            return np.full(size if fill else 1, empty, dtype=np.uint8)
         return np.ascontiguousarray(a).view(np.uint8).reshape(size)
 
-    return flat(robot), flat(hmd), flat(edits), flat(objects), flat(dynamic)
+    return (
+        flat(robot, 255),
+        flat(hmd, 255),
+        flat(edits, 0),
+        flat(objects, 255),
+        flat(dynamic, 255),
+    )
+
+
+@njit(cache=True)
+def _merge_default_flat(
+    r: npt.NDArray[np.uint8],
+    h: npt.NDArray[np.uint8],
+    e: npt.NDArray[np.uint8],
+    o: npt.NDArray[np.uint8],
+    d: npt.NDArray[np.uint8],
+    occ_t: int,
+    free_t: int,
+    out: npt.NDArray[np.uint8],
+    prov: npt.NDArray[np.uint8],
+) -> None:
+    """The default policy in branch-free arithmetic over flat uint8 views (int8 -1 is 255), so
+    that it vectorises; equal to the table kernel (tested)."""
+    ot = np.uint8(occ_t)
+    ft = np.uint8(free_t)
+    for i in range(out.size):
+        rv = r[i]
+        hv = h[i]
+        ov = o[i]
+        dv = d[i]
+        ev = e[i]
+        o_r = np.uint8((rv >= ot) & (rv <= 100))
+        o_h = np.uint8((hv >= ot) & (hv <= 100))
+        o_o = np.uint8((ov >= ot) & (ov <= 100))
+        o_d = np.uint8((dv >= ot) & (dv <= 100))
+        f_r = np.uint8(rv <= ft)
+        f_h = np.uint8(hv <= ft)
+        f_o = np.uint8(ov <= ft)
+        any_o = o_r | o_h | o_o | o_d
+        any_f = f_r | f_h | f_o
+        sensor = np.uint8(any_o * 100 + (1 - any_o) * (1 - any_f) * 255)
+        e2 = np.uint8(ev == 2)
+        e3 = np.uint8(ev == 3)
+        human = np.uint8(ev == 1) | e2 | e3
+        out[i] = np.uint8(human * (e2 * 100 + e3 * 255) + (1 - human) * sensor)
+        p_free = f_r + (1 - f_r) * (f_h * 2 + (1 - f_h) * f_o * 4)
+        p_occ = o_r + (1 - o_r) * (o_h * 2 + (1 - o_h) * (o_o * 4 + (1 - o_o) * o_d * 5))
+        prov[i] = np.uint8(human * 3 + (1 - human) * (any_o * p_occ + (1 - any_o) * p_free))
 
 
 _DUMMY_I8 = np.full((1, 1), -1, dtype=np.int8)
@@ -397,6 +446,20 @@ def merge_into(
     if pol in (Policy.DEFAULT, Policy.HUMAN_HMD_ROBOT, Policy.HUMAN_ROBOT):
         cls, taug, tprov = _tables(pol, th)
         whole = window is None or win == Window(0, 0, out.shape[1], out.shape[0])
+        if whole and out.flags.c_contiguous and prov.flags.c_contiguous and pol == Policy.DEFAULT:
+            r, hm, e, o, d = _flat_inputs(robot, hmd, edits, objects, dynamic, out.size, True)
+            _merge_default_flat(
+                r,
+                hm,
+                e,
+                o,
+                d,
+                int(th.occupied),
+                int(th.free),
+                out.reshape(-1).view(np.uint8),
+                prov.reshape(-1),
+            )
+            return
         if whole and out.flags.c_contiguous and prov.flags.c_contiguous:
             _merge_table_flat(
                 *_flat_inputs(robot, hmd, edits, objects, dynamic, out.size),
