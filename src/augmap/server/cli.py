@@ -1,0 +1,124 @@
+"""``augmap serve``: run the live session server (REST, /ws deltas, rosbridge v2, web UI)."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from augmap.errors import InputError
+
+
+def is_loopback(host: str) -> bool:
+    """127.0.0.0/8, ::1 and localhost are loopback; anything else (0.0.0.0 included) is not."""
+    if host in ("localhost", "localhost."):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("serve")
+    def serve(
+        map_yaml: Annotated[
+            Optional[Path],  # noqa: UP045 - typer needs Optional here
+            typer.Option("--map", help="map_server YAML: the robot map to start from"),
+        ] = None,
+        db: Annotated[
+            Optional[Path],  # noqa: UP045
+            typer.Option("--db", help="session SQLite file (resumed if it exists)"),
+        ] = None,
+        host: Annotated[
+            str, typer.Option(help="interface; non-loopback needs --token")
+        ] = "127.0.0.1",
+        port: Annotated[int, typer.Option(help="TCP port")] = 8765,
+        token: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(help="token required for writes (or $AUGMAP_TOKEN)"),
+        ] = None,
+        size: Annotated[
+            str, typer.Option(help="empty map WxH in metres when there is no --map/--db")
+        ] = "20x20",
+        resolution: Annotated[float, typer.Option(help="m/cell of an empty map")] = 0.05,
+        policy: Annotated[str, typer.Option(help="merge policy of a new session")] = "default",
+        robot_radius: Annotated[float, typer.Option(help="inscribed radius (m)")] = 0.2,
+        inflation_radius: Annotated[float, typer.Option(help="inflation radius (m)")] = 0.5,
+        dialect: Annotated[
+            str, typer.Option(help="rosbridge default dialect: ros2 or ros1")
+        ] = "ros2",
+        fragment_size: Annotated[
+            Optional[int],  # noqa: UP045
+            typer.Option(help="fragment rosbridge frames longer than this (roslib only)"),
+        ] = None,
+        log_level: Annotated[str, typer.Option(help="uvicorn log level")] = "info",
+    ) -> None:
+        """Serve a live session: web editor at http://HOST:PORT/, rosbridge at ws://HOST:PORT/."""
+        import uvicorn
+
+        from augmap.server.app import ServerConfig, create_app
+
+        tok = token or os.environ.get("AUGMAP_TOKEN") or None
+        if not is_loopback(host) and not tok:
+            raise InputError(f"--host {host} is not a loopback address: give --token (or set "
+                             "AUGMAP_TOKEN) so that writes need it")
+        if dialect not in ("ros1", "ros2"):
+            raise InputError(f"--dialect must be ros1 or ros2, got {dialect!r}")
+        if not 0 < port < 65536:
+            raise InputError(f"--port must be in 1..65535, got {port}")
+        if fragment_size is not None and fragment_size < 100:
+            raise InputError(f"--fragment-size must be >= 100, got {fragment_size}")
+        session = open_session(map_yaml, db, size, resolution, policy, robot_radius,
+                               inflation_radius)
+        cfg = ServerConfig(token=tok, rosbridge_dialect=dialect,  # type: ignore[arg-type]
+                           fragment_size=fragment_size)
+        app_ = create_app(session, cfg)
+        where = f"http://{host}:{port}/"
+        typer.echo(f"augmap serve: {where} (rosbridge ws://{host}:{port}/, db {db or 'none'}, "
+                   f"version {session.version})", err=True)
+        uvicorn.run(app_, host=host, port=port, log_level=log_level, ws_max_size=64 * 1024 * 1024,
+                    ws_ping_interval=20.0, ws_ping_timeout=20.0, timeout_graceful_shutdown=3)
+
+
+def _parse_size(size: str) -> tuple[float, float]:
+    try:
+        w, h = (float(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size: expected WxH in metres like 20x15, got {size!r}") from None
+    if not (0 < w <= 2000 and 0 < h <= 2000):
+        raise InputError(f"--size: each side must be in (0, 2000] m, got {size!r}")
+    return w, h
+
+
+def open_session(map_yaml: Path | None, db: Path | None, size: str, resolution: float,
+                 policy: str, robot_radius: float, inflation_radius: float) -> object:
+    """Resume ``db`` if it holds a session, else start one from ``map_yaml`` or an empty map.
+
+    A ``--map`` given with an existing session replaces its robot map (a new version).
+    """
+    from augmap.grid.mapio import read_map
+    from augmap.grid.spec import GridSpec
+    from augmap.session import Session
+
+    m = read_map(map_yaml) if map_yaml is not None else None
+    if db is not None and db.is_file() and db.stat().st_size > 0:
+        s = Session.open(db)
+        if m is not None:
+            s.set_robot_map(m.data, m.spec)
+        return s
+    if m is not None:
+        spec = m.spec
+    else:
+        if not (0 < resolution <= 10):
+            raise InputError(f"--resolution must be in (0, 10] m, got {resolution}")
+        w, h = _parse_size(size)
+        spec = GridSpec(resolution, round(w / resolution), round(h / resolution), (0.0, 0.0, 0.0))
+    s = Session(spec, db=db, policy=policy, robot_radius=robot_radius,
+                inflation_radius=inflation_radius)
+    if m is not None:
+        s.set_robot_map(m.data, m.spec)
+    return s
