@@ -94,10 +94,12 @@ ops_st = st.lists(
 )
 
 
-@given(ops_st)
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-def test_incremental_updates_equal_full_recompute(ops: list[tuple[object, ...]]) -> None:
-    s = Session(SPEC, policy="default", **KW)
+@given(ops_st, st.sampled_from(["default", "human>hmd>robot", "human>robot", "max", "robot_only"]))
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_incremental_updates_equal_full_recompute(
+    ops: list[tuple[object, ...]], policy: str
+) -> None:
+    s = Session(SPEC, policy=policy, **KW)
     s.set_robot_map(robot_map())
     for i, op in enumerate(ops):
         kind = op[0]
