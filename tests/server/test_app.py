@@ -400,3 +400,20 @@ def test_hmd_mesh_alignment_and_sweep(client: TestClient, session: Session, tmp_
         client.post("/api/alignment", json={"marker_in_hmd": [[1, 0], [0, 1]]}).status_code == 422
     )
     assert client.post("/api/alignment", json={"bogus": 1}).status_code == 422
+
+
+def test_dynamic_obstacles_expire_while_idle(client: TestClient, session: Session) -> None:
+    import time
+
+    iy, ix = cell(1.5, 1.5)
+    session.set_dynamic(np.array([[1.5, 1.5]]), ttl=0.3)
+    assert layer(client, "dynamic")[iy, ix] == 100
+    with client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        t0 = time.monotonic()
+        while True:  # the server's expiry task removes them and streams the change
+            f = ws.receive_json()
+            if f["type"] == "delta" and f["layer"] == "dynamic":
+                break
+        assert time.monotonic() - t0 < 3
+    assert session.layer("dynamic")[iy, ix] == -1

@@ -177,13 +177,26 @@ class SessionRunner:
         self.robot_pose: dict[str, Any] | None = None
         self.hmd_pose: dict[str, Any] | None = None
         self._reset_version = -1
+        self._expirer: asyncio.Task[None] | None = None
 
-    async def start(self) -> None:
+    async def start(self, expire_every: float = 0.25) -> None:
         self._loop = asyncio.get_running_loop()
         await self.call(self._subscribe)
         await self.call(self._publish_all)
+        self._expirer = self._loop.create_task(self._expire_loop(expire_every))
+
+    async def _expire_loop(self, every: float) -> None:
+        """Dynamic obstacles expire by time: let the session drop them even when idle."""
+        while True:
+            await asyncio.sleep(every)
+            with contextlib.suppress(AugmapError):
+                await self.call(self.session.expire)
 
     async def stop(self) -> None:
+        if self._expirer is not None:
+            self._expirer.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._expirer
         if self._unsubscribe is not None:
             with contextlib.suppress(Exception):
                 await self.call(self._unsubscribe)

@@ -5,11 +5,14 @@ from __future__ import annotations
 import ipaddress
 import os
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
 from augmap.errors import InputError
+
+if TYPE_CHECKING:
+    from augmap.session import Session
 
 
 def is_loopback(host: str) -> bool:
@@ -95,7 +98,7 @@ def _parse_size(size: str) -> tuple[float, float]:
 
 
 def open_session(map_yaml: Path | None, db: Path | None, size: str, resolution: float,
-                 policy: str, robot_radius: float, inflation_radius: float) -> object:
+                 policy: str, robot_radius: float, inflation_radius: float) -> Session:
     """Resume ``db`` if it holds a session, else start one from ``map_yaml`` or an empty map.
 
     A ``--map`` given with an existing session replaces its robot map (a new version).

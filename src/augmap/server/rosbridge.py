@@ -319,6 +319,7 @@ class Connection:
         self.fragment_size: int | None = hub.fragment_size
         self.status_level: int | None = None
         self.closed = False
+        self.dropped = False
         self._lock = asyncio.Lock()
         self._frag_n = itertools.count(1)
         self._inbound_fragments: dict[str, tuple[int, dict[int, str], float]] = {}
@@ -339,8 +340,9 @@ class Connection:
                 for f in frames:
                     await asyncio.wait_for(self._send_text(f), timeout=self.hub.send_timeout)
         except TimeoutError:
-            log.warning("rosbridge client %s too slow: dropped", self.peer)
-            await self.close(1008, "client too slow")
+            log.warning("rosbridge client %s: a send took over %.1f s", self.peer,
+                        self.hub.send_timeout)
+            self.hub._drop_slow(self)
         except Exception:
             self.closed = True
 
@@ -523,17 +525,22 @@ class RosbridgeHub:
         return t
 
     def _drop_slow(self, conn: Connection) -> None:
-        if conn.closed:
+        """Disconnect a client that cannot keep up (its queue overflowed or a send stalled)."""
+        if conn.dropped:
             return
+        conn.dropped = True
         self.dropped_slow += 1
         log.warning("rosbridge client %s fell behind: dropped", conn.peer)
-
-        async def drop() -> None:
-            await conn.close(1008, "client too slow")
-            await self.disconnect(conn)
-
+        self.connections.pop(conn.key, None)
         for g in conn.groups.values():
             g.topic.groups.pop(conn.key, None)
+
+        async def drop() -> None:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(conn.close(1008, "client too slow"), self.send_timeout)
+            conn.closed = True
+            await self.disconnect(conn)
+
         asyncio.get_running_loop().create_task(drop())
 
     # -- connection lifecycle --
