@@ -23,7 +23,8 @@ from pathlib import Path
 DATASETS = {
     "intel": ("slam/intel/intel.clf.bz2", "slam/intel/intel.relations"),
     "aces": ("slam/aces/aces.clf.bz2", "slam/aces/aces.relations"),
-    "fr-clinic": ("slam/fr-clinic/fr-clinic_robotlaser.clf.bz2", "slam/fr-clinic/fr-clinic.relations"),
+    "fr-clinic": ("slam/fr-clinic/fr-clinic_robotlaser.clf.bz2",
+                  "slam/fr-clinic/fr-clinic.relations"),
 }
 # Published mean translational / rotational errors (SOURCES.md): m, deg.
 PEERS = {

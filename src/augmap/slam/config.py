@@ -55,11 +55,16 @@ class SlamConfig:
     csm_angular_window_no_odom: float = _f(35.0, "half window without odometry (deg)")
     csm_translation_cost: float = _f(10.0, "score *= exp(-(w_t |dt| + w_r |dtheta|)^2): w_t")
     csm_rotation_cost: float = _f(1.0, "... w_r (per rad)")
+    csm_translation_cost_no_odom: float = _f(1.0, "w_t without odometry (the constant-velocity "
+                                                  "guess is weaker than odometry)")
+    csm_rotation_cost_no_odom: float = _f(0.1, "w_r without odometry")
     local_occupied_weight: float = _f(1.0, "refinement: weight of the grid term")
     local_translation_weight: float = _f(10.0, "refinement: weight pulling to the predicted "
                                                "translation")
     local_rotation_weight: float = _f(40.0, "refinement: weight pulling to the initial yaw")
     local_iterations: int = _f(20, "refinement iterations")
+    local_rotation_prior: str = _f("search", "the rotation prior pulls to the correlative search's "
+                                             "yaw (search) or to the prediction (prediction)")
     # -- loop closure ----------------------------------------------------------------------------
     loop_enabled: bool = _f(True, "search loop closures against finished submaps")
     loop_min_score: float = _f(0.55, "accept a branch-and-bound match above this score")
@@ -81,12 +86,12 @@ class SlamConfig:
     # -- pose graph ------------------------------------------------------------------------------
     optimize_every_n_nodes: int = _f(90, "optimise the graph after this many new nodes; 0 = only "
                                          "at the end")
-    optimize_iterations: int = _f(10, "Levenberg-Marquardt iterations per optimisation")
+    optimize_iterations: int = _f(3, "Levenberg-Marquardt iterations per optimisation")
     final_iterations: int = _f(200, "iterations of the final optimisation")
     intra_sigma_xy: float = _f(0.02, "node-in-submap constraint std (m)")
     intra_sigma_yaw: float = _f(0.5, "node-in-submap constraint std (deg)")
-    loop_sigma_xy: float = _f(0.02, "loop-closure constraint std (m)")
-    loop_sigma_yaw: float = _f(0.5, "loop-closure constraint std (deg)")
+    loop_sigma_xy: float = _f(0.005, "loop-closure constraint std (m)")
+    loop_sigma_yaw: float = _f(0.125, "loop-closure constraint std (deg)")
     loop_huber: float = _f(3.0, "Huber threshold of loop closures (whitened units)")
     local_sigma_xy: float = _f(0.01, "consecutive-node local-SLAM constraint std (m)")
     local_sigma_yaw: float = _f(0.25, "consecutive-node local-SLAM constraint std (deg)")
@@ -119,6 +124,9 @@ class SlamConfig:
         if not 0.0 <= self.loop_sampling_ratio <= 1.0:
             raise InputError(f"config field loop_sampling_ratio = {self.loop_sampling_ratio!r}: "
                              "must be in [0, 1]")
+        if self.local_rotation_prior not in ("search", "prediction"):
+            raise InputError(f"config field local_rotation_prior = {self.local_rotation_prior!r}: "
+                             "must be search or prediction")
         if self.loop_depth > 12:
             raise InputError(f"config field loop_depth = {self.loop_depth}: must be <= 12")
 

@@ -74,6 +74,7 @@ class Node:
     sensor: tuple[float, float]  # laser position in the robot frame
     loop_points: F64Array
     loop_step: float
+    travel: float = 0.0  # path length of the local trajectory up to this node (m)
     submaps: list[int] = field(default_factory=list)
 
 
@@ -127,10 +128,12 @@ class Mapper:
         self._last_odom: Pose2 | None = None
         self._last_node_local: Pose2 | None = None
         self._last_node_time = 0.0
-        self._travel_since_closure = 0.0
+        self._travel = 0.0  # path length of the local trajectory at the newest node (m)
+        self._closure_travel: dict[int, float] = {}  # submap -> path length at its last closure
         self._nodes_since_opt = 0
         self._finished = False
         self._prev_node_odom: Pose2 | None = None
+        self._want_opt = False
         self.timing: dict[str, float] = {"local": 0.0, "insert": 0.0, "loop": 0.0, "optimize": 0.0}
         self.counts: dict[str, int] = {"loop_searches": 0, "loop_closures": 0, "csm": 0,
                                        "no_points": 0}
@@ -168,10 +171,27 @@ class Mapper:
                 return g @ sm.local_pose.inverse()
         return Pose2()
 
-    def _loop_window(self) -> tuple[float, float]:
+    def _recent_closure(self, submap: int) -> float:
+        """Path length at the last loop closure to this submap or its neighbours (+-2)."""
+        return max((self._closure_travel.get(k, -math.inf) for k in range(submap - 2, submap + 3)),
+                   default=-math.inf)
+
+    def _pair_window(self, n: Node, sm: Submap) -> tuple[float, float]:
+        """Search window for a node/submap pair: grows with the path travelled since the two
+        were last tied together (the submap was built, or a loop closed near either)."""
+        s_travel = self.nodes[sm.node_ids[-1]].travel
+        if n.travel >= s_travel:  # node after the submap
+            base = max(s_travel, self._recent_closure(sm.index))
+            d = n.travel - base
+        else:  # an older node against a newly finished submap
+            base = max([n.travel] + [self._recent_closure(k) for k in n.submaps])
+            d = s_travel - base
+        return self._loop_window(max(d, 0.0))
+
+    def _loop_window(self, travel: float) -> tuple[float, float]:
         c = self.config
         lin = min(c.loop_linear_window,
-                  c.loop_min_linear_window + c.loop_window_growth * self._travel_since_closure)
+                  c.loop_min_linear_window + c.loop_window_growth * travel)
         span = max(c.loop_linear_window - c.loop_min_linear_window, 1e-9)
         frac = (lin - c.loop_min_linear_window) / span
         ang = c.loop_min_angular_window + frac * (c.loop_angular_window - c.loop_min_angular_window)
@@ -232,23 +252,26 @@ class Mapper:
             lin = c.csm_linear_window if has_odom else c.csm_linear_window_no_odom
             ang = c.csm_angular_window if has_odom else c.csm_angular_window_no_odom
             step = max(angular_step(pts, sm.resolution), math.radians(c.csm_min_angle_step))
+            wt = c.csm_translation_cost if has_odom else c.csm_translation_cost_no_odom
+            wr = c.csm_rotation_cost if has_odom else c.csm_rotation_cost_no_odom
             m = correlative_match(sm.grid, sm.origin, sm.resolution, pts, init, lin,
-                                  math.radians(ang), step, c.csm_translation_cost,
-                                  c.csm_rotation_cost, c.p_min)
+                                  math.radians(ang), step, wt, wr, c.p_min)
             self.counts["csm"] += 1
             init = (m.x, m.y, m.yaw)
         r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, init,
-                        target=(p_s.x, p_s.y), occupied_weight=c.local_occupied_weight,
+                        target=(p_s.x, p_s.y) if has_odom else (init[0], init[1]),
+                        occupied_weight=c.local_occupied_weight,
                         translation_weight=c.local_translation_weight,
                         rotation_weight=c.local_rotation_weight,
-                        max_iterations=c.local_iterations, p_min=c.p_min)
+                        max_iterations=c.local_iterations, p_min=c.p_min,
+                        target_yaw=p_s.yaw if c.local_rotation_prior == "prediction" else None)
         return sm.local_pose @ Pose2(r.x, r.y, r.yaw)
 
     def _insert_node(self, scan: ScanRecord, local: Pose2, pts: F64Array, frees: F64Array) -> None:
         c = self.config
         t0 = time.perf_counter()
         if self._last_node_local is not None:
-            self._travel_since_closure += self._last_node_local.between(local).translation_norm()
+            self._travel += self._last_node_local.between(local).translation_norm()
         prev = self.nodes[-1] if self.nodes else None
         # submap life cycle (Cartographer's ActiveSubmaps2D)
         if not self.active or self.active[-1].num_scans >= c.submap_scans:
@@ -264,7 +287,7 @@ class Mapper:
         if len(lp) < 10:
             lp = pts
         node = Node(len(self.nodes), len(self.scans), scan.timestamp, local, pts, frees,
-                    (off.x, off.y), lp, angular_step(lp, c.resolution))
+                    (off.x, off.y), lp, angular_step(lp, c.resolution), self._travel)
         self.nodes.append(node)
         corr = self._correction()
         self.graph.add_node(node.id, corr @ local)
@@ -302,8 +325,11 @@ class Mapper:
                 self._search_submap(finished)
             self.timing["loop"] += time.perf_counter() - t1
         self._nodes_since_opt += 1
-        if c.optimize_every_n_nodes > 0 and self._nodes_since_opt >= c.optimize_every_n_nodes:
+        due = c.optimize_every_n_nodes > 0 and self._nodes_since_opt >= c.optimize_every_n_nodes
+        early = self._want_opt and self._nodes_since_opt >= 30
+        if due or early:
             self.optimize(c.optimize_iterations)
+            self._want_opt = False
 
     # ------------------------------------------------------------------------------------------
     # loop closure
@@ -311,8 +337,9 @@ class Mapper:
         g = self.graph.nodes.get(n.id)
         return g if g is not None else self._correction() @ n.local
 
-    def _try_match(self, sm: Submap, n: Node, lin: float, ang: float) -> bool:
+    def _try_match(self, sm: Submap, n: Node) -> bool:
         c = self.config
+        lin, ang = self._pair_window(n, sm)
         assert sm.precomputed is not None
         gs = self.graph.submaps[sm.index]
         gn = self._node_global(n)
@@ -331,13 +358,17 @@ class Mapper:
                                   (c.loop_sigma_xy, c.loop_sigma_xy,
                                    math.radians(c.loop_sigma_yaw)), c.loop_huber, m.score))
         self.counts["loop_closures"] += 1
-        self._travel_since_closure = 0.0
+        jump = rel.between(Pose2(r.x, r.y, r.yaw))
+        if jump.translation_norm() > 0.5 or abs(jump.yaw) > math.radians(5.0):
+            self._want_opt = True  # a large correction: optimise soon so the windows hold
+        self._closure_travel[sm.index] = self._travel
+        for k in n.submaps:
+            self._closure_travel[k] = self._travel
         return True
 
     def _search_node(self, n: Node) -> None:
         c = self.config
         gn = self._node_global(n)
-        lin, ang = self._loop_window()
         for sm in self.submaps:
             if not sm.finished or sm.index in n.submaps:
                 continue
@@ -346,12 +377,11 @@ class Mapper:
                 continue
             if not self._samplers[sm.index].pulse():
                 continue
-            self._try_match(sm, n, lin, ang)
+            self._try_match(sm, n)
 
     def _search_submap(self, sm: Submap) -> None:
         c = self.config
         gs = self.graph.submaps[sm.index]
-        lin, ang = self._loop_window()
         members = set(sm.node_ids)
         sampler = self._samplers[sm.index]
         for n in self.nodes:
@@ -362,7 +392,7 @@ class Mapper:
                 continue
             if not sampler.pulse():
                 continue
-            self._try_match(sm, n, lin, ang)
+            self._try_match(sm, n)
 
     # ------------------------------------------------------------------------------------------
     def optimize(self, iterations: int) -> None:
@@ -376,7 +406,9 @@ class Mapper:
         if self._finished:
             return
         if self.nodes:
+            t0 = time.perf_counter()
             self.optimize(self.config.final_iterations)
+            self.timing["final_optimize"] = time.perf_counter() - t0
         self._finished = True
 
     # ------------------------------------------------------------------------------------------

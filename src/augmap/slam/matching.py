@@ -185,7 +185,7 @@ def _cost(grid: F32Array, x0: float, y0: float, res: float, pmin: float, pts: F6
         acc += r * r
     rx = w_t * (xx[0] - target[0])
     ry = w_t * (xx[1] - target[1])
-    rt = w_r * (xx[2] - init[2])
+    rt = w_r * (xx[2] - target[2])
     return acc + rx * rx + ry * ry + rt * rt
 
 
@@ -229,7 +229,7 @@ def _refine_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float
         a22 += w_r * w_r
         g0 += w_t * w_t * (x[0] - target[0])
         g1 += w_t * w_t * (x[1] - target[1])
-        g2 += w_r * w_r * (x[2] - init[2])
+        g2 += w_r * w_r * (x[2] - target[2])
         improved = False
         for _t in range(8):
             b00 = a00 * (1 + lam)
@@ -285,14 +285,17 @@ def refine_pose(grid: F32Array, origin: tuple[float, float], resolution: float,
                 points: F64Array, initial: tuple[float, float, float],
                 target: tuple[float, float] | None = None, occupied_weight: float = 1.0,
                 translation_weight: float = 10.0, rotation_weight: float = 40.0,
-                max_iterations: int = 20, p_min: float = 0.1) -> MatchResult:
+                max_iterations: int = 20, p_min: float = 0.1,
+                target_yaw: float | None = None) -> MatchResult:
     """Refine a pose by least squares on the bicubic grid (Cartographer's Ceres cost).
 
     Residuals: ``occupied_weight / sqrt(N) * (1 - p(T q_i))`` per point, ``translation_weight *
-    (t - target)`` and ``rotation_weight * (yaw - initial.yaw)``. ``target`` defaults to the
-    initial translation.
+    (t - target)`` and ``rotation_weight * (yaw - target_yaw)``. ``target`` and ``target_yaw``
+    default to the initial pose.
     """
-    tgt = np.array(target if target is not None else initial[:2], dtype=np.float64)
+    t2 = target if target is not None else initial[:2]
+    tgt = np.array([t2[0], t2[1], initial[2] if target_yaw is None else target_yaw],
+                   dtype=np.float64)
     out = _refine_kernel(grid, origin[0], origin[1], resolution, p_min,
                          np.ascontiguousarray(points, dtype=np.float64),
                          np.array(initial, dtype=np.float64), tgt, occupied_weight,
