@@ -1085,9 +1085,19 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
         """The headset's alignment state, mesh and number of sweeps."""
         return await runner.call(hmd.status)
 
-    @app.post("/api/plan", tags=["nav"])
-    async def post_plan(body: PlanBody) -> dict[str, Any]:
+    @app.post("/api/plan", tags=["nav"], openapi_extra={"requestBody": {
+        "content": {"application/json": {"schema": PlanBody.model_json_schema()}},
+        "required": True}})
+    async def post_plan(request: Request) -> dict[str, Any]:
         """An A* path on the current costmap from ``start`` (default: the robot) to ``goal``."""
+        from pydantic import ValidationError
+
+        try:
+            body = PlanBody.model_validate(await json_body(request))
+        except ValidationError as e:
+            er = e.errors()[0]
+            raise ApiError(422, f"plan: field '{'.'.join(str(x) for x in er['loc'])}': "
+                                f"{er['msg']}") from None
         for name, p in (("goal", body.goal), ("start", body.start)):
             if p is not None and not all(math.isfinite(v) for v in p):
                 raise ApiError(422, f"field '{name}': coordinates must be finite, got {list(p)}")

@@ -24,7 +24,7 @@
     draft: null,           // shape being drawn: {tool, points: [[x, y] world], cursor}
     deltas: 0,
   };
-  window.augmapUI = { state, reload: loadAll, cellAt };
+  window.augmapUI = { state, reload: loadAll, cellAt, worldToScreen: (x, y) => worldToScreen(x, y), worldToCell: (x, y) => worldToGrid(x, y).map(Math.floor) };
 
   const canvas = document.getElementById("map");
   const ctx = canvas.getContext("2d");
@@ -97,8 +97,8 @@
     } else if (name === "dynamic") {
       if (v > 0) { r = 253; g = 216; b = 53; a = 210; }
     } else if (name === "costmap") {
-      if (v === 254) { r = 120; g = 0; b = 120; a = 200; } else if (v === 253) { r = 0; g = 200; b = 255; a = 170; }
-      else if (v >= 1 && v <= 252) { const t = v / 252; r = Math.round(255 * t); g = 40; b = Math.round(255 * (1 - t)); a = 90 + Math.round(80 * t); }
+      if (v === 254) { r = 106; g = 27; b = 154; a = 170; } else if (v === 253) { r = 0; g = 131; b = 143; a = 110; }
+      else if (v >= 1 && v <= 252) { const t = v / 252; r = 255; g = Math.round(200 * (1 - t)); b = 0; a = 30 + Math.round(90 * t); }
     }
     out[o] = r; out[o + 1] = g; out[o + 2] = b; out[o + 3] = a;
   }
