@@ -6,8 +6,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from augmap.datasets import dataset_path, datasets_dir
+
+# Timing is for bench/, never for tests: no per-example deadline (the machine is shared, and the
+# first example of a numba-backed property pays for loading compiled kernels).
+settings.register_profile("augmap", deadline=None)
+settings.load_profile("augmap")
 
 
 @pytest.fixture(scope="session")
