@@ -22,7 +22,7 @@ import numpy.typing as npt
 
 from augmap.geometry import Pose2, wrap_angle
 from augmap.sim.sensors import head_pose
-from augmap.sim.world import WearerSetup
+from augmap.sim.world import Person, WearerSetup
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -238,3 +238,52 @@ class Wearer:
     def pose2(self, t: float) -> Pose2:
         x, y, yaw, _ = self.state(t)
         return Pose2(x, y, yaw)
+
+
+class Pedestrians:
+    """People walking their scripted paths who give way to the robot, as people do.
+
+    A person stops while the robot stands in their way (its footprint within ``clearance`` of
+    theirs, less than ``cone_deg`` off their walking direction) and walks on when it is clear or
+    after ``max_wait`` seconds. They do not dodge a robot that comes from the side or behind:
+    not driving into people stays the robot's job. With ``give_way=False`` people never stop.
+    """
+
+    def __init__(self, people: Sequence[Person], give_way: bool = True, clearance: float = 0.35,
+                 cone_deg: float = 50.0, max_wait: float = 10.0) -> None:
+        self.people = tuple(people)
+        self.give_way = give_way
+        self.clearance = clearance
+        self.cone = math.radians(cone_deg)
+        self.max_wait = max_wait
+        self.walked = [0.0] * len(self.people)
+        self.waited = [0.0] * len(self.people)
+        self.t = 0.0
+
+    def states(self) -> list[tuple[float, float, float, float] | None]:
+        """(x, y, vx, vy) of every person now (None when not in the room)."""
+        out: list[tuple[float, float, float, float] | None] = []
+        for p, s in zip(self.people, self.walked, strict=True):
+            out.append(None if self.t < p.start else p.state_at(s))
+        return out
+
+    def step(self, dt: float, robot_xy: tuple[float, float], robot_radius: float) -> None:
+        """Advance dt seconds; people in the robot's way wait."""
+        self.t += dt
+        for i, p in enumerate(self.people):
+            if self.t < p.start:
+                continue
+            st = p.state_at(self.walked[i])
+            blocked = False
+            if st is not None and self.give_way:
+                dx, dy = robot_xy[0] - st[0], robot_xy[1] - st[1]
+                d = math.hypot(dx, dy)
+                heading = math.atan2(st[3], st[2])
+                ahead = abs(wrap_angle(math.atan2(dy, dx) - heading)) <= self.cone
+                blocked = ahead and d <= p.radius + robot_radius + self.clearance
+            if blocked and self.waited[i] < self.max_wait:
+                self.waited[i] += dt
+                continue
+            if not blocked:
+                self.waited[i] = 0.0
+            self.walked[i] += p.speed * dt

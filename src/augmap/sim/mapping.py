@@ -120,6 +120,7 @@ class MappingConfig:
     hmd_cone_deg: float = 100.0
     band: tuple[float, float] = (0.05, 1.3)
     detector: DetectorNoise = field(default_factory=DetectorNoise)
+    slam: Any = None  # an augmap.slam.config.SlamConfig; None: the SLAM's defaults
 
 
 @dataclass
@@ -313,7 +314,7 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
     robot = DiffDriveRobot(start, rng=np.random.default_rng(seed + 1))
     route = [(start.x, start.y), *world.robot.explore]
     follower = PathFollower(Polyline(route), v_max=cfg.explore_speed)
-    mapper = Mapper()
+    mapper = Mapper(cfg.slam)
     wearer = Wearer(world.hmd)
     mesh_sensor = SpatialMeshSensor(world, cfg.hmd_mesh, labels=labels, seed=seed + 2)
     vlidar = VirtualLidar(spec, HmdSensorConfig(

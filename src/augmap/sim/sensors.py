@@ -19,6 +19,7 @@ analytically, so a moving crowd never forces a BVH rebuild.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -319,6 +320,18 @@ class Crowd:
             return Crowd.empty()
         return Crowd(np.asarray(xy, dtype=np.float64), np.asarray(r), np.asarray(h),
                      np.asarray(ids, dtype=np.int32), np.asarray(vel, dtype=np.float64))
+
+    @staticmethod
+    def of_states(people: Sequence[Any], states: Sequence[tuple[float, float, float, float] | None],
+                  labels: Labels) -> Crowd:
+        """The people at given states (x, y, vx, vy), None for those not in the room."""
+        keep = [(p, s) for p, s in zip(people, states, strict=True) if s is not None]
+        if not keep:
+            return Crowd.empty()
+        return Crowd(np.array([[s[0], s[1]] for _, s in keep], dtype=np.float64),
+                     np.array([p.radius for p, _ in keep]), np.array([p.height for p, _ in keep]),
+                     np.array([labels.instance(p.id) for p, _ in keep], dtype=np.int32),
+                     np.array([[s[2], s[3]] for _, s in keep], dtype=np.float64))
 
     def __len__(self) -> int:
         return len(self.xy)

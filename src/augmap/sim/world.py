@@ -269,16 +269,23 @@ class Person:
     height: float = 1.7
 
     def state(self, t: float) -> tuple[float, float, float, float] | None:
-        """(x, y, vx, vy) at time t (s after the patrol starts), or None when not in the room."""
+        """(x, y, vx, vy) at time t (s after the patrol starts), or None when not in the room.
+
+        This is the person walking without stopping; :class:`augmap.sim.agents.Pedestrians`
+        adds giving way to the robot.
+        """
         if t < self.start:
             return None
+        return self.state_at((t - self.start) * self.speed)
+
+    def state_at(self, s: float) -> tuple[float, float, float, float] | None:
+        """(x, y, vx, vy) after walking s metres along the path (None: gone, for ``once``)."""
         pts = np.asarray(self.path, dtype=np.float64)
         if self.mode == "cycle":
             pts = np.vstack([pts, pts[:1]])
         seg = np.diff(pts, axis=0)
         lens = np.hypot(seg[:, 0], seg[:, 1])
         total = float(lens.sum())
-        s = (t - self.start) * self.speed
         direction = 1.0
         if self.mode == "once":
             if s > total:

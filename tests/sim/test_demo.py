@@ -1,0 +1,98 @@
+"""The demo loop end to end (short), its metrics' fixed structure, and its error paths."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from augmap.errors import NotAvailableError
+from augmap.sim.demo import METRIC_KEYS, DemoConfig, run_demo
+from augmap.sim.mapping import MappingConfig, free_iou, require
+from augmap.sim.patrol import PatrolConfig
+from augmap.sim.scenarios import classroom
+
+
+def test_free_iou_against_the_truth() -> None:
+    w = classroom()
+    spec = w.grid_spec(0.05)
+    gt = w.ground_truth(spec)
+    assert free_iou(gt.occupancy, gt) == 1.0
+    # a LiDAR-like map: the table tops are free
+    lidar_like = gt.occupancy.copy()
+    for t in ("table_1", "table_2"):
+        lidar_like[gt.object_mask(t)] = 0
+    iou = free_iou(lidar_like, gt)
+    assert 0.9 < iou < 1.0
+    unexplored = np.full(spec.shape, -1, dtype=np.int8)
+    assert free_iou(unexplored, gt) == 0.0
+
+
+def test_missing_parts_are_named() -> None:
+    with pytest.raises(NotAvailableError, match=r"augmap\.nosuchpart"):
+        require(["augmap.nosuchpart"])
+
+
+def test_cli_rejects_a_bad_world_file(tmp_path: Path) -> None:
+    bad = tmp_path / "w.yaml"
+    bad.write_text("format: 1\nroom: {size: [4, 3]}\nobjects:\n  - {id: a, class: b}\n")
+    p = subprocess.run([sys.executable, "-m", "augmap.cli", "demo", "--world", str(bad),
+                        "--out", str(tmp_path / "o"), "--quiet"],
+                       capture_output=True, text=True, timeout=120, check=False)
+    assert p.returncode == 2
+    assert "error:" in p.stderr and str(bad) in p.stderr and "objects[0].shape" in p.stderr
+    assert not (tmp_path / "o" / "metrics.json").exists()
+
+
+@pytest.mark.slow
+def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
+    cfg = DemoConfig(seed=1, trials=1, out=tmp_path,
+                     mapping=MappingConfig(max_time=14.0, eval_period=2.0),
+                     patrol=PatrolConfig(trial_timeout=40.0))
+    res = run_demo(classroom(), cfg)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(m) == set(METRIC_KEYS)
+    for key, sub in METRIC_KEYS.items():
+        if sub:
+            assert set(m[key]) == set(sub), key
+    iou = m["map_iou"]
+    assert all(0.0 <= v <= 1.0 for v in iou.values())
+    assert iou["robot_only"] < iou["robot_hmd"] <= iou["all"] + 1e-9
+    assert iou["robot_only"] < iou["all"] - 0.03  # table tops and glass
+    assert m["object_iou"] and all(0.0 <= v <= 1.0 for v in m["object_iou"].values())
+    for model in ("pinhole", "angle"):
+        pe = m["object_position_error_m"][model]
+        assert set(pe) == {"mean", "max"}
+        assert pe["mean"] is None or 0.0 <= pe["mean"] <= pe["max"] < 1.0
+    assert 0.0 <= m["slam_ate_m"] < 0.3
+    nav = m["navigation"]
+    assert nav["trials"] == 1 and 0 <= nav["reached_goal"] <= 1
+    assert nav["avoided"] <= nav["pedestrian_encounters"]
+    assert set(nav["replan_time_s"]) == {"median", "p95"}
+    assert m["timing"]["loop_hz"] == pytest.approx(10.0)
+    assert m["timing"]["realtime_factor"] > 0
+    assert set(m["mapping_time_s"]) == {"robot_only", "collaborative"}
+    assert m["events"]["scripted_changes"] == 3
+    for name in ("report.html", "robot.yaml", "robot.pgm", "hmd.yaml", "augmented.yaml",
+                 "costmap.yaml", "keepout.yaml", "ablation.png", "merged.png", "semantic.png",
+                 "paths.png", "objects.geojson", "events.jsonl", "session.sqlite"):
+        assert (tmp_path / name).exists(), name
+    html = (tmp_path / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 8 and "0.973" in html
+    # the HMD layer holds table tops the robot map does not: table_1's centre
+    spec = res.mapping.spec
+    c = spec.world_to_cell([[2.2, 2.1]])[0]
+    assert res.mapping.robot[c[1], c[0]] < 65
+    geo = json.loads((tmp_path / "objects.geojson").read_text())
+    assert geo["type"] == "FeatureCollection" and geo["features"]
+    # the saved session reopens with the same augmented map
+    from augmap.session import Session
+
+    with Session.open(tmp_path / "session.sqlite") as s:
+        assert np.array_equal(s.layer("augmented"), res.mapping.session.layer("augmented"))
+    assert math.isfinite(res.wall_time)
