@@ -331,13 +331,13 @@ def test_ws_deltas_and_catch_up(client: TestClient, session: Session) -> None:
         assert hello["type"] == "hello" and hello["version"] == session.version
         v0 = hello["version"]
         client.post("/api/edits", json={"edits": [POLY]})
-        seen: dict[str, dict[str, Any]] = {}
-        while "costmap" not in seen:
-            f = ws.receive_json()
-            if f["type"] == "delta":
-                seen[f["layer"]] = f
+        while (f := ws.receive_json())["type"] != "change":
+            pass
+        # one frame for the whole update: every layer it changed, and the edit-log flag
+        assert f["version"] == v0 + 1 and f["edits"] is True
+        seen = {d["layer"]: d for d in f["deltas"]}
+        assert {"edits", "keepout", "augmented", "costmap"} <= set(seen)
         aug = seen["augmented"]
-        assert aug["version"] == v0 + 1
         ix0, iy0, ix1, iy1 = aug["window"]
         part = np.frombuffer(base64.b64decode(aug["data"]), np.int8).reshape(iy1 - iy0, ix1 - ix0)
         np.testing.assert_array_equal(part, session.layer("augmented")[iy0:iy1, ix0:ix1])
@@ -351,8 +351,9 @@ def test_ws_deltas_and_catch_up(client: TestClient, session: Session) -> None:
     with client.websocket_connect(f"/ws?since={v0}") as ws:
         hello = ws.receive_json()
         assert hello["since"] == v0 and hello["version"] == session.version
-        frames = [ws.receive_json() for _ in range(4)]
-        deltas = {f["layer"]: f for f in frames if f["type"] == "delta"}
+        f = ws.receive_json()
+        assert f["type"] == "change" and f["catch_up"] and f["version"] == session.version
+        deltas = {d["layer"]: d for d in f["deltas"]}
         assert {"augmented", "edits"} <= set(deltas)
         w = deltas["augmented"]["window"]
         assert w[0] <= cell(0.6, 0.6)[1] and w[2] > cell(2.4, 2.4)[1]
@@ -413,7 +414,7 @@ def test_dynamic_obstacles_expire_while_idle(client: TestClient, session: Sessio
         t0 = time.monotonic()
         while True:  # the server's expiry task removes them and streams the change
             f = ws.receive_json()
-            if f["type"] == "delta" and f["layer"] == "dynamic":
+            if f["type"] == "change" and any(d["layer"] == "dynamic" for d in f["deltas"]):
                 break
         assert time.monotonic() - t0 < 3
     assert session.layer("dynamic")[iy, ix] == -1

@@ -165,7 +165,9 @@ def test_slow_clients_are_dropped_and_never_stall_the_others(big_server: ThreadS
                     want = r.json()["version"]
                     while not versions or versions[-1] < want:
                         f = json.loads(await asyncio.wait_for(ws.recv(), 20))
-                        if f["type"] == "delta" and f["layer"] == "augmented":
+                        if f["type"] == "change" and any(
+                            d["layer"] == "augmented" for d in f["deltas"]
+                        ):
                             versions.append(f["version"])
                 return versions, time.monotonic() - t0
 

@@ -177,6 +177,9 @@ class SessionRunner:
         self.robot_pose: dict[str, Any] | None = None
         self.hmd_pose: dict[str, Any] | None = None
         self._reset_version = -1
+        self._batch: dict[int, dict[str, Any]] = {}
+        self._batch_lock = threading.Lock()
+        self._in_call = False
         self._expirer: asyncio.Task[None] | None = None
 
     async def start(self, expire_every: float = 0.25) -> None:
@@ -209,9 +212,19 @@ class SessionRunner:
             close()
 
     async def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        """Run ``fn(*args, **kwargs)`` on the session thread."""
+        """Run ``fn(*args, **kwargs)`` on the session thread; its changes go out as one frame
+        per session version once it returns."""
+
+        def run() -> T:
+            self._in_call = True
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self._in_call = False
+                self._flush()
+
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._pool, lambda: fn(*args, **kwargs))
+        return await loop.run_in_executor(self._pool, run)
 
     # -- on the session thread --
     def _subscribe(self) -> None:
@@ -255,10 +268,8 @@ class SessionRunner:
             return
         if layer == "objects":
             self._post_objects(version)
-        if layer == "edits":
-            self._emit(
-                lambda: self.deltas.broadcast({"type": "edits", "version": version}, version)
-            )
+        if layer in ("edits", "objects"):
+            self._add(version, layer, None)
         if layer not in LAYERS:
             return
         win: Window = ev.window
@@ -267,6 +278,27 @@ class SessionRunner:
         full = self._layer(layer)
         part = full[win.slices].copy()
         self._post(Snapshot(version, layer, win, s.spec, full, part, time.time()), delta=True)
+        self._add(version, "delta", delta_frame(version, layer, win, part))
+
+    def _add(self, version: int, kind: str, item: dict[str, Any] | None) -> None:
+        """Collect one update's changes into a single ``change`` frame per version."""
+        with self._batch_lock:
+            b = self._batch.setdefault(
+                version, {"type": "change", "version": version, "deltas": []}
+            )
+            if item is not None:
+                b["deltas"].append(item)
+            else:
+                b[kind] = True
+        if not (self._in_call and threading.get_ident() == self._thread_id):
+            self._flush()  # a caller outside the runner: no batch boundary to wait for
+
+    def _flush(self) -> None:
+        with self._batch_lock:
+            batch, self._batch = self._batch, {}
+        for v in sorted(batch):
+            text = json.dumps(batch[v], separators=(",", ":"))
+            self._emit(lambda t=text, v=v: self.deltas.broadcast(t, v))  # type: ignore[misc]
 
     def _post(self, snap: Snapshot, delta: bool) -> None:
         self.version = max(self.version, snap.version)
@@ -328,10 +360,6 @@ class SessionRunner:
 
     # -- on the event loop --
     def _broadcast(self, snap: Snapshot, delta: bool) -> None:
-        if delta and snap.part is not None:
-            self.deltas.broadcast(
-                delta_frame(snap.version, snap.layer, snap.window, snap.part), snap.version
-            )
         if snap.full is None:
             return
         topics = LAYER_TOPICS.get(snap.layer)
@@ -396,10 +424,18 @@ class SessionRunner:
                 extra.add("objects")
             if name in LAYERS and not ev.window.empty:
                 windows[name] = ev.window.union(windows.get(name))
-        for name, win in windows.items():
-            frames.append(delta_frame(v, name, win, self._layer(name)[win.slices]))
+        change: dict[str, Any] = {
+            "type": "change",
+            "version": v,
+            "catch_up": True,
+            "deltas": [
+                delta_frame(v, name, win, self._layer(name)[win.slices])
+                for name, win in windows.items()
+            ],
+        }
         for name in sorted(extra):
-            frames.append({"type": name, "version": v})
+            change[name] = True
+        frames.append(change)
         return v, frames
 
 
@@ -419,10 +455,9 @@ def _costmap_occ(cost: npt.NDArray[Any]) -> npt.NDArray[np.int8]:
 
 
 def delta_frame(version: int, layer: str, win: Window, part: npt.NDArray[Any]) -> dict[str, Any]:
+    """One layer's changed window: cells row-major from (ix0, iy0), base64 of int8/uint8."""
     a = np.ascontiguousarray(part)
     return {
-        "type": "delta",
-        "version": version,
         "layer": layer,
         "window": win.as_list(),
         "dtype": "uint8" if a.dtype == np.uint8 else "int8",
@@ -1085,9 +1120,16 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
         """The headset's alignment state, mesh and number of sweeps."""
         return await runner.call(hmd.status)
 
-    @app.post("/api/plan", tags=["nav"], openapi_extra={"requestBody": {
-        "content": {"application/json": {"schema": PlanBody.model_json_schema()}},
-        "required": True}})
+    @app.post(
+        "/api/plan",
+        tags=["nav"],
+        openapi_extra={
+            "requestBody": {
+                "content": {"application/json": {"schema": PlanBody.model_json_schema()}},
+                "required": True,
+            }
+        },
+    )
     async def post_plan(request: Request) -> dict[str, Any]:
         """An A* path on the current costmap from ``start`` (default: the robot) to ``goal``."""
         from pydantic import ValidationError
@@ -1096,8 +1138,9 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
             body = PlanBody.model_validate(await json_body(request))
         except ValidationError as e:
             er = e.errors()[0]
-            raise ApiError(422, f"plan: field '{'.'.join(str(x) for x in er['loc'])}': "
-                                f"{er['msg']}") from None
+            raise ApiError(
+                422, f"plan: field '{'.'.join(str(x) for x in er['loc'])}': {er['msg']}"
+            ) from None
         for name, p in (("goal", body.goal), ("start", body.start)):
             if p is not None and not all(math.isfinite(v) for v in p):
                 raise ApiError(422, f"field '{name}': coordinates must be finite, got {list(p)}")

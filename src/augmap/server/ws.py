@@ -8,11 +8,14 @@ slows the others, because nothing waits on a slow socket except that client's ow
 Frames, server -> client (``type`` names them):
 
 - ``hello``: ``{type, version, spec, layers}`` on connect.
-- ``delta``: ``{type, version, layer, window: [ix0, iy0, ix1, iy1], dtype: "int8"|"uint8",
-  data: base64 of the window's cells, row-major from (ix0, iy0)}``.
+- ``change``: one session update, ``{type, version, deltas: [{layer, window: [ix0, iy0, ix1,
+  iy1], dtype: "int8"|"uint8", data: base64 of the window's cells, row-major from (ix0, iy0)},
+  ...], edits?: true, objects?: true}`` (``edits`` / ``objects``: the edit log or the object
+  list changed too). After a reconnect with ``since``, one ``change`` with ``catch_up: true``
+  holds the union of what changed, as it is now.
 - ``reset``: ``{type, version, spec}``: the grid changed size; fetch the layers again.
 - ``pose``: ``{type, version, which: "robot"|"hmd", x, y, yaw, frame_id}``.
-- ``edits`` / ``objects``: ``{type, version}``: the edit log or the object list changed.
+- ``path``: ``{type, version, points}``: a path planned through ``/api/plan``.
 - ``pong``: the answer to ``{"type": "ping"}`` (with the client's ``t`` echoed).
 """
 
@@ -54,6 +57,7 @@ class DeltaClient:
         self.peer = peer
         self.closed = False
         self.sent = 0
+        self.on_slow: Callable[[DeltaClient], None] | None = None
 
     def offer(self, frame: str, version: int = 1 << 62) -> bool:
         """Queue a frame (of a session version); False when the queue is full (too slow)."""
@@ -77,10 +81,11 @@ class DeltaClient:
                 await asyncio.wait_for(self._send_text(frame), timeout=self.send_timeout)
                 self.sent += 1
         except TimeoutError:
-            log.warning(
-                "/ws client %s: a send took over %.1f s, dropped", self.peer, self.send_timeout
-            )
-            await self.close(CLOSE_TOO_SLOW, "client too slow")
+            log.warning("/ws client %s: a send took over %.1f s", self.peer, self.send_timeout)
+            if self.on_slow is not None:
+                self.on_slow(self)
+            else:
+                await self.close(CLOSE_TOO_SLOW, "client too slow")
         except asyncio.CancelledError:
             raise
         except Exception:
@@ -121,9 +126,10 @@ class DeltaHub:
                 self._drop(c)
 
     def _drop(self, c: DeltaClient) -> None:
-        self.clients.pop(c.key, None)
+        if self.clients.pop(c.key, None) is None:
+            return
         self.dropped_slow += 1
-        log.warning("/ws client %s fell %d frames behind: dropped", c.peer, self.max_queue)
+        log.warning("/ws client %s fell behind: dropped", c.peer)
         c.closed = True
         with contextlib.suppress(asyncio.QueueFull):
             c.queue.put_nowait(None)
@@ -151,6 +157,7 @@ class DeltaHub:
             await websocket.close(code=code, reason=reason)
 
         client = DeltaClient(websocket.send_text, close, self.max_queue, self.send_timeout, peer)
+        client.on_slow = self._drop
         self.clients[client.key] = client
         writer: asyncio.Task[None] | None = None
         try:

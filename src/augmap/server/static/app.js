@@ -203,16 +203,11 @@
         loadAll().catch((e) => say(e.message));
       }
       markReady();
-    } else if (f.type === "delta") {
-      const L = state.layers[f.layer];
-      if (!L || !state.spec) return;
-      const [ix0, iy0, ix1, iy1] = f.window, W = state.spec.width, w = ix1 - ix0;
-      const cells = decode(f.data, f.dtype);
-      for (let iy = iy0; iy < iy1; iy++) L.data.set(cells.subarray((iy - iy0) * w, (iy - iy0 + 1) * w), iy * W + ix0);
-      paint(f.layer, ix0, iy0, ix1, iy1);
-      state.deltas++;
-      if (f.layer === "edits") editsDirty = true;
-      if (f.layer === "objects") objectsDirty = true;
+    } else if (f.type === "change") {
+      if (!state.spec) return;
+      for (const d of f.deltas) applyDelta(d);
+      if (f.edits || f.deltas.some((d) => d.layer === "edits")) editsDirty = true;
+      if (f.objects) objectsDirty = true;
       bump(f.version);
     } else if (f.type === "reset") {
       loadAll().catch((e) => say(e.message));
@@ -222,13 +217,17 @@
     } else if (f.type === "path") {
       state.path = f.points;
       scheduleDraw();
-    } else if (f.type === "edits") {
-      editsDirty = true;
-      bump(f.version);
-    } else if (f.type === "objects") {
-      objectsDirty = true;
-      bump(f.version);
     }
+  }
+
+  function applyDelta(d) {
+    const L = state.layers[d.layer];
+    if (!L) return;
+    const [ix0, iy0, ix1, iy1] = d.window, W = state.spec.width, w = ix1 - ix0;
+    const cells = decode(d.data, d.dtype);
+    for (let iy = iy0; iy < iy1; iy++) L.data.set(cells.subarray((iy - iy0) * w, (iy - iy0 + 1) * w), iy * W + ix0);
+    paint(d.layer, ix0, iy0, ix1, iy1);
+    state.deltas++;
   }
 
   function bump(v) {
