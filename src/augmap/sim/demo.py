@@ -40,6 +40,7 @@ from augmap.sim.mapping import (
     object_classes,
     objects_layer,
     require,
+    resample,
     run_mapping,
 )
 from augmap.sim.patrol import PatrolConfig, PatrolResult, run_patrol
@@ -132,7 +133,7 @@ def _object_metrics(world: World, mres: MappingResult) -> dict[str, Any]:
     for model, fusion in (("pinhole", mres.fusion), ("angle", mres.fusion_angle)):
         fused = fusion.objects()
         masks = {c: fusion.class_mask(c) for c in {t.class_name for t in truth}}
-        reports[model] = evaluate_objects(fused, truth, mres.spec, masks)
+        reports[model] = evaluate_objects(fused, truth, fusion.spec, masks)
     rep = reports["pinhole"]
     by_truth = {m.truth_id: m for m in rep.matches}
     out["object_iou"] = {t.id: round(by_truth[t.id].iou, 4) if t.id in by_truth else 0.0
@@ -157,14 +158,16 @@ def _object_metrics(world: World, mres: MappingResult) -> dict[str, Any]:
 
 def map_variants(mres: MappingResult) -> dict[str, npt.NDArray[np.int8]]:
     """The ablation's maps: each source alone and the cumulative merges."""
-    obj = objects_layer(mres.fusion)
+    obj = objects_layer(mres.fusion, mres.spec)
+    # the RGB-D evidence (on the fusion's finer grid) on the map grid
+    rgbd_map = resample(mres.fusion.obstacle_int8(), mres.fusion.spec, mres.spec, -1)
     return {
         "robot_only": merged(mres.robot, policy="robot_only"),
         "robot_hmd": merged(mres.robot, mres.hmd),
         "robot_hmd_edits": merged(mres.robot, mres.hmd, mres.edit_codes),
         "all": merged(mres.robot, mres.hmd, mres.edit_codes, obj),
         "hmd_only": merged(hmd=mres.hmd),
-        "rgbd_only": merged(objects=mres.fusion.obstacle_int8()),
+        "rgbd_only": merged(objects=rgbd_map),
     }
 
 

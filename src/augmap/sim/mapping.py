@@ -107,6 +107,8 @@ class MappingConfig:
 
     dt: float = 0.1
     resolution: float = 0.05
+    semantic_resolution: float = 0.05
+    semantic_min_points: int = 2
     explore_speed: float = 0.35
     hmd_period: float = 0.5
     hmd_engine_period: float = 1.0
@@ -186,12 +188,28 @@ def slam_layer(mapper: Any, spec: GridSpec) -> Int8Array:
     return layer.to_int8()
 
 
-def objects_layer(fusion: Any) -> Int8Array:
-    """Occupied footprints of the fused objects whose class blocks the robot (int8 100 / -1)."""
-    out = np.full(fusion.spec.shape, -1, dtype=np.int8)
-    ids = [o.id for o in fusion.objects() if o.action == "occupied"]
-    if ids:
-        out[np.isin(fusion.ids, ids)] = 100
+def resample(data: npt.NDArray[Any], src: GridSpec, dst: GridSpec, fill: Any) -> npt.NDArray[Any]:
+    """A layer on ``dst``: each cell takes the value of the ``src`` cell under its centre."""
+    ix, iy = np.meshgrid(np.arange(dst.width), np.arange(dst.height))
+    cells = src.world_to_cell(dst.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1)))
+    ok = src.contains(cells)
+    out = np.full(dst.width * dst.height, fill, dtype=data.dtype)
+    out[ok] = data[cells[ok, 1], cells[ok, 0]]
+    return out.reshape(dst.shape)
+
+
+def objects_layer(fusion: Any, spec: GridSpec | None = None) -> Int8Array:
+    """Occupied footprints of the fused objects whose class blocks the robot (int8 100 / -1).
+
+    On ``spec`` (default: the fusion's own grid), the footprint polygons rasterised.
+    """
+    from augmap.sim.world import rasterize
+
+    spec = spec or fusion.spec
+    out = np.full(spec.shape, -1, dtype=np.int8)
+    polys = [o.polygon for o in fusion.objects() if o.action == "occupied"]
+    if polys:
+        out[rasterize(spec, polys)] = 100
     return out
 
 
@@ -297,7 +315,7 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
     from augmap.edits.ops import parse_edit
     from augmap.hmd.mesh import make_engine
     from augmap.hmd.sensor import HmdSensorConfig, VirtualLidar
-    from augmap.semantic.fusion import FusionParams, SemanticFusion
+    from augmap.semantic.fusion import SemanticFusion
     from augmap.slam.mapper import Mapper
 
     wall0 = time.perf_counter()
@@ -328,8 +346,10 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
     pending = sorted(world.edits, key=lambda e: float(e.get("time", 0.0)))
     classes = object_classes(world)
     detector = make_detector(cfg.detector, classes, seed + 3)
-    fusion = SemanticFusion(spec, FusionParams(model="pinhole", band=cfg.band), classes=classes)
-    fusion_angle = SemanticFusion(spec, FusionParams(model="angle", band=cfg.band),
+    # objects are polygons in metres: fuse them on a finer grid than the map's
+    sem_spec = world.grid_spec(cfg.semantic_resolution, margin=0.5)
+    fusion = SemanticFusion(sem_spec, _fusion_params(cfg, "pinhole"), classes=classes)
+    fusion_angle = SemanticFusion(sem_spec, _fusion_params(cfg, "angle"),
                                   classes=classes)
     single: dict[str, list[float]] = {}
     true_path: list[tuple[float, float, float]] = []
@@ -387,7 +407,7 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
             dets = detector.detect(detector_frame(frame, labels))
             fusion.integrate(frame.depth, dets, intr, est, mount, stamp=t)
             fusion_angle.integrate(frame.depth, dets, intr, est, mount, stamp=t)
-            _single_views(single, dets, frame, intr, est, mount, spec, truth, labels, cfg)
+            _single_views(single, dets, frame, intr, est, mount, sem_spec, truth, labels, cfg)
             if len(frames) < 4 and len(dets) >= 3:
                 frames.append(frame)
         # -- compare with the ground truth
@@ -422,12 +442,19 @@ def _push(session: Any, mapper: Any, spec: GridSpec, vlidar: Any, fusion: Any, e
     session.set_hmd_pose(head)
 
 
+def _fusion_params(cfg: MappingConfig, model: str) -> Any:
+    from augmap.semantic.fusion import FusionParams
+
+    return FusionParams(model=model, band=cfg.band,  # type: ignore[arg-type]
+                        min_points=cfg.semantic_min_points)
+
+
 def _single_views(single: dict[str, list[float]], dets: list[Any], frame: RgbdFrame,
                   intr: Any, pose: Pose2, mount: npt.NDArray[np.float64], spec: GridSpec,
                   truth: GroundTruth, labels: Labels, cfg: MappingConfig) -> None:
     """Completeness of each object from this one view alone (a fresh fusion per detection)."""
     from augmap.eval.metrics import semantic_completeness
-    from augmap.semantic.fusion import FusionParams, SemanticFusion
+    from augmap.semantic.fusion import SemanticFusion
 
     for d in dets:
         if d.instance_id <= 0:
@@ -438,7 +465,7 @@ def _single_views(single: dict[str, list[float]], dets: list[Any], frame: RgbdFr
         cls = truth.footprints[name][0]
         if d.class_name != cls:
             continue
-        one = SemanticFusion(spec, FusionParams(model="pinhole", band=cfg.band), classes=[cls])
+        one = SemanticFusion(spec, _fusion_params(cfg, "pinhole"), classes=[cls])
         one.integrate(frame.depth, [d], intr, pose, mount, stamp=frame.stamp)
         comp = semantic_completeness(spec, one.class_mask(cls), truth.footprints[name][1])
         single.setdefault(name, []).append(float(comp))

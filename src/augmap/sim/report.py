@@ -214,8 +214,12 @@ def write_outputs(out: Path, world: World, cfg: DemoConfig, mres: MappingResult,
     pic = MapPicture(spec, costmap_rgb(cost), scale=4)
     pic.title("costmap (inflated, keep-out lethal)")
     pngs["costmap"] = pic.save(out / "costmap.png")
+    from augmap.sim.mapping import resample
+
+    fspec = mres.fusion.spec
     pngs["semantic"] = save_semantic_png(
-        out / "semantic.png", spec, mres.fusion.objects(), layers["robot"], mres.fusion.labels,
+        out / "semantic.png", fspec, mres.fusion.objects(),
+        resample(layers["robot"], spec, fspec, -1), mres.fusion.labels,
         mres.fusion.class_names, title="semantic map (multi-view fusion)")
     pic = _picture(spec, layers["augmented"], "paths: mapping and patrol")
     _world_outline(pic, world)

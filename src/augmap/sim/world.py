@@ -450,8 +450,9 @@ class World:
                      band: tuple[float, float] = BAND) -> GroundTruth:
         """The 2D occupancy of everything in the height band, on ``spec``, at patrol time t.
 
-        A cell is occupied when an obstacle's footprint overlaps it (the polygon grown by half a
-        cell), as a sensor hit on the obstacle's surface lands in such a cell.
+        A cell is occupied when an obstacle's footprint meets the closed cell (its centre lies
+        within half a cell of the footprint, mitred): a cell that only touches an obstacle's edge
+        counts, since a sensor hit on that surface lands on either side of the cell boundary.
         """
         from shapely.geometry import box
 
@@ -490,33 +491,25 @@ def _rect(pose: Pose2, length: float, width: float) -> Any:
 def rasterize(spec: GridSpec, shapes: Iterable[Any], grow: float = 0.0) -> npt.NDArray[np.bool_]:
     """Cells whose centres lie inside any of the shapely polygons (optionally grown), ``[iy, ix]``.
 
-    Uses OpenCV's scan-line fill with sub-cell precision on the grid's continuous coordinates.
+    Exact and vectorised (``shapely.contains_xy`` on the cell centres of each shape's window);
+    a centre exactly on an edge counts as inside.
     """
-    import cv2
-    from shapely.geometry import MultiPolygon, Polygon
+    import shapely
 
-    mask = np.zeros(spec.shape, dtype=np.uint8)
-    shift = 4
-    scale = float(1 << shift)
-
-    def to_px(coords: Sequence[tuple[float, ...]]) -> npt.NDArray[np.int32]:
-        g = spec.world_to_grid(np.asarray(coords, dtype=np.float64)[:, :2]) - 0.5
-        return np.round(g * scale).astype(np.int32)
-
+    mask = np.zeros(spec.shape, dtype=bool)
     for shp in shapes:
         s = shp.buffer(grow, join_style="mitre") if grow > 0 else shp
         if s.is_empty:
             continue
-        polys = list(s.geoms) if isinstance(s, MultiPolygon) else [s]
-        for p in polys:
-            if not isinstance(p, Polygon) or p.is_empty:
-                continue
-            cv2.fillPoly(mask, [to_px(list(p.exterior.coords))], 1, lineType=cv2.LINE_8,
-                         shift=shift)
-            for hole in p.interiors:
-                cv2.fillPoly(mask, [to_px(list(hole.coords))], 0, lineType=cv2.LINE_8,
-                             shift=shift)
-    return mask.astype(bool)
+        win = spec.window(tuple(s.bounds))  # type: ignore[arg-type]
+        if win.empty:
+            continue
+        ix, iy = np.meshgrid(np.arange(win.ix0, win.ix1), np.arange(win.iy0, win.iy1))
+        c = spec.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
+        shapely.prepare(s)
+        inside = shapely.intersects_xy(s, c[:, 0], c[:, 1]).reshape(ix.shape)
+        mask[win.slices] |= inside
+    return mask
 
 
 # ----------------------------------------------------------------------------------------------
