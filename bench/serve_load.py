@@ -11,7 +11,8 @@ POST is parsed and one frame of the same size is fanned out through per-client q
 cost of the transport alone; ``ratio`` = augmap / peer.
 
 Prints JSON lines: latency p50 and p99 (ms), messages lost (versions a client never received),
-server memory growth (MB, RSS after warm-up -> end), achieved edit rate.
+server memory growth (MB, RSS after warm-up -> end), achieved edit rate. A warm-up of
+``--warmup`` s of edits (not measured) comes first.
 
     .venv/bin/python bench/serve_load.py                  # 50 clients, 20 edits/s, 60 s
     .venv/bin/python bench/serve_load.py --duration 10    # while developing
@@ -89,15 +90,22 @@ def random_edit(rng: random.Random, bbox: tuple[float, float, float, float]) -> 
     act = rng.choice(["occupy", "occupy", "free", "keepout"])
     s = rng.uniform(0.2, 1.0)
     if kind == "polygon":
-        return {"op": "polygon", "action": act,
-                "points": [[x, y], [x + s, y + 0.1], [x + 0.5 * s, y + s]]}
+        return {
+            "op": "polygon",
+            "action": act,
+            "points": [[x, y], [x + s, y + 0.1], [x + 0.5 * s, y + s]],
+        }
     if kind == "rectangle":
         return {"op": "rectangle", "action": act, "points": [[x, y], [x + s, y + s]]}
     if kind == "line":
         return {"op": "line", "action": act, "points": [[x, y], [x + s, y - s]], "thickness": 0.1}
     if kind == "stroke":
-        return {"op": "stroke", "action": act, "width": 0.15,
-                "points": [[x + 0.1 * i, y + 0.05 * i * i] for i in range(8)]}
+        return {
+            "op": "stroke",
+            "action": act,
+            "width": 0.15,
+            "points": [[x + 0.1 * i, y + 0.05 * i * i] for i in range(8)],
+        }
     return {"op": "cells", "action": act, "points": [[x + 0.05 * i, y] for i in range(5)]}
 
 
@@ -112,8 +120,21 @@ class Run:
     dropped_clients: int = 0
 
 
-async def client(url: str, got: dict[int, float], stop: asyncio.Event, ready: asyncio.Event,
-                 run: Run, layer: str) -> None:
+def change_version(raw: str | bytes, layer: str) -> int | None:
+    """The version of a ``change`` frame that holds ``layer``, read without parsing the cells
+    (the client process must not be what the benchmark measures)."""
+    text = raw if isinstance(raw, str) else raw.decode()
+    if not text.startswith('{"type":"change","version":'):
+        return None
+    if f'"layer":"{layer}"' not in text:
+        return None
+    head = text[len('{"type":"change","version":') : text.index(",", 27)]
+    return int(head)
+
+
+async def client(
+    url: str, got: dict[int, float], stop: asyncio.Event, ready: asyncio.Event, run: Run, layer: str
+) -> None:
     async with websockets.connect(url, max_size=None, ping_interval=None) as ws:
         hello = json.loads(await ws.recv())
         assert hello["type"] == "hello", hello
@@ -127,23 +148,39 @@ async def client(url: str, got: dict[int, float], stop: asyncio.Event, ready: as
                 run.dropped_clients += 1
                 return
             t = time.perf_counter()
-            f = json.loads(raw)
-            if f.get("type") == "change" and any(d["layer"] == layer for d in f["deltas"]):
-                got.setdefault(int(f["version"]), t)
+            v = change_version(raw, layer)
+            if v is not None:
+                got.setdefault(v, t)
 
 
-async def load(base: str, args: argparse.Namespace, bbox: tuple[float, float, float, float],
-               pid: int, label: str, layer: str) -> Run:
+async def load(
+    base: str,
+    args: argparse.Namespace,
+    bbox: tuple[float, float, float, float],
+    pid: int,
+    label: str,
+    layer: str,
+) -> Run:
     run = Run()
     stop = asyncio.Event()
     readies = [asyncio.Event() for _ in range(args.clients)]
     run.recv = [{} for _ in range(args.clients)]
     ws_url = base.replace("http", "ws") + "/ws"
-    tasks = [asyncio.create_task(client(ws_url, run.recv[i], stop, readies[i], run, layer))
-             for i in range(args.clients)]
+    tasks = [
+        asyncio.create_task(client(ws_url, run.recv[i], stop, readies[i], run, layer))
+        for i in range(args.clients)
+    ]
     await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 60)
     proc = psutil.Process(pid)
     rng = random.Random(7)
+    cpu0 = 0.0
+    async with httpx.AsyncClient(base_url=base, timeout=30) as http:
+        # warm-up (not measured): the first edit of each kind loads its compiled kernels
+        for _ in range(int(args.rate * args.warmup)):
+            await http.post(
+                "/api/edits", json={"edits": [random_edit(rng, bbox)], "author": "warmup"}
+            )
+            await asyncio.sleep(1.0 / args.rate)
     n = int(args.rate * args.duration)
     limits = httpx.Limits(max_connections=64, max_keepalive_connections=64)
     async with httpx.AsyncClient(base_url=base, timeout=30, limits=limits) as http:
@@ -162,17 +199,22 @@ async def load(base: str, args: argparse.Namespace, bbox: tuple[float, float, fl
                 run.errors += 1
 
         posts = []
+        ct = proc.cpu_times()
+        cpu0 = ct.user + ct.system
         t_start = time.perf_counter()
         with Progress(transient=True) as prog:
             task = prog.add_task(f"{label}: {args.clients} clients, {args.rate} edits/s", total=n)
-            next_rss = t_start + args.warmup
+            next_rss = t_start
             for i in range(n):
                 due = t_start + i / args.rate
                 now = time.perf_counter()
                 if due > now:
                     await asyncio.sleep(due - now)
-                posts.append(asyncio.create_task(one(i, {"edits": [random_edit(rng, bbox)],
-                                                         "author": f"bench{i % 5}"})))
+                posts.append(
+                    asyncio.create_task(
+                        one(i, {"edits": [random_edit(rng, bbox)], "author": f"bench{i % 5}"})
+                    )
+                )
                 if time.perf_counter() >= next_rss:
                     run.rss.append(proc.memory_info().rss / 1e6)
                     next_rss += 1.0
@@ -180,6 +222,8 @@ async def load(base: str, args: argparse.Namespace, bbox: tuple[float, float, fl
             await asyncio.gather(*posts)
         run.rss.append(proc.memory_info().rss / 1e6)
         achieved = len(run.versions) / (time.perf_counter() - t_start)
+        ct = proc.cpu_times()
+        run.cpu_ms_per_edit = (ct.user + ct.system - cpu0) * 1000 / max(1, len(run.versions))  # type: ignore[attr-defined]
     await asyncio.sleep(2.0)  # let the last broadcasts arrive
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
@@ -199,10 +243,17 @@ def summarise(run: Run) -> dict[str, float]:
                 lat.append((t - t0) * 1000.0)
     a = np.asarray(lat) if lat else np.asarray([np.nan])
     warm = run.rss[0] if run.rss else float("nan")
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "lost": float(lost), "mem": (run.rss[-1] - warm) if run.rss else float("nan"),
-            "rate": float(getattr(run, "achieved", 0.0)), "errors": float(run.errors),
-            "dropped": float(run.dropped_clients), "samples": float(len(lat))}
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "lost": float(lost),
+        "mem": (run.rss[-1] - warm) if run.rss else float("nan"),
+        "rate": float(getattr(run, "achieved", 0.0)),
+        "errors": float(run.errors),
+        "dropped": float(run.dropped_clients),
+        "samples": float(len(lat)),
+        "cpu": float(getattr(run, "cpu_ms_per_edit", float("nan"))),
+    }
 
 
 # -- the peer: a minimal broadcaster without a session --------------------------------------------
@@ -223,9 +274,22 @@ def peer_app() -> Any:
         body = json.loads(await request.body())
         state["version"] += 1
         v = state["version"]
-        frame = json.dumps({"type": "change", "version": v, "n": len(body["edits"]),
-                            "deltas": [{"layer": "augmented", "window": [0, 0, 20, 20],
-                                        "dtype": "int8", "data": payload}]})
+        frame = json.dumps(
+            {
+                "type": "change",
+                "version": v,
+                "n": len(body["edits"]),
+                "deltas": [
+                    {
+                        "layer": "augmented",
+                        "window": [0, 0, 20, 20],
+                        "dtype": "int8",
+                        "data": payload,
+                    }
+                ],
+            },
+            separators=(",", ":"),
+        )
         for q in list(clients):
             try:
                 q.put_nowait(frame)
@@ -256,12 +320,22 @@ def peer_app() -> Any:
             clients.discard(q)
             w.cancel()
 
-    return Starlette(routes=[Route("/api/edits", edits, methods=["POST"]),
-                             Route("/healthz", health), WebSocketRoute("/ws", ws)])
+    return Starlette(
+        routes=[
+            Route("/api/edits", edits, methods=["POST"]),
+            Route("/healthz", health),
+            WebSocketRoute("/ws", ws),
+        ]
+    )
 
 
-def run_server(cmd: list[str], port: int, args: argparse.Namespace,
-               bbox: tuple[float, float, float, float], label: str) -> dict[str, float]:
+def run_server(
+    cmd: list[str],
+    port: int,
+    args: argparse.Namespace,
+    bbox: tuple[float, float, float, float],
+    label: str,
+) -> dict[str, float]:
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryFile() as logf:
         proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT)
@@ -282,7 +356,12 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--rate", type=float, default=20.0, help="edits per second")
     ap.add_argument("--duration", type=float, default=60.0, help="seconds of load")
-    ap.add_argument("--warmup", type=float, default=5.0, help="s before the memory baseline")
+    ap.add_argument(
+        "--warmup",
+        type=float,
+        default=3.0,
+        help="s of unmeasured edits first (compiled kernels load, caches fill)",
+    )
     ap.add_argument("--no-peer", action="store_true", help="skip the transport-only peer")
     ap.add_argument("--peer-server", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -294,26 +373,47 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="augmap-bench-") as tmp:
         map_args, bbox = map_and_bbox(Path(tmp))
         port = free_port()
-        cmd = [sys.executable, "-m", "augmap.cli", "serve", "--port", str(port),
-               "--db", str(Path(tmp) / "bench.sqlite"), "--log-level", "warning", *map_args]
+        cmd = [
+            sys.executable,
+            "-m",
+            "augmap.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--db",
+            str(Path(tmp) / "bench.sqlite"),
+            "--log-level",
+            "warning",
+            *map_args,
+        ]
         env_py = os.environ.get("PYTHONPATH", "")
         os.environ["PYTHONPATH"] = str(ROOT / "src") + (os.pathsep + env_py if env_py else "")
         ours = run_server(cmd, port, args, bbox, "augmap serve")
         peer = None
         if not args.no_peer:
             pport = free_port()
-            peer = run_server([sys.executable, __file__, "--peer-server", str(pport)], pport, args,
-                              bbox, "peer")
+            peer = run_server(
+                [sys.executable, __file__, "--peer-server", str(pport)], pport, args, bbox, "peer"
+            )
     name = "starlette-broadcast" if peer else None
 
     def line(bench: str, value: float, unit: str, key: str | None) -> None:
         pv = peer[key] if (peer and key) else None
         ok = pv is not None and pv != 0 and np.isfinite(pv) and np.isfinite(value)
         ratio = value / pv if ok and pv is not None else None
-        print(json.dumps({"bench": bench, "value": round(value, 3), "unit": unit,
-                          "peer": name if key else None,
-                          "peer_value": None if pv is None else round(pv, 3),
-                          "ratio": None if ratio is None else round(ratio, 3)}))
+        fin = bool(np.isfinite(value))
+        print(
+            json.dumps(
+                {
+                    "bench": bench,
+                    "value": round(value, 3) if fin else None,
+                    "unit": unit,
+                    "peer": name if key else None,
+                    "peer_value": None if pv is None or not np.isfinite(pv) else round(pv, 3),
+                    "ratio": None if ratio is None else round(ratio, 3),
+                }
+            )
+        )
 
     cfg = f"{args.clients}c_{args.rate:g}eps_{args.duration:g}s"
     line(f"serve_load.latency_p50.{cfg}", ours["p50"], "ms", "p50")
@@ -321,6 +421,7 @@ def main() -> None:
     line(f"serve_load.lost_messages.{cfg}", ours["lost"], "messages", "lost")
     line(f"serve_load.memory_growth.{cfg}", ours["mem"], "MB", "mem")
     line(f"serve_load.edit_rate.{cfg}", ours["rate"], "edits/s", "rate")
+    line(f"serve_load.server_cpu_per_edit.{cfg}", ours["cpu"], "ms", "cpu")
     line(f"serve_load.http_errors.{cfg}", ours["errors"], "requests", None)
     line(f"serve_load.dropped_clients.{cfg}", ours["dropped"], "clients", None)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import contextlib
+import gc
 import hmac
 import io
 import json
@@ -366,15 +367,19 @@ class SessionRunner:
         if not topics:
             return
         full = snap.full
-        grid = full if snap.layer != "costmap" else _costmap_occ(full)
+        occ = snap.layer == "costmap"
         spec, stamp, v = snap.spec, snap.stamp, snap.version
-        self.bridge.publish(
-            topics[0],
-            TopicMessage(lambda d: rosmsg.occupancy_grid_json(grid, spec, stamp, d, seq=v), v),
-        )
-        if len(topics) > 1 and delta and snap.part is not None:
+
+        def render(d: Dialect) -> str:  # lazily: only when someone subscribes
+            grid = _costmap_occ(full) if occ else full
+            return rosmsg.occupancy_grid_json(grid, spec, stamp, d, seq=v)
+
+        self.bridge.publish(topics[0], TopicMessage(render, v))
+        if len(topics) > 1 and delta and snap.part is not None and self.bridge.has_subscribers(
+            topics[1]
+        ):
             w = snap.window
-            part = grid[w.slices]
+            part = _costmap_occ(snap.part) if occ else snap.part
             self.bridge.publish(
                 topics[1],
                 TopicMessage(
@@ -658,6 +663,10 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> Any:
         await runner.start()
+        # the objects alive after start-up (modules, the session's arrays) never become garbage:
+        # keep them out of the collector's full passes, which would stall every client at once
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:

@@ -84,7 +84,10 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"augmap serve: {where} (rosbridge ws://{host}:{port}/, db {db or 'none'}, "
                    f"version {session.version})", err=True)
         uvicorn.run(app_, host=host, port=port, log_level=log_level, ws_max_size=64 * 1024 * 1024,
-                    ws_ping_interval=20.0, ws_ping_timeout=20.0, timeout_graceful_shutdown=3)
+                    ws_ping_interval=20.0, ws_ping_timeout=20.0, timeout_graceful_shutdown=3,
+                    # one frame goes to many clients: compressing it once per client costs
+                    # more CPU than the bandwidth it saves on a LAN
+                    ws_per_message_deflate=False)
 
 
 def _parse_size(size: str) -> tuple[float, float]:
