@@ -418,3 +418,65 @@ def test_dynamic_obstacles_expire_while_idle(client: TestClient, session: Sessio
                 break
         assert time.monotonic() - t0 < 3
     assert session.layer("dynamic")[iy, ix] == -1
+
+
+def test_rosbridge_writes_need_the_token_query_parameter(session: Session) -> None:
+    e = json.dumps({"op": "cells", "action": "occupy", "points": [[1.025, 1.025]]})
+    pub = {"op": "publish", "topic": "/augmap/edits", "msg": {"data": e}}
+    with make_client(session, token="tok") as c:
+        v = session.version
+        with c.websocket_connect("/rosbridge") as ws:
+            ws.send_text(json.dumps({"op": "set_level", "level": "error"}))
+            ws.send_text(json.dumps(pub))
+            st = ws.receive_json()
+            assert st["op"] == "status" and "token" in st["msg"]
+            ws.send_text(json.dumps({"op": "call_service", "id": "u", "service": "/augmap/undo"}))
+            r = ws.receive_json()
+            assert r["result"] is False and "token" in r["values"]
+        assert session.version == v
+        with c.websocket_connect("/rosbridge?token=tok") as ws:
+            ws.send_text(json.dumps({"op": "subscribe", "topic": "/augmap/edits"}))
+            ws.send_text(json.dumps(pub))
+            assert ws.receive_json()["msg"]["data"] == e  # accepted, echoed to subscribers
+        assert session.version > v
+
+
+def test_upload_limits(session: Session) -> None:
+    with make_client(session, max_upload_bytes=1000) as c:
+        r = c.post("/api/hmd/mesh", files={"mesh": ("room.obj", b"v 0 0 0\n" * 500)})
+        assert r.status_code == 413 and "limit" in r.json()["error"]
+        r = c.post("/api/hmd/mesh?name=room.obj", content=b"v 0 0 0\n" * 500)
+        assert r.status_code == 413
+        r = c.post(
+            "/api/robot/map",
+            files={"yaml": ("m.yaml", b"resolution: 0.05"), "image": ("m.pgm", bytes(5000))},
+        )
+        assert r.status_code == 413
+
+
+def test_cli_refuses_a_public_host_without_token(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from augmap.server.cli import is_loopback
+
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.5")
+    assert not is_loopback("example.org")
+    r = subprocess.run(
+        [sys.executable, "-m", "augmap.cli", "serve", "--host", "0.0.0.0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+        env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
+    )
+    assert r.returncode == 2 and "--token" in r.stderr
+    r = subprocess.run(
+        [sys.executable, "-m", "augmap.cli", "serve", "--size", "big"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode == 2 and "--size" in r.stderr
