@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from augmap.geometry import Pose2
+from augmap.grid.spec import GridSpec
 from augmap.slam.config import SlamConfig
 from augmap.slam.evaluate import evaluate_relations, read_relations
 from augmap.slam.logs import read_carmen
@@ -117,6 +118,13 @@ def test_occupancy_map_of_synthetic_world() -> None:
     assert np.all(data[cen[:, 1], cen[:, 0]] == 0) or np.mean(data[cen[:, 1], cen[:, 0]] < 25) > 0.9
     coarse_spec, coarse = m.occupancy(resolution=0.1)
     assert coarse_spec.resolution == 0.1 and coarse.shape[0] < data.shape[0]
+    # a given grid on the same lattice is a window of the bounding one: the same cells agree
+    ox, oy = 20, 10
+    given = GridSpec(0.05, 200, 100, (spec.origin[0] + ox * 0.05, spec.origin[1] + oy * 0.05, 0.0))
+    gspec, gdata = m.occupancy(spec=given)
+    assert gspec == given and gdata.shape == (100, 200)
+    same = data[oy : oy + 100, ox : ox + 200]
+    assert np.mean(same == gdata) > 0.999
 
 
 def test_trajectory_frames_and_timestamps() -> None:

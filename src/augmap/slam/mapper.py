@@ -457,15 +457,19 @@ class Mapper:
             ps = [p @ s.laser_offset for p, s in zip(ps, self.scans, strict=True)]
         return [(s.timestamp_text, p) for s, p in zip(self.scans, ps, strict=True)]
 
-    def occupancy(self, resolution: float | None = None,
-                  margin: float = 1.0) -> tuple[GridSpec, npt.NDArray[np.int8]]:
-        """The robot map from the current node poses: (spec, int8 ROS values -1/0..100)."""
+    def occupancy(self, resolution: float | None = None, margin: float = 1.0,
+                  spec: GridSpec | None = None) -> tuple[GridSpec, npt.NDArray[np.int8]]:
+        """The robot map from the current node poses: (spec, int8 ROS values -1/0..100).
+
+        The spec covers every beam (+ ``margin``) at ``resolution`` (default the config's), or is
+        the given ``spec`` (beams outside it are clipped), so other layers can share one grid.
+        """
         c = self.config
         res = float(resolution if resolution is not None else c.resolution)
         g = self.node_poses()
         if not g:
-            spec = GridSpec(res, 1, 1, (0.0, 0.0, 0.0))
-            return spec, np.full((1, 1), -1, dtype=np.int8)
+            out_spec = spec or GridSpec(res, 1, 1, (0.0, 0.0, 0.0))
+            return out_spec, np.full(out_spec.shape, -1, dtype=np.int8)
         ends, origins, hits = [], [], []
         for gp, n in zip(g, self.nodes, strict=True):
             o = gp.apply(np.array([n.sensor]))[0]
@@ -480,7 +484,8 @@ class Mapper:
         allp = np.concatenate([E, O])
         bbox = (float(allp[:, 0].min()), float(allp[:, 1].min()),
                 float(allp[:, 0].max()), float(allp[:, 1].max()))
-        spec = GridSpec.covering(bbox, res, margin)
+        if spec is None:
+            spec = GridSpec.covering(bbox, res, margin)
         layer = OccupancyLayer(spec, LogOddsParams(p_hit=c.map_p_hit, p_miss=c.map_p_miss))
         layer.update_beams(O, E, H)
         return spec, layer.to_int8()
