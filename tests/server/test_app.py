@@ -329,6 +329,7 @@ def test_ws_deltas_and_catch_up(client: TestClient, session: Session) -> None:
     with client.websocket_connect("/ws") as ws:
         hello = ws.receive_json()
         assert hello["type"] == "hello" and hello["version"] == session.version
+        assert hello["instance"] == session.instance == client.get("/api/map").json()["instance"]
         v0 = hello["version"]
         client.post("/api/edits", json={"edits": [POLY]})
         while (f := ws.receive_json())["type"] != "change":
@@ -480,3 +481,35 @@ def test_cli_refuses_a_public_host_without_token(tmp_path: Path) -> None:
         check=False,
     )
     assert r.returncode == 2 and "--size" in r.stderr
+
+
+def test_rosbridge_client_publishes_the_robot_map(client: TestClient, session: Session) -> None:
+    d = room()
+    d[10:12, 10:12] = 100
+    grid = {
+        "info": {
+            "resolution": 0.05,
+            "width": 80,
+            "height": 60,
+            "origin": {"position": {"x": -1.0, "y": -0.5}},
+        },
+        "data": d.reshape(-1).tolist(),
+    }
+    with client.websocket_connect("/rosbridge") as a, client.websocket_connect("/rosbridge") as b:
+        b.send_text(
+            json.dumps(
+                {
+                    "op": "subscribe",
+                    "id": "m",
+                    "topic": "/map",
+                    "type": "nav_msgs/msg/OccupancyGrid",
+                }
+            )
+        )
+        first = b.receive_json()
+        assert first["msg"]["data"][10 * 80 + 10] == 0
+        a.send_text(json.dumps({"op": "publish", "topic": "/map", "msg": grid}))
+        m = b.receive_json()["msg"]
+        assert m["data"][10 * 80 + 10] == 100 and m["header"]["frame_id"] == "map"
+    np.testing.assert_array_equal(session.layer("robot"), d)
+    assert session.layer("augmented")[10, 10] == 100

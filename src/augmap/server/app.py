@@ -405,6 +405,7 @@ class SessionRunner:
                 "spec": spec.to_dict(),
                 "layers": list(LAYERS),
                 "since": since,
+                "instance": s.instance,
             }
         ]
         if since is None or since == v:

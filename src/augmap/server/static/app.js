@@ -144,6 +144,7 @@
     const info = await api("GET", "/api/map");
     const resized = !state.spec || state.spec.width !== info.spec.width || state.spec.height !== info.spec.height;
     state.spec = info.spec;
+    state.instance = info.instance;
     state.poses.robot = info.robot_pose;
     state.poses.hmd = info.hmd_pose;
     $("size").textContent = `${info.spec.width} × ${info.spec.height} cells, ${info.spec.resolution} m`;
@@ -199,7 +200,10 @@
       state.live = true;
       $("live").textContent = "live";
       $("live").className = "on";
-      if (state.spec && (f.spec.width !== state.spec.width || f.spec.height !== state.spec.height)) {
+      // another run of the server (restarted): versions restarted too, so refetch everything
+      const otherRun = state.instance && f.instance !== state.instance;
+      state.instance = f.instance;
+      if (otherRun || (state.spec && (f.spec.width !== state.spec.width || f.spec.height !== state.spec.height))) {
         loadAll().catch((e) => say(e.message));
       }
       markReady();
