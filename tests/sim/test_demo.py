@@ -49,6 +49,16 @@ def test_cli_rejects_a_bad_world_file(tmp_path: Path) -> None:
     assert not (tmp_path / "o" / "metrics.json").exists()
 
 
+def test_demo_needs_a_patrol(tmp_path: Path) -> None:
+    from augmap.errors import InputError
+    from augmap.sim.world import load_world
+
+    p = tmp_path / "w.yaml"
+    p.write_text("format: 1\nroom: {size: [4, 3]}\nrobot: {start: [1, 1, 0]}\n")
+    with pytest.raises(InputError, match=r"robot\.patrol"):
+        run_demo(load_world(p), DemoConfig(out=tmp_path / "o", trials=2))
+
+
 @pytest.mark.slow
 def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
     cfg = DemoConfig(seed=1, trials=1, out=tmp_path,

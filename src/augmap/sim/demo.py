@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from augmap.errors import AugmapError
+from augmap.errors import AugmapError, InputError
 from augmap.sim.mapping import (
     MappingConfig,
     MappingResult,
@@ -266,6 +266,11 @@ def run_demo(world: World, cfg: DemoConfig,
     """
     require()
     from augmap.sim.report import write_outputs
+
+    where = world.source or world.name
+    if len(world.robot.patrol) < 2 and cfg.trials > 0:
+        raise InputError(f"{where}: robot.patrol: the demo needs at least 2 patrol way points, "
+                         f"got {len(world.robot.patrol)}")
 
     wall0 = time.perf_counter()
     out = Path(cfg.out)

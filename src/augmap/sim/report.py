@@ -72,8 +72,11 @@ def _ablation_png(path: Path, spec: GridSpec, variants: dict[str, npt.NDArray[np
     names = ["robot_only", "rgbd_only", "hmd_only", "robot_hmd", "robot_hmd_edits", "all"]
     fig, axes = plt.subplots(2, 4, figsize=(16, 6.2))
     x0, y0, x1, y1 = spec.bbox()
+    from augmap.grid.occupancy import int8_to_trinary
+
     for ax, name in zip(axes.ravel()[:6], names, strict=True):
-        ax.imshow(layer_rgb(variants[name]), origin="lower", extent=(x0, x1, y0, y1))
+        ax.imshow(layer_rgb(int8_to_trinary(variants[name])), origin="lower",
+                  extent=(x0, x1, y0, y1))
         ax.set_title(f"{VARIANT_TITLES[name]}\nfree-space IoU {ious[name]:.3f}", fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])
@@ -372,6 +375,10 @@ def _write_html(path: Path, world: World, cfg: DemoConfig, mres: MappingResult,
         _table(obj_rows, ["object", "class", "IoU", "completeness (multi-view)",
                           "completeness (one view)", "position error pinhole (m)",
                           "position error angle model (m)"]),
+        "<p>Completeness and position error are limited by what a depth camera at 1 m can see: "
+        "a tall cabinet against a wall shows only its front face inside the height band, so its "
+        "fused footprint is a strip of the true one. The object position error includes the "
+        "SLAM pose error at the time of each view (see the SLAM trajectory error above).</p>",
         "<h2>Patrol</h2>",
         _img(pngs["paths"], "robot, wearer and pedestrian paths; patrol events"),
         *([_img(pngs["dynamic"], "dynamic layer while pausing for a person", "70%")]
@@ -379,6 +386,12 @@ def _write_html(path: Path, world: World, cfg: DemoConfig, mres: MappingResult,
         _table(trial_rows, ["trial", "goal", "reached", "time (s)", "collisions", "replans"]),
         f"<p>Replanner decisions per tick: {html.escape(json.dumps(pres.decisions))}; fuzzy "
         f"avoidance active in {pres.fuzzy_activations} ticks.</p>",
+        "<h3>Collisions (ground truth)</h3>",
+        _table([[_fmt(c["t"], 1), str(c["trial"]), html.escape(str(c["with"])),
+                 f"({c['x']:.2f}, {c['y']:.2f})", _fmt(c["speed"], 2), html.escape(c["decision"]),
+                 _fmt(c["est_error_m"], 3)] for c in pres.collision_log],
+               ["t (s)", "trial", "with", "robot at (m)", "robot speed (m/s)", "decision",
+                "SLAM error (m)"]) if pres.collision_log else "<p>No collision.</p>",
         "<h3>Scripted changes and whether the patrol reported them</h3>",
         _table(scripted_rows, ["time (s)", "change", "object", "class", "reported"]),
         "<h3>Event log (events.jsonl)</h3>",

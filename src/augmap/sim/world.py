@@ -36,7 +36,8 @@ World file format (YAML, ``format: 1``)::
       - {id: bin_1, class: bin, shape: cylinder, pose: [0.4, 5.1, 0], size: [0.3, 0.3, 0.5]}
       - {id: statue, class: statue, shape: mesh, file: statue.stl, pose: [1, 1, 0], scale: 1.0}
           # file: relative to the YAML; its z axis is up and its base sits at z = 0
-    people:                       # pedestrians during the patrol
+    people:                       # pedestrians during the patrol (in the demo they stop
+                                  # while the robot stands in their way, as people do)
       - id: student_1
         path: [[8.0, 0.6], [8.0, 4.8]]   # way points (m)
         speed: 1.2                # m/s
