@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.errors import NotAvailableError
-from augmap.geometry import Pose2
+from augmap.geometry import Pose2, pose2_to_pose3
 from augmap.grid.occupancy import LogOddsParams, OccupancyLayer
 from augmap.grid.spec import GridSpec
 from augmap.sim.agents import DiffDriveRobot, PathFollower, Polyline, Wearer
@@ -41,6 +41,7 @@ from augmap.sim.sensors import (
     RgbdFrame,
     Scene,
     SpatialMeshSensor,
+    head_pose,
 )
 from augmap.sim.world import GroundTruth, World
 
@@ -120,6 +121,9 @@ class MappingConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     hmd_mesh: HmdMeshConfig = field(default_factory=HmdMeshConfig)
     hmd_cone_deg: float = 100.0
+    hmd_frame: tuple[float, float, float, float] = (7.9, 0.5, 1.6, 2.4)
+    marker_on_robot: tuple[float, float, float] = (-0.15, 0.0, 0.45)
+    marker_noise: tuple[float, float] = (0.01, 0.5)  # metres, degrees
     band: tuple[float, float] = (0.05, 1.3)
     detector: DetectorNoise = field(default_factory=DetectorNoise)
     slam: Any = None  # an augmap.slam.config.SlamConfig; None: the SLAM's defaults
@@ -142,6 +146,8 @@ class MappingResult:
     robot_agent: DiffDriveRobot
     est_pose: Pose2
     mesh_sensor: SpatialMeshSensor
+    alignment: Any
+    alignment_error: tuple[float, float]
     true_path: list[tuple[float, float, float]]
     est_path: list[tuple[float, float, float]]
     wearer_path: list[tuple[float, float, float]]
@@ -341,6 +347,27 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
         heading_cone=math.radians(cfg.hmd_cone_deg)))
     engine: Any = None
     engine_version = -1
+    # The headset maps in its own world frame (origin where it started, z up); the wearer
+    # aligns it once by looking at the marker on the robot (T_map_hmd from the sighting).
+    from augmap.hmd.alignment import HmdAlignment
+
+    hx, hy, hz, hyaw = cfg.hmd_frame
+    T_world_hmd = head_pose(hx, hy, hyaw, 0.0, hz)
+    T_hmd_world = np.linalg.inv(T_world_hmd)
+    T_robot_marker = np.eye(4)
+    T_robot_marker[:3, 3] = cfg.marker_on_robot
+    T_robot_marker[:3, :3] = head_pose(0, 0, math.pi, 0.0, 0.0)[:3, :3]  # facing backwards
+    align = HmdAlignment(marker_on_robot=T_robot_marker)
+    noise_xy, noise_deg = cfg.marker_noise
+    sighting = T_hmd_world @ pose2_to_pose3(robot.pose) @ T_robot_marker
+    nx, ny, nz = (float(v) for v in rng.normal(0.0, noise_xy, 3))
+    sighting = sighting @ head_pose(nx, ny, math.radians(float(rng.normal(0.0, noise_deg))),
+                                    0.0, nz)
+    align.from_marker(sighting, start, stamp=0.0)  # the SLAM pose at t = 0
+    T_map_hmd = align.transform()
+    err = T_map_hmd @ T_hmd_world  # identity when the alignment is perfect
+    align_err = (float(math.hypot(err[0, 3], err[1, 3])),
+                 float(abs(math.degrees(math.atan2(err[1, 0], err[0, 0])))))
     session = (session_factory or (lambda s: make_session(world, s)))(spec)
     n_edits = 0
     pending = sorted(world.edits, key=lambda e: float(e.get("time", 0.0)))
@@ -383,16 +410,19 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
         if wearer.active and not wearer_done and t >= next_hmd:
             next_hmd += cfg.hmd_period
             head = wearer.head_pose(t)
+            head_hmd = T_hmd_world @ head  # what the headset reports, in its own frame
             mesh_sensor.observe(head)
             x, y, _, _ = wearer.state(t)
             wearer_path.append((t, x, y))
             if t >= next_engine and mesh_sensor.seen_faces > 0:
                 next_engine += cfg.hmd_engine_period
                 if mesh_sensor.version != engine_version:
-                    engine = make_engine(mesh_sensor.mesh(), "embree")
+                    mesh = mesh_sensor.mesh()
+                    mesh.apply_transform(T_hmd_world)  # the headset's mesh, in its frame
+                    engine = make_engine(mesh, "embree")
                     engine_version = mesh_sensor.version
             if engine is not None:
-                vlidar.observe(engine, head, floor_z=0.0)
+                vlidar.observe(engine, head_hmd, frame_to_map=align.transform(), floor_z=-hz)
         # -- the wearer's edits
         while pending and float(pending[0].get("time", 0.0)) <= t:
             e = dict(pending.pop(0))
@@ -428,7 +458,8 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
     return MappingResult(
         spec, truth, session.layer("robot"), session.layer("hmd"), edit_codes(session),
         session.keepout_mask() >= 50, session, fusion, fusion_angle, mapper, robot, est,
-        mesh_sensor, true_path, est_path, wearer_path, timeline, reached, single, t,
+        mesh_sensor, align, align_err, true_path, est_path, wearer_path, timeline, reached,
+        single, t,
         time.perf_counter() - wall0, steps, frames, labels)
 
 

@@ -3,17 +3,23 @@
 Each trial is one leg of the patrol loop (the next way point of ``robot.patrol``), planned by the
 replanner (:mod:`augmap.nav.replan`) on the session's costmap. Every 0.1 s tick:
 
-1. the world advances (pedestrians walk, scripted changes happen at their times);
-2. the robot's LiDAR scan goes to SLAM (still running: the robot localises as it maps);
-3. the camera frame (the detector's input resolution) goes through the ground-truth detector;
-   people are placed on the map by exact pinhole projection of their mask pixels and tracked
-   (:mod:`augmap.nav.tracking`, constant-velocity Kalman); other detections feed the patrol's
-   change monitor (:mod:`augmap.sim.events`);
-4. the people's predicted positions block cells of the dynamic layer; the replanner slows,
-   pauses or replans when they meet the path (latency measured on every plan);
+1. the world advances: pedestrians walk (:class:`~augmap.sim.agents.Pedestrians`; they stop
+   while the robot stands in their way), scripted changes happen at their times;
+2. the robot's LiDAR scan goes to SLAM (still running: the robot localises as it maps) and to
+   the obstacle layer (nav2's obstacle_layer: returns the static map does not explain, marked
+   and cleared by ray tracing, inflated into the costmap the planner uses, so a moved chair or
+   a bag left behind is planned around);
+3. the camera frame (at the detector's input resolution, a quarter of 640 x 480) goes through
+   the ground-truth detector; people are placed on the map by exact pinhole projection of their
+   mask pixels; together with compact LiDAR blobs (legs and bodies outside the camera's view)
+   they are tracked (:mod:`augmap.nav.tracking`, constant-velocity Kalman); other detections
+   feed the patrol's change monitor (:mod:`augmap.sim.events`);
+4. tracks that are people (seen as such by the camera lately) or move are predicted; their
+   predicted positions block cells of the dynamic layer and the replanner slows, pauses or
+   replans when they meet the path (latency measured on every plan); a paused robot with a
+   person within ``backup_distance`` backs away from them (nav2's BackUp recovery);
 5. pure pursuit follows the path on the SLAM pose, and the fuzzy controller adds its wheel-speed
-   changes for obstacles the map does not explain (people, moved furniture) in the frontal 180
-   degrees;
+   changes for obstacles the costmap does not explain in the frontal 180 degrees;
 6. ground truth judges: a collision is the robot's true footprint overlapping anything in the
    height band (glass included) or a person; an encounter is a person coming within
    ``encounter_distance``, avoided when it ends without touching the robot.

@@ -317,6 +317,9 @@ def _write_html(path: Path, world: World, cfg: DemoConfig, mres: MappingResult,
          _fmt(m["mapping_time_s"]["collaborative"], 1), "shorter", "Sidaoui et al. claim"],
         ["SLAM absolute trajectory error (m)", _fmt(m["slam_ate_m"], 4), "-",
          "RMSE over the mapping run"],
+        ["headset alignment error (m, deg)",
+         f"{mres.alignment_error[0]:.3f}, {mres.alignment_error[1]:.2f}", "-",
+         "map <- headset from one marker sighting on the robot"],
     ]
     obj_rows = []
     rep = extra["object_reports"]["pinhole"]
