@@ -54,6 +54,7 @@ REQUIRED_MODULES: dict[str, str] = {
     "augmap.slam.logs": "scan records (ScanRecord)",
     "augmap.hmd.mesh": "ray engine on the spatial mesh (make_engine)",
     "augmap.hmd.sensor": "the virtual 3D LiDAR (VirtualLidar)",
+    "augmap.hmd.alignment": "the map <- headset alignment from the marker (HmdAlignment)",
     "augmap.edits.ops": "edit operations (parse_edit)",
     "augmap.edits.log": "the edit log (decision codes)",
     "augmap.session": "the session holding every layer (Session)",
@@ -433,7 +434,7 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
         # -- semantics
         if t >= next_cam:
             next_cam += cfg.camera_period
-            frame = camera.capture(scene, robot.pose, rng=rng, stamp=t)
+            frame = camera.capture(scene, robot.pose, rng=rng, stamp=t, colour=len(frames) < 4)
             dets = detector.detect(detector_frame(frame, labels))
             fusion.integrate(frame.depth, dets, intr, est, mount, stamp=t)
             fusion_angle.integrate(frame.depth, dets, intr, est, mount, stamp=t)
