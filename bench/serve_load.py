@@ -363,6 +363,12 @@ def main() -> None:
         help="s of unmeasured edits first (compiled kernels load, caches fill)",
     )
     ap.add_argument("--no-peer", action="store_true", help="skip the transport-only peer")
+    ap.add_argument(
+        "--sync",
+        choices=["full", "normal"],
+        default="full",
+        help="the server's SQLite durability (augmap serve --sync)",
+    )
     ap.add_argument("--peer-server", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.peer_server:
@@ -415,7 +421,7 @@ def main() -> None:
             )
         )
 
-    cfg = f"{args.clients}c_{args.rate:g}eps_{args.duration:g}s"
+    cfg = f"{args.clients}c_{args.rate:g}eps_{args.duration:g}s_sync-{args.sync}"
     line(f"serve_load.latency_p50.{cfg}", ours["p50"], "ms", "p50")
     line(f"serve_load.latency_p99.{cfg}", ours["p99"], "ms", "p99")
     line(f"serve_load.lost_messages.{cfg}", ours["lost"], "messages", "lost")

@@ -35,9 +35,12 @@ def edit(i: int) -> dict[str, Any]:
 
 
 @pytest.mark.slow
-def test_kill9_after_acknowledged_edits_loses_nothing(tmp_path: Path, map_yaml: Path) -> None:
+@pytest.mark.parametrize("sync", ["full", "normal"])
+def test_kill9_after_acknowledged_edits_loses_nothing(
+    tmp_path: Path, map_yaml: Path, sync: str
+) -> None:
     db = tmp_path / "crash.sqlite"
-    args = ["--map", str(map_yaml), "--db", str(db)]
+    args = ["--map", str(map_yaml), "--db", str(db), "--sync", sync]
     sp = ServerProcess(args, tmp_path)
     acked: list[int] = []
     try:

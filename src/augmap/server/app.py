@@ -1265,6 +1265,20 @@ def undo_redo_record(
     return None, v
 
 
+def check_upload_length(request: Request, limit: int) -> None:
+    """Multipart uploads must announce their size (the parser spools files before we see
+    them): 411 without Content-Length, 413 above ``limit``."""
+    cl = request.headers.get("content-length")
+    if cl is None:
+        raise ApiError(411, "multipart uploads need a Content-Length header")
+    try:
+        n = int(cl)
+    except ValueError:
+        raise ApiError(400, f"bad Content-Length header {cl!r}") from None
+    if n > limit:
+        raise ApiError(413, f"upload of {n} bytes exceeds the limit of {limit} bytes")
+
+
 async def _map_from_upload(
     request: Request, cfg: ServerConfig, work: Path
 ) -> tuple[npt.NDArray[np.int8], GridSpec]:
@@ -1274,8 +1288,7 @@ async def _map_from_upload(
 
     from augmap.grid.mapio import read_map
 
-    if int(request.headers.get("content-length") or 0) > cfg.max_upload_bytes:
-        raise ApiError(413, f"upload exceeds the limit of {cfg.max_upload_bytes} bytes")
+    check_upload_length(request, cfg.max_upload_bytes)
     form = await request.form(max_files=2, max_fields=4)
     y, img = form.get("yaml"), form.get("image")
     if y is None or img is None or isinstance(y, str) or isinstance(img, str):
@@ -1310,8 +1323,7 @@ async def _save_mesh_upload(request: Request, cfg: ServerConfig, work: Path) -> 
     ctype = request.headers.get("content-type", "")
     d = Path(tempfile.mkdtemp(dir=work))
     if ctype.startswith("multipart/form-data"):
-        if int(request.headers.get("content-length") or 0) > cfg.max_upload_bytes:
-            raise ApiError(413, f"mesh upload exceeds the limit of {cfg.max_upload_bytes} bytes")
+        check_upload_length(request, cfg.max_upload_bytes)
         form = await request.form(max_files=1, max_fields=2)
         f = form.get("mesh")
         if f is None or isinstance(f, str):

@@ -58,6 +58,11 @@ def register(app: typer.Typer) -> None:
             Optional[int],  # noqa: UP045
             typer.Option(help="fragment rosbridge frames longer than this (roslib only)"),
         ] = None,
+        sync: Annotated[
+            str,
+            typer.Option(help="SQLite durability: full (an acknowledged edit survives a power "
+                              "loss) or normal (survives a crash or kill -9; faster commits)"),
+        ] = "full",
         log_level: Annotated[str, typer.Option(help="uvicorn log level")] = "info",
     ) -> None:
         """Serve a live session: web editor at http://HOST:PORT/, rosbridge at ws://HOST:PORT/."""
@@ -75,8 +80,10 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--port must be in 1..65535, got {port}")
         if fragment_size is not None and fragment_size < 100:
             raise InputError(f"--fragment-size must be >= 100, got {fragment_size}")
+        if sync.lower() not in ("full", "normal"):
+            raise InputError(f"--sync must be full or normal, got {sync!r}")
         session = open_session(map_yaml, db, size, resolution, policy, robot_radius,
-                               inflation_radius)
+                               inflation_radius, sync.upper())
         cfg = ServerConfig(token=tok, rosbridge_dialect=dialect,  # type: ignore[arg-type]
                            fragment_size=fragment_size)
         app_ = create_app(session, cfg)
@@ -101,7 +108,8 @@ def _parse_size(size: str) -> tuple[float, float]:
 
 
 def open_session(map_yaml: Path | None, db: Path | None, size: str, resolution: float,
-                 policy: str, robot_radius: float, inflation_radius: float) -> Session:
+                 policy: str, robot_radius: float, inflation_radius: float,
+                 synchronous: str = "FULL") -> Session:
     """Resume ``db`` if it holds a session, else start one from ``map_yaml`` or an empty map.
 
     A ``--map`` given with an existing session replaces its robot map (a new version).
@@ -112,7 +120,7 @@ def open_session(map_yaml: Path | None, db: Path | None, size: str, resolution: 
 
     m = read_map(map_yaml) if map_yaml is not None else None
     if db is not None and db.is_file() and db.stat().st_size > 0:
-        s = Session.open(db)
+        s = Session.open(db, synchronous=synchronous)
         if m is not None:
             s.set_robot_map(m.data, m.spec)
         return s
@@ -124,7 +132,7 @@ def open_session(map_yaml: Path | None, db: Path | None, size: str, resolution: 
         w, h = _parse_size(size)
         spec = GridSpec(resolution, round(w / resolution), round(h / resolution), (0.0, 0.0, 0.0))
     s = Session(spec, db=db, policy=policy, robot_radius=robot_radius,
-                inflation_radius=inflation_radius)
+                inflation_radius=inflation_radius, synchronous=synchronous)
     if m is not None:
         s.set_robot_map(m.data, m.spec)
     return s
