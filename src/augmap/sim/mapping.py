@@ -28,7 +28,6 @@ import numpy.typing as npt
 
 from augmap.errors import NotAvailableError
 from augmap.geometry import Pose2, pose2_to_pose3
-from augmap.grid.occupancy import LogOddsParams, OccupancyLayer
 from augmap.grid.spec import GridSpec
 from augmap.sim.agents import DiffDriveRobot, PathFollower, Polyline, Wearer
 from augmap.sim.sensors import (
@@ -173,26 +172,9 @@ def free_iou(data: Int8Array, truth: GroundTruth) -> float:
 
 
 def slam_layer(mapper: Any, spec: GridSpec) -> Int8Array:
-    """The SLAM robot map (its nodes' scans at their optimised poses) on a given spec.
-
-    Mirrors :meth:`augmap.slam.mapper.Mapper.occupancy`, which chooses its own bounding spec,
-    so that every layer of the demo shares one grid.
-    """
-    c = mapper.config
-    layer = OccupancyLayer(spec, LogOddsParams(p_hit=c.map_p_hit, p_miss=c.map_p_miss))
-    poses = mapper.node_poses()
-    if not poses:
-        return layer.to_int8()
-    ends, origins, hits = [], [], []
-    for gp, n in zip(poses, mapper.nodes, strict=True):
-        o = gp.apply(np.array([n.sensor]))[0]
-        for arr, h in ((n.points, True), (n.frees, False)):
-            if len(arr):
-                ends.append(gp.apply(arr))
-                origins.append(np.broadcast_to(o, (len(arr), 2)))
-                hits.append(np.full(len(arr), h))
-    layer.update_beams(np.concatenate(origins), np.concatenate(ends), np.concatenate(hits))
-    return layer.to_int8()
+    """The SLAM robot map (its nodes' scans at their optimised poses) on the session's spec."""
+    _, data = mapper.occupancy(spec=spec)
+    return np.asarray(data, dtype=np.int8)
 
 
 def resample(data: npt.NDArray[Any], src: GridSpec, dst: GridSpec, fill: Any) -> npt.NDArray[Any]:
