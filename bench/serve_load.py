@@ -11,8 +11,11 @@ POST is parsed and one frame of the same size is fanned out through per-client q
 cost of the transport alone; ``ratio`` = augmap / peer.
 
 Prints JSON lines: latency p50 and p99 (ms), messages lost (versions a client never received),
-server memory growth (MB, RSS after warm-up -> end), achieved edit rate. A warm-up of
-``--warmup`` s of edits (not measured) comes first.
+server memory growth (MB, RSS after warm-up -> end), achieved edit rate, server CPU per edit,
+the answer (durable commit) latency, event-loop stalls of the server and of this client process,
+and what a 4 KiB write+fsync costs on the database's disk meanwhile (a probe every 0.2 s): on a
+shared disk the commit's fsync, not the fan-out, makes the tail. ``--db-dir /dev/shm`` measures
+without the disk. A warm-up of ``--warmup`` s of edits (not measured) comes first.
 
     .venv/bin/python bench/serve_load.py                  # 50 clients, 20 edits/s, 60 s
     .venv/bin/python bench/serve_load.py --duration 10    # while developing
@@ -29,6 +32,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -116,6 +120,8 @@ class Run:
     recv: list[dict[int, float]] = field(default_factory=list)  # per client: version -> time
     versions: list[int] = field(default_factory=list)
     errors: int = 0
+    acks: list[float] = field(default_factory=list)  # POST -> durable answer (ms)
+    fsyncs: list[float] = field(default_factory=list)  # write+fsync on the same disk (ms)
     rss: list[float] = field(default_factory=list)
     dropped_clients: int = 0
 
@@ -171,6 +177,28 @@ async def load(
         for i in range(args.clients)
     ]
     await asyncio.wait_for(asyncio.gather(*(r.wait() for r in readies)), 60)
+    lag = {"max": 0.0}
+
+    async def lag_monitor() -> None:  # stalls of this (client) process, for comparison
+        while True:
+            t = time.perf_counter()
+            await asyncio.sleep(0.05)
+            lag["max"] = max(lag["max"], time.perf_counter() - t - 0.05)
+
+    lag_task = asyncio.create_task(lag_monitor())
+    stop_disk = threading.Event()
+
+    def disk_probe() -> None:  # what one durable commit costs on this disk meanwhile
+        with tempfile.NamedTemporaryFile(dir=args.db_dir) as f:
+            while not stop_disk.wait(0.2):
+                t = time.perf_counter()
+                f.write(b"x" * 4096)
+                f.flush()
+                os.fsync(f.fileno())
+                run.fsyncs.append((time.perf_counter() - t) * 1000.0)
+
+    probe = threading.Thread(target=disk_probe, daemon=True)
+    probe.start()
     proc = psutil.Process(pid)
     rng = random.Random(7)
     cpu0 = 0.0
@@ -194,6 +222,7 @@ async def load(
                     return
                 v = int(r.json()["version"])
                 run.sent[v] = t0
+                run.acks.append((time.perf_counter() - t0) * 1000.0)
                 run.versions.append(v)
             except httpx.HTTPError:
                 run.errors += 1
@@ -225,6 +254,12 @@ async def load(
         ct = proc.cpu_times()
         run.cpu_ms_per_edit = (ct.user + ct.system - cpu0) * 1000 / max(1, len(run.versions))  # type: ignore[attr-defined]
     await asyncio.sleep(2.0)  # let the last broadcasts arrive
+    h = httpx.get(base + "/healthz", timeout=10).json()
+    run.server_lag = float(h.get("loop_lag_max_ms", float("nan")))  # type: ignore[attr-defined]
+    run.client_lag = lag["max"] * 1000  # type: ignore[attr-defined]
+    lag_task.cancel()
+    stop_disk.set()
+    probe.join(5)
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
     run.achieved = achieved  # type: ignore[attr-defined]
@@ -253,6 +288,11 @@ def summarise(run: Run) -> dict[str, float]:
         "dropped": float(run.dropped_clients),
         "samples": float(len(lat)),
         "cpu": float(getattr(run, "cpu_ms_per_edit", float("nan"))),
+        "server_lag": float(getattr(run, "server_lag", float("nan"))),
+        "client_lag": float(getattr(run, "client_lag", float("nan"))),
+        "ack_p99": float(np.percentile(run.acks, 99)) if run.acks else float("nan"),
+        "fsync_p99": float(np.percentile(run.fsyncs, 99)) if run.fsyncs else float("nan"),
+        "fsync_max": float(max(run.fsyncs)) if run.fsyncs else float("nan"),
     }
 
 
@@ -369,6 +409,13 @@ def main() -> None:
         default="full",
         help="the server's SQLite durability (augmap serve --sync)",
     )
+    ap.add_argument(
+        "--db-dir",
+        type=Path,
+        default=None,
+        help="where the session database lives (default: a temporary folder; "
+        "/dev/shm takes the disk out of the measurement)",
+    )
     ap.add_argument("--peer-server", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.peer_server:
@@ -376,8 +423,9 @@ def main() -> None:
 
         uvicorn.run(peer_app(), host="127.0.0.1", port=args.peer_server, log_level="warning")
         return
-    with tempfile.TemporaryDirectory(prefix="augmap-bench-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="augmap-bench-", dir=args.db_dir) as tmp:
         map_args, bbox = map_and_bbox(Path(tmp))
+        args.db_dir = tmp
         port = free_port()
         cmd = [
             sys.executable,
@@ -421,13 +469,19 @@ def main() -> None:
             )
         )
 
-    cfg = f"{args.clients}c_{args.rate:g}eps_{args.duration:g}s_sync-{args.sync}"
+    where = "tmpfs" if str(args.db_dir).startswith("/dev/shm") else "disk"
+    cfg = f"{args.clients}c_{args.rate:g}eps_{args.duration:g}s_sync-{args.sync}_{where}"
     line(f"serve_load.latency_p50.{cfg}", ours["p50"], "ms", "p50")
     line(f"serve_load.latency_p99.{cfg}", ours["p99"], "ms", "p99")
     line(f"serve_load.lost_messages.{cfg}", ours["lost"], "messages", "lost")
     line(f"serve_load.memory_growth.{cfg}", ours["mem"], "MB", "mem")
     line(f"serve_load.edit_rate.{cfg}", ours["rate"], "edits/s", "rate")
     line(f"serve_load.server_cpu_per_edit.{cfg}", ours["cpu"], "ms", "cpu")
+    line(f"serve_load.server_loop_lag_max.{cfg}", ours["server_lag"], "ms", None)
+    line(f"serve_load.client_loop_lag_max.{cfg}", ours["client_lag"], "ms", "client_lag")
+    line(f"serve_load.ack_latency_p99.{cfg}", ours["ack_p99"], "ms", "ack_p99")
+    line(f"serve_load.disk_fsync_p99.{cfg}", ours["fsync_p99"], "ms", None)
+    line(f"serve_load.disk_fsync_max.{cfg}", ours["fsync_max"], "ms", None)
     line(f"serve_load.http_errors.{cfg}", ours["errors"], "requests", None)
     line(f"serve_load.dropped_clients.{cfg}", ours["dropped"], "clients", None)
 

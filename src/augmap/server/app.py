@@ -182,12 +182,26 @@ class SessionRunner:
         self._batch_lock = threading.Lock()
         self._in_call = False
         self._expirer: asyncio.Task[None] | None = None
+        self._lagger: asyncio.Task[None] | None = None
+        self.lag_max = 0.0
+        self.lag_stalls = 0
 
     async def start(self, expire_every: float = 0.25) -> None:
         self._loop = asyncio.get_running_loop()
         await self.call(self._subscribe)
         await self.call(self._publish_all)
         self._expirer = self._loop.create_task(self._expire_loop(expire_every))
+        self._lagger = self._loop.create_task(self._lag_loop())
+
+    async def _lag_loop(self, tick: float = 0.05) -> None:
+        """Event-loop lag: how late a 50 ms sleep wakes up (reported by /healthz)."""
+        while True:
+            t = time.perf_counter()
+            await asyncio.sleep(tick)
+            lag = time.perf_counter() - t - tick
+            self.lag_max = max(self.lag_max, lag)
+            if lag > 0.05:
+                self.lag_stalls += 1
 
     async def _expire_loop(self, every: float) -> None:
         """Dynamic obstacles expire by time: let the session drop them even when idle."""
@@ -197,6 +211,8 @@ class SessionRunner:
                 await self.call(self.session.expire)
 
     async def stop(self) -> None:
+        if self._lagger is not None:
+            self._lagger.cancel()
         if self._expirer is not None:
             self._expirer.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -375,8 +391,11 @@ class SessionRunner:
             return rosmsg.occupancy_grid_json(grid, spec, stamp, d, seq=v)
 
         self.bridge.publish(topics[0], TopicMessage(render, v))
-        if len(topics) > 1 and delta and snap.part is not None and self.bridge.has_subscribers(
-            topics[1]
+        if (
+            len(topics) > 1
+            and delta
+            and snap.part is not None
+            and self.bridge.has_subscribers(topics[1])
         ):
             w = snap.window
             part = _costmap_occ(snap.part) if occ else snap.part
@@ -750,6 +769,8 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
             "ws_clients": len(deltas.clients),
             "rosbridge_clients": len(bridge.connections),
             "dropped_slow_clients": deltas.dropped_slow + bridge.dropped_slow,
+            "loop_lag_max_ms": round(runner.lag_max * 1000, 1),
+            "loop_stalls_over_50ms": runner.lag_stalls,
         }
 
     @app.get("/api/map", tags=["map"])
