@@ -8,7 +8,9 @@ One JSON object per line: {"bench", "value", "unit", "peer", "ratio", ...}; rati
   ``allow_diagonal=True``. The peer solves an easier problem: its diagonal step costs the same as
   a straight one, it cuts corners, and its Chebyshev heuristic is exact on such a grid, so it
   expands far fewer cells; its paths are not shortest in metres. ``expanded`` says how many cells
-  augmap closed; ``..._octile`` repeats with augmap's tighter admissible heuristic.
+  augmap closed; ``..._octile`` repeats with the octile heuristic (augmap's default since it is
+  tighter and still admissible; ``default_heuristic`` marks the row that uses the default). Both
+  lines are printed so the paper's Euclidean figure is never hidden behind the faster one.
 - ``astar_<grid>_4conn``: the same graph for both (4-connected unit steps, Manhattan heuristic):
   the like-for-like comparison of the two implementations.
 - ``replan_latency_classroom``: mean latency of Replanner replans on the paper's 9 x 5.5 m
@@ -108,7 +110,7 @@ def bench_grid(name: str, cost: U8, s: tuple[int, int], g: tuple[int, int], repe
              ratio=round(ours / peer, 3), expanded=path.expanded,  # type: ignore[attr-defined]
              length_m=round(path.length_m, 3),  # type: ignore[attr-defined]
              peer_length_m=round(peer_len, 3), cells=int(cost.size), heuristic=heur,
-             paper_replan_s=PAPER_REPLAN_S)
+             default_heuristic=heur == AStarConfig().heuristic, paper_replan_s=PAPER_REPLAN_S)
 
 
 def bench_maps(repeat: int) -> None:

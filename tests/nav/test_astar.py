@@ -8,7 +8,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import dijkstra
 
@@ -71,17 +71,21 @@ def grids(draw: st.DrawFn) -> tuple[npt.NDArray[np.uint8], tuple[int, int], tupl
     return cost, s, g
 
 
-@settings(max_examples=150, deadline=None)
-@given(grids(), st.sampled_from([4, 8]), st.sampled_from([0.0, 1.0, 3.0]), st.booleans())
+@settings(max_examples=200, deadline=None)
+@given(grids(), st.sampled_from([4, 8]), st.sampled_from([0.0, 1.0, 3.0]), st.booleans(),
+       st.sampled_from(["octile", "euclidean", "manhattan"]))
 def test_cost_equals_dijkstra(
     case: tuple[npt.NDArray[np.uint8], tuple[int, int], tuple[int, int]],
     connectivity: int,
     weight: float,
     allow_unknown: bool,
+    heuristic: str,
 ) -> None:
+    assume(not (heuristic == "manhattan" and connectivity == 8))
     cost, s, g = case
     H, W = cost.shape
-    cfg = AStarConfig(connectivity=connectivity, cost_weight=weight, allow_unknown=allow_unknown)
+    cfg = AStarConfig(connectivity=connectivity, cost_weight=weight, allow_unknown=allow_unknown,
+                      heuristic=heuristic)  # type: ignore[arg-type]
     spec = GridSpec(1.0, W, H)
     graph = reference_graph(cost, cfg)
     d = dijkstra(graph, directed=True, indices=s[1] * W + s[0])[g[1] * W + g[0]]
@@ -101,6 +105,44 @@ def test_cost_equals_dijkstra(
     if connectivity == 4 and len(path) > 1:
         assert (steps.sum(axis=1) == 1).all()
     assert path_cost(path.cells, cost, spec, cfg) == pytest.approx(d, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("heuristic", ["octile", "euclidean"])
+def test_long_binary_paths_equal_dijkstra(seed: int, heuristic: str) -> None:
+    """Larger binary grids: f takes values a + b sqrt(2) with very many exact ties, which the
+    search breaks depth-first up to float rounding; the cost must still be Dijkstra's."""
+    rng = np.random.default_rng(seed)
+    n = 90
+    cost = np.zeros((n, n), np.uint8)
+    for _ in range(45):
+        x, y = rng.integers(0, n, 2)
+        w, h = rng.integers(2, 14, 2)
+        cost[y : y + h, x : x + w] = 254
+    s, g = (int(rng.integers(0, 10)), int(rng.integers(0, 10))), (n - 1 - seed, n - 2)
+    cost[s[1], s[0]] = 0
+    cost[g[1], g[0]] = 0
+    cfg = AStarConfig(heuristic=heuristic)  # type: ignore[arg-type]
+    dist = dijkstra(reference_graph(cost, cfg), directed=True, indices=s[1] * n + s[0])
+    d = dist[g[1] * n + g[0]]
+    spec = GridSpec(1.0, n, n)
+    if not np.isfinite(d):
+        with pytest.raises(NoPathError):
+            AStarPlanner(cfg).plan_cells(cost, spec, s, g)
+        return
+    path = AStarPlanner(cfg).plan_cells(cost, spec, s, g)
+    assert path.cost == pytest.approx(d, rel=1e-12, abs=1e-12)
+    assert path_cost(path.cells, cost, spec, cfg) == pytest.approx(d, rel=1e-9)
+
+
+def test_default_heuristic_is_octile_and_admissible() -> None:
+    assert AStarConfig().heuristic == "octile"
+    spec = GridSpec(1.0, 50, 40)
+    cost = np.zeros(spec.shape, np.uint8)
+    # on a free grid octile is the exact distance: only the path's cells (and ties) are closed
+    path = AStarPlanner().plan_cells(cost, spec, (0, 0), (49, 30))
+    assert path.cost == pytest.approx(19 + 30 * math.sqrt(2))
+    assert path.expanded <= 2 * len(path)
 
 
 @settings(max_examples=40, deadline=None)

@@ -10,9 +10,16 @@ lethal by default) and unknown cells (unless ``allow_unknown``) are not traversa
 A step between neighbouring cell centres costs ``step_length * (m_from + m_to) / 2``: the line
 integral of the multiplier along the step, so a path's cost is the same read either way and the
 same integral prices the straight segments of a smoothed path. A diagonal step is allowed only
-when both cells it passes between are traversable (no corner cutting). The heuristic is the
-Euclidean distance to the goal (the paper's ``f = g + h``), admissible and consistent because
-``m >= 1``; ``"octile"`` (8-connected) or ``"manhattan"`` (4-connected) are tighter options.
+when both cells it passes between are traversable (no corner cutting).
+
+Heuristic (``f = g + h``, in cells): the default is the *octile* distance
+``max(dx, dy) + (sqrt(2) - 1) * min(dx, dy)``, the exact step-length distance on an obstacle-free
+8-connected grid, times the smallest multiplier (1, a free cell), so it is admissible and
+consistent for this graph and the returned cost stays optimal. ``"euclidean"`` is the paper's
+choice and remains available; it is admissible too but looser, and measured on bench/astar.py
+(1000^2 and 4000^2 random grids, the Willow Garage and H-BRS maps) octile closes 1.1-2x fewer
+cells and plans 1.3-3x faster for the same optimal cost, hence the default. ``"manhattan"`` is
+the tight choice on a 4-connected grid (octile and Euclidean are admissible there as well).
 
 Lengths and costs are reported in metres (cost = metres weighted by the multipliers), cells as
 ``(ix, iy)``, points as map-frame cell centres.
@@ -76,7 +83,8 @@ class AStarConfig:
         lethal_cost: cells with cost >= this are obstacles (253: inscribed too, 254: lethal only).
         allow_unknown: plan through unknown (255) cells, priced as ``unknown_cost``.
         unknown_cost: graded cost given to unknown cells when they are allowed (0..252).
-        heuristic: ``"euclidean"`` (default), ``"octile"`` (8-connected) or ``"manhattan"`` (4).
+        heuristic: ``"octile"`` (default), ``"euclidean"`` (the paper's) or ``"manhattan"``
+            (4-connected only); see the module docstring for why octile is the default.
     """
 
     connectivity: int = 8
@@ -84,7 +92,7 @@ class AStarConfig:
     lethal_cost: int = INSCRIBED
     allow_unknown: bool = False
     unknown_cost: int = MAX_GRADED
-    heuristic: Heuristic = "euclidean"
+    heuristic: Heuristic = "octile"
 
     def __post_init__(self) -> None:
         if self.connectivity not in (4, 8):
@@ -171,45 +179,44 @@ class Path:
 
 
 @njit(cache=True, inline="always")
-def _sift_up(hf: FloatArray, hn: npt.NDArray[np.int32], i: int) -> None:
-    # 4-ary heap: half the depth of a binary one, children of i are 4i+1 .. 4i+4
-    f = hf[i]
-    n = hn[i]
+def _sift_up(h: FloatArray, i: int, f: float, n: float) -> None:
+    # 4-ary heap of (f, cell) pairs interleaved in one array (children of i: 4i+1 .. 4i+4)
     while i > 0:
         p = (i - 1) >> 2
-        if f < hf[p]:
-            hf[i] = hf[p]
-            hn[i] = hn[p]
+        fp = h[2 * p]
+        if f < fp:
+            h[2 * i] = fp
+            h[2 * i + 1] = h[2 * p + 1]
             i = p
         else:
             break
-    hf[i] = f
-    hn[i] = n
+    h[2 * i] = f
+    h[2 * i + 1] = n
 
 
 @njit(cache=True, inline="always")
-def _sift_down(hf: FloatArray, hn: npt.NDArray[np.int32], size: int) -> None:
-    f = hf[0]
-    n = hn[0]
+def _sift_down(h: FloatArray, size: int) -> None:
+    f = h[2 * size]
+    n = h[2 * size + 1]
     i = 0
     while True:
         c = 4 * i + 1
         if c >= size:
             break
         m = c
-        fm = hf[c]
+        fm = h[2 * c]
         for j in range(c + 1, min(c + 4, size)):
-            if hf[j] < fm:
-                fm = hf[j]
+            if h[2 * j] < fm:
+                fm = h[2 * j]
                 m = j
         if fm < f:
-            hf[i] = fm
-            hn[i] = hn[m]
+            h[2 * i] = fm
+            h[2 * i + 1] = h[2 * m + 1]
             i = m
         else:
             break
-    hf[i] = f
-    hn[i] = n
+    h[2 * i] = f
+    h[2 * i + 1] = n
 
 
 @njit(cache=True, inline="always")
@@ -242,9 +249,15 @@ def _astar(
     closed one; anything lower is untouched, so the work arrays never need clearing.
 
     The open list is a 4-ary heap on f with lazy deletion (a closed cell popped again is
-    skipped), plus a LIFO stack for successors whose f equals the f being expanded: with a
-    consistent heuristic they are minimal, so they skip the heap entirely and ties go
-    depth-first, toward the goal (grids with integer-valued f have very many such ties).
+    skipped; on these grids that beats a decrease-key heap, whose position bookkeeping costs
+    more than the stale pops it saves), its (f, cell) pairs interleaved in one float64 array
+    so a node's four children share cache lines; plus a LIFO stack for successors whose f
+    equals the f being expanded: with a consistent heuristic they are minimal, so they skip the
+    heap entirely and ties go depth-first, i.e. toward larger g (grids with integer-valued f
+    have very many such ties). "Equal" is up to a relative 1e-12, so that rounding in the
+    running sums of g does not split exact ties (on a binary map f takes values a + b sqrt(2),
+    which differ by far more than that when they differ at all); expanding a cell whose f
+    exceeds the minimum by that much can cost at most that much, i.e. float rounding.
     """
     H, W = cost.shape
     open_mark = 2 * gen
@@ -252,8 +265,7 @@ def _astar(
     gx = goal % W
     gy = goal // W
     cap = 4096
-    hf = np.empty(cap, dtype=np.float64)
-    hn = np.empty(cap, dtype=np.int32)
+    hp = np.empty(2 * cap, dtype=np.float64)
     stack = np.empty(1024, dtype=np.int32)
     ns = 0
     sx = start % W
@@ -262,11 +274,13 @@ def _astar(
     parent[start] = start
     state[start] = open_mark
     fcur = _heur(hkind, sx, sy, gx, gy)
-    hf[0] = fcur
-    hn[0] = start
+    lim = fcur * (1.0 + 1e-12)
+    hp[0] = fcur
+    hp[1] = start
     size = 1
     expanded = 0
     flat = cost.ravel()
+    inv_w = 1.0 / W
     DX = (1, -1, 0, 0, 1, -1, 1, -1)
     DY = (0, 0, 1, -1, 1, 1, -1, -1)
     nk = 8 if conn8 else 4
@@ -275,21 +289,27 @@ def _astar(
             ns -= 1
             cur = stack[ns]
         else:
-            cur = hn[0]
-            fcur = hf[0]
+            cur = int(hp[1])
+            fcur = hp[0]
+            lim = fcur * (1.0 + 1e-12)
             size -= 1
             if size > 0:
-                hf[0] = hf[size]
-                hn[0] = hn[size]
-                _sift_down(hf, hn, size)
+                _sift_down(hp, size)
         if state[cur] == closed_mark:
             continue
         state[cur] = closed_mark
         expanded += 1
         if cur == goal:
             return True, expanded, g[cur]
-        cx = cur % W
-        cy = cur // W
+        # cur // W without an integer division: the float quotient is off by at most one
+        cy = int(cur * inv_w)
+        cx = cur - cy * W
+        if cx < 0:
+            cy -= 1
+            cx += W
+        elif cx >= W:
+            cy += 1
+            cx -= W
         mc = lut[flat[cur]]
         gc = g[cur]
         for k in range(nk):
@@ -317,7 +337,7 @@ def _astar(
             parent[nb] = cur
             state[nb] = open_mark
             fn = ng + _heur(hkind, nx, ny, gx, gy)
-            if fn <= fcur:
+            if fn <= lim:
                 if ns == stack.shape[0]:
                     grown = np.empty(2 * ns, dtype=np.int32)
                     grown[:ns] = stack[:ns]
@@ -327,15 +347,10 @@ def _astar(
                 continue
             if size == cap:
                 cap *= 2
-                nf = np.empty(cap, dtype=np.float64)
-                nn = np.empty(cap, dtype=np.int32)
-                nf[:size] = hf[:size]
-                nn[:size] = hn[:size]
-                hf = nf
-                hn = nn
-            hf[size] = fn
-            hn[size] = nb
-            _sift_up(hf, hn, size)
+                nh = np.empty(2 * cap, dtype=np.float64)
+                nh[: 2 * size] = hp[: 2 * size]
+                hp = nh
+            _sift_up(hp, size, fn, nb)
             size += 1
     return False, expanded, np.inf
 
