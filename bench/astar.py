@@ -11,6 +11,9 @@ One JSON object per line: {"bench", "value", "unit", "peer", "ratio", ...}; rati
   augmap closed; ``..._octile`` repeats with the octile heuristic (augmap's default since it is
   tighter and still admissible; ``default_heuristic`` marks the row that uses the default). Both
   lines are printed so the paper's Euclidean figure is never hidden behind the faster one.
+  These grids are binary, so augmap's default search is jump point search (``search`` says
+  which ran; ``expanded`` then counts jump points); ``..._plain`` repeats with
+  ``jump_points=False``, i.e. cell-by-cell A*, which is what graded (inflated) costmaps get.
 - ``astar_<grid>_4conn``: the same graph for both (4-connected unit steps, Manhattan heuristic):
   the like-for-like comparison of the two implementations.
 - ``replan_latency_classroom``: mean latency of Replanner replans on the paper's 9 x 5.5 m
@@ -94,15 +97,20 @@ def bench_grid(name: str, cost: U8, s: tuple[int, int], g: tuple[int, int], repe
     weights = np.where(cost >= 253, np.inf, 1.0).astype(np.float32)
     # pyastar2d takes (row, col) = (iy, ix)
     ps, pg = (s[1], s[0]), (g[1], g[0])
-    cases = ((8, "euclidean", True), (8, "octile", True), (4, "manhattan", False))
-    for conn, heur, peer_diag in cases:
-        planner = AStarPlanner(AStarConfig(connectivity=conn, heuristic=heur))  # type: ignore[arg-type]
+    cases = ((8, "euclidean", True, True), (8, "octile", True, True),
+             (8, "euclidean", True, False), (8, "octile", True, False),
+             (4, "manhattan", False, True))
+    for conn, heur, peer_diag, jump in cases:
+        cfg = AStarConfig(connectivity=conn, heuristic=heur, jump_points=jump)  # type: ignore[arg-type]
+        planner = AStarPlanner(cfg)
+        search = "jump point search" if planner._uniform_multiplier(cost) > 0 else "A*"
         (ours, path), (peer, ppath) = best_of([
             lambda p=planner: p.plan_cells(cost, spec, s, g),
             lambda d=peer_diag: pyastar2d.astar_path(weights, ps, pg, allow_diagonal=d),
         ], repeat)
         assert ppath is not None
-        suffix = f"{conn}conn" + ("_octile" if heur == "octile" else "")
+        suffix = (f"{conn}conn" + ("_octile" if heur == "octile" else "")
+                  + ("" if jump else "_plain"))
         steps = np.diff(np.asarray(ppath, dtype=np.float64), axis=0)
         peer_len = float(np.hypot(steps[:, 0], steps[:, 1]).sum()) * spec.resolution
         emit(bench=f"astar_{name}_{suffix}", value=round(ours, 6), unit="s",
@@ -110,7 +118,8 @@ def bench_grid(name: str, cost: U8, s: tuple[int, int], g: tuple[int, int], repe
              ratio=round(ours / peer, 3), expanded=path.expanded,  # type: ignore[attr-defined]
              length_m=round(path.length_m, 3),  # type: ignore[attr-defined]
              peer_length_m=round(peer_len, 3), cells=int(cost.size), heuristic=heur,
-             default_heuristic=heur == AStarConfig().heuristic, paper_replan_s=PAPER_REPLAN_S)
+             default_heuristic=heur == AStarConfig().heuristic, search=search,
+             paper_replan_s=PAPER_REPLAN_S)
 
 
 def bench_maps(repeat: int) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -135,12 +136,74 @@ def test_long_binary_paths_equal_dijkstra(seed: int, heuristic: str) -> None:
     assert path_cost(path.cells, cost, spec, cfg) == pytest.approx(d, rel=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(40))
+def test_jump_points_match_plain_astar(seed: int) -> None:
+    """Jump point search (binary / uniform-cost maps) returns a dense, corner-safe path of the
+    same optimal cost as plain A*, closing far fewer nodes."""
+    rng = np.random.default_rng(seed)
+    h, w = (int(v) for v in rng.integers(5, 70, 2))
+    cost = np.zeros((h, w), np.uint8)
+    if seed % 2:
+        cost[rng.random((h, w)) < rng.uniform(0.05, 0.4)] = 254
+    else:
+        for _ in range(int(rng.integers(1, 25))):
+            x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+            a, b = (int(v) for v in rng.integers(1, 12, 2))
+            cost[y : y + b, x : x + a] = 254
+    s = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+    g = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+    cost[s[1], s[0]] = cost[g[1], g[0]] = 0
+    spec = GridSpec(0.1, w, h)
+    heur = "euclidean" if seed % 3 == 0 else "octile"
+    jps = AStarPlanner(AStarConfig(heuristic=heur))  # type: ignore[arg-type]
+    ref = AStarPlanner(AStarConfig(heuristic=heur, jump_points=False))  # type: ignore[arg-type]
+    try:
+        b = ref.plan_cells(cost, spec, s, g)
+    except NoPathError as e:
+        assert e.reason == "unreachable"
+        with pytest.raises(NoPathError):
+            jps.plan_cells(cost, spec, s, g)
+        return
+    a = jps.plan_cells(cost, spec, s, g)
+    assert a.cost == pytest.approx(b.cost, rel=1e-12)
+    assert a.length_m == pytest.approx(a.cost, rel=1e-12)
+    assert tuple(a.cells[0]) == s and tuple(a.cells[-1]) == g
+    if len(a) > 1:
+        assert (np.abs(np.diff(a.cells, axis=0)).max(axis=1) == 1).all()
+    assert path_cost(a.cells, cost, spec) == pytest.approx(b.cost, rel=1e-9)
+    assert a.expanded <= b.expanded
+
+
+def test_jump_points_only_on_uniform_costmaps() -> None:
+    spec = GridSpec(1.0, 40, 30)
+    cost = np.zeros(spec.shape, np.uint8)
+    cost[5:25, 20] = 254
+    binary = AStarPlanner().plan_cells(cost, spec, (2, 15), (38, 15))
+    plain = AStarPlanner(AStarConfig(jump_points=False)).plan_cells(cost, spec, (2, 15), (38, 15))
+    assert binary.cost == pytest.approx(plain.cost)
+    assert binary.expanded < plain.expanded / 5
+    graded = cost.copy()
+    graded[10:20, 25:30] = 80
+    for cfg in (AStarConfig(), AStarConfig(connectivity=4)):
+        plain_cfg = replace(cfg, jump_points=False)
+        a = AStarPlanner(cfg).plan_cells(graded, spec, (2, 15), (38, 15))
+        b = AStarPlanner(plain_cfg).plan_cells(graded, spec, (2, 15), (38, 15))
+        assert a.expanded == b.expanded and a.cost == b.cost  # plain A* on both
+    # a uniform but non-unit multiplier (every free cell graded alike) still uses jump points
+    flat = np.where(cost == 254, 254, 60).astype(np.uint8)
+    a = AStarPlanner().plan_cells(flat, spec, (2, 15), (38, 15))
+    b = AStarPlanner(AStarConfig(jump_points=False)).plan_cells(flat, spec, (2, 15), (38, 15))
+    assert a.cost == pytest.approx(b.cost, rel=1e-12)
+    assert a.cost == pytest.approx(binary.cost * (1 + 2.0 * 60 / 252), rel=1e-12)
+    assert a.expanded < b.expanded / 5
+
+
 def test_default_heuristic_is_octile_and_admissible() -> None:
     assert AStarConfig().heuristic == "octile"
     spec = GridSpec(1.0, 50, 40)
     cost = np.zeros(spec.shape, np.uint8)
     # on a free grid octile is the exact distance: only the path's cells (and ties) are closed
-    path = AStarPlanner().plan_cells(cost, spec, (0, 0), (49, 30))
+    path = AStarPlanner(AStarConfig(jump_points=False)).plan_cells(cost, spec, (0, 0), (49, 30))
     assert path.cost == pytest.approx(19 + 30 * math.sqrt(2))
     assert path.expanded <= 2 * len(path)
 

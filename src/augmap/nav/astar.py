@@ -14,12 +14,23 @@ when both cells it passes between are traversable (no corner cutting).
 
 Heuristic (``f = g + h``, in cells): the default is the *octile* distance
 ``max(dx, dy) + (sqrt(2) - 1) * min(dx, dy)``, the exact step-length distance on an obstacle-free
-8-connected grid, times the smallest multiplier (1, a free cell), so it is admissible and
-consistent for this graph and the returned cost stays optimal. ``"euclidean"`` is the paper's
+8-connected grid, times the smallest multiplier (1, a free cell, in plain A*; the one common
+multiplier under jump point search), so it is admissible and consistent for this graph and the
+returned cost stays optimal. ``"euclidean"`` is the paper's
 choice and remains available; it is admissible too but looser, and measured on bench/astar.py
 (1000^2 and 4000^2 random grids, the Willow Garage and H-BRS maps) octile closes 1.1-2x fewer
 cells and plans 1.3-3x faster for the same optimal cost, hence the default. ``"manhattan"`` is
 the tight choice on a 4-connected grid (octile and Euclidean are admissible there as well).
+
+Search: A* with a 4-ary heap (:func:`_astar`). On an 8-connected grid whose traversable cells
+all share one multiplier (a binary map such as a raw occupancy map, or ``cost_weight=0``) the
+planner uses jump point search instead (Harabor & Grastien 2011, with the rules for no corner
+cutting; :attr:`AStarConfig.jump_points`, on by default): the same A* over the same graph and the
+same optimal cost, but the many equal-cost orderings of straight and diagonal steps are pruned,
+so it closes ~1 % of the nodes (measured: 106 k -> 935 on the 1000^2 random grid) and plans
+1.3-4.5x faster there (bench/astar.py). Whether it applies is one vectorised scan of the
+costmap per plan; graded (inflated) costmaps always take plain A*. Both are checked against
+scipy's Dijkstra in the tests.
 
 Lengths and costs are reported in metres (cost = metres weighted by the multipliers), cells as
 ``(ix, iy)``, points as map-frame cell centres.
@@ -85,6 +96,10 @@ class AStarConfig:
         unknown_cost: graded cost given to unknown cells when they are allowed (0..252).
         heuristic: ``"octile"`` (default), ``"euclidean"`` (the paper's) or ``"manhattan"``
             (4-connected only); see the module docstring for why octile is the default.
+        jump_points: on an 8-connected grid whose traversable cells all have one multiplier
+            (a binary map, or ``cost_weight`` 0), search with jump point search: the same
+            optimal cost, far fewer nodes (``Path.expanded`` then counts jump points). Graded
+            costmaps always use plain A*.
     """
 
     connectivity: int = 8
@@ -93,6 +108,7 @@ class AStarConfig:
     allow_unknown: bool = False
     unknown_cost: int = MAX_GRADED
     heuristic: Heuristic = "octile"
+    jump_points: bool = True
 
     def __post_init__(self) -> None:
         if self.connectivity not in (4, 8):
@@ -137,7 +153,7 @@ class Path:
         points: (N, 2) float64 map-frame metres of those cells' centres.
         length_m: Euclidean length of the polyline (m).
         cost: the multiplier-weighted length (m); equals ``length_m`` on free cells.
-        expanded: nodes A* closed to find it.
+        expanded: nodes A* closed to find it (jump points, when jump point search applied).
         time_s: wall time of the search (and of the smoothing, when smoothed).
         smoothed: whether line-of-sight shortcuts were applied.
     """
@@ -356,6 +372,189 @@ def _astar(
 
 
 @njit(cache=True)
+def _uniform_scan(flat: U8Array, below: int) -> tuple[int, int, int]:
+    """(lowest, highest) value < ``below`` in ``flat`` (255, 0 if none) and the highest value;
+    written as selects so that it vectorises (a few ms on 16 M cells)."""
+    lo = np.uint8(255)
+    hi = np.uint8(0)
+    top = np.uint8(0)
+    lim = np.uint8(below) if below < 255 else np.uint8(255)
+    for i in range(flat.shape[0]):
+        v = flat[i]
+        a = v if v < lim else np.uint8(0)
+        b = v if v < lim else np.uint8(255)
+        hi = max(hi, a)
+        lo = min(lo, b)
+        top = max(top, v)
+    return int(lo), int(hi), int(top)
+
+
+@njit(cache=True)
+def _padded_free(cost: U8Array, lut: FloatArray, ok: U8Array) -> None:
+    """``ok`` ((H + 2) * (W + 2)): 1 where the cell is traversable, with a blocked border, so
+    jump scans need no bounds checks."""
+    H, W = cost.shape
+    W2 = W + 2
+    ok[:W2] = 0
+    ok[(H + 1) * W2:] = 0
+    for y in range(H):
+        r = (y + 1) * W2
+        ok[r] = 0
+        ok[r + W + 1] = 0
+        for x in range(W):
+            ok[r + x + 1] = lut[cost[y, x]] != np.inf
+
+
+@njit(cache=True, inline="always")
+def _jump_straight(ok: U8Array, i: int, d: int, side: int, goal: int) -> int:
+    """Jump from padded index ``i`` by ``d`` (+-1 or +-row); ``side`` is the perpendicular
+    step. The first cell with a forced neighbour (a free side cell whose cell behind is
+    blocked), the goal, or -1 at an obstacle."""
+    while True:
+        i += d
+        if not ok[i]:
+            return -1
+        if i == goal:
+            return i
+        if (ok[i + side] and not ok[i + side - d]) or (ok[i - side] and not ok[i - side - d]):
+            return i
+
+
+@njit(cache=True)
+def _jump_diagonal(ok: U8Array, i: int, dx: int, dy: int, goal: int) -> int:
+    """Jump diagonally by ``dx + dy`` (dy +-row), no corner cutting; stops where a side jump
+    finds a jump point."""
+    while True:
+        if not (ok[i + dx] and ok[i + dy] and ok[i + dx + dy]):
+            return -1
+        i += dx + dy
+        if i == goal:
+            return i
+        if _jump_straight(ok, i, dx, dy, goal) >= 0 or _jump_straight(ok, i, dy, dx, goal) >= 0:
+            return i
+
+
+@njit(cache=True)
+def _jps(
+    ok: U8Array,
+    W: int,
+    m: float,
+    start: int,
+    goal: int,
+    hkind: int,
+    g: FloatArray,
+    parent: npt.NDArray[np.int32],
+    state: npt.NDArray[np.int32],
+    gen: int,
+) -> tuple[bool, int, float]:
+    """Jump point search (Harabor & Grastien 2011, the no-corner-cutting rules) for a grid whose
+    traversable cells all have multiplier ``m``: A* over jump points only, with the symmetric
+    equal-cost detours pruned; the same optimal cost as :func:`_astar` on the same graph.
+    ``ok`` is :func:`_padded_free`'s grid; ``start``/``goal``/``parent`` and the work arrays use
+    unpadded flat indices. ``parent`` links jump points (straight or diagonal runs between
+    them); ``expanded`` counts the jump points closed. Returns (found, expanded, g_goal)."""
+    W2 = W + 2
+    open_mark = 2 * gen
+    closed_mark = 2 * gen + 1
+    gx = goal % W
+    gy = goal // W
+    gpad = (gy + 1) * W2 + gx + 1
+    cap = 1024
+    hp = np.empty(2 * cap, dtype=np.float64)
+    g[start] = 0.0
+    parent[start] = start
+    state[start] = open_mark
+    hp[0] = m * _heur(hkind, start % W, start // W, gx, gy)
+    hp[1] = start
+    size = 1
+    expanded = 0
+    dirs = np.empty((8, 2), dtype=np.int64)
+    ALLX = (1, -1, 0, 0, 1, -1, 1, -1)
+    ALLY = (0, 0, 1, -1, 1, 1, -1, -1)
+    diag = m * 1.4142135623730951
+    while size > 0:
+        cur = int(hp[1])
+        size -= 1
+        if size > 0:
+            _sift_down(hp, size)
+        if state[cur] == closed_mark:
+            continue
+        state[cur] = closed_mark
+        expanded += 1
+        if cur == goal:
+            return True, expanded, g[cur]
+        cx = cur % W
+        cy = cur // W
+        ci = (cy + 1) * W2 + cx + 1
+        p = parent[cur]
+        nd = 0
+        if p == cur:
+            for k in range(8):
+                dirs[nd, 0] = ALLX[k]
+                dirs[nd, 1] = ALLY[k]
+                nd += 1
+        else:
+            px = p % W
+            py = p // W
+            ddx = (cx > px) - (cx < px)
+            ddy = (cy > py) - (cy < py)
+            if ddx != 0 and ddy != 0:
+                dirs[0, 0], dirs[0, 1] = ddx, 0
+                dirs[1, 0], dirs[1, 1] = 0, ddy
+                dirs[2, 0], dirs[2, 1] = ddx, ddy
+                nd = 3
+            elif ddx != 0:
+                dirs[0, 0], dirs[0, 1] = ddx, 0
+                nd = 1
+                for sd in (1, -1):
+                    if ok[ci + sd * W2] and not ok[ci + sd * W2 - ddx]:
+                        dirs[nd, 0], dirs[nd, 1] = 0, sd
+                        dirs[nd + 1, 0], dirs[nd + 1, 1] = ddx, sd
+                        nd += 2
+            else:
+                dirs[0, 0], dirs[0, 1] = 0, ddy
+                nd = 1
+                for sd in (1, -1):
+                    if ok[ci + sd] and not ok[ci + sd - ddy * W2]:
+                        dirs[nd, 0], dirs[nd, 1] = sd, 0
+                        dirs[nd + 1, 0], dirs[nd + 1, 1] = sd, ddy
+                        nd += 2
+        gc = g[cur]
+        for q in range(nd):
+            dx = dirs[q, 0]
+            dy = dirs[q, 1]
+            if dx != 0 and dy != 0:
+                jp = _jump_diagonal(ok, ci, dx, dy * W2, gpad)
+            elif dx != 0:
+                jp = _jump_straight(ok, ci, dx, W2, gpad)
+            else:
+                jp = _jump_straight(ok, ci, dy * W2, 1, gpad)
+            if jp < 0:
+                continue
+            jy = jp // W2 - 1
+            jx = jp - (jy + 1) * W2 - 1
+            j = jy * W + jx
+            if dx != 0 and dy != 0:
+                ng = gc + diag * abs(jx - cx)
+            else:
+                ng = gc + m * (abs(jx - cx) + abs(jy - cy))
+            st = state[j]
+            if st == closed_mark or (st == open_mark and ng >= g[j]):
+                continue
+            g[j] = ng
+            parent[j] = cur
+            state[j] = open_mark
+            if size == cap:
+                cap *= 2
+                nh = np.empty(2 * cap, dtype=np.float64)
+                nh[: 2 * size] = hp[: 2 * size]
+                hp = nh
+            _sift_up(hp, size, ng + m * _heur(hkind, jx, jy, gx, gy), j)
+            size += 1
+    return False, expanded, np.inf
+
+
+@njit(cache=True)
 def _trace_back(parent: npt.NDArray[np.int32], start: int, goal: int, W: int) -> IntArray:
     n = 1
     cur = goal
@@ -562,6 +761,7 @@ class AStarPlanner:
         self._g = np.empty(0, dtype=np.float64)
         self._parent = np.empty(0, dtype=np.int32)
         self._state = np.empty(0, dtype=np.int32)
+        self._ok = np.empty(0, dtype=np.uint8)
         self._gen = 0
 
     def warmup(self) -> None:
@@ -569,7 +769,9 @@ class AStarPlanner:
         spec = GridSpec(1.0, 4, 4)
         cost = np.zeros(spec.shape, np.uint8)
         cost[1, 1] = LETHAL
-        smooth_path(self.plan_cells(cost, spec, (0, 0), (3, 3)), cost, spec)
+        smooth_path(self.plan_cells(cost, spec, (0, 0), (3, 3)), cost, spec)  # jump points
+        cost[2, 2] = 100
+        self.plan_cells(cost, spec, (0, 0), (3, 3))  # graded: plain A*
         self._shape = (0, 0)
 
     def _workspace(self, shape: tuple[int, int]) -> None:
@@ -581,6 +783,24 @@ class AStarPlanner:
             self._shape = shape
             self._gen = 0
         self._gen += 1
+
+    def _uniform_multiplier(self, c: U8Array) -> float:
+        """The one multiplier of every traversable cell of ``c`` on an 8-connected grid, or 0
+        if they differ (or the grid is 4-connected): whether jump point search applies."""
+        cfg = self.config
+        if cfg.connectivity != 8:
+            return 0.0
+        lut = self._lut
+        if cfg.cost_weight == 0.0:
+            return 1.0
+        lo, hi, top = _uniform_scan(c.ravel(), min(cfg.lethal_cost, NO_INFORMATION))
+        ms: set[float] = set()
+        if lo <= hi:  # the multiplier is monotone in the value, so lo and hi bound the rest
+            ms.update((float(lut[lo]), float(lut[hi])))
+        if top == NO_INFORMATION and cfg.allow_unknown:
+            ms.add(float(lut[NO_INFORMATION]))
+        ms.discard(math.inf)
+        return ms.pop() if len(ms) == 1 else 0.0
 
     def plan(
         self,
@@ -628,18 +848,30 @@ class AStarPlanner:
         self._workspace((H, W))
         s = start[1] * W + start[0]
         t = goal[1] * W + goal[0]
-        found, expanded, g_goal = _astar(
-            c, self._lut, s, t, self.config.connectivity == 8, _HEURISTICS[self.config.heuristic],
-            self._g, self._parent, self._state, self._gen,
-        )
+        hkind = _HEURISTICS[self.config.heuristic]
+        m = self._uniform_multiplier(c) if self.config.jump_points else 0.0
+        if m > 0.0:
+            if self._ok.shape[0] != (H + 2) * (W + 2):
+                self._ok = np.empty((H + 2) * (W + 2), dtype=np.uint8)
+            _padded_free(c, self._lut, self._ok)
+            found, expanded, g_goal = _jps(self._ok, W, m, s, t, hkind, self._g, self._parent,
+                                           self._state, self._gen)
+        else:
+            found, expanded, g_goal = _astar(
+                c, self._lut, s, t, self.config.connectivity == 8, hkind,
+                self._g, self._parent, self._state, self._gen,
+            )
         if not found:
+            what = "jump points expanded" if m > 0.0 else "cells reachable"
             raise NoPathError(
                 "unreachable",
                 f"goal cell ({goal[0]}, {goal[1]}) is unreachable from start cell ({start[0]}, "
-                f"{start[1]}): {expanded} cells reachable, none is the goal",
+                f"{start[1]}): {expanded} {what}, none is the goal",
                 expanded=int(expanded),
             )
         cells = _trace_back(self._parent, s, t, W)
+        if m > 0.0 and len(cells) > 1:
+            cells = _dense_cells(cells)  # jump point to jump point runs -> every cell
         return _make_path(cells, spec, float(g_goal) * spec.resolution, int(expanded),
                           time.perf_counter() - t0, False, self.config)
 
