@@ -103,7 +103,7 @@ def bench_grid(name: str, cost: U8, s: tuple[int, int], g: tuple[int, int], repe
     for conn, heur, peer_diag, jump in cases:
         cfg = AStarConfig(connectivity=conn, heuristic=heur, jump_points=jump)  # type: ignore[arg-type]
         planner = AStarPlanner(cfg)
-        search = "jump point search" if planner._uniform_multiplier(cost) > 0 else "A*"
+        search = "jump point search" if jump and planner._uniform_multiplier(cost) > 0 else "A*"
         (ours, path), (peer, ppath) = best_of([
             lambda p=planner: p.plan_cells(cost, spec, s, g),
             lambda d=peer_diag: pyastar2d.astar_path(weights, ps, pg, allow_diagonal=d),
@@ -133,7 +133,7 @@ def bench_maps(repeat: int) -> None:
         m = read_map(p)
         cost = build_costmap(m.data, m.spec)
         s, g = far_pair(cost)
-        bench_grid(name, cost, s, g, repeat)
+        bench_grid(name, cost, s, g, 3 * repeat)  # millisecond plans: more rounds against noise
 
 
 def bench_replan(repeat: int) -> None:
