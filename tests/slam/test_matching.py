@@ -148,3 +148,20 @@ def test_precomputed_levels_are_box_maxima() -> None:
                 if y + s > 13 or x + s > 17 or y < 0 or x < 0:
                     want = max(want, math.ceil(0.1 * 255))
                 assert pre.stack[h, y + P, x + P] == want
+
+
+def test_yaw_margin_keeps_the_predicted_heading_only_when_ambiguous(
+        dataset: Callable[..., Path]) -> None:
+    """A clear match moves the heading even with a margin; an all-ambiguous margin keeps it."""
+    log = read_carmen(dataset("slam", "intel", "intel.clf.bz2"))
+    sm, pts = _submap_of(log[:20])
+    init = (0.0, 0.0, math.radians(3.0))
+    args = (sm.grid, sm.origin, sm.resolution, pts, init, 0.1, math.radians(8.0))
+    clear = correlative_match(*args, translation_cost=0.0, rotation_cost=0.0, yaw_margin=0.03)
+    assert abs(math.degrees(clear.yaw)) < 0.5
+    held = correlative_match(*args, translation_cost=0.0, rotation_cost=0.0, yaw_margin=10.0)
+    assert held.yaw == pytest.approx(init[2], abs=1e-12)
+    r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, (clear.x, clear.y, clear.yaw))
+    assert r.info is not None
+    xx, _, _, yy, _, tt = r.info
+    assert xx > 0 and yy > 0 and tt > 0

@@ -57,6 +57,10 @@ class SlamConfig:
     csm_rotation_cost: float = _f(1.0, "... w_r (per rad)")
     csm_translation_cost_no_odom: float = _f(1.0, "w_t without odometry (the constant-velocity "
                                                   "guess is weaker than odometry)")
+    csm_yaw_margin: float = _f(0.0, "with odometry: search angles scoring within this relative "
+                                    "margin of the best are ambiguous; the one closest to the "
+                                    "prediction's heading wins (0 = plain argmax; off by default: "
+                                    "it follows biased odometry, see NOTES.md)")
     csm_rotation_cost_no_odom: float = _f(0.1, "w_r without odometry")
     local_occupied_weight: float = _f(1.0, "refinement: weight of the grid term")
     local_translation_weight: float = _f(10.0, "refinement: weight pulling to the predicted "

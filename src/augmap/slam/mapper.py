@@ -255,7 +255,8 @@ class Mapper:
             wt = c.csm_translation_cost if has_odom else c.csm_translation_cost_no_odom
             wr = c.csm_rotation_cost if has_odom else c.csm_rotation_cost_no_odom
             m = correlative_match(sm.grid, sm.origin, sm.resolution, pts, init, lin,
-                                  math.radians(ang), step, wt, wr, c.p_min)
+                                  math.radians(ang), step, wt, wr, c.p_min,
+                                  yaw_margin=c.csm_yaw_margin if has_odom else 0.0)
             self.counts["csm"] += 1
             init = (m.x, m.y, m.yaw)
         r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, init,

@@ -35,6 +35,9 @@ class MatchResult:
     y: float
     yaw: float
     score: float
+    info: tuple[float, float, float, float, float, float] | None = None
+    """Refinement only: the grid term's Gauss-Newton information (J^T J) at the solution, upper
+    triangle (xx, xy, xyaw, yy, yyaw, yawyaw), in the cost's units (priors excluded)."""
 
 
 def angular_step(points: F64Array, resolution: float, percentile: float = 95.0) -> float:
@@ -96,10 +99,15 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
                       points: F64Array, initial: tuple[float, float, float],
                       linear_window: float, angular_window: float,
                       angle_step: float | None = None, translation_cost: float = 0.1,
-                      rotation_cost: float = 0.1, p_min: float = 0.1) -> MatchResult:
+                      rotation_cost: float = 0.1, p_min: float = 0.1,
+                      yaw_margin: float = 0.0) -> MatchResult:
     """Best pose of ``points`` in a window around ``initial`` (exhaustive, one-cell steps).
 
     The returned score is the motion-weighted one (``exp(-(w_t |dt| + w_r |dtheta|)^2)``).
+    ``yaw_margin`` > 0 treats the heading as ambiguous when several angles score within that
+    relative margin of the best: of those, the angle closest to ``initial``'s yaw wins (the
+    prediction's heading is kept unless the scan clearly disagrees). This biases the heading
+    towards the prediction, so it only suits unbiased odometry (see NOTES.md).
     """
     step = angle_step if angle_step is not None else angular_step(points, resolution)
     n_ang = max(0, math.ceil(angular_window / step))
@@ -107,7 +115,14 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
     sc = _csm_kernel(grid, origin[0], origin[1], resolution, p_min, np.ascontiguousarray(points),
                      initial[0], initial[1], initial[2], n_ang, step, n_lin,
                      translation_cost, rotation_cost)
-    a, j, k = np.unravel_index(int(np.argmax(sc)), sc.shape)
+    a0, j0, k0 = np.unravel_index(int(np.argmax(sc)), sc.shape)
+    a, j, k = int(a0), int(j0), int(k0)
+    if yaw_margin > 0.0 and n_ang > 0:
+        per_angle = sc.reshape(sc.shape[0], -1).max(axis=1)
+        near = np.flatnonzero(per_angle * (1.0 + yaw_margin) >= sc[a, j, k])
+        a = int(near[np.argmin(np.abs(near - n_ang))])
+        j0, k0 = np.unravel_index(int(np.argmax(sc[a])), sc[a].shape)
+        j, k = int(j0), int(k0)
     return MatchResult(initial[0] + (int(k) - n_lin) * resolution,
                        initial[1] + (int(j) - n_lin) * resolution,
                        initial[2] + (int(a) - n_ang) * step, float(sc[a, j, k]))
@@ -267,17 +282,29 @@ def _refine_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float
     c = math.cos(x[2])
     s = math.sin(x[2])
     acc = 0.0
+    h = np.zeros(6)
     for i in range(n):
-        px = c * pts[i, 0] - s * pts[i, 1] + x[0]
-        py = s * pts[i, 0] + c * pts[i, 1] + x[1]
-        val, _, _ = _bicubic(grid, pmin, (px - x0) / res - 0.5, (py - y0) / res - 0.5)
+        qx = c * pts[i, 0] - s * pts[i, 1]
+        qy = s * pts[i, 0] + c * pts[i, 1]
+        val, gu, gv = _bicubic(grid, pmin, (qx + x[0] - x0) / res - 0.5,
+                               (qy + x[1] - y0) / res - 0.5)
         acc += val
-    out = np.empty(5)
+        j0 = -wp * gu / res
+        j1 = -wp * gv / res
+        j2 = -wp * (gu * (-qy) + gv * qx) / res
+        h[0] += j0 * j0
+        h[1] += j0 * j1
+        h[2] += j0 * j2
+        h[3] += j1 * j1
+        h[4] += j1 * j2
+        h[5] += j2 * j2
+    out = np.empty(11)
     out[0] = x[0]
     out[1] = x[1]
     out[2] = x[2]
     out[3] = cur
     out[4] = acc / max(n, 1)
+    out[5:11] = h
     return out
 
 
@@ -300,7 +327,9 @@ def refine_pose(grid: F32Array, origin: tuple[float, float], resolution: float,
                          np.ascontiguousarray(points, dtype=np.float64),
                          np.array(initial, dtype=np.float64), tgt, occupied_weight,
                          translation_weight, rotation_weight, max_iterations)
-    return MatchResult(float(out[0]), float(out[1]), float(out[2]), float(out[4]))
+    info = (float(out[5]), float(out[6]), float(out[7]), float(out[8]), float(out[9]),
+            float(out[10]))
+    return MatchResult(float(out[0]), float(out[1]), float(out[2]), float(out[4]), info)
 
 
 @nb.njit(cache=True, nogil=True)
