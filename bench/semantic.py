@@ -1,8 +1,10 @@
 """Semantic mapping benchmarks: one JSON line per figure.
 
 - ``semantic_frame_640x480_10_masks``: one 640 x 480 RGB-D frame with 10 instance masks aligned
-  (depth -> colour, z-buffered), projected and fused into the map; peer: the 10 ms budget of
-  the paper's 10 Hz loop.
+  (depth -> colour, z-buffered), projected and fused into the map with
+  ``SemanticFusion.integrate_rgbd`` (buffers kept between frames); ``two_calls_ms`` is the same
+  frame as ``align_depth_to_color`` + ``integrate`` (a fresh aligned image per frame); peer: the
+  10 ms budget of the paper's 10 Hz loop.
 - ``align_depth_to_color``: the numba kernel against a pure-numpy z-buffer (np.minimum.at).
 - ``project_pinhole``: full-frame projection against numpy back-projection + transform.
 - ``angle_model_error_*``: horizontal position error of the paper's pixel-to-angle model against
@@ -133,10 +135,14 @@ def bench_frame(repeat: int) -> None:
     fusion = SemanticFusion(spec)
 
     def loop() -> None:
+        fusion.integrate_rgbd(depth, dets, DEPTH_K, COLOR_K, pose, MOUNT, COLOR_FROM_DEPTH)
+
+    def two_calls() -> None:
         aligned = align_depth_to_color(depth, DEPTH_K, COLOR_K, COLOR_FROM_DEPTH)
         fusion.integrate(aligned, dets, COLOR_K, pose, MOUNT)
 
     ms = timeit(loop, repeat, "frame")
+    two_ms = timeit(two_calls, repeat, "two_calls")
     emit(
         "semantic_frame_640x480_10_masks",
         ms,
@@ -146,6 +152,9 @@ def bench_frame(repeat: int) -> None:
         masks=len(dets),
         mask_pixels=int(sum(d.area for d in dets)),
         best_ms=BEST["frame"],
+        path="SemanticFusion.integrate_rgbd",
+        two_calls_ms=round(two_ms, 3),
+        two_calls_best_ms=BEST["two_calls"],
     )
     aligned = align_depth_to_color(depth, DEPTH_K, COLOR_K, COLOR_FROM_DEPTH)
     a_ms = timeit(

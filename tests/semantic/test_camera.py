@@ -176,3 +176,80 @@ def test_alignment_errors() -> None:
         align_depth_to_color(np.zeros(K.shape, np.float32), K, K, np.eye(3))
     with pytest.raises(InputError, match="splat"):
         align_depth_to_color(np.zeros(K.shape, np.float32), K, K, splat="blob")  # type: ignore[arg-type]
+
+
+def _reference_splat(
+    d: np.ndarray, kd: Intrinsics, kc: Intrinsics, rt: np.ndarray, pixel: bool
+) -> np.ndarray:
+    """The alignment written out per pixel in plain Python floats (the kernel's arithmetic):
+    both corners projected, the footprint between them filled, the nearest depth kept."""
+    out = np.zeros(kc.shape, dtype=np.float32)
+    half = 0.5 if pixel else 0.0
+    shrink = 1e-6 if pixel else 0.0
+    corners = (-half, half) if pixel else (0.0,)
+    for v in range(d.shape[0]):
+        for u in range(d.shape[1]):
+            z = float(d[v, u])
+            if not (z > 0.0) or not math.isfinite(z):
+                continue
+            fus, fvs, zs = [], [], []
+            for off in corners:
+                a = (u + off - kd.cx) / kd.fx
+                b = (v + off - kd.cy) / kd.fy
+                pc = [z * (a * rt[i, 0] + (b * rt[i, 1] + rt[i, 2])) + rt[i, 3] for i in range(3)]
+                if pc[2] <= 0.0:
+                    break
+                fus.append(kc.fx * pc[0] * (1.0 / pc[2]) + kc.cx + 0.5)
+                fvs.append(kc.fy * pc[1] * (1.0 / pc[2]) + kc.cy + 0.5)
+                zs.append(pc[2])
+            else:
+                fumin, fumax = min(fus) + shrink, max(fus) - shrink
+                fvmin, fvmax = min(fvs) + shrink, max(fvs) - shrink
+                if fumax < 0.0 or fvmax < 0.0 or fumin >= kc.width or fvmin >= kc.height:
+                    continue
+                zf = np.float32(sum(zs) / len(zs))
+                u0, v0 = max(math.floor(fumin), 0), max(math.floor(fvmin), 0)
+                u1 = min(math.floor(max(fumax, fumin)), kc.width - 1)
+                v1 = min(math.floor(max(fvmax, fvmin)), kc.height - 1)
+                for iv in range(v0, v1 + 1):
+                    for iu in range(u0, u1 + 1):
+                        if out[iv, iu] == 0.0 or zf < out[iv, iu]:
+                            out[iv, iu] = zf
+    return out
+
+
+@pytest.mark.parametrize("splat", ["pixel", "point"])
+@pytest.mark.parametrize("colour_size", [(40, 30), (80, 60), (24, 18)])
+def test_kernel_equals_a_per_pixel_reference_at_any_resolution(
+    splat: str, colour_size: tuple[int, int]
+) -> None:
+    """Bit for bit, with footprints of one pixel, 2 x 2 and larger (higher colour resolution),
+    near surfaces over far ones, holes, NaN and points behind the colour camera."""
+    rng = np.random.default_rng(7)
+    kd = Intrinsics(36.0, 35.0, 19.5, 14.5, 40, 30)
+    kc = Intrinsics(38.0, 37.5, 20.2, 14.1, 40, 30).scaled(*colour_size)
+    d = rng.uniform(0.4, 3.0, kd.shape).astype(np.float32)
+    d[8:20, 10:25] = 0.6
+    d[rng.random(kd.shape) < 0.15] = 0.0
+    d[3, 4] = np.nan
+    d[4, 4] = np.inf
+    d[5, 5] = 0.001  # lands behind the colour camera (zc <= 0)
+    rt = pose3_matrix((-0.04, 0.01, -0.01), (0.02, -0.03, 0.01, 1.0))
+    got = align_depth_to_color(d, kd, kc, rt, splat=splat)  # type: ignore[arg-type]
+    want = _reference_splat(d, kd, kc, rt, splat == "pixel")
+    assert np.count_nonzero(want) > 0.1 * want.size
+    np.testing.assert_array_equal(got, want)
+
+
+def test_alignment_into_a_reused_buffer() -> None:
+    rng = np.random.default_rng(3)
+    d = rng.uniform(0.5, 4.0, K.shape).astype(np.float32)
+    t = pose3_matrix((0.025, -0.01, 0.004), (0.01, -0.02, 0.005, 1.0))
+    buf = np.full(K.shape, 7.0, dtype=np.float32)  # stale content must not survive
+    out = align_depth_to_color(d, K, K, t, out=buf)
+    assert out is buf
+    np.testing.assert_array_equal(out, align_depth_to_color(d, K, K, t))
+    with pytest.raises(InputError, match="out must be"):
+        align_depth_to_color(d, K, K, t, out=np.zeros((10, 10), dtype=np.float32))
+    with pytest.raises(InputError, match="out must be"):
+        align_depth_to_color(d, K, K, t, out=np.zeros(K.shape, dtype=np.float64))  # type: ignore[arg-type]

@@ -227,3 +227,31 @@ def test_bad_parameters_and_inputs() -> None:
         f.integrate(d[:5], [], SMALL, Pose2(), MOUNT)
     with pytest.raises(InputError, match="unknown class"):
         f.probability("sofa")
+
+
+def test_integrate_rgbd_equals_align_then_integrate() -> None:
+    """The one-call path (buffers kept between frames) gives the same map, frame after frame,
+    and leaves its count scratch planes zero."""
+    from augmap.geometry import pose3_matrix
+    from augmap.semantic.camera import Intrinsics, align_depth_to_color
+
+    kd = Intrinsics(150.0, 150.0, 80.0, 60.0, 160, 120)
+    c_from_d = pose3_matrix((-0.03, 0.001, 0.0), (0.002, -0.001, 0.001, 1.0))
+    det = GroundTruthDetector(min_pixels=5)
+    scene = [*CHAIR, *seat_chair(2, CX - 1.0, CY + 0.8)]
+    a, b = SemanticFusion(SPEC), SemanticFusion(SPEC)
+    for p in [BACK, OBLIQUE, SIDE, BACK]:
+        d, _ = render(scene, p, kd)
+        _, inst = render(scene, p)
+        dets = det.detect(RGBDFrame(instance=inst, classes=CLASSES))
+        ua = a.integrate(align_depth_to_color(d, kd, SMALL, c_from_d), dets, SMALL, p, MOUNT)
+        ub = b.integrate_rgbd(d, dets, kd, SMALL, p, MOUNT, c_from_d)
+        assert ua == ub
+        assert b._scratch is not None and not any(s.any() for s in b._scratch)
+    for name in ("evidence", "obstacle", "hits", "labels", "ids"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    oa, ob = a.objects(include_small=True), b.objects(include_small=True)
+    assert len(oa) >= 2
+    assert [(o.id, o.class_name, o.centroid, o.cells, o.views, o.polygon.wkt) for o in oa] == [
+        (o.id, o.class_name, o.centroid, o.cells, o.views, o.polygon.wkt) for o in ob
+    ]

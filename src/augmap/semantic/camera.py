@@ -251,7 +251,7 @@ def backproject(depth: npt.ArrayLike, intr: Intrinsics) -> FloatArray:
 # alignment
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _align_kernel(
     depth: npt.NDArray[np.float32],
     kd: npt.NDArray[np.float64],
@@ -260,86 +260,103 @@ def _align_kernel(
     out: npt.NDArray[np.float32],
     pixel: bool,
 ) -> int:
-    """z-buffered forward warp of depth pixels into the colour image; returns pixels written.
+    """z-buffered forward warp of depth pixels into the colour image; returns the number of
+    depth pixels that landed in it.
 
     A depth pixel (u, v) at depth z is the point z * (R [x_u, y_v, 1]) + t with x_u = (u - cx)
     / fx; R's column terms are precomputed per column and per row. With ``pixel`` its two
     extreme corners (u -/+ 0.5, v -/+ 0.5) are projected and the colour pixels between them
-    filled, as the RealSense SDK's align does; otherwise only the centre is.
+    filled, as the RealSense SDK's align does; otherwise only the centre is (both "corners"
+    are then the centre: the same footprint and depth, (zc + zc) / 2 = zc exactly).
+
+    Each row is done in two passes: the projections of all its pixels (branch-free, so the
+    compiler vectorises it; invalid pixels compute garbage that the flag drops), then the
+    z-buffered writes. The nearest depth wins (a min over every write, so the order of the
+    writes does not matter); footprints of up to 2 x 2 colour pixels (equal or lower colour
+    resolution) are written without branches.
     """
     hd, wd = depth.shape
     hc, wc = out.shape
     fxd, fyd, cxd, cyd = kd[0], kd[1], kd[2], kd[3]
     fxc, fyc, cxc, cyc = kc[0], kc[1], kc[2], kc[3]
     half = 0.5 if pixel else 0.0
-    # column terms for the left (0) and right (1) corner, row terms for top (0) and bottom (1)
-    col = np.empty((2, wd, 3))
-    row = np.empty((2, hd, 3))
+    # column terms of the left (0..2) and right (3..5) corner, row terms of top and bottom
+    col = np.empty((6, wd))
+    row = np.empty((hd, 6))
     for k in range(2):
         off = -half if k == 0 else half
         for u in range(wd):
             a = (u + off - cxd) / fxd
             for i in range(3):
-                col[k, u, i] = a * rt[i, 0]
+                col[3 * k + i, u] = a * rt[i, 0]
         for v in range(hd):
             b = (v + off - cyd) / fyd
             for i in range(3):
-                row[k, v, i] = b * rt[i, 1] + rt[i, 2]
+                row[v, 3 * k + i] = b * rt[i, 1] + rt[i, 2]
+    c0x, c0y, c0z = col[0], col[1], col[2]
+    c1x, c1y, c1z = col[3], col[4], col[5]
     t0, t1, t2 = rt[0, 3], rt[1, 3], rt[2, 3]
     n = 0
-    ncorner = 2 if pixel else 1
     shrink = 1e-6 if pixel else 0.0
+    fwc = float(wc)
+    fhc = float(hc)
+    inf32 = np.float32(np.inf)
+    a_fu0 = np.empty(wd)
+    a_fv0 = np.empty(wd)
+    a_fu1 = np.empty(wd)
+    a_fv1 = np.empty(wd)
+    a_zf = np.empty(wd)
+    a_ok = np.empty(wd, dtype=np.bool_)
     for v in range(hd):
+        rx0, ry0, rz0 = row[v, 0], row[v, 1], row[v, 2]
+        rx1, ry1, rz1 = row[v, 3], row[v, 4], row[v, 5]
+        drow = depth[v]
         for u in range(wd):
-            z = depth[v, u]
-            if not (z > 0.0) or not (z < np.inf):
+            z = np.float64(drow[u])
+            zc = z * (c0z[u] + rz0) + t2
+            zc1 = z * (c1z[u] + rz1) + t2
+            iz = 1.0 / zc
+            iz1 = 1.0 / zc1
+            a_fu0[u] = fxc * (z * (c0x[u] + rx0) + t0) * iz + cxc + 0.5
+            a_fv0[u] = fyc * (z * (c0y[u] + ry0) + t1) * iz + cyc + 0.5
+            a_fu1[u] = fxc * (z * (c1x[u] + rx1) + t0) * iz1 + cxc + 0.5
+            a_fv1[u] = fyc * (z * (c1y[u] + ry1) + t1) * iz1 + cyc + 0.5
+            a_zf[u] = (zc + zc1) / 2
+            a_ok[u] = (z > 0.0) & (z < np.inf) & (zc > 0.0) & (zc1 > 0.0)
+        for u in range(wd):
+            if not a_ok[u]:
                 continue
-            fumin = np.inf
-            fumax = -np.inf
-            fvmin = np.inf
-            fvmax = -np.inf
-            zsum = 0.0
-            ok = True
-            for k in range(ncorner):
-                xc = z * (col[k, u, 0] + row[k, v, 0]) + t0
-                yc = z * (col[k, u, 1] + row[k, v, 1]) + t1
-                zc = z * (col[k, u, 2] + row[k, v, 2]) + t2
-                if zc <= 0.0:
-                    ok = False
-                    break
-                iz = 1.0 / zc
-                fu = fxc * xc * iz + cxc + 0.5
-                fv = fyc * yc * iz + cyc + 0.5
-                fumin = min(fumin, fu)
-                fumax = max(fumax, fu)
-                fvmin = min(fvmin, fv)
-                fvmax = max(fvmax, fv)
-                zsum += zc
-            if not ok:
-                continue
+            fu0, fu1, fv0, fv1 = a_fu0[u], a_fu1[u], a_fv0[u], a_fv1[u]
             # the footprint [fumin, fumax) shrunk by a hair so that a pixel whose corners land
             # exactly on pixel borders covers one pixel, not its neighbours too (float rounding)
-            fumin += shrink
-            fvmin += shrink
-            fumax -= shrink
-            fvmax -= shrink
-            if fumax < 0.0 or fvmax < 0.0 or fumin >= wc or fvmin >= hc:
+            fumin = min(fu0, fu1) + shrink
+            fumax = max(fu0, fu1) - shrink
+            fvmin = min(fv0, fv1) + shrink
+            fvmax = max(fv0, fv1) - shrink
+            if fumax < 0.0 or fvmax < 0.0 or fumin >= fwc or fvmin >= fhc:
                 continue
-            umin = int(math.floor(fumin))
-            vmin = int(math.floor(fvmin))
-            umax = int(math.floor(max(fumax, fumin)))
-            vmax = int(math.floor(max(fvmax, fvmin)))
-            umin = max(umin, 0)
-            vmin = max(vmin, 0)
-            umax = min(umax, wc - 1)
-            vmax = min(vmax, hc - 1)
-            zf = np.float32(zsum / ncorner)
-            for iv in range(vmin, vmax + 1):
-                for iu in range(umin, umax + 1):
-                    cur = out[iv, iu]
-                    if cur == 0.0 or zf < cur:
-                        out[iv, iu] = zf
-                        n += 1
+            zf = np.float32(a_zf[u])
+            umin = max(int(math.floor(fumin)), 0)
+            vmin = max(int(math.floor(fvmin)), 0)
+            umax = min(int(math.floor(max(fumax, fumin))), wc - 1)
+            vmax = min(int(math.floor(max(fvmax, fvmin))), hc - 1)
+            n += 1
+            if umax - umin <= 1 and vmax - vmin <= 1:
+                # the four corners of the (1..2) x (1..2) block; a repeated one is the same min
+                c = out[vmin, umin]
+                out[vmin, umin] = min(c if c != 0.0 else inf32, zf)
+                c = out[vmin, umax]
+                out[vmin, umax] = min(c if c != 0.0 else inf32, zf)
+                c = out[vmax, umin]
+                out[vmax, umin] = min(c if c != 0.0 else inf32, zf)
+                c = out[vmax, umax]
+                out[vmax, umax] = min(c if c != 0.0 else inf32, zf)
+            else:
+                for iv in range(vmin, vmax + 1):
+                    for iu in range(umin, umax + 1):
+                        c = out[iv, iu]
+                        if c == 0.0 or zf < c:
+                            out[iv, iu] = zf
     return n
 
 
@@ -349,6 +366,7 @@ def align_depth_to_color(
     color_intrinsics: Intrinsics,
     color_from_depth: npt.ArrayLike | None = None,
     splat: Splat = "pixel",
+    out: F32Array | None = None,
 ) -> F32Array:
     """Re-project a depth image into the colour camera (the paper's eq. 1), z-buffered.
 
@@ -376,7 +394,20 @@ def align_depth_to_color(
     rt = np.eye(4) if color_from_depth is None else np.asarray(color_from_depth, dtype=np.float64)
     if rt.shape != (4, 4) or not np.isfinite(rt).all():
         raise InputError(f"color_from_depth must be a finite 4x4 matrix, got shape {rt.shape}")
-    out = np.zeros(color_intrinsics.shape, dtype=np.float32)
+    if out is None:
+        out = np.zeros(color_intrinsics.shape, dtype=np.float32)
+    else:
+        if (
+            out.shape != color_intrinsics.shape
+            or out.dtype != np.float32
+            or not out.flags.c_contiguous
+            or not out.flags.writeable
+        ):
+            raise InputError(
+                f"out must be a writeable C-contiguous float32 array of shape "
+                f"{color_intrinsics.shape}, got {out.dtype} {out.shape}"
+            )
+        out.fill(0.0)
     ki = depth_intrinsics
     kc = color_intrinsics
     _align_kernel(

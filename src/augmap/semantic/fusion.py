@@ -43,7 +43,7 @@ from scipy import ndimage
 from augmap.errors import InputError
 from augmap.grid.occupancy import logit
 from augmap.grid.spec import GridSpec, Window, embed
-from augmap.semantic.camera import Intrinsics
+from augmap.semantic.camera import Intrinsics, Splat, align_depth_to_color
 from augmap.semantic.detectors import Detection
 from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera
 
@@ -96,6 +96,9 @@ def _frame_counts(
     gw: int,
     gh: int,
     k_all: int,
+    s_band: npt.NDArray[np.int32],
+    s_floor: npt.NDArray[np.int32],
+    s_lab: npt.NDArray[np.int32],
 ) -> tuple[
     npt.NDArray[np.int32],
     npt.NDArray[np.int32],
@@ -110,55 +113,82 @@ def _frame_counts(
     """Project a frame and count, per cell of its bounding window, band points, floor points and
     band points of each class (see :func:`augmap.semantic.projection.project` for the models).
 
+    One pass: the per-pixel ray terms are precomputed per column and per row (the same
+    arithmetic as the per-pixel form, so the same points), and the counts go straight into the
+    grid-sized scratch planes ``s_band``, ``s_floor`` (gh, gw) and ``s_lab`` (>= K, gh, gw),
+    which must be zero on entry and are zero again on return (only the window is copied out
+    and cleared).
+
     ``g`` = (origin x, origin y, cos yaw, sin yaw, 1 / resolution). Returns (n_band (h, w),
     n_floor (h, w), n_lab (K, h, w), ix0, iy0, ix1, iy1, points, labelled points).
     """
     h, w = depth.shape
     a0, a1, cx, cy = p[0], p[1], p[2], p[3]
     ox, oy, gc, gs, ires = g[0], g[1], g[2], g[3], g[4]
-    cap = ((h + stride - 1) // stride) * ((w + stride - 1) // stride)
-    cix = np.empty(cap, dtype=np.int32)
-    ciy = np.empty(cap, dtype=np.int32)
-    ccl = np.empty(cap, dtype=np.int32)  # -2 floor, -1 band unlabelled, k band of class k
+    t00, t01, t02, t03 = t[0, 0], t[0, 1], t[0, 2], t[0, 3]
+    t10, t11, t12, t13 = t[1, 0], t[1, 1], t[1, 2], t[1, 3]
+    t20, t21, t22, t23 = t[2, 0], t[2, 1], t[2, 2], t[2, 3]
+    # column terms: pinhole (u - cx) / fx; angle sin / cos of theta. Row terms likewise.
+    ca = np.empty(w)
+    cb = np.empty(w)
+    ra = np.empty(h)
+    rb = np.empty(h)
+    for u in range(w):
+        if model == 0:
+            ca[u] = (u - cx) / a0
+            cb[u] = 0.0
+        else:
+            theta = (u - cx) * a0
+            ca[u] = math.sin(theta)
+            cb[u] = math.cos(theta)
+    for v in range(h):
+        if model == 0:
+            ra[v] = (v - cy) / a1
+            rb[v] = 0.0
+        else:
+            phi = (v - cy) * a1
+            ra[v] = math.cos(phi)
+            rb[v] = math.sin(phi)
+    has_lab = lab.shape[0] > 1
     n = 0
     nl = 0
     ix0, iy0, ix1, iy1 = gw, gh, -1, -1
     for v in range(0, h, stride):
+        rav = ra[v]
+        rbv = rb[v]
         for u in range(0, w, stride):
             d = depth[v, u]
             if not (d > 0.0) or not (d <= max_range):
                 continue
             if model == 0:
-                x = (u - cx) / a0 * d
-                y = (v - cy) / a1 * d
+                x = ca[u] * d
+                y = rav * d
                 z = float(d)
             else:
-                theta = (u - cx) * a0
-                phi = (v - cy) * a1
-                r = d * math.cos(phi)
-                x = r * math.sin(theta)
-                y = d * math.sin(phi)
-                z = r * math.cos(theta)
-            mz = t[2, 0] * x + t[2, 1] * y + t[2, 2] * z + t[2, 3]
+                r = d * rav
+                x = r * ca[u]
+                y = d * rbv
+                z = r * cb[u]
+            mz = t20 * x + t21 * y + t22 * z + t23
             if mz > zhi:
                 continue
-            mx = t[0, 0] * x + t[0, 1] * y + t[0, 2] * z + t[0, 3] - ox
-            my = t[1, 0] * x + t[1, 1] * y + t[1, 2] * z + t[1, 3] - oy
+            mx = t00 * x + t01 * y + t02 * z + t03 - ox
+            my = t10 * x + t11 * y + t12 * z + t13 - oy
             gx = (gc * mx + gs * my) * ires
             gy = (-gs * mx + gc * my) * ires
             if not (gx >= 0.0 and gy >= 0.0 and gx < gw and gy < gh):
                 continue
             ix = int(gx)
             iy = int(gy)
-            cix[n] = ix
-            ciy[n] = iy
             if mz >= zlo:
-                k = lab[v, u] if lab.shape[0] > 1 else -1
-                ccl[n] = k
-                if k >= 0:
-                    nl += 1
+                s_band[iy, ix] += 1
+                if has_lab:
+                    k = lab[v, u]
+                    if k >= 0:
+                        s_lab[k, iy, ix] += 1
+                        nl += 1
             else:
-                ccl[n] = -2
+                s_floor[iy, ix] += 1
             ix0 = min(ix0, ix)
             iy0 = min(iy0, iy)
             ix1 = max(ix1, ix + 1)
@@ -169,20 +199,100 @@ def _frame_counts(
         return z2, z2, np.zeros((0, 0, 0), dtype=np.int32), 0, 0, 0, 0, 0, 0
     ww = ix1 - ix0
     hh = iy1 - iy0
-    n_band = np.zeros((hh, ww), dtype=np.int32)
-    n_floor = np.zeros((hh, ww), dtype=np.int32)
-    n_lab = np.zeros((max(k_all, 1), hh, ww), dtype=np.int32)
-    for i in range(n):
-        lx = cix[i] - ix0
-        ly = ciy[i] - iy0
-        k = ccl[i]
-        if k == -2:
-            n_floor[ly, lx] += 1
-        else:
-            n_band[ly, lx] += 1
-            if k >= 0:
-                n_lab[k, ly, lx] += 1
+    kk = max(k_all, 1)
+    n_band = np.empty((hh, ww), dtype=np.int32)
+    n_floor = np.empty((hh, ww), dtype=np.int32)
+    n_lab = np.empty((kk, hh, ww), dtype=np.int32)
+    for y in range(hh):
+        for x in range(ww):
+            n_band[y, x] = s_band[iy0 + y, ix0 + x]
+            s_band[iy0 + y, ix0 + x] = 0
+            n_floor[y, x] = s_floor[iy0 + y, ix0 + x]
+            s_floor[iy0 + y, ix0 + x] = 0
+    for k in range(kk):
+        for y in range(hh):
+            for x in range(ww):
+                n_lab[k, y, x] = s_lab[k, iy0 + y, ix0 + x]
+                s_lab[k, iy0 + y, ix0 + x] = 0
     return n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, n, nl
+
+
+@njit(cache=True)
+def _component_stats(
+    comp: npt.NDArray[np.int32],
+    n: int,
+    raw: npt.NDArray[np.bool_],
+    prob: npt.NDArray[np.float32],
+    old: npt.NDArray[np.int32],
+    gx0: float,
+    gy0: float,
+    ox: float,
+    oy: float,
+    res: float,
+    c: float,
+    s: float,
+) -> tuple[
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+]:
+    """Per component of one class's labelled sub-window: cells, sums of the cell-centre map x
+    and y, raw (not gap-closed) cells and the sum of their probability; and the overlaps with
+    the previous object ids (component, id, cells), sorted by (component, id).
+
+    Sums run over the cells in row-major order (as ``np.bincount`` does), so they are the same
+    numbers. ``gx0, gy0``: grid index of the sub-window's first cell.
+    """
+    h, w = comp.shape
+    cnt = np.zeros(n + 1, dtype=np.int64)
+    cx = np.zeros(n + 1)
+    cy = np.zeros(n + 1)
+    nraw = np.zeros(n + 1, dtype=np.int64)
+    psum = np.zeros(n + 1)
+    base = 1
+    npair = 0
+    for y in range(h):
+        for x in range(w):
+            if comp[y, x] > 0 and old[y, x] > 0:
+                npair += 1
+                base = max(base, old[y, x] + 1)
+    keys = np.empty(npair, dtype=np.int64)
+    j = 0
+    for y in range(h):
+        gy = gy0 + y + 0.5
+        for x in range(w):
+            ci = comp[y, x]
+            gx = gx0 + x + 0.5
+            cnt[ci] += 1
+            cx[ci] += ox + res * (c * gx - s * gy)
+            cy[ci] += oy + res * (s * gx + c * gy)
+            if raw[y, x]:
+                nraw[ci] += 1
+                psum[ci] += prob[y, x]
+            if ci > 0 and old[y, x] > 0:
+                keys[j] = np.int64(ci) * base + old[y, x]
+                j += 1
+    keys.sort()
+    nu = 0
+    for i in range(npair):
+        if i == 0 or keys[i] != keys[i - 1]:
+            nu += 1
+    p_comp = np.empty(nu, dtype=np.int64)
+    p_old = np.empty(nu, dtype=np.int64)
+    p_cnt = np.zeros(nu, dtype=np.int64)
+    q = -1
+    for i in range(npair):
+        if i == 0 or keys[i] != keys[i - 1]:
+            q += 1
+            p_comp[q] = keys[i] // base
+            p_old[q] = keys[i] % base
+        p_cnt[q] += 1
+    return cnt, cx, cy, nraw, psum, p_comp, p_old, p_cnt
 
 
 def action_for(
@@ -378,6 +488,11 @@ class SemanticFusion:
         self._touched: Window | None = None
         self._frames = 0
         self._poly_cache: dict[int, tuple[int, Any]] = {}
+        self._scratch: (
+            tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32]] | None
+        ) = None
+        self._lab_buf: npt.NDArray[np.int32] | None = None
+        self._aligned_buf: F32Array | None = None
         p = self.params
         self._l_hit = float(logit(p.p_hit))
         self._l_miss = float(logit(p.p_miss))
@@ -400,6 +515,22 @@ class SemanticFusion:
                 [self.evidence, np.zeros((1, *self.spec.shape), dtype=np.float32)], axis=0
             )
         return k
+
+    def _count_scratch(
+        self, k_all: int
+    ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32]]:
+        """Grid-sized zeroed count planes for :func:`_frame_counts` (kept between frames; the
+        kernel leaves them zero), re-made when the grid or the number of classes changes."""
+        sc = self._scratch
+        shape = self.spec.shape
+        if sc is None or sc[0].shape != shape or sc[2].shape[0] < max(k_all, 1):
+            sc = (
+                np.zeros(shape, dtype=np.int32),
+                np.zeros(shape, dtype=np.int32),
+                np.zeros((max(k_all, 1) + 4, *shape), dtype=np.int32),
+            )
+            self._scratch = sc
+        return sc
 
     @property
     def frames(self) -> int:
@@ -435,7 +566,8 @@ class SemanticFusion:
         det_cls = np.array([self.class_id(x.class_name) for x in detections], dtype=np.int32)
         k_all = len(self.class_names)
         if len(detections):
-            lab = _class_image(detections, det_cls, intr.shape)
+            lab = _class_image(detections, det_cls, intr.shape, self._lab_buf)
+            self._lab_buf = lab
         else:
             lab = np.full((1, 1), -1, dtype=np.int32)
         tm = map_from_camera(pose, mount)
@@ -459,12 +591,47 @@ class SemanticFusion:
             self.spec.width,
             self.spec.height,
             k_all,
+            *self._count_scratch(k_all),
         )
         if npts == 0:
             self._refresh_objects(None, None, t)
             return FrameUpdate(0, 0, 0, 0, None)
         win = Window(int(ix0), int(iy0), int(ix1), int(iy1))
         return self._apply_counts(win, n_band, n_floor, n_lab[:k_all], int(npts), int(nlab), t)
+
+    def integrate_rgbd(
+        self,
+        depth: npt.ArrayLike,
+        detections: Sequence[Detection],
+        depth_intr: Intrinsics,
+        color_intr: Intrinsics,
+        pose: PoseLike,
+        mount: npt.ArrayLike | None = None,
+        color_from_depth: npt.ArrayLike | None = None,
+        stamp: float | None = None,
+        splat: Splat = "pixel",
+    ) -> FrameUpdate:
+        """Align a raw depth frame to the colour camera and fuse it in one call.
+
+        The same as ``integrate(align_depth_to_color(depth, depth_intr, color_intr,
+        color_from_depth, splat), detections, color_intr, pose, mount, stamp)`` (same result),
+        but the aligned image and the class image are buffers kept between frames, so a
+        per-frame loop allocates no full-size image.
+
+        Args:
+            depth: (Hd, Wd) float32 metres from the depth camera (0/NaN invalid).
+            detections: masks in the colour image.
+            depth_intr, color_intr: the two cameras.
+            pose, mount, stamp: as in :meth:`integrate`.
+            color_from_depth: 4x4 colour optical <- depth optical (identity when None).
+            splat: see :func:`~augmap.semantic.camera.align_depth_to_color`.
+        """
+        buf = self._aligned_buf
+        if buf is None or buf.shape != color_intr.shape:
+            buf = np.zeros(color_intr.shape, dtype=np.float32)
+            self._aligned_buf = buf
+        aligned = align_depth_to_color(depth, depth_intr, color_intr, color_from_depth, splat, buf)
+        return self.integrate(aligned, detections, color_intr, pose, mount, stamp)
 
     def integrate_points(
         self,
@@ -610,19 +777,20 @@ class SemanticFusion:
             comp, n = ndimage.label(closed, structure=_EIGHT)
             if n == 0:
                 continue
-            flat = comp.reshape(-1)
-            sel = flat > 0
-            rawf = raw.reshape(-1)
-            gx = np.arange(crop.ix0 + x0, crop.ix0 + x1, dtype=np.float64) + 0.5
-            gy = np.arange(crop.iy0 + y0, crop.iy0 + y1, dtype=np.float64) + 0.5
-            wx = (ox + res * (c * gx[None, :] - s * gy[:, None])).reshape(-1)
-            wy = (oy + res * (s * gx[None, :] + c * gy[:, None])).reshape(-1)
-            cnt = np.bincount(flat, minlength=n + 1)
-            cx = np.bincount(flat, weights=wx, minlength=n + 1)
-            cy = np.bincount(flat, weights=wy, minlength=n + 1)
-            nraw = np.bincount(flat[rawf], minlength=n + 1)
-            probf = prob[sub].reshape(-1)
-            psum = np.bincount(flat[rawf], weights=probf[rawf], minlength=n + 1)
+            cnt, cx, cy, nraw, psum, p_comp, p_old, p_cnt = _component_stats(
+                comp,
+                n,
+                raw,
+                prob[sub],
+                old_ids[sub],
+                float(crop.ix0 + x0),
+                float(crop.iy0 + y0),
+                ox,
+                oy,
+                res,
+                c,
+                s,
+            )
             conf = psum / np.maximum(nraw, 1)
             viewed = np.zeros(n + 1, dtype=bool)
             if win is not None and positive is not None and k < positive.shape[0]:
@@ -635,7 +803,7 @@ class SemanticFusion:
                     pk = positive[k, py0 - wy0 : py1 - wy0, px0 - wx0 : px1 - wx0]
                     cc = comp[py0:py1, px0:px1][pk]
                     viewed[np.unique(cc[cc > 0])] = True
-            match = self._match(k, flat, sel, old_ids[sub].reshape(-1), old_records)
+            match = self._match(k, p_comp, p_old, p_cnt, old_records)
             slices = ndimage.find_objects(comp)
             for ci in range(1, n + 1):
                 sl_c = slices[ci - 1]
@@ -682,26 +850,25 @@ class SemanticFusion:
     @staticmethod
     def _match(
         k: int,
-        flat: npt.NDArray[np.int32],
-        sel: npt.NDArray[np.bool_],
-        old: npt.NDArray[np.int32],
+        p_comp: npt.NDArray[np.int64],
+        p_old: npt.NDArray[np.int64],
+        p_cnt: npt.NDArray[np.int64],
         old_records: dict[int, _Record],
     ) -> dict[int, int]:
-        """Component -> previous object id of class k by largest cell overlap (one-to-one)."""
-        pair = sel & (old > 0)
+        """Component -> previous object id of class k by largest cell overlap (one-to-one).
+
+        ``p_comp``, ``p_old``, ``p_cnt``: the (component, previous id) overlaps and their cell
+        counts, sorted by (component, id) (from :func:`_component_stats`)."""
         match: dict[int, int] = {}
-        if not pair.any():
+        if p_comp.size == 0:
             return match
-        cand_c = flat[pair].astype(np.int64)
-        cand_o = old[pair].astype(np.int64)
-        uo = np.unique(cand_o)
-        ok = np.array([i in old_records and old_records[i].cls == k for i in uo.tolist()], bool)
-        if not ok.any():
+        ok_ids = [
+            i for i in np.unique(p_old).tolist() if i in old_records and old_records[i].cls == k
+        ]
+        if not ok_ids:
             return match
-        keep = np.isin(cand_o, uo[ok])
-        base = int(cand_o.max()) + 1
-        uk, uc = np.unique(cand_c[keep] * base + cand_o[keep], return_counts=True)
-        comps_k, olds_k = uk // base, uk % base
+        keep = np.isin(p_old, ok_ids)
+        comps_k, olds_k, uc = p_comp[keep], p_old[keep], p_cnt[keep]
         used: set[int] = set()
         for j in np.lexsort((olds_k, -uc)).tolist():  # largest overlap first, ties: oldest id
             ci, oi = int(comps_k[j]), int(olds_k[j])
@@ -936,11 +1103,18 @@ def _apply_kernel(
 
 
 def _class_image(
-    detections: Sequence[Detection], det_cls: npt.NDArray[np.int32], shape: tuple[int, int]
+    detections: Sequence[Detection],
+    det_cls: npt.NDArray[np.int32],
+    shape: tuple[int, int],
+    out: npt.NDArray[np.int32] | None = None,
 ) -> npt.NDArray[np.int32]:
     """(H, W) class index per pixel (-1 none); overlapping masks go to the higher score. Only
-    each mask's box is touched."""
-    lab = np.full(shape, -1, dtype=np.int32)
+    each mask's box is touched. ``out``: an (H, W) int32 buffer to reuse (it is reset)."""
+    if out is not None and out.shape == shape:
+        lab = out
+        lab.fill(-1)
+    else:
+        lab = np.full(shape, -1, dtype=np.int32)
     for i in sorted(range(len(detections)), key=lambda j: detections[j].score):
         det = detections[i]
         if det.mask.shape != shape:

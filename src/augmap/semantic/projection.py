@@ -142,32 +142,55 @@ def _project_kernel(
 ) -> int:
     h, w = depth.shape
     a0, a1, cx, cy = p[0], p[1], p[2], p[3]
+    # per-column and per-row ray terms (the same arithmetic as per pixel, done once):
+    # pinhole (u - cx) / fx and (v - cy) / fy; angle sin / cos of theta and cos / sin of phi
+    ca = np.empty(w)
+    cb = np.empty(w)
+    ra = np.empty(h)
+    rb = np.empty(h)
+    for u in range(w):
+        if model == 0:
+            ca[u] = (u - cx) / a0
+            cb[u] = 0.0
+        else:
+            theta = (u - cx) * a0
+            ca[u] = math.sin(theta)
+            cb[u] = math.cos(theta)
+    for v in range(h):
+        if model == 0:
+            ra[v] = (v - cy) / a1
+            rb[v] = 0.0
+        else:
+            phi = (v - cy) * a1
+            ra[v] = math.cos(phi)
+            rb[v] = math.sin(phi)
+    t00, t01, t02, t03 = t[0, 0], t[0, 1], t[0, 2], t[0, 3]
+    t10, t11, t12, t13 = t[1, 0], t[1, 1], t[1, 2], t[1, 3]
+    t20, t21, t22, t23 = t[2, 0], t[2, 1], t[2, 2], t[2, 3]
     n = 0
     for v in range(0, h, stride):
+        rav = ra[v]
+        rbv = rb[v]
         for u in range(0, w, stride):
             if use_mask and not mask[v, u]:
                 continue
             d = depth[v, u]
             if not (d > 0.0) or not np.isfinite(d) or d > max_range:
                 continue
-            if model == 0:  # pinhole: a0 = fx, a1 = fy
-                x = (u - cx) / a0 * d
-                y = (v - cy) / a1 * d
+            if model == 0:  # pinhole
+                x = ca[u] * d
+                y = rav * d
                 z = float(d)
-            else:  # angle model: a0 = A_X, a1 = A_Y (rad / pixel)
-                theta = (u - cx) * a0
-                phi = (v - cy) * a1
-                r = d * math.cos(phi)
-                x = r * math.sin(theta)
-                y = d * math.sin(phi)
-                z = r * math.cos(theta)
-            mx = t[0, 0] * x + t[0, 1] * y + t[0, 2] * z + t[0, 3]
-            my = t[1, 0] * x + t[1, 1] * y + t[1, 2] * z + t[1, 3]
-            mz = t[2, 0] * x + t[2, 1] * y + t[2, 2] * z + t[2, 3]
+            else:  # angle model: r = d cos(phi), x = r sin(theta), y = d sin(phi)
+                r = d * rav
+                x = r * ca[u]
+                y = d * rbv
+                z = r * cb[u]
+            mz = t20 * x + t21 * y + t22 * z + t23
             if mz < zmin or mz > zmax:
                 continue
-            out_xyz[n, 0] = mx
-            out_xyz[n, 1] = my
+            out_xyz[n, 0] = t00 * x + t01 * y + t02 * z + t03
+            out_xyz[n, 1] = t10 * x + t11 * y + t12 * z + t13
             out_xyz[n, 2] = mz
             out_pix[n] = v * w + u
             n += 1
