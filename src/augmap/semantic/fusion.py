@@ -81,7 +81,7 @@ DEFAULT_ACTIONS: dict[str, Action] = {
 _EIGHT = np.ones((3, 3), dtype=bool)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _frame_counts(
     depth: npt.NDArray[np.float32],
     lab: npt.NDArray[np.int32],
@@ -113,8 +113,9 @@ def _frame_counts(
     """Project a frame and count, per cell of its bounding window, band points, floor points and
     band points of each class (see :func:`augmap.semantic.projection.project` for the models).
 
-    One pass: the per-pixel ray terms are precomputed per column and per row (the same
-    arithmetic as the per-pixel form, so the same points), and the counts go straight into the
+    The per-pixel ray terms are precomputed per column and per row (the same arithmetic as the
+    per-pixel form, so the same points), each row's points are computed in branch-free passes
+    (invalid pixels give garbage that the tests after them drop), and the counts go into the
     grid-sized scratch planes ``s_band``, ``s_floor`` (gh, gw) and ``s_lab`` (>= K, gh, gw),
     which must be zero on entry and are zero again on return (only the window is copied out
     and cleared).
@@ -128,19 +129,20 @@ def _frame_counts(
     t00, t01, t02, t03 = t[0, 0], t[0, 1], t[0, 2], t[0, 3]
     t10, t11, t12, t13 = t[1, 0], t[1, 1], t[1, 2], t[1, 3]
     t20, t21, t22, t23 = t[2, 0], t[2, 1], t[2, 2], t[2, 3]
-    # column terms: pinhole (u - cx) / fx; angle sin / cos of theta. Row terms likewise.
-    ca = np.empty(w)
-    cb = np.empty(w)
+    nu = (w + stride - 1) // stride  # columns taken: u = j * stride
+    ca = np.empty(nu)
+    cb = np.empty(nu)
     ra = np.empty(h)
     rb = np.empty(h)
-    for u in range(w):
+    for j in range(nu):
+        u = j * stride
         if model == 0:
-            ca[u] = (u - cx) / a0
-            cb[u] = 0.0
+            ca[j] = (u - cx) / a0
+            cb[j] = 0.0
         else:
             theta = (u - cx) * a0
-            ca[u] = math.sin(theta)
-            cb[u] = math.cos(theta)
+            ca[j] = math.sin(theta)
+            cb[j] = math.cos(theta)
     for v in range(h):
         if model == 0:
             ra[v] = (v - cy) / a1
@@ -150,32 +152,55 @@ def _frame_counts(
             ra[v] = math.cos(phi)
             rb[v] = math.sin(phi)
     has_lab = lab.shape[0] > 1
+    dr = np.empty(nu)
+    xs = np.empty(nu)
+    ys = np.empty(nu)
+    zs = np.empty(nu)
+    a_gx = np.empty(nu)
+    a_gy = np.empty(nu)
+    a_mz = np.empty(nu)
+    # each row in passes: gather depth, ray points, map transform (branch-free, vectorised),
+    # then the tests and the counts
     n = 0
     nl = 0
     ix0, iy0, ix1, iy1 = gw, gh, -1, -1
     for v in range(0, h, stride):
         rav = ra[v]
         rbv = rb[v]
-        for u in range(0, w, stride):
-            d = depth[v, u]
-            if not (d > 0.0) or not (d <= max_range):
-                continue
-            if model == 0:
-                x = ca[u] * d
-                y = rav * d
-                z = float(d)
-            else:
+        if stride == 1:
+            for j in range(nu):
+                dr[j] = depth[v, j]
+        else:
+            for j in range(nu):
+                dr[j] = depth[v, j * stride]
+        if model == 0:
+            for j in range(nu):
+                d = dr[j]
+                xs[j] = ca[j] * d
+                ys[j] = rav * d
+                zs[j] = d
+        else:
+            for j in range(nu):
+                d = dr[j]
                 r = d * rav
-                x = r * ca[u]
-                y = d * rbv
-                z = r * cb[u]
-            mz = t20 * x + t21 * y + t22 * z + t23
-            if mz > zhi:
-                continue
+                xs[j] = r * ca[j]
+                ys[j] = d * rbv
+                zs[j] = r * cb[j]
+        for j in range(nu):
+            x, y, z = xs[j], ys[j], zs[j]
+            a_mz[j] = t20 * x + t21 * y + t22 * z + t23
             mx = t00 * x + t01 * y + t02 * z + t03 - ox
             my = t10 * x + t11 * y + t12 * z + t13 - oy
-            gx = (gc * mx + gs * my) * ires
-            gy = (-gs * mx + gc * my) * ires
+            a_gx[j] = (gc * mx + gs * my) * ires
+            a_gy[j] = (-gs * mx + gc * my) * ires
+        for j in range(nu):
+            d = dr[j]
+            if not (d > 0.0) or not (d <= max_range):
+                continue
+            mz = a_mz[j]
+            if mz > zhi:
+                continue
+            gx, gy = a_gx[j], a_gy[j]
             if not (gx >= 0.0 and gy >= 0.0 and gx < gw and gy < gh):
                 continue
             ix = int(gx)
@@ -183,7 +208,7 @@ def _frame_counts(
             if mz >= zlo:
                 s_band[iy, ix] += 1
                 if has_lab:
-                    k = lab[v, u]
+                    k = lab[v, j * stride]
                     if k >= 0:
                         s_lab[k, iy, ix] += 1
                         nl += 1
