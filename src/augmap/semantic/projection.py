@@ -137,7 +137,8 @@ def _project_kernel(
     zmin: float,
     zmax: float,
     max_range: float,
-    out_xyz: npt.NDArray[np.float64],
+    out_xy: npt.NDArray[np.float64],
+    out_z: npt.NDArray[np.float64],
     out_pix: npt.NDArray[np.int64],
 ) -> int:
     h, w = depth.shape
@@ -189,9 +190,9 @@ def _project_kernel(
             mz = t20 * x + t21 * y + t22 * z + t23
             if mz < zmin or mz > zmax:
                 continue
-            out_xyz[n, 0] = t00 * x + t01 * y + t02 * z + t03
-            out_xyz[n, 1] = t10 * x + t11 * y + t12 * z + t13
-            out_xyz[n, 2] = mz
+            out_xy[n, 0] = t00 * x + t01 * y + t02 * z + t03
+            out_xy[n, 1] = t10 * x + t11 * y + t12 * z + t13
+            out_z[n] = mz
             out_pix[n] = v * w + u
             n += 1
     return n
@@ -250,7 +251,8 @@ def project(
         raise InputError(f"height band must have zmin <= zmax, got ({zmin}, {zmax})")
     s = int(stride)
     cap = ((d.shape[0] + s - 1) // s) * ((d.shape[1] + s - 1) // s)
-    xyz = np.empty((cap, 3))
+    xy = np.empty((cap, 2))
+    z = np.empty(cap)
     pix = np.empty(cap, dtype=np.int64)
     n = _project_kernel(
         np.ascontiguousarray(d, dtype=np.float32),
@@ -263,10 +265,13 @@ def project(
         float(zmin),
         float(zmax),
         float(max_range),
-        xyz,
+        xy,
+        z,
         pix,
     )
-    return MapPoints(xyz[:n, :2].copy(), xyz[:n, 2].copy(), pix[:n].copy(), t[:3, 3].copy())
+    if 2 * n < cap:  # mostly empty: do not keep the full-size buffers alive
+        return MapPoints(xy[:n].copy(), z[:n].copy(), pix[:n].copy(), t[:3, 3].copy())
+    return MapPoints(xy[:n], z[:n], pix[:n], t[:3, 3].copy())
 
 
 def project_pinhole(
