@@ -827,7 +827,8 @@ class SemanticFusion:
                 if py1 > py0 and px1 > px0:
                     pk = positive[k, py0 - wy0 : py1 - wy0, px0 - wx0 : px1 - wx0]
                     cc = comp[py0:py1, px0:px1][pk]
-                    viewed[np.unique(cc[cc > 0])] = True
+                    viewed[cc] = True
+                    viewed[0] = False
             match = self._match(k, p_comp, p_old, p_cnt, old_records)
             slices = ndimage.find_objects(comp)
             for ci in range(1, n + 1):
@@ -887,12 +888,11 @@ class SemanticFusion:
         match: dict[int, int] = {}
         if p_comp.size == 0:
             return match
-        ok_ids = [
-            i for i in np.unique(p_old).tolist() if i in old_records and old_records[i].cls == k
-        ]
+        olds = p_old.tolist()
+        ok_ids = {i for i in set(olds) if i in old_records and old_records[i].cls == k}
         if not ok_ids:
             return match
-        keep = np.isin(p_old, ok_ids)
+        keep = np.array([i in ok_ids for i in olds], dtype=bool)
         comps_k, olds_k, uc = p_comp[keep], p_old[keep], p_cnt[keep]
         used: set[int] = set()
         for j in np.lexsort((olds_k, -uc)).tolist():  # largest overlap first, ties: oldest id
