@@ -106,3 +106,25 @@ def test_pose3_inverse_and_points() -> None:
     out = transform_points3(m, pts)
     np.testing.assert_allclose(out[0], [1.0, 2.0, 3.0])
     np.testing.assert_allclose(transform_points3(pose3_inverse(m), out), pts, atol=1e-12)
+
+
+def test_public_api_names_resolve() -> None:
+    import subprocess
+    import sys
+
+    import augmap
+
+    # the lazy names are not imported by `import augmap` itself (fast CLI start-up)
+    code = "import sys, augmap; print('augmap.session' in sys.modules, 'gtsam' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
+    for name in augmap.__all__:
+        assert getattr(augmap, name) is not None, name
+    assert augmap.Session.__module__ == "augmap.session"
+    assert augmap.plan.__module__ == "augmap.nav.astar"
+    try:
+        augmap.not_a_name  # noqa: B018
+    except AttributeError as e:
+        assert "not_a_name" in str(e)
+    else:
+        raise AssertionError("unknown attribute did not raise")
