@@ -52,7 +52,7 @@ def _clip(x0: float, y0: float, x1: float, y1: float, w: int, h: int) -> tuple[b
 
 
 @njit(cache=True)
-def _trace(
+def trace_into(
     x0: float,
     y0: float,
     x1: float,
@@ -62,10 +62,11 @@ def _trace(
     out_x: npt.NDArray[np.int64],
     out_y: npt.NDArray[np.int64],
 ) -> tuple[int, bool]:
-    """Fill out_x/out_y with the cells the segment visits inside the grid.
+    """Fill out_x/out_y with the cells the segment visits inside the grid (numba, for kernels).
 
-    Returns (count, ends_inside): ends_inside is True when the last cell written is the cell
-    that contains (x1, y1).
+    Other numba kernels (the headset's sweep) call this directly with their own buffers, which
+    must hold at least w + h + 3 cells. Returns (count, ends_inside): ends_inside is True when
+    the last cell written is the cell that contains (x1, y1).
     """
     ok, t0, t1 = _clip(x0, y0, x1, y1, w, h)
     if not ok:
@@ -146,7 +147,7 @@ def trace_cells(
     cap = min(cap, width + height + 3)
     ox = np.empty(cap, dtype=np.int64)
     oy = np.empty(cap, dtype=np.int64)
-    n, _ = _trace(float(x0), float(y0), float(x1), float(y1), int(width), int(height), ox, oy)
+    n, _ = trace_into(float(x0), float(y0), float(x1), float(y1), int(width), int(height), ox, oy)
     return np.stack([ox[:n], oy[:n]], axis=1)
 
 
@@ -176,7 +177,7 @@ def update_beams(
     single = origins.shape[0] == 1
     for b in range(nb):
         k = 0 if single else b
-        n, inside = _trace(origins[k, 0], origins[k, 1], ends[b, 0], ends[b, 1], w, h, ox, oy)
+        n, inside = trace_into(origins[k, 0], origins[k, 1], ends[b, 0], ends[b, 1], w, h, ox, oy)
         if n == 0:
             continue
         last = n - 1 if (inside and hits[b]) else n

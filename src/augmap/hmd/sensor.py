@@ -42,7 +42,7 @@ from numba import njit
 
 from augmap.errors import InputError
 from augmap.grid.occupancy import LogOddsParams, OccupancyLayer, logit
-from augmap.grid.raytrace import _trace
+from augmap.grid.raytrace import trace_into
 from augmap.grid.spec import GridSpec, Window, embed
 from augmap.hmd.alignment import HmdAlignment
 from augmap.hmd.mesh import RayEngine, estimate_floor_z
@@ -284,7 +284,7 @@ def _sweep_update(
     ia = np.empty(max_set * (max_set + 1), dtype=np.float64)
     ib = np.empty(max_set * (max_set + 1), dtype=np.float64)
     for i in range(links.shape[0]):
-        cnt, _ = _trace(links[i, 0], links[i, 1], links[i, 2], links[i, 3], w, h, bx, by)
+        cnt, _ = trace_into(links[i, 0], links[i, 1], links[i, 2], links[i, 3], w, h, bx, by)
         for c in range(cnt):
             cx = bx[c]
             cy = by[c]
@@ -370,7 +370,7 @@ def _sweep_update(
             while q < m and sa[q] <= b:
                 b = max(b, sb[q])
                 q += 1
-            cnt, _ = _trace(ox + ux * a, oy + uy * a, ox + ux * b, oy + uy * b, w, h, bx, by)
+            cnt, _ = trace_into(ox + ux * a, oy + uy * a, ox + ux * b, oy + uy * b, w, h, bx, by)
             for c in range(cnt):
                 cx = bx[c]
                 cy = by[c]
