@@ -45,7 +45,7 @@ from augmap.grid.occupancy import logit
 from augmap.grid.spec import GridSpec, Window, embed
 from augmap.semantic.camera import Intrinsics, Splat, align_depth_to_color
 from augmap.semantic.detectors import Detection
-from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera
+from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera, ray_terms
 
 F32Array = npt.NDArray[np.float32]
 Action = Literal["occupied", "passable", "keepout", "ignore", "dynamic"]
@@ -124,33 +124,12 @@ def _frame_counts(
     n_floor (h, w), n_lab (K, h, w), ix0, iy0, ix1, iy1, points, labelled points).
     """
     h, w = depth.shape
-    a0, a1, cx, cy = p[0], p[1], p[2], p[3]
     ox, oy, gc, gs, ires = g[0], g[1], g[2], g[3], g[4]
     t00, t01, t02, t03 = t[0, 0], t[0, 1], t[0, 2], t[0, 3]
     t10, t11, t12, t13 = t[1, 0], t[1, 1], t[1, 2], t[1, 3]
     t20, t21, t22, t23 = t[2, 0], t[2, 1], t[2, 2], t[2, 3]
     nu = (w + stride - 1) // stride  # columns taken: u = j * stride
-    ca = np.empty(nu)
-    cb = np.empty(nu)
-    ra = np.empty(h)
-    rb = np.empty(h)
-    for j in range(nu):
-        u = j * stride
-        if model == 0:
-            ca[j] = (u - cx) / a0
-            cb[j] = 0.0
-        else:
-            theta = (u - cx) * a0
-            ca[j] = math.sin(theta)
-            cb[j] = math.cos(theta)
-    for v in range(h):
-        if model == 0:
-            ra[v] = (v - cy) / a1
-            rb[v] = 0.0
-        else:
-            phi = (v - cy) * a1
-            ra[v] = math.cos(phi)
-            rb[v] = math.sin(phi)
+    ca, cb, ra, rb = ray_terms(model, p, w, h, stride)
     has_lab = lab.shape[0] > 1
     dr = np.empty(nu)
     xs = np.empty(nu)

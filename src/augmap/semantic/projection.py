@@ -126,6 +126,45 @@ def map_from_camera(
 
 
 @njit(cache=True)
+def ray_terms(
+    model: int, p: npt.NDArray[np.float64], w: int, h: int, stride: int
+) -> tuple[
+    npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
+    """Per-column and per-row ray terms, the same arithmetic as per pixel but done once.
+
+    ``p`` = (a0, a1, cx, cy): pinhole (fx, fy, cx, cy) for ``model`` 0, the angle model's
+    radians per pixel for 1. Columns are u = j * stride. Returns (ca, cb, ra, rb): pinhole
+    (u - cx) / fx, 0, (v - cy) / fy, 0; angle sin / cos of theta and cos / sin of phi.
+    """
+    a0, a1, cx, cy = p[0], p[1], p[2], p[3]
+    nu = (w + stride - 1) // stride
+    ca = np.empty(nu)
+    cb = np.empty(nu)
+    ra = np.empty(h)
+    rb = np.empty(h)
+    for j in range(nu):
+        u = j * stride
+        if model == 0:
+            ca[j] = (u - cx) / a0
+            cb[j] = 0.0
+        else:
+            theta = (u - cx) * a0
+            ca[j] = math.sin(theta)
+            cb[j] = math.cos(theta)
+    for v in range(h):
+        if model == 0:
+            ra[v] = (v - cy) / a1
+            rb[v] = 0.0
+        else:
+            phi = (v - cy) * a1
+            ra[v] = math.cos(phi)
+            rb[v] = math.sin(phi)
+    return ca, cb, ra, rb
+
+
+@njit(cache=True)
 def _project_kernel(
     depth: npt.NDArray[np.float32],
     mask: npt.NDArray[np.bool_],
@@ -142,29 +181,7 @@ def _project_kernel(
     out_pix: npt.NDArray[np.int64],
 ) -> int:
     h, w = depth.shape
-    a0, a1, cx, cy = p[0], p[1], p[2], p[3]
-    # per-column and per-row ray terms (the same arithmetic as per pixel, done once):
-    # pinhole (u - cx) / fx and (v - cy) / fy; angle sin / cos of theta and cos / sin of phi
-    ca = np.empty(w)
-    cb = np.empty(w)
-    ra = np.empty(h)
-    rb = np.empty(h)
-    for u in range(w):
-        if model == 0:
-            ca[u] = (u - cx) / a0
-            cb[u] = 0.0
-        else:
-            theta = (u - cx) * a0
-            ca[u] = math.sin(theta)
-            cb[u] = math.cos(theta)
-    for v in range(h):
-        if model == 0:
-            ra[v] = (v - cy) / a1
-            rb[v] = 0.0
-        else:
-            phi = (v - cy) * a1
-            ra[v] = math.cos(phi)
-            rb[v] = math.sin(phi)
+    ca, cb, ra, rb = ray_terms(model, p, w, h, 1)
     t00, t01, t02, t03 = t[0, 0], t[0, 1], t[0, 2], t[0, 3]
     t10, t11, t12, t13 = t[1, 0], t[1, 1], t[1, 2], t[1, 3]
     t20, t21, t22, t23 = t[2, 0], t[2, 1], t[2, 2], t[2, 3]
