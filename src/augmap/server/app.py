@@ -658,6 +658,15 @@ def _safe_name(name: str | None, suffixes: tuple[str, ...], field: str) -> str:
 
 
 # -- the app --
+
+def _json_request(model: type[BaseModel], required: bool = False) -> dict[str, Any]:
+    """OpenAPI ``requestBody`` of a JSON body described by a pydantic model (the handlers read
+    and validate the body themselves, so FastAPI would not document it)."""
+    body: dict[str, Any] = {"content": {"application/json": {"schema": model.model_json_schema()}}}
+    if required:
+        body["required"] = True
+    return {"requestBody": body}
+
 def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     """The FastAPI app serving one session.
 
@@ -927,12 +936,7 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     @app.post(
         "/api/edits",
         tags=["edits"],
-        openapi_extra={
-            "requestBody": {
-                "content": {"application/json": {"schema": EditsBody.model_json_schema()}},
-                "required": True,
-            }
-        },
+        openapi_extra=_json_request(EditsBody, required=True),
     )
     async def post_edits(request: Request) -> dict[str, Any]:
         """Apply edits; answers with their ids once they are durable (committed to SQLite)."""
@@ -959,11 +963,7 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     @app.post(
         "/api/undo",
         tags=["edits"],
-        openapi_extra={
-            "requestBody": {
-                "content": {"application/json": {"schema": UndoBody.model_json_schema()}}
-            }
-        },
+        openapi_extra=_json_request(UndoBody),
     )
     async def post_undo(request: Request) -> dict[str, Any]:
         """Undo the latest active edit (of ``author`` if given); ``edit`` is null if none."""
@@ -972,11 +972,7 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     @app.post(
         "/api/redo",
         tags=["edits"],
-        openapi_extra={
-            "requestBody": {
-                "content": {"application/json": {"schema": UndoBody.model_json_schema()}}
-            }
-        },
+        openapi_extra=_json_request(UndoBody),
     )
     async def post_redo(request: Request) -> dict[str, Any]:
         """Redo the latest undone edit (of ``author`` if given); ``edit`` is null if none."""
@@ -1128,11 +1124,7 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     @app.post(
         "/api/alignment",
         tags=["hmd"],
-        openapi_extra={
-            "requestBody": {
-                "content": {"application/json": {"schema": AlignmentBody.model_json_schema()}}
-            }
-        },
+        openapi_extra=_json_request(AlignmentBody),
     )
     async def post_alignment(request: Request) -> dict[str, Any]:
         """A marker observation aligning the headset's frame to the map (see ``augmap.hmd``)."""
@@ -1154,12 +1146,7 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     @app.post(
         "/api/plan",
         tags=["nav"],
-        openapi_extra={
-            "requestBody": {
-                "content": {"application/json": {"schema": PlanBody.model_json_schema()}},
-                "required": True,
-            }
-        },
+        openapi_extra=_json_request(PlanBody, required=True),
     )
     async def post_plan(request: Request) -> dict[str, Any]:
         """An A* path on the current costmap from ``start`` (default: the robot) to ``goal``."""
