@@ -55,6 +55,8 @@ class SlamConfig:
     csm_angular_window_no_odom: float = _f(35.0, "half window without odometry (deg)")
     csm_translation_cost: float = _f(10.0, "score *= exp(-(w_t |dt| + w_r |dtheta|)^2): w_t")
     csm_rotation_cost: float = _f(1.0, "... w_r (per rad)")
+    csm_rotation_cost_trusted: float = _f(40.0, "w_r while odometry is trusted (see "
+                                                "local_rotation_prior)")
     csm_translation_cost_no_odom: float = _f(1.0, "w_t without odometry (the constant-velocity "
                                                   "guess is weaker than odometry)")
     csm_yaw_margin: float = _f(0.0, "with odometry: search angles scoring within this relative "
@@ -65,14 +67,30 @@ class SlamConfig:
     local_occupied_weight: float = _f(1.0, "refinement: weight of the grid term")
     local_translation_weight: float = _f(10.0, "refinement: weight pulling to the predicted "
                                                "translation")
-    local_rotation_weight: float = _f(40.0, "refinement: weight pulling to the initial yaw")
+    local_rotation_weight: float = _f(40.0, "refinement: weight of the rotation prior")
+    local_rotation_weight_trusted: float = _f(400.0, "... while odometry is trusted")
     local_iterations: int = _f(20, "refinement iterations")
-    local_rotation_prior: str = _f("search", "the rotation prior pulls to the correlative search's "
-                                             "yaw (search) or to the prediction (prediction)")
+    local_rotation_prior: str = _f("auto", "with odometry, the refinement's rotation prior pulls "
+                                           "to the search's yaw (search) or to the odometry "
+                                           "prediction (prediction, with the *_trusted weights); "
+                                           "auto = prediction while odometry is trusted (its "
+                                           "heading innovation RMS is under odom_trust_rms); "
+                                           "without odometry always to the search's")
+    odom_trust_rms: float = _f(0.46, "auto: odometry is trusted while the running RMS of its "
+                                     "heading innovation (search heading minus prediction) is "
+                                     "below this (deg; 10% hysteresis)")
+    odom_trust_drift: float = _f(0.3, "auto: ... and the running mean of that innovation per "
+                                      "metre travelled is below this (deg/m)")
+    odom_trust_window: float = _f(1000.0, "auto: horizon of that running RMS (moving scans)")
+    odom_trust_min_scans: int = _f(50, "auto: moving scans matched before odometry can be "
+                                        "trusted")
     # -- loop closure ----------------------------------------------------------------------------
     loop_enabled: bool = _f(True, "search loop closures against finished submaps")
     loop_min_score: float = _f(0.55, "accept a branch-and-bound match above this score")
-    loop_max_distance: float = _f(15.0, "only pairs of node and submap origin this close (m)")
+    loop_max_distance: float = _f(15.0, "only pairs of node and submap this close (m)")
+    loop_distance_to: str = _f("trajectory", "what loop_max_distance is measured to: the "
+                                             "submap's own trajectory (trajectory) or its origin "
+                                             "(origin, as Cartographer)")
     loop_sampling_ratio: float = _f(0.3, "fraction of candidate pairs searched, per submap")
     loop_linear_window: float = _f(7.0, "largest linear half window of the search (m)")
     loop_angular_window: float = _f(30.0, "largest angular half window (deg)")
@@ -113,7 +131,8 @@ class SlamConfig:
             if isinstance(v, int | float) and not math.isfinite(float(v)):
                 raise InputError(f"config field {f.name} = {v!r}: must be finite")
         positive = ("resolution", "max_range", "submap_scans", "loop_depth", "local_iterations",
-                    "final_iterations", "loop_max_distance", "loop_max_point_range")
+                    "final_iterations", "loop_max_distance", "loop_max_point_range",
+                    "odom_trust_rms", "odom_trust_drift", "odom_trust_window")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise InputError(f"config field {name} = {getattr(self, name)!r}: must be > 0")
@@ -128,9 +147,12 @@ class SlamConfig:
         if not 0.0 <= self.loop_sampling_ratio <= 1.0:
             raise InputError(f"config field loop_sampling_ratio = {self.loop_sampling_ratio!r}: "
                              "must be in [0, 1]")
-        if self.local_rotation_prior not in ("search", "prediction"):
+        if self.local_rotation_prior not in ("search", "prediction", "auto"):
             raise InputError(f"config field local_rotation_prior = {self.local_rotation_prior!r}: "
-                             "must be search or prediction")
+                             "must be search, prediction or auto")
+        if self.loop_distance_to not in ("trajectory", "origin"):
+            raise InputError(f"config field loop_distance_to = {self.loop_distance_to!r}: "
+                             "must be trajectory or origin")
         if self.loop_depth > 12:
             raise InputError(f"config field loop_depth = {self.loop_depth}: must be <= 12")
 

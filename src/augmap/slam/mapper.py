@@ -134,9 +134,20 @@ class Mapper:
         self._finished = False
         self._prev_node_odom: Pose2 | None = None
         self._want_opt = False
+        self._innov_ms = 0.0  # running mean square of the odometry heading innovation (rad^2)
+        self._innov_n = 0
+        self._innov_sum = 0.0  # running mean of the innovation (rad)
+        self._innov_dist = 0.0  # running mean of the distance per scan (m)
+        self._odom_trusted = False
+        self._xy: F64Array | None = None  # node positions cache (see _node_positions)
+        self._xy_opt = -1
+        # finished submaps' trajectories, sampled: node ids, start offset per submap, submap ids
+        self._traj_nodes = np.zeros(0, dtype=np.int64)
+        self._traj_start = np.zeros(0, dtype=np.int64)
+        self._traj_submaps: list[int] = []
         self.timing: dict[str, float] = {"local": 0.0, "insert": 0.0, "loop": 0.0, "optimize": 0.0}
         self.counts: dict[str, int] = {"loop_searches": 0, "loop_closures": 0, "csm": 0,
-                                       "no_points": 0}
+                                       "no_points": 0, "odom_trusted": 0}
 
     # ------------------------------------------------------------------------------------------
     # helpers
@@ -219,7 +230,12 @@ class Mapper:
             local = pred
             matching = self.active[0] if self.active else None
             if matching is not None and len(pts) >= 10:
-                local = self._match_local(matching, pts, pred, odom is not None)
+                local, free_yaw = self._match_local(matching, pts, pred, odom is not None)
+                if (odom is not None and free_yaw is not None
+                        and (delta.translation_norm() > 0.01 or abs(delta.yaw) > 0.0035)):
+                    # only while moving: standing still, odometry and scans agree trivially
+                    self._update_odom_trust(wrap_angle(free_yaw - pred.yaw),
+                                            delta.translation_norm())
             elif len(pts) < 10:
                 self.counts["no_points"] += 1
         if self._last_local is not None:
@@ -242,31 +258,78 @@ class Mapper:
                                    scan.laser_offset))
         return self._correction() @ local
 
-    def _match_local(self, sm: Submap, pts: F64Array, pred: Pose2, has_odom: bool) -> Pose2:
+    def _update_odom_trust(self, innovation: float, distance: float) -> None:
+        """Track how well odometry predicts the heading the scans measure.
+
+        ``innovation`` is the search's heading (under the weak ``csm_rotation_cost``, so the
+        prediction does not pull it) minus the odometry prediction, for a scan that moved
+        ``distance``. Over about ``odom_trust_window`` moving scans the running RMS of the
+        innovation (each term clipped at 2 deg, so a mismatch counts as one large error, not
+        an unbounded one) and its mean per metre (heading bias) decide, with 10% hysteresis,
+        whether odometry is trusted: then the local match's rotation priors pull to the
+        prediction. Noisy odometry (RMS) and biased odometry (drift per metre) are not.
+        """
+        c = self.config
+        clip = math.radians(2.0)
+        e = min(max(innovation, -clip), clip)
+        self._innov_n += 1
+        a = max(1.0 / c.odom_trust_window, 1.0 / self._innov_n)
+        self._innov_ms += a * (e * e - self._innov_ms)
+        self._innov_sum += a * (e - self._innov_sum)
+        self._innov_dist += a * (distance - self._innov_dist)
+        if self._innov_n < c.odom_trust_min_scans:
+            return
+        rms = math.degrees(math.sqrt(self._innov_ms))
+        drift = abs(math.degrees(self._innov_sum)) / max(self._innov_dist, 1e-3)
+        ratio = max(rms / c.odom_trust_rms, drift / c.odom_trust_drift)
+        if self._odom_trusted and ratio > 1.1:
+            self._odom_trusted = False
+        elif not self._odom_trusted and ratio < 1.0 / 1.1:
+            self._odom_trusted = True
+
+    @property
+    def odom_trusted(self) -> bool:
+        """Whether the local match currently pulls its heading to the odometry prediction."""
+        return self._odom_trusted
+
+    def _match_local(self, sm: Submap, pts: F64Array, pred: Pose2,
+                     has_odom: bool) -> tuple[Pose2, float | None]:
+        """(matched local pose, the search's heading under the free rotation cost or None)."""
         c = self.config
         inv = sm.local_pose.inverse()
         p_s = inv @ pred
         init = (p_s.x, p_s.y, p_s.yaw)
         use_csm = c.csm_enabled or not has_odom
+        free_yaw: float | None = None
+        trust = has_odom and (c.local_rotation_prior == "prediction"
+                              or (c.local_rotation_prior == "auto" and self._odom_trusted))
+        self.counts["odom_trusted"] += int(trust)
         if use_csm:
             lin = c.csm_linear_window if has_odom else c.csm_linear_window_no_odom
             ang = c.csm_angular_window if has_odom else c.csm_angular_window_no_odom
             step = max(angular_step(pts, sm.resolution), math.radians(c.csm_min_angle_step))
             wt = c.csm_translation_cost if has_odom else c.csm_translation_cost_no_odom
-            wr = c.csm_rotation_cost if has_odom else c.csm_rotation_cost_no_odom
+            if not has_odom:
+                wr = c.csm_rotation_cost_no_odom
+            else:
+                wr = c.csm_rotation_cost_trusted if trust else c.csm_rotation_cost
             m = correlative_match(sm.grid, sm.origin, sm.resolution, pts, init, lin,
                                   math.radians(ang), step, wt, wr, c.p_min,
-                                  yaw_margin=c.csm_yaw_margin if has_odom else 0.0)
+                                  yaw_margin=c.csm_yaw_margin if has_odom else 0.0,
+                                  free_rotation_cost=c.csm_rotation_cost if has_odom else None)
             self.counts["csm"] += 1
             init = (m.x, m.y, m.yaw)
+            if m.free_yaw is not None:
+                free_yaw = (sm.local_pose @ Pose2(0.0, 0.0, m.free_yaw)).yaw
         r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, init,
                         target=(p_s.x, p_s.y) if has_odom else (init[0], init[1]),
                         occupied_weight=c.local_occupied_weight,
                         translation_weight=c.local_translation_weight,
-                        rotation_weight=c.local_rotation_weight,
+                        rotation_weight=(c.local_rotation_weight_trusted if trust
+                                         else c.local_rotation_weight),
                         max_iterations=c.local_iterations, p_min=c.p_min,
-                        target_yaw=p_s.yaw if c.local_rotation_prior == "prediction" else None)
-        return sm.local_pose @ Pose2(r.x, r.y, r.yaw)
+                        target_yaw=p_s.yaw if trust else None)
+        return sm.local_pose @ Pose2(r.x, r.y, r.yaw), free_yaw
 
     def _insert_node(self, scan: ScanRecord, local: Pose2, pts: F64Array, frees: F64Array) -> None:
         c = self.config
@@ -318,6 +381,10 @@ class Mapper:
         if len(self.active) == 2 and self.active[0].num_scans >= 2 * c.submap_scans:
             finished = self.active.pop(0)
             finished.finish(c.loop_depth)
+            samples = self._trajectory_samples(finished)
+            self._traj_start = np.append(self._traj_start, len(self._traj_nodes))
+            self._traj_nodes = np.append(self._traj_nodes, samples)
+            self._traj_submaps.append(finished.index)
         self.timing["insert"] += time.perf_counter() - t0
         if c.loop_enabled:
             t1 = time.perf_counter()
@@ -367,14 +434,54 @@ class Mapper:
             self._closure_travel[k] = self._travel
         return True
 
+    def _node_positions(self) -> F64Array:
+        """Global (x, y) of every node, current estimate (cached until the graph changes)."""
+        k = len(self.nodes)
+        start = 0
+        if self._xy is not None and self._xy_opt == self.graph.optimizations:
+            start = len(self._xy)
+            if start == k:
+                return self._xy
+        corr = self._correction()
+        xy = np.empty((k, 2))
+        if start:
+            assert self._xy is not None
+            xy[:start] = self._xy
+        for n in self.nodes[start:]:
+            g = self.graph.nodes.get(n.id)
+            p = g if g is not None else corr @ n.local
+            xy[n.id] = (p.x, p.y)
+        self._xy, self._xy_opt = xy, self.graph.optimizations
+        return self._xy
+
+    def _trajectory_samples(self, sm: Submap) -> list[int]:
+        """Node ids along the submap's own trajectory, about every metre (for distance tests)."""
+        ids, last = [], -math.inf
+        for j in sm.node_ids:
+            t = self.nodes[j].travel
+            if t - last >= 1.0 or j == sm.node_ids[-1]:
+                ids.append(j)
+                last = t
+        return ids
+
     def _search_node(self, n: Node) -> None:
         c = self.config
         gn = self._node_global(n)
-        for sm in self.submaps:
-            if not sm.finished or sm.index in n.submaps:
-                continue
-            gs = self.graph.submaps[sm.index]
-            if math.hypot(gs.x - gn.x, gs.y - gn.y) > c.loop_max_distance:
+        finished = [sm for sm in self.submaps if sm.finished and sm.index not in n.submaps]
+        if not finished:
+            return
+        if c.loop_distance_to == "trajectory":
+            xy = self._node_positions()
+            d = np.hypot(xy[self._traj_nodes, 0] - gn.x, xy[self._traj_nodes, 1] - gn.y)
+            dmin = np.minimum.reduceat(d, self._traj_start)
+            near = dict(zip(self._traj_submaps, dmin.tolist(), strict=True))
+        for sm in finished:
+            if c.loop_distance_to == "trajectory":
+                dist = near[sm.index]
+            else:
+                gs = self.graph.submaps[sm.index]
+                dist = math.hypot(gs.x - gn.x, gs.y - gn.y)
+            if dist > c.loop_max_distance:
                 continue
             if not self._samplers[sm.index].pulse():
                 continue
@@ -382,14 +489,23 @@ class Mapper:
 
     def _search_submap(self, sm: Submap) -> None:
         c = self.config
-        gs = self.graph.submaps[sm.index]
         members = set(sm.node_ids)
         sampler = self._samplers[sm.index]
-        for n in self.nodes:
-            if n.id in members or n.id > sm.node_ids[-1]:
-                continue
-            gn = self._node_global(n)
-            if math.hypot(gs.x - gn.x, gs.y - gn.y) > c.loop_max_distance:
+        older = [n for n in self.nodes if n.id not in members and n.id <= sm.node_ids[-1]]
+        if not older:
+            return
+        xy = self._node_positions()
+        ids = np.array([n.id for n in older])
+        if c.loop_distance_to == "trajectory":
+            tx = xy[self._trajectory_samples(sm)]
+            dist = np.full(len(ids), np.inf)
+            for p in tx:  # one vectorised pass per trajectory sample (about one per metre)
+                np.minimum(dist, np.hypot(xy[ids, 0] - p[0], xy[ids, 1] - p[1]), out=dist)
+        else:
+            gs = self.graph.submaps[sm.index]
+            dist = np.hypot(xy[ids, 0] - gs.x, xy[ids, 1] - gs.y)
+        for n, dn in zip(older, dist.tolist(), strict=True):
+            if dn > c.loop_max_distance:
                 continue
             if not sampler.pulse():
                 continue
@@ -500,6 +616,7 @@ class Mapper:
             "loop_searches": self.counts["loop_searches"],
             "optimizations": self.graph.optimizations,
             "scans_without_points": self.counts["no_points"],
+            "scans_odometry_trusted": self.counts["odom_trusted"],
             "timing_s": {k: round(v, 3) for k, v in self.timing.items()},
             "submap_bytes": int(sum(s.nbytes for s in self.submaps)),
         }

@@ -38,6 +38,9 @@ class MatchResult:
     info: tuple[float, float, float, float, float, float] | None = None
     """Refinement only: the grid term's Gauss-Newton information (J^T J) at the solution, upper
     triangle (xx, xy, xyaw, yy, yyaw, yawyaw), in the cost's units (priors excluded)."""
+    free_yaw: float | None = None
+    """Correlative search only: the best yaw under ``free_rotation_cost`` instead of the
+    rotation cost (a heading measurement that the prediction does not pull)."""
 
 
 def angular_step(points: F64Array, resolution: float, percentile: float = 95.0) -> float:
@@ -57,8 +60,8 @@ def angular_step(points: F64Array, resolution: float, percentile: float = 95.0) 
 @nb.njit(cache=True, nogil=True)
 def _csm_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
                 pts: F64Array, cx: float, cy: float, cyaw: float,
-                n_ang: int, dang: float, n_lin: int, w_t: float, w_r: float) -> F64Array:
-    """Scores [angle, dy, dx] of the candidates around (cx, cy, cyaw)."""
+                n_ang: int, dang: float, n_lin: int) -> F64Array:
+    """Scores [angle, dy, dx] (mean cell probability) of the candidates around (cx, cy, cyaw)."""
     H, W = grid.shape
     na = 2 * n_ang + 1
     nl = 2 * n_lin + 1
@@ -89,9 +92,7 @@ def _csm_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
                         acc += p if p > pmin else pmin
                     else:
                         acc += pmin
-                sc = acc / max(n, 1)
-                t = math.hypot(dx * res, dy * res)
-                out[a, j, k] = sc * math.exp(-((t * w_t + abs(da) * w_r) ** 2))
+                out[a, j, k] = acc / max(n, 1)
     return out
 
 
@@ -100,7 +101,8 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
                       linear_window: float, angular_window: float,
                       angle_step: float | None = None, translation_cost: float = 0.1,
                       rotation_cost: float = 0.1, p_min: float = 0.1,
-                      yaw_margin: float = 0.0) -> MatchResult:
+                      yaw_margin: float = 0.0,
+                      free_rotation_cost: float | None = None) -> MatchResult:
     """Best pose of ``points`` in a window around ``initial`` (exhaustive, one-cell steps).
 
     The returned score is the motion-weighted one (``exp(-(w_t |dt| + w_r |dtheta|)^2)``).
@@ -108,13 +110,19 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
     relative margin of the best: of those, the angle closest to ``initial``'s yaw wins (the
     prediction's heading is kept unless the scan clearly disagrees). This biases the heading
     towards the prediction, so it only suits unbiased odometry (see NOTES.md).
+    With ``free_rotation_cost`` the result also carries ``free_yaw``, the best angle when the
+    rotation cost is that one instead (the same scores, re-weighted).
     """
     step = angle_step if angle_step is not None else angular_step(points, resolution)
     n_ang = max(0, math.ceil(angular_window / step))
     n_lin = max(0, math.ceil(linear_window / resolution))
-    sc = _csm_kernel(grid, origin[0], origin[1], resolution, p_min, np.ascontiguousarray(points),
-                     initial[0], initial[1], initial[2], n_ang, step, n_lin,
-                     translation_cost, rotation_cost)
+    raw = _csm_kernel(grid, origin[0], origin[1], resolution, p_min,
+                      np.ascontiguousarray(points), initial[0], initial[1], initial[2], n_ang,
+                      step, n_lin)
+    da = np.abs(np.arange(-n_ang, n_ang + 1) * step)[:, None, None]
+    lin = np.arange(-n_lin, n_lin + 1) * resolution
+    t = np.hypot(lin[None, :, None], lin[None, None, :]) * translation_cost
+    sc = raw * np.exp(-((t + da * rotation_cost) ** 2))
     a0, j0, k0 = np.unravel_index(int(np.argmax(sc)), sc.shape)
     a, j, k = int(a0), int(j0), int(k0)
     if yaw_margin > 0.0 and n_ang > 0:
@@ -123,9 +131,15 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
         a = int(near[np.argmin(np.abs(near - n_ang))])
         j0, k0 = np.unravel_index(int(np.argmax(sc[a])), sc[a].shape)
         j, k = int(j0), int(k0)
+    free_yaw = None
+    if free_rotation_cost is not None:
+        free = raw * np.exp(-((t + da * free_rotation_cost) ** 2))
+        af = int(np.unravel_index(int(np.argmax(free)), free.shape)[0])
+        free_yaw = initial[2] + (af - n_ang) * step
     return MatchResult(initial[0] + (int(k) - n_lin) * resolution,
                        initial[1] + (int(j) - n_lin) * resolution,
-                       initial[2] + (int(a) - n_ang) * step, float(sc[a, j, k]))
+                       initial[2] + (int(a) - n_ang) * step, float(sc[a, j, k]),
+                       free_yaw=free_yaw)
 
 
 # ----------------------------------------------------------------------------------------------
