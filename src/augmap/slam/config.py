@@ -79,8 +79,8 @@ class SlamConfig:
     odom_trust_rms: float = _f(0.46, "auto: odometry is trusted while the running RMS of its "
                                      "heading innovation (search heading minus prediction) is "
                                      "below this (deg; 10% hysteresis)")
-    odom_trust_drift: float = _f(0.3, "auto: ... and the running mean of that innovation per "
-                                      "metre travelled is below this (deg/m)")
+    odom_trust_bias: float = _f(0.2, "auto: ... and its running mean is below this fraction "
+                                     "of the RMS (a steady heading bias is not trusted)")
     odom_trust_window: float = _f(1000.0, "auto: horizon of that running RMS (moving scans)")
     odom_trust_min_scans: int = _f(50, "auto: moving scans matched before odometry can be "
                                         "trusted")
@@ -132,7 +132,7 @@ class SlamConfig:
                 raise InputError(f"config field {f.name} = {v!r}: must be finite")
         positive = ("resolution", "max_range", "submap_scans", "loop_depth", "local_iterations",
                     "final_iterations", "loop_max_distance", "loop_max_point_range",
-                    "odom_trust_rms", "odom_trust_drift", "odom_trust_window")
+                    "odom_trust_rms", "odom_trust_bias", "odom_trust_window")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise InputError(f"config field {name} = {getattr(self, name)!r}: must be > 0")

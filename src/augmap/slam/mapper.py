@@ -136,8 +136,7 @@ class Mapper:
         self._want_opt = False
         self._innov_ms = 0.0  # running mean square of the odometry heading innovation (rad^2)
         self._innov_n = 0
-        self._innov_sum = 0.0  # running mean of the innovation (rad)
-        self._innov_dist = 0.0  # running mean of the distance per scan (m)
+        self._innov_mean = 0.0  # running mean of the innovation (rad)
         self._odom_trusted = False
         self._xy: F64Array | None = None  # node positions cache (see _node_positions)
         self._xy_opt = -1
@@ -234,8 +233,7 @@ class Mapper:
                 if (odom is not None and free_yaw is not None
                         and (delta.translation_norm() > 0.01 or abs(delta.yaw) > 0.0035)):
                     # only while moving: standing still, odometry and scans agree trivially
-                    self._update_odom_trust(wrap_angle(free_yaw - pred.yaw),
-                                            delta.translation_norm())
+                    self._update_odom_trust(wrap_angle(free_yaw - pred.yaw))
             elif len(pts) < 10:
                 self.counts["no_points"] += 1
         if self._last_local is not None:
@@ -258,16 +256,16 @@ class Mapper:
                                    scan.laser_offset))
         return self._correction() @ local
 
-    def _update_odom_trust(self, innovation: float, distance: float) -> None:
+    def _update_odom_trust(self, innovation: float) -> None:
         """Track how well odometry predicts the heading the scans measure.
 
         ``innovation`` is the search's heading (under the weak ``csm_rotation_cost``, so the
-        prediction does not pull it) minus the odometry prediction, for a scan that moved
-        ``distance``. Over about ``odom_trust_window`` moving scans the running RMS of the
-        innovation (each term clipped at 2 deg, so a mismatch counts as one large error, not
-        an unbounded one) and its mean per metre (heading bias) decide, with 10% hysteresis,
+        prediction does not pull it) minus the odometry prediction, for a scan that moved.
+        Over about ``odom_trust_window`` moving scans the running RMS of the innovation (each
+        term clipped at 2 deg, so a mismatch counts as one large error, not an unbounded one)
+        and the share of it that is a steady bias (|mean| / RMS) decide, with 10% hysteresis,
         whether odometry is trusted: then the local match's rotation priors pull to the
-        prediction. Noisy odometry (RMS) and biased odometry (drift per metre) are not.
+        prediction. Noisy odometry (RMS) and biased odometry (bias share) are not trusted.
         """
         c = self.config
         clip = math.radians(2.0)
@@ -275,13 +273,12 @@ class Mapper:
         self._innov_n += 1
         a = max(1.0 / c.odom_trust_window, 1.0 / self._innov_n)
         self._innov_ms += a * (e * e - self._innov_ms)
-        self._innov_sum += a * (e - self._innov_sum)
-        self._innov_dist += a * (distance - self._innov_dist)
+        self._innov_mean += a * (e - self._innov_mean)
         if self._innov_n < c.odom_trust_min_scans:
             return
-        rms = math.degrees(math.sqrt(self._innov_ms))
-        drift = abs(math.degrees(self._innov_sum)) / max(self._innov_dist, 1e-3)
-        ratio = max(rms / c.odom_trust_rms, drift / c.odom_trust_drift)
+        rms = math.sqrt(self._innov_ms)
+        bias_share = abs(self._innov_mean) / max(rms, 1e-9)
+        ratio = max(math.degrees(rms) / c.odom_trust_rms, bias_share / c.odom_trust_bias)
         if self._odom_trusted and ratio > 1.1:
             self._odom_trusted = False
         elif not self._odom_trusted and ratio < 1.0 / 1.1:
