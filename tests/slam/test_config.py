@@ -40,6 +40,9 @@ def test_partial_and_nested_yaml(tmp_path: Path) -> None:
         ("- a\n- b\n", "expected a mapping"),
         ("a: [\n", "not valid YAML"),
         ("max_range: .nan\n", "must be finite"),
+        ("local_rotation_prior: odometry\n", "must be search, prediction or auto"),
+        ("loop_distance_to: centre\n", "must be trajectory or origin"),
+        ("odom_trust_rms: 0\n", "odom_trust_rms = 0.0: must be > 0"),
     ],
 )
 def test_bad_config(tmp_path: Path, text: str, match: str) -> None:

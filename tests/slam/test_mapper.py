@@ -87,6 +87,42 @@ def test_loop_closure_on_synthetic_loop() -> None:
     assert stats["scans"] == len(scans) and 0 < stats["inserted"] < len(scans)
 
 
+@pytest.mark.parametrize(
+    ("odometry", "trusted"),
+    [
+        ({"odom_drift": 0.0}, True),  # unbiased, low-noise odometry
+        ({"odom_drift": 0.02}, False),  # a steady heading bias of 1.1 deg/m
+        ({"odom_drift": 0.0, "odom_noise": (0.005, 0.02)}, False),  # 1.1 deg heading noise/step
+    ],
+)
+def test_odometry_heading_is_trusted_only_when_it_proves_accurate(odometry: dict,
+                                                                  trusted: bool) -> None:
+    scans = make_scans(loop_path(laps=0.4), seed=2, **odometry)
+    m = _run(scans, SlamConfig(loop_enabled=False))
+    n = m.stats()["scans_odometry_trusted"]
+    # measured: 229 of 280 scans trusted for clean odometry, none for the other two
+    if trusted:
+        assert m.odom_trusted and n > 0.6 * len(scans)
+    else:
+        assert not m.odom_trusted and n == 0
+    # the explicit modes do not look at the innovations
+    fixed = _run(scans[:60], SlamConfig(loop_enabled=False, local_rotation_prior="search"))
+    assert fixed.stats()["scans_odometry_trusted"] == 0
+    pinned = _run(scans[:60], SlamConfig(loop_enabled=False, local_rotation_prior="prediction"))
+    assert pinned.stats()["scans_odometry_trusted"] == 59  # every scan after the first
+
+
+def test_loop_candidates_by_distance_to_the_submap_trajectory() -> None:
+    """A node near the far end of a long submap is a candidate although the submap's origin is
+    beyond loop_max_distance; measuring to the origin (Cartographer's way) misses it."""
+    scans = make_scans(loop_path(), seed=0)
+    cfg = SlamConfig(loop_max_distance=4.0)
+    traj = _run(scans, cfg)
+    origin = _run(scans, cfg.replace(loop_distance_to="origin"))
+    assert traj.counts["loop_searches"] > origin.counts["loop_searches"]
+    assert traj.loop_closures >= origin.loop_closures
+
+
 @pytest.mark.slow
 def test_intel_without_odometry(dataset: Callable[..., Path]) -> None:
     """Laser only: constant-velocity prediction and the wider correlative window."""
@@ -158,3 +194,22 @@ def test_intel_first_1500_scans(dataset: Callable[..., Path]) -> None:
     assert res["rot_mean"] < 0.5, res
     assert m.loop_closures > 10
     assert math.isfinite(m.graph.last_error or 0.0)
+    # Intel's odometry heading drifts ~3 deg/m: it is never trusted
+    assert m.stats()["scans_odometry_trusted"] == 0
+
+
+@pytest.mark.slow
+def test_hospital_first_1500_scans(dataset: Callable[..., Path]) -> None:
+    """The hospital's odometry heading is better than scan matching along its corridors: it is
+    trusted after the first 50 moving scans, and the relations inside the span stay small."""
+    log = read_carmen(dataset("slam", "fr-clinic", "fr-clinic_robotlaser.clf.bz2"))
+    rel = read_relations(dataset("slam", "fr-clinic", "fr-clinic.relations"))
+    m = _run(log[:1500], SlamConfig())
+    traj = m.trajectory()
+    keys = {t for t, _ in traj}
+    res = evaluate_relations(traj, [r for r in rel if r.t1 in keys and r.t2 in keys])
+    assert res["n"] > 500 and res["missing"] == 0
+    assert m.stats()["scans_odometry_trusted"] > 1400
+    # measured 0.057 m / 0.57 deg over this span (0.056 m / 0.81 deg with the search prior)
+    assert res["trans_mean"] < 0.075, res
+    assert res["rot_mean"] < 0.7, res
