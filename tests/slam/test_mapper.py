@@ -112,6 +112,26 @@ def test_odometry_heading_is_trusted_only_when_it_proves_accurate(odometry: dict
     assert pinned.stats()["scans_odometry_trusted"] == 59  # every scan after the first
 
 
+@pytest.mark.parametrize(
+    ("odometry", "beams", "end_bound", "max_bound"),
+    [
+        # unbiased odometry is trusted: measured mean 0.048, end 0.064, max 0.135 m
+        ({"odom_drift": 0.0}, 180, 0.1, 0.18),
+        # a 360-beam (0.5 deg) laser, biased odometry: measured mean 0.075, end 0.038, max 0.152 m
+        ({}, 360, 0.08, 0.2),
+    ],
+)
+def test_synthetic_loop_closes_with_trusted_odometry_and_360_beams(
+        odometry: dict, beams: int, end_bound: float, max_bound: float) -> None:
+    truth = loop_path()
+    scans = make_scans(truth, seed=0, n_beams=beams, **odometry)
+    m = _run(scans, SlamConfig())
+    e = _errors(m, truth)
+    assert m.loop_closures >= 5
+    assert e[-1] < end_bound and e.max() < max_bound, (e.mean(), e[-1], e.max())
+    assert (m.stats()["scans_odometry_trusted"] > 0) == (odometry.get("odom_drift") == 0.0)
+
+
 def test_loop_candidates_by_distance_to_the_submap_trajectory() -> None:
     """A node near the far end of a long submap is a candidate although the submap's origin is
     beyond loop_max_distance; measuring to the origin (Cartographer's way) misses it."""
