@@ -494,7 +494,9 @@ class Mapper:
         xy = self._node_positions()
         ids = np.array([n.id for n in older])
         if c.loop_distance_to == "trajectory":
-            tx = xy[self._trajectory_samples(sm)]
+            k = self._traj_submaps.index(sm.index)
+            end = self._traj_start[k + 1] if k + 1 < len(self._traj_start) else None
+            tx = xy[self._traj_nodes[self._traj_start[k]:end]]
             dist = np.full(len(ids), np.inf)
             for p in tx:  # one vectorised pass per trajectory sample (about one per metre)
                 np.minimum(dist, np.hypot(xy[ids, 0] - p[0], xy[ids, 1] - p[1]), out=dist)

@@ -132,7 +132,9 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
         j0, k0 = np.unravel_index(int(np.argmax(sc[a])), sc[a].shape)
         j, k = int(j0), int(k0)
     free_yaw = None
-    if free_rotation_cost is not None:
+    if free_rotation_cost == rotation_cost:
+        free_yaw = initial[2] + (int(a0) - n_ang) * step
+    elif free_rotation_cost is not None:
         free = raw * np.exp(-((t + da * free_rotation_cost) ** 2))
         af = int(np.unravel_index(int(np.argmax(free)), free.shape)[0])
         free_yaw = initial[2] + (af - n_ang) * step
