@@ -97,34 +97,53 @@ def bench_grid(name: str, cost: U8, s: tuple[int, int], g: tuple[int, int], repe
     weights = np.where(cost >= 253, np.inf, 1.0).astype(np.float32)
     # pyastar2d takes (row, col) = (iy, ix)
     ps, pg = (s[1], s[0]), (g[1], g[0])
-    cases = ((8, "euclidean", True, True), (8, "octile", True, True),
-             (8, "euclidean", True, False), (8, "octile", True, False),
-             (4, "manhattan", False, True))
+    cases = (
+        (8, "euclidean", True, True),
+        (8, "octile", True, True),
+        (8, "euclidean", True, False),
+        (8, "octile", True, False),
+        (4, "manhattan", False, True),
+    )
     for conn, heur, peer_diag, jump in cases:
         cfg = AStarConfig(connectivity=conn, heuristic=heur, jump_points=jump)  # type: ignore[arg-type]
         planner = AStarPlanner(cfg)
         search = "jump point search" if jump and planner._uniform_multiplier(cost) > 0 else "A*"
-        (ours, path), (peer, ppath) = best_of([
-            lambda p=planner: p.plan_cells(cost, spec, s, g),
-            lambda d=peer_diag: pyastar2d.astar_path(weights, ps, pg, allow_diagonal=d),
-        ], repeat)
+        (ours, path), (peer, ppath) = best_of(
+            [
+                lambda p=planner: p.plan_cells(cost, spec, s, g),
+                lambda d=peer_diag: pyastar2d.astar_path(weights, ps, pg, allow_diagonal=d),
+            ],
+            repeat,
+        )
         assert ppath is not None
-        suffix = (f"{conn}conn" + ("_octile" if heur == "octile" else "")
-                  + ("" if jump else "_plain"))
+        suffix = (
+            f"{conn}conn" + ("_octile" if heur == "octile" else "") + ("" if jump else "_plain")
+        )
         steps = np.diff(np.asarray(ppath, dtype=np.float64), axis=0)
         peer_len = float(np.hypot(steps[:, 0], steps[:, 1]).sum()) * spec.resolution
-        emit(bench=f"astar_{name}_{suffix}", value=round(ours, 6), unit="s",
-             peer=f"pyastar2d {'8' if peer_diag else '4'}-connected", peer_value=round(peer, 6),
-             ratio=round(ours / peer, 3), expanded=path.expanded,  # type: ignore[attr-defined]
-             length_m=round(path.length_m, 3),  # type: ignore[attr-defined]
-             peer_length_m=round(peer_len, 3), cells=int(cost.size), heuristic=heur,
-             default_heuristic=heur == AStarConfig().heuristic, search=search,
-             paper_replan_s=PAPER_REPLAN_S)
+        emit(
+            bench=f"astar_{name}_{suffix}",
+            value=round(ours, 6),
+            unit="s",
+            peer=f"pyastar2d {'8' if peer_diag else '4'}-connected",
+            peer_value=round(peer, 6),
+            ratio=round(ours / peer, 3),
+            expanded=path.expanded,  # type: ignore[attr-defined]
+            length_m=round(path.length_m, 3),  # type: ignore[attr-defined]
+            peer_length_m=round(peer_len, 3),
+            cells=int(cost.size),
+            heuristic=heur,
+            default_heuristic=heur == AStarConfig().heuristic,
+            search=search,
+            paper_replan_s=PAPER_REPLAN_S,
+        )
 
 
 def bench_maps(repeat: int) -> None:
-    maps = [("willow_garage", "willow_garage", "willow-2010-02-18-0.10.yaml"),
-            ("hbrs_c069", "hbrs_brsu_c069", "map.yaml")]
+    maps = [
+        ("willow_garage", "willow_garage", "willow-2010-02-18-0.10.yaml"),
+        ("hbrs_c069", "hbrs_brsu_c069", "map.yaml"),
+    ]
     for name, folder, file in maps:
         p = dataset_path("maps", folder, file)
         if p is None:
@@ -167,9 +186,16 @@ def bench_replan(repeat: int) -> None:
             lat.append(d.latency_s)
         r.dynamic.clear()
     value = statistics.mean(lat)
-    emit(bench="replan_latency_classroom", value=round(value, 6), unit="s",
-         peer="paper (Chiang & Huang 2026) mean replanning", peer_value=PAPER_REPLAN_S,
-         ratio=round(value / PAPER_REPLAN_S, 5), replans=len(lat), cells=int(cost.size))
+    emit(
+        bench="replan_latency_classroom",
+        value=round(value, 6),
+        unit="s",
+        peer="paper (Chiang & Huang 2026) mean replanning",
+        peer_value=PAPER_REPLAN_S,
+        ratio=round(value / PAPER_REPLAN_S, 5),
+        replans=len(lat),
+        cells=int(cost.size),
+    )
 
 
 def bench_fuzzy(repeat: int) -> None:
@@ -192,8 +218,11 @@ def bench_fuzzy(repeat: int) -> None:
     for k, p in cfg.output_sets.items():
         L[k] = fuzz.trapmf(L.universe, list(p))
         R[k] = fuzz.trapmf(R.universe, list(p))
-    sim = ctrl.ControlSystemSimulation(ctrl.ControlSystem(
-        [ctrl.Rule(D[d] & A[a], (L[lo], R[ro])) for (d, a), (lo, ro) in cfg.rules.items()]))
+    sim = ctrl.ControlSystemSimulation(
+        ctrl.ControlSystem(
+            [ctrl.Rule(D[d] & A[a], (L[lo], R[ro])) for (d, a), (lo, ro) in cfg.rules.items()]
+        )
+    )
     rng = np.random.default_rng(0)
     ds, angs = rng.uniform(0, 3, 2000), rng.uniform(0, 180, 2000)
     fc.decide(1.0, 90.0)
@@ -208,9 +237,15 @@ def bench_fuzzy(repeat: int) -> None:
         sim.input["angle"] = a
         sim.compute()
     peer = (time.perf_counter() - t0) / n_peer
-    emit(bench="fuzzy_decision", value=round(ours * 1e6, 3), unit="us",
-         peer="scikit-fuzzy ControlSystemSimulation", peer_value=round(peer * 1e6, 1),
-         ratio=round(ours / peer, 6), budget_us=50)
+    emit(
+        bench="fuzzy_decision",
+        value=round(ours * 1e6, 3),
+        unit="us",
+        peer="scikit-fuzzy ControlSystemSimulation",
+        peer_value=round(peer * 1e6, 1),
+        ratio=round(ours / peer, 6),
+        budget_us=50,
+    )
 
 
 def main() -> None:

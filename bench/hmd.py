@@ -142,8 +142,14 @@ def main() -> int:
     rates["numpy"] = len(sub) / (time.perf_counter() - t0)
     base = rates.get("embree")
     for name, rate in rates.items():
-        emit(bench=f"hmd_rays_per_s_{name}", value=round(rate), unit="rays/s", peer="embree",
-             ratio=round(rate / base, 3) if base else None, faces=len(mesh.faces))
+        emit(
+            bench=f"hmd_rays_per_s_{name}",
+            value=round(rate),
+            unit="rays/s",
+            peer="embree",
+            ratio=round(rate / base, 3) if base else None,
+            faces=len(mesh.faces),
+        )
 
     # -- one update ---------------------------------------------------------------------------
     for name, eng in engines.items():
@@ -161,18 +167,27 @@ def main() -> int:
             p, dd, _ = probe.rays(h)
             hits = eng.intersect(p, dd)
             hit = hits.hit
-            horiz = np.where(hit, hits.distance * np.cos(np.arcsin(np.clip(dd[:, 2], -1, 1))),
-                             np.inf)
+            horiz = np.where(
+                hit, hits.distance * np.cos(np.arcsin(np.clip(dd[:, 2], -1, 1))), np.inf
+            )
             ok = hit & (horiz <= cfg.max_distance)
             hz = hits.points[:, 2] - floor
             mark = ok & (hz >= cfg.z_min) & (hz <= cfg.z_max)
             layer.update_beams(p[:2], hits.points[ok, :2], mark[ok])
             peer.append(time.perf_counter() - t0)
         med, pmed = statistics.median(ours), statistics.median(peer)
-        emit(bench=f"hmd_update_ms_{name}", value=round(med * 1e3, 2), unit="ms",
-             peer="per-beam OccupancyLayer.update_beams", ratio=round(med / pmed, 3),
-             peer_value=round(pmed * 1e3, 2), p95=round(float(np.percentile(ours, 95)) * 1e3, 2),
-             target_ms=20.0, rays=cfg.ray_count, resolution=spec.resolution)
+        emit(
+            bench=f"hmd_update_ms_{name}",
+            value=round(med * 1e3, 2),
+            unit="ms",
+            peer="per-beam OccupancyLayer.update_beams",
+            ratio=round(med / pmed, 3),
+            peer_value=round(pmed * 1e3, 2),
+            p95=round(float(np.percentile(ours, 95)) * 1e3, 2),
+            target_ms=20.0,
+            rays=cfg.ray_count,
+            resolution=spec.resolution,
+        )
 
     # -- auto-mapping: only the gaze cone is cast ------------------------------------------------
     cone_cfg = HmdSensorConfig(floor_z=floor, heading_cone=np.radians(60.0))
@@ -186,9 +201,16 @@ def main() -> int:
         lidar.observe(eng, h)
         cone.append(time.perf_counter() - t0)
         n_cast.append(lidar.last.rays if lidar.last else 0)
-    emit(bench="hmd_update_ms_cone60", value=round(statistics.median(cone) * 1e3, 2), unit="ms",
-         peer="full 360 x 90 sweep", ratio=round(statistics.median(cone) / med, 3),
-         rays=int(statistics.median(n_cast)), engine=eng.name, target_ms=20.0)
+    emit(
+        bench="hmd_update_ms_cone60",
+        value=round(statistics.median(cone) * 1e3, 2),
+        unit="ms",
+        peer="full 360 x 90 sweep",
+        ratio=round(statistics.median(cone) / med, 3),
+        rays=int(statistics.median(n_cast)),
+        engine=eng.name,
+        target_ms=20.0,
+    )
 
     # -- full projection ------------------------------------------------------------------------
     full_projection(mesh, spec, cfg.z_min, cfg.z_max, floor_z=floor)  # compile
@@ -201,10 +223,18 @@ def main() -> int:
     peer_img = peer_full_projection(mesh, spec, floor + cfg.z_min, floor + cfg.z_max)
     t_peer = time.perf_counter() - t0
     agree = float(((full == 100) == (peer_img > 0)).mean())
-    emit(bench="hmd_full_projection_ms", value=round(min(times) * 1e3, 2), unit="ms",
-         peer="python loop + cv2.fillPoly", ratio=round(min(times) / t_peer, 4),
-         peer_value=round(t_peer * 1e3, 1), agree=round(agree, 4), faces=len(mesh.faces),
-         resolution=spec.resolution, cells=spec.width * spec.height)
+    emit(
+        bench="hmd_full_projection_ms",
+        value=round(min(times) * 1e3, 2),
+        unit="ms",
+        peer="python loop + cv2.fillPoly",
+        ratio=round(min(times) / t_peer, 4),
+        peer_value=round(t_peer * 1e3, 1),
+        agree=round(agree, 4),
+        faces=len(mesh.faces),
+        resolution=spec.resolution,
+        cells=spec.width * spec.height,
+    )
 
     # -- quality: rays mode vs full projection ----------------------------------------------------
     lidar = VirtualLidar(spec, cfg)
@@ -214,9 +244,16 @@ def main() -> int:
     tri = lidar.layer_trinary()
     occ_r, occ_f = tri == 100, full == 100
     iou = float((occ_r & occ_f).sum() / (occ_r | occ_f).sum())
-    emit(bench="hmd_rays_vs_full_iou", value=round(iou, 4), unit="IoU", peer="full projection",
-         ratio=round(iou, 4), sweeps=len(heads[::40]),
-         free_on_geometry=int(((tri == 0) & occ_f).sum()), occupied_cells=int(occ_f.sum()))
+    emit(
+        bench="hmd_rays_vs_full_iou",
+        value=round(iou, 4),
+        unit="IoU",
+        peer="full projection",
+        ratio=round(iou, 4),
+        sweeps=len(heads[::40]),
+        free_on_geometry=int(((tri == 0) & occ_f).sum()),
+        occupied_cells=int(occ_f.sum()),
+    )
     return 0
 
 

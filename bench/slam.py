@@ -23,17 +23,28 @@ from pathlib import Path
 DATASETS = {
     "intel": ("slam/intel/intel.clf.bz2", "slam/intel/intel.relations"),
     "aces": ("slam/aces/aces.clf.bz2", "slam/aces/aces.relations"),
-    "fr-clinic": ("slam/fr-clinic/fr-clinic_robotlaser.clf.bz2",
-                  "slam/fr-clinic/fr-clinic.relations"),
+    "fr-clinic": (
+        "slam/fr-clinic/fr-clinic_robotlaser.clf.bz2",
+        "slam/fr-clinic/fr-clinic.relations",
+    ),
 }
 # Published mean translational / rotational errors (SOURCES.md): m, deg.
 PEERS = {
-    "intel": {"gmapping": (0.070, None), "graph_mapping": (0.031, 1.3),
-              "cartographer": (0.0229, 0.453)},
-    "aces": {"gmapping": (0.060, None), "graph_mapping": (0.044, 0.4),
-             "cartographer": (0.0375, 0.373)},
-    "fr-clinic": {"gmapping": (0.637, None), "graph_mapping": (0.143, 0.9),
-                  "cartographer": (0.1078, 0.747)},
+    "intel": {
+        "gmapping": (0.070, None),
+        "graph_mapping": (0.031, 1.3),
+        "cartographer": (0.0229, 0.453),
+    },
+    "aces": {
+        "gmapping": (0.060, None),
+        "graph_mapping": (0.044, 0.4),
+        "cartographer": (0.0375, 0.373),
+    },
+    "fr-clinic": {
+        "gmapping": (0.637, None),
+        "graph_mapping": (0.143, 0.9),
+        "cartographer": (0.1078, 0.747),
+    },
 }
 CARTO_RTF = {"intel": 15.0, "aces": 33.0, "fr-clinic": 482.0}
 
@@ -64,9 +75,12 @@ def run_one(name: str, max_scans: int | None) -> dict[str, object]:
     tm = float(res["trans_mean"])
     peers = {}
     for peer, (pt, pr) in PEERS[name].items():
-        peers[peer] = {"trans_mean": pt, "ratio": round(tm / pt, 3),
-                       "rot_mean": pr,
-                       "rot_ratio": round(float(res["rot_mean"]) / pr, 3) if pr else None}
+        peers[peer] = {
+            "trans_mean": pt,
+            "ratio": round(tm / pt, 3),
+            "rot_mean": pr,
+            "rot_ratio": round(float(res["rot_mean"]) / pr, 3) if pr else None,
+        }
     rtf = stats["realtime_factor"]
     return {
         "bench": f"slam.{name}.trans_mean",
@@ -89,8 +103,10 @@ def run_one(name: str, max_scans: int | None) -> dict[str, object]:
         "wall_s": stats["wall_s"],
         "read_s": round(read_s, 2),
         "realtime_factor": rtf,
-        "realtime_factor_peer": {"cartographer_6core": CARTO_RTF[name],
-                                 "ratio": round(float(rtf or 0) / CARTO_RTF[name], 3)},
+        "realtime_factor_peer": {
+            "cartographer_6core": CARTO_RTF[name],
+            "ratio": round(float(rtf or 0) / CARTO_RTF[name], 3),
+        },
         "peak_rss_mb": round(peak_mb, 1),
         "timing_s": stats["timing_s"],
         "peers": peers,

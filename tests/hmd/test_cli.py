@@ -34,8 +34,21 @@ def yup_mesh(tmp_path: Path) -> Path:
 
 def test_full_projection_covering_the_mesh(tmp_path: Path, yup_mesh: Path) -> None:
     out = tmp_path / "hmd.yaml"
-    r = runner.invoke(app, ["hmd", "project", str(yup_mesh), "--out", str(out), "--up", "y",
-                            "--resolution", "0.1", "--json"])
+    r = runner.invoke(
+        app,
+        [
+            "hmd",
+            "project",
+            str(yup_mesh),
+            "--out",
+            str(out),
+            "--up",
+            "y",
+            "--resolution",
+            "0.1",
+            "--json",
+        ],
+    )
     assert r.exit_code == 0, r.output
     info = json.loads(r.output)
     assert info["mode"] == "full" and info["floor_z"] == pytest.approx(0.0, abs=1e-6)
@@ -56,9 +69,29 @@ def test_rays_with_map_and_tum_poses(tmp_path: Path, yup_mesh: Path) -> None:
     # head poses in the y-up file frame: (x, up, -y_map); heading +x
     poses.write_text("0 1.0 1.6 -1.0 0 0 0 1\n1 4.5 1.6 -3.0 0 0 0 1\nbad line\n")
     out = tmp_path / "rays.yaml"
-    r = runner.invoke(app, ["hmd", "project", str(yup_mesh), "--out", str(out), "--up", "y",
-                            "--map", str(robot), "--poses", str(poses), "--band", "0.05", "1.0",
-                            "--floor", "0", "--json", "--quiet"])
+    r = runner.invoke(
+        app,
+        [
+            "hmd",
+            "project",
+            str(yup_mesh),
+            "--out",
+            str(out),
+            "--up",
+            "y",
+            "--map",
+            str(robot),
+            "--poses",
+            str(poses),
+            "--band",
+            "0.05",
+            "1.0",
+            "--floor",
+            "0",
+            "--json",
+            "--quiet",
+        ],
+    )
     assert r.exit_code == 0, r.output
     info = json.loads(r.output.strip().splitlines()[-1])
     assert info["mode"] == "rays" and info["sweeps"] == 2 and info["skipped_poses"] == 1
@@ -81,17 +114,28 @@ def test_rays_with_map_and_tum_poses(tmp_path: Path, yup_mesh: Path) -> None:
     ],
 )
 def test_bad_options(tmp_path: Path, yup_mesh: Path, args: list[str], match: str) -> None:
-    r = runner.invoke(app, ["hmd", "project", str(yup_mesh), "--out", str(tmp_path / "o.yaml"),
-                            *args])
+    r = runner.invoke(
+        app, ["hmd", "project", str(yup_mesh), "--out", str(tmp_path / "o.yaml"), *args]
+    )
     assert isinstance(r.exception, InputError), r.output
     assert match in str(r.exception)
 
 
 def test_error_exit_code_and_message(tmp_path: Path) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "augmap.cli", "hmd", "project", str(tmp_path / "none.ply"),
-         "--out", str(tmp_path / "o.yaml")],
-        capture_output=True, text=True, check=False,
+        [
+            sys.executable,
+            "-m",
+            "augmap.cli",
+            "hmd",
+            "project",
+            str(tmp_path / "none.ply"),
+            "--out",
+            str(tmp_path / "o.yaml"),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
     )
     assert r.returncode == 2
     assert "error:" in r.stderr and "none.ply: mesh file not found" in r.stderr

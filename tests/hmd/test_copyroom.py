@@ -132,10 +132,26 @@ def test_cli_on_the_real_path(
     files: tuple[Path, Path], transform_file: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "copyroom.yaml"
-    r = CliRunner().invoke(app, [
-        "hmd", "project", str(files[0]), "--out", str(out), "--transform", str(transform_file),
-        "--poses", str(files[1]), "--pose-frame", "optical", "--every", "100", "--json", "--quiet",
-    ])
+    r = CliRunner().invoke(
+        app,
+        [
+            "hmd",
+            "project",
+            str(files[0]),
+            "--out",
+            str(out),
+            "--transform",
+            str(transform_file),
+            "--poses",
+            str(files[1]),
+            "--pose-frame",
+            "optical",
+            "--every",
+            "100",
+            "--json",
+            "--quiet",
+        ],
+    )
     assert r.exit_code == 0, r.output
     info = json.loads(r.output.strip().splitlines()[-1])
     assert info["skipped_poses"] == 1 and info["sweeps"] == 45

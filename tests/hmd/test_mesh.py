@@ -26,8 +26,12 @@ from augmap.hmd.mesh import (
 from .conftest import box, room
 
 AXES = {
-    "x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1),
-    "-x": (-1, 0, 0), "-y": (0, -1, 0), "-z": (0, 0, -1),
+    "x": (1, 0, 0),
+    "y": (0, 1, 0),
+    "z": (0, 0, 1),
+    "-x": (-1, 0, 0),
+    "-y": (0, -1, 0),
+    "-z": (0, 0, -1),
 }
 
 
@@ -139,7 +143,10 @@ def test_broken_faces_are_dropped_and_counted(tmp_path: Path) -> None:
     )
     mesh, rep = load_mesh_with_report(path)
     assert (rep.faces, rep.dropped_out_of_range, rep.dropped_nonfinite, rep.dropped_degenerate) == (
-        1, 1, 1, 2,
+        1,
+        1,
+        1,
+        2,
     )
     assert len(mesh.faces) == 1
     assert np.isfinite(mesh.vertices).all()
@@ -169,8 +176,12 @@ def test_bad_obj_line_is_named(tmp_path: Path) -> None:
     [
         ("empty.obj", "", "no triangle mesh|empty"),
         ("allbad.obj", "v 0 0 0\nv 1 0 0\nf 1 1 2\n", "no valid faces"),
-        ("cloud.ply", "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
-         "property float y\nproperty float z\nend_header\n0 0 0\n1 1 1\n", "not a triangle mesh"),
+        (
+            "cloud.ply",
+            "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
+            "property float y\nproperty float z\nend_header\n0 0 0\n1 1 1\n",
+            "not a triangle mesh",
+        ),
     ],
 )
 def test_unusable_meshes_raise(tmp_path: Path, name: str, text: str, match: str) -> None:
@@ -220,8 +231,10 @@ def _random_rays(
 
 
 def test_numpy_engine_analytic_plane() -> None:
-    plane = trimesh.Trimesh(vertices=[[-10, -10, 1], [10, -10, 1], [10, 10, 1], [-10, 10, 1]],
-                            faces=[[0, 1, 2], [0, 2, 3]])
+    plane = trimesh.Trimesh(
+        vertices=[[-10, -10, 1], [10, -10, 1], [10, 10, 1], [-10, 10, 1]],
+        faces=[[0, 1, 2], [0, 2, 3]],
+    )
     eng = make_engine(plane, "numpy")
     pitch = np.radians([10, 30, 60, 90, -20])
     d = unit_directions(np.zeros(5), pitch)

@@ -73,8 +73,13 @@ def grids(draw: st.DrawFn) -> tuple[npt.NDArray[np.uint8], tuple[int, int], tupl
 
 
 @settings(max_examples=200, deadline=None)
-@given(grids(), st.sampled_from([4, 8]), st.sampled_from([0.0, 1.0, 3.0]), st.booleans(),
-       st.sampled_from(["octile", "euclidean", "manhattan"]))
+@given(
+    grids(),
+    st.sampled_from([4, 8]),
+    st.sampled_from([0.0, 1.0, 3.0]),
+    st.booleans(),
+    st.sampled_from(["octile", "euclidean", "manhattan"]),
+)
 def test_cost_equals_dijkstra(
     case: tuple[npt.NDArray[np.uint8], tuple[int, int], tuple[int, int]],
     connectivity: int,
@@ -85,8 +90,12 @@ def test_cost_equals_dijkstra(
     assume(not (heuristic == "manhattan" and connectivity == 8))
     cost, s, g = case
     H, W = cost.shape
-    cfg = AStarConfig(connectivity=connectivity, cost_weight=weight, allow_unknown=allow_unknown,
-                      heuristic=heuristic)  # type: ignore[arg-type]
+    cfg = AStarConfig(
+        connectivity=connectivity,
+        cost_weight=weight,
+        allow_unknown=allow_unknown,
+        heuristic=heuristic,
+    )  # type: ignore[arg-type]
     spec = GridSpec(1.0, W, H)
     graph = reference_graph(cost, cfg)
     d = dijkstra(graph, directed=True, indices=s[1] * W + s[0])[g[1] * W + g[0]]
@@ -231,8 +240,10 @@ def test_tighter_heuristic_expands_fewer_cells() -> None:
     spec = GridSpec(1.0, 120, 120)
     cost = np.zeros(spec.shape, np.uint8)
     cost[20:100, 60] = 254
-    runs = {h: AStarPlanner(AStarConfig(heuristic=h)).plan_cells(cost, spec, (5, 50), (115, 70))  # type: ignore[arg-type]
-            for h in ("euclidean", "octile")}
+    runs = {
+        h: AStarPlanner(AStarConfig(heuristic=h)).plan_cells(cost, spec, (5, 50), (115, 70))  # type: ignore[arg-type]
+        for h in ("euclidean", "octile")
+    }
     assert runs["octile"].cost == pytest.approx(runs["euclidean"].cost)
     assert runs["octile"].expanded < runs["euclidean"].expanded
 
@@ -301,8 +312,9 @@ def test_unknown_and_inscribed_options() -> None:
         ((0.5, 0.5), (2.5, 3.5), "goal_blocked", "cost 255, unknown"),
     ],
 )
-def test_no_path_reasons(start: tuple[float, float], goal: tuple[float, float], reason: str,
-                         words: str) -> None:
+def test_no_path_reasons(
+    start: tuple[float, float], goal: tuple[float, float], reason: str, words: str
+) -> None:
     spec = GridSpec(1.0, 6, 6)
     cost = np.zeros(spec.shape, np.uint8)
     cost[2, 2] = 254

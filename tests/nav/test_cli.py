@@ -21,12 +21,14 @@ AUGMAP = [sys.executable, "-m", "augmap.cli"]
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
     """The real console entry point in a fresh interpreter."""
-    return subprocess.run([*AUGMAP, *args], check=False, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run(
+        [*AUGMAP, *args], check=False, capture_output=True, text=True, timeout=120
+    )
 
 
-def run_here(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
-             *args: str) -> tuple[int, str]:
+def run_here(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], *args: str
+) -> tuple[int, str]:
     """The same entry point (augmap.cli.main) in this process: exit code and stderr."""
     from augmap.cli import main
 
@@ -54,8 +56,16 @@ def test_plan_on_willow_garage(dataset: Callable[..., Path], tmp_path: Path) -> 
     m = read_map(yaml_path)
     s, g = far_free_pair(m.data, m.spec)
     out = tmp_path / "path.json"
-    r = run("plan", str(yaml_path), "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}",
-            "--out", str(out))
+    r = run(
+        "plan",
+        str(yaml_path),
+        "--start",
+        f"{s[0]},{s[1]}",
+        "--goal",
+        f"{g[0]},{g[1]}",
+        "--out",
+        str(out),
+    )
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
     for key in ("length_m", "cost", "cells", "points", "expanded", "time_s"):
@@ -73,8 +83,21 @@ def test_plan_on_willow_garage(dataset: Callable[..., Path], tmp_path: Path) -> 
     assert np.isfinite(path_cost(cells, cost, m.spec, AStarConfig()))
     # inflation keeps the path off the walls
     out2 = tmp_path / "inflated.json"
-    r = run("plan", str(yaml_path), "--start", f"{s[0]},{s[1]}", "--goal", f"{g[0]},{g[1]}",
-            "--robot-radius", "0.2", "--inflation-radius", "0.6", "--no-smooth", "--out", str(out2))
+    r = run(
+        "plan",
+        str(yaml_path),
+        "--start",
+        f"{s[0]},{s[1]}",
+        "--goal",
+        f"{g[0]},{g[1]}",
+        "--robot-radius",
+        "0.2",
+        "--inflation-radius",
+        "0.6",
+        "--no-smooth",
+        "--out",
+        str(out2),
+    )
     assert r.returncode == 0, r.stderr
     doc2 = json.loads(out2.read_text())
     c2 = np.array(doc2["cells"])
@@ -117,12 +140,17 @@ def test_plan_small_map_and_png(tmp_path: Path) -> None:
         (["--start", "-0.5,-0.5", "--goal", "2.5,-0.5", "--connectivity", "6"], "connectivity"),
     ],
 )
-def test_plan_errors_are_one_clear_line(tmp_path: Path, args: list[str], words: str,
-                                        monkeypatch: pytest.MonkeyPatch,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_plan_errors_are_one_clear_line(
+    tmp_path: Path,
+    args: list[str],
+    words: str,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     y = small_map(tmp_path)
-    code, err = run_here(monkeypatch, capsys, "plan", str(y), *args, "--out",
-                         str(tmp_path / "p.json"))
+    code, err = run_here(
+        monkeypatch, capsys, "plan", str(y), *args, "--out", str(tmp_path / "p.json")
+    )
     assert code == 2
     assert err.startswith("error: ")
     assert words in err
@@ -134,15 +162,27 @@ def test_plan_unreachable_from_the_console_script(tmp_path: Path) -> None:
     data = np.zeros(spec.shape, np.int8)
     data[:, 10] = 100
     y = write_map(tmp_path / "closed.yaml", data, spec)
-    r = run("plan", str(y), "--start", "0.5,0.5", "--goal", "1.5,0.5", "--out",
-            str(tmp_path / "p.json"))
+    r = run(
+        "plan", str(y), "--start", "0.5,0.5", "--goal", "1.5,0.5", "--out", str(tmp_path / "p.json")
+    )
     assert r.returncode == 2
     assert r.stderr.startswith("error: goal cell (15, 5) is unreachable")
 
 
-def test_plan_missing_map(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                          capsys: pytest.CaptureFixture[str]) -> None:
-    code, err = run_here(monkeypatch, capsys, "plan", str(tmp_path / "nope.yaml"), "--start",
-                         "0,0", "--goal", "1,1", "--out", str(tmp_path / "p.json"))
+def test_plan_missing_map(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, err = run_here(
+        monkeypatch,
+        capsys,
+        "plan",
+        str(tmp_path / "nope.yaml"),
+        "--start",
+        "0,0",
+        "--goal",
+        "1,1",
+        "--out",
+        str(tmp_path / "p.json"),
+    )
     assert code == 2
     assert "nope.yaml" in err

@@ -68,11 +68,17 @@ def test_lookup_surface_matches_exact_inference(controller: FuzzyController) -> 
 
 @pytest.mark.parametrize(
     ("distance", "angle", "turn"),
-    [(0.2, 160.0, "right"), (0.2, 20.0, "left"), (0.2, 90.0, "left"), (1.0, 150.0, "right"),
-     (1.0, 30.0, "left")],
+    [
+        (0.2, 160.0, "right"),
+        (0.2, 20.0, "left"),
+        (0.2, 90.0, "left"),
+        (1.0, 150.0, "right"),
+        (1.0, 30.0, "left"),
+    ],
 )
-def test_turns_away_from_obstacles(controller: FuzzyController, distance: float, angle: float,
-                                   turn: str) -> None:
+def test_turns_away_from_obstacles(
+    controller: FuzzyController, distance: float, angle: float, turn: str
+) -> None:
     dl, dr = controller.decide(distance, angle)
     assert (dl > dr) if turn == "right" else (dr > dl)
 
@@ -149,8 +155,13 @@ def test_bad_configs_are_named() -> None:
     with pytest.raises(InputError, match="distance_sets"):
         FuzzyConfig(distance_sets={"near": (0, 0, 1, 2)})
     with pytest.raises(InputError, match=r"angle_sets\['left'\]"):
-        FuzzyConfig(angle_sets={"right": (0, 0, 45, 75), "center": (45, 75, 105, 135),
-                                "left": (180, 135, 180, 180)})
+        FuzzyConfig(
+            angle_sets={
+                "right": (0, 0, 45, 75),
+                "center": (45, 75, 105, 135),
+                "left": (180, 135, 180, 180),
+            }
+        )
     bad = dict(DEFAULT_RULES)
     bad[("near", "left")] = ("faster", "decrease")
     with pytest.raises(InputError, match="faster"):

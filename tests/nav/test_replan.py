@@ -27,8 +27,9 @@ from augmap.nav.tracking import PeopleTracker, TrackerConfig
 FloatArray = npt.NDArray[np.float64]
 
 
-def corridor(width_m: float = 10.0, height_m: float = 4.0, res: float = 0.05
-             ) -> tuple[GridSpec, npt.NDArray[np.uint8]]:
+def corridor(
+    width_m: float = 10.0, height_m: float = 4.0, res: float = 0.05
+) -> tuple[GridSpec, npt.NDArray[np.uint8]]:
     spec = GridSpec(res, round(width_m / res), round(height_m / res))
     cost = np.zeros(spec.shape, np.uint8)
     cost[0, :] = cost[-1, :] = 254
@@ -99,8 +100,9 @@ def test_obstacle_validation() -> None:
 def test_gaussian_ellipses_follow_the_covariance() -> None:
     spec = GridSpec(0.05, 120, 120)
     cov = np.array([[[0.09, 0.0], [0.0, 0.01]]])  # sigma 0.3 m along x, 0.1 m along y
-    ob = PredictedObstacle.from_gaussian(1, [[3.0, 3.0]], cov, [0.0], person_radius=0.2,
-                                         n_sigma=2.0)
+    ob = PredictedObstacle.from_gaussian(
+        1, [[3.0, 3.0]], cov, [0.0], person_radius=0.2, n_sigma=2.0
+    )
     assert ob.radii[0] == pytest.approx(0.2 + 0.6)
     layer = DynamicLayer(spec)
     layer.mark([ob], 0.0, 1.0)
@@ -108,8 +110,7 @@ def test_gaussian_ellipses_follow_the_covariance() -> None:
     c = spec.cell_to_world(np.stack(np.nonzero(m.T), axis=1)) - 3.0
     assert np.abs(c[:, 0]).max() == pytest.approx(0.8, abs=0.05)
     assert np.abs(c[:, 1]).max() == pytest.approx(0.4, abs=0.05)
-    capped = PredictedObstacle.from_gaussian(1, [[3.0, 3.0]], cov, [0.0], 0.2, 2.0,
-                                             max_growth=0.1)
+    capped = PredictedObstacle.from_gaussian(1, [[3.0, 3.0]], cov, [0.0], 0.2, 2.0, max_growth=0.1)
     np.testing.assert_allclose(np.sqrt(np.linalg.eigvalsh(capped.shapes[0])), [0.3, 0.3])
 
 
@@ -123,8 +124,12 @@ def test_fast_walker_leaves_no_gaps() -> None:
 
 @pytest.mark.parametrize(
     ("kwargs", "words"),
-    [({"slow_factor": 1.5}, "slow_factor"), ({"pause_distance": 3.0}, "must not exceed"),
-     ({"ttl_s": -1.0}, "ttl_s"), ({"policy": "swerve"}, "policy")],
+    [
+        ({"slow_factor": 1.5}, "slow_factor"),
+        ({"pause_distance": 3.0}, "must not exceed"),
+        ({"ttl_s": -1.0}, "ttl_s"),
+        ({"policy": "swerve"}, "policy"),
+    ],
 )
 def test_config_errors(kwargs: dict[str, object], words: str) -> None:
     with pytest.raises(InputError, match=words):
@@ -164,11 +169,16 @@ def test_person_crossing_pauses_then_replans_and_arrives(tmp_path: Path) -> None
         actions.append(d.action)
         if d.action == "pause" and not pictured:
             png = replan_picture(r, t, xy, obstacles_from_tracker(tracker, t, cfg), d).save(
-                tmp_path / "pause.png")
+                tmp_path / "pause.png"
+            )
             pictured = True
             img = np.asarray(Image.open(png))
-            assert ((img[..., 0] > 200) & (img[..., 1] > 100) & (img[..., 1] < 200)
-                    & (img[..., 2] < 120)).any()  # the orange blocked cells are drawn
+            assert (
+                (img[..., 0] > 200)
+                & (img[..., 1] > 100)
+                & (img[..., 1] < 200)
+                & (img[..., 2] < 120)
+            ).any()  # the orange blocked cells are drawn
         if d.action == "arrived":
             break
         if visible:
@@ -178,7 +188,7 @@ def test_person_crossing_pauses_then_replans_and_arrives(tmp_path: Path) -> None
     assert actions[-1] == "arrived"
     assert pictured
     first_pause = actions.index("pause")
-    assert "slow" in actions[:first_pause] or "pause" in actions[:first_pause + 1]
+    assert "slow" in actions[:first_pause] or "pause" in actions[: first_pause + 1]
     # after the pause ends the robot replans (the paper's order), then moves on
     assert "replan" in actions[first_pause:]
     assert min_clearance > cfg.person_radius + 0.2

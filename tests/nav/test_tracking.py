@@ -28,8 +28,14 @@ def test_image_motion_paper_equations() -> None:
     assert m.y_s[0] == 0.0
     assert m.d_s[0] == pytest.approx(0.2)
     assert m.v_s[0] == pytest.approx(2.0)
-    m2 = image_motion([[330.0, 250.0], [300.0, 200.0]], [[320.0, 240.0], [320.0, 240.0]],
-                      [3.0, 1.5], 600.0, 500.0, 0.5)
+    m2 = image_motion(
+        [[330.0, 250.0], [300.0, 200.0]],
+        [[320.0, 240.0], [320.0, 240.0]],
+        [3.0, 1.5],
+        600.0,
+        500.0,
+        0.5,
+    )
     np.testing.assert_allclose(m2.x_s, [10 / 600 * 3, -20 / 600 * 1.5])
     np.testing.assert_allclose(m2.y_s, [10 / 500 * 3, -40 / 500 * 1.5])
     np.testing.assert_allclose(m2.v_s, np.hypot(m2.x_s, m2.y_s) / 0.5)
@@ -47,8 +53,14 @@ def test_image_motion_paper_equations() -> None:
     ],
 )
 def test_image_motion_bad_input(kwargs: dict[str, object], words: str) -> None:
-    args: dict[str, object] = {"centre_a": [[1.0, 2.0]], "centre_b": [[0.0, 2.0]], "depth_m": 2.0,
-                               "fx": 500.0, "fy": 500.0, "dt": 0.1}
+    args: dict[str, object] = {
+        "centre_a": [[1.0, 2.0]],
+        "centre_b": [[0.0, 2.0]],
+        "depth_m": 2.0,
+        "fx": 500.0,
+        "fy": 500.0,
+        "dt": 0.1,
+    }
     args.update(kwargs)
     with pytest.raises(InputError) as e:
         image_motion(**args)  # type: ignore[arg-type]

@@ -41,9 +41,23 @@ def test_missing_parts_are_named() -> None:
 def test_cli_rejects_a_bad_world_file(tmp_path: Path) -> None:
     bad = tmp_path / "w.yaml"
     bad.write_text("format: 1\nroom: {size: [4, 3]}\nobjects:\n  - {id: a, class: b}\n")
-    p = subprocess.run([sys.executable, "-m", "augmap.cli", "demo", "--world", str(bad),
-                        "--out", str(tmp_path / "o"), "--quiet"],
-                       capture_output=True, text=True, timeout=120, check=False)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "augmap.cli",
+            "demo",
+            "--world",
+            str(bad),
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert p.returncode == 2
     assert "error:" in p.stderr and str(bad) in p.stderr and "objects[0].shape" in p.stderr
     assert not (tmp_path / "o" / "metrics.json").exists()
@@ -61,9 +75,13 @@ def test_demo_needs_a_patrol(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
-    cfg = DemoConfig(seed=1, trials=1, out=tmp_path,
-                     mapping=MappingConfig(max_time=14.0, eval_period=2.0),
-                     patrol=PatrolConfig(trial_timeout=40.0))
+    cfg = DemoConfig(
+        seed=1,
+        trials=1,
+        out=tmp_path,
+        mapping=MappingConfig(max_time=14.0, eval_period=2.0),
+        patrol=PatrolConfig(trial_timeout=40.0),
+    )
     res = run_demo(classroom(), cfg)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert set(m) == set(METRIC_KEYS)
@@ -88,9 +106,22 @@ def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
     assert m["timing"]["realtime_factor"] > 0
     assert set(m["mapping_time_s"]) == {"robot_only", "collaborative"}
     assert m["events"]["scripted_changes"] == 3
-    for name in ("report.html", "robot.yaml", "robot.pgm", "hmd.yaml", "augmented.yaml",
-                 "costmap.yaml", "keepout.yaml", "ablation.png", "merged.png", "semantic.png",
-                 "paths.png", "objects.geojson", "events.jsonl", "session.sqlite"):
+    for name in (
+        "report.html",
+        "robot.yaml",
+        "robot.pgm",
+        "hmd.yaml",
+        "augmented.yaml",
+        "costmap.yaml",
+        "keepout.yaml",
+        "ablation.png",
+        "merged.png",
+        "semantic.png",
+        "paths.png",
+        "objects.geojson",
+        "events.jsonl",
+        "session.sqlite",
+    ):
         assert (tmp_path / name).exists(), name
     html = (tmp_path / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 8 and "0.973" in html

@@ -24,8 +24,12 @@ class _Obj:
 
 def monitor() -> ChangeMonitor:
     m = ChangeMonitor(confirm=3, confirm_time=1.0, miss_frames=3)
-    m.set_map([_Obj(1, "chair", (1.0, 1.0), box(0.8, 0.8, 1.2, 1.2)),
-               _Obj(2, "table", (3.0, 1.0), box(2.4, 0.7, 3.6, 1.3))])
+    m.set_map(
+        [
+            _Obj(1, "chair", (1.0, 1.0), box(0.8, 0.8, 1.2, 1.2)),
+            _Obj(2, "table", (3.0, 1.0), box(2.4, 0.7, 3.6, 1.3)),
+        ]
+    )
     return m
 
 
@@ -40,8 +44,14 @@ def never(_: np.ndarray) -> bool:
 def test_known_objects_are_confirmed_not_reported() -> None:
     m = monitor()
     for k in range(10):
-        assert m.observe(0.5 * k, [("chair", np.array([1.05, 0.95])),
-                                   ("table", np.array([2.5, 1.2]))], always) == []
+        assert (
+            m.observe(
+                0.5 * k,
+                [("chair", np.array([1.05, 0.95])), ("table", np.array([2.5, 1.2]))],
+                always,
+            )
+            == []
+        )
     assert m.events == []
 
 
@@ -106,13 +116,22 @@ def test_scripted_changes_matched_by_kind_class_and_place() -> None:
     chair = WorldObject("chair_2", "chair", "chair", Pose2(1.0, 1.0, 0.0), (0.45, 0.45, 0.9))
     bin_ = WorldObject("bin_1", "bin", "cylinder", Pose2(0.3, 2.6, 0.0), (0.3, 0.3, 0.5))
     bag = WorldObject("bag_1", "bag", "box", Pose2(4.0, 0.25, 0.0), (0.3, 0.2, 0.4))
-    changes = [Change(30.0, "move", "chair_2", pose=Pose2(5.0, 2.0, 0.0)),
-               Change(45.0, "add", "bag_1", obj=bag),
-               Change(60.0, "remove", "bin_1")]
+    changes = [
+        Change(30.0, "move", "chair_2", pose=Pose2(5.0, 2.0, 0.0)),
+        Change(45.0, "add", "bag_1", obj=bag),
+        Change(60.0, "remove", "bin_1"),
+    ]
     objs = {"chair_2": chair, "bin_1": bin_}
     events = [
-        {"t": 35.0, "kind": "moved", "class": "chair", "x": 5.1, "y": 2.0, "from_x": 1.0,
-         "from_y": 1.0},
+        {
+            "t": 35.0,
+            "kind": "moved",
+            "class": "chair",
+            "x": 5.1,
+            "y": 2.0,
+            "from_x": 1.0,
+            "from_y": 1.0,
+        },
         {"t": 40.0, "kind": "appeared", "class": "bag", "x": 4.0, "y": 0.3},  # before the change
         {"t": 70.0, "kind": "missing", "class": "bin", "x": 0.35, "y": 2.6},
     ]

@@ -97,7 +97,8 @@ def test_glass_invisible_to_lidar_and_depth(world: World, scene: Scene) -> None:
     assert r == pytest.approx(9.0 - 5.5, abs=1e-3)  # the east wall behind the glass
     glass_scene = Scene.build(world, glass=True)
     assert glass_scene.cast(np.array([[5.5, 4.5, 0.2]]), np.array([[1.0, 0, 0]]))[0][0] == (
-        pytest.approx(6.59 - 5.5, abs=1e-3))
+        pytest.approx(6.59 - 5.5, abs=1e-3)
+    )
     cam = RgbdCamera(CameraConfig(pitch_deg=0.0))
     frame = cam.capture(scene, Pose2(5.4, 4.5, 0.0))
     glass_id = scene.labels.instance("glass_1")
@@ -146,8 +147,13 @@ def test_instance_and_class_images_agree(world: World, scene: Scene) -> None:
 
 def test_people_are_seen_by_lidar_and_camera(world: World, scene: Scene) -> None:
     labels = Labels.of_world(world)
-    crowd = Crowd(np.array([[3.0, 0.8]]), np.array([0.2]), np.array([1.7]),
-                  np.array([labels.instance("student_1")], dtype=np.int32), np.zeros((1, 2)))
+    crowd = Crowd(
+        np.array([[3.0, 0.8]]),
+        np.array([0.2]),
+        np.array([1.7]),
+        np.array([labels.instance("student_1")], dtype=np.int32),
+        np.zeros((1, 2)),
+    )
     lidar = Lidar2D()
     scan = lidar.scan(scene, Pose2(1.0, 0.8, 0.0), crowd)
     ahead = beam(lidar.config.angles(), 0.0)

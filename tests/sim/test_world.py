@@ -95,8 +95,9 @@ def test_mesh_object(tmp_path: Path) -> None:
     import trimesh
 
     trimesh.creation.box((0.5, 0.5, 1.0)).export(tmp_path / "crate.stl")
-    text = MINIMAL + ("  - {id: crate, class: crate, shape: mesh, file: crate.stl, "
-                      "pose: [1, 1, 0]}\n")
+    text = MINIMAL + (
+        "  - {id: crate, class: crate, shape: mesh, file: crate.stl, pose: [1, 1, 0]}\n"
+    )
     w = load_world(write(tmp_path, text))
     crate = next(o for o in w.objects if o.id == "crate")
     assert crate.size == pytest.approx((0.5, 0.5, 1.0))
@@ -108,34 +109,54 @@ def test_mesh_object(tmp_path: Path) -> None:
     [
         (MINIMAL.replace("size: [4.0, 3.0]", "size: [4.0, -3.0]"), ["line 3", "room.size", "-3.0"]),
         (MINIMAL.replace("shape: table", "shape: sofa"), ["line 5", "objects[0].shape", "sofa"]),
-        (MINIMAL.replace("pose: [2.0, 1.5, 0.0]", "pose: [2.0, 1.5]"),
-         ["objects[0].pose", "[2.0, 1.5]"]),
-        (MINIMAL.replace("pose: [2.0, 1.5, 0.0]", "pose: [20.0, 1.5, 0.0]"),
-         ["objects[0].pose", "outside"]),
+        (
+            MINIMAL.replace("pose: [2.0, 1.5, 0.0]", "pose: [2.0, 1.5]"),
+            ["objects[0].pose", "[2.0, 1.5]"],
+        ),
+        (
+            MINIMAL.replace("pose: [2.0, 1.5, 0.0]", "pose: [20.0, 1.5, 0.0]"),
+            ["objects[0].pose", "outside"],
+        ),
         (MINIMAL.replace("id: t1, ", ""), ["objects[0].id", "missing"]),
-        (MINIMAL + "  - {id: t1, class: box, shape: box, pose: [1, 1, 0], size: [1, 1, 1]}\n",
-         ["line 6", "objects[1].id", "duplicate", "t1"]),
+        (
+            MINIMAL + "  - {id: t1, class: box, shape: box, pose: [1, 1, 0], size: [1, 1, 1]}\n",
+            ["line 6", "objects[1].id", "duplicate", "t1"],
+        ),
         (MINIMAL.replace("format: 1", "format: 7"), ["line 1", "format", "7"]),
         (MINIMAL + "colour: red\n", ["colour", "unknown key"]),
-        (MINIMAL + "changes:\n  - {time: 3, action: move, object: ghost, pose: [1, 1, 0]}\n",
-         ["changes[0].object", "ghost"]),
-        (MINIMAL + "changes:\n  - {time: 3, action: explode, object: t1}\n",
-         ["changes[0].action", "explode"]),
+        (
+            MINIMAL + "changes:\n  - {time: 3, action: move, object: ghost, pose: [1, 1, 0]}\n",
+            ["changes[0].object", "ghost"],
+        ),
+        (
+            MINIMAL + "changes:\n  - {time: 3, action: explode, object: t1}\n",
+            ["changes[0].action", "explode"],
+        ),
         (MINIMAL + "people:\n  - {id: p, path: [[1, 1]], speed: 1.2}\n", ["people[0].path"]),
-        (MINIMAL + "people:\n  - {id: p, path: [[1, 1], [2, 2]], speed: 0}\n",
-         ["people[0].speed", "> 0"]),
-        (MINIMAL.replace("material", "x") + "  - {id: g, class: g, shape: box, pose: [1, 1, 0], "
-         "size: [1, 1, 1], material: mirror}\n", ["objects[1].material", "mirror"]),
+        (
+            MINIMAL + "people:\n  - {id: p, path: [[1, 1], [2, 2]], speed: 0}\n",
+            ["people[0].speed", "> 0"],
+        ),
+        (
+            MINIMAL.replace("material", "x") + "  - {id: g, class: g, shape: box, pose: [1, 1, 0], "
+            "size: [1, 1, 1], material: mirror}\n",
+            ["objects[1].material", "mirror"],
+        ),
         (MINIMAL.replace("size: [1.0, 0.6, 0.75]", "size: [1.0, 0.6, .nan]"), ["objects[0].size"]),
-        (MINIMAL.replace("room: {size: [4.0, 3.0], height: 2.5}",
-                         "room: {size: [4.0, 3.0], doors: [{wall: south, at: 3.9, width: 0.9}]}"),
-         ["room.doors[0].at", "3.9"]),
+        (
+            MINIMAL.replace(
+                "room: {size: [4.0, 3.0], height: 2.5}",
+                "room: {size: [4.0, 3.0], doors: [{wall: south, at: 3.9, width: 0.9}]}",
+            ),
+            ["room.doors[0].at", "3.9"],
+        ),
         ("format: 1\nroom: [1, 2\n", ["line", "invalid YAML"]),
         ("- 1\n- 2\n", ["mapping"]),
     ],
 )
-def test_bad_world_files_name_file_key_and_value(tmp_path: Path, text: str,
-                                                 needles: list[str]) -> None:
+def test_bad_world_files_name_file_key_and_value(
+    tmp_path: Path, text: str, needles: list[str]
+) -> None:
     p = write(tmp_path, text)
     with pytest.raises(InputError) as e:
         load_world(p)

@@ -25,8 +25,16 @@ def loop_world() -> F64Array:
     for x, y in [(6, 0.5), (12, 15.5), (18, 0.5), (0.5, 8), (23.5, 5), (9, 15.5), (15, 0.5)]:
         segs += box(x - 0.2, y - 0.2, x + 0.2, y + 0.2)
     # alcoves / door frames on the inner block
-    segs += [(7, 2.5, 7, 3.2), (8, 2.5, 8, 3.2), (14, 13.5, 14, 12.8), (16, 13.5, 16, 12.8),
-             (21.5, 7, 20.8, 7), (2.5, 10, 3.3, 10), (11, 2.5, 11, 3.0), (19, 13.5, 19, 12.9)]
+    segs += [
+        (7, 2.5, 7, 3.2),
+        (8, 2.5, 8, 3.2),
+        (14, 13.5, 14, 12.8),
+        (16, 13.5, 16, 12.8),
+        (21.5, 7, 20.8, 7),
+        (2.5, 10, 3.3, 10),
+        (11, 2.5, 11, 3.0),
+        (19, 13.5, 19, 12.9),
+    ]
     return np.array(segs, dtype=np.float64)
 
 
@@ -72,10 +80,17 @@ def loop_path(step: float = 0.1, laps: float = 1.15) -> list[Pose2]:
     return [Pose2(p.x, p.y, float(y)) for p, y in zip(total, sm, strict=True)]
 
 
-def make_scans(truth: list[Pose2], seed: int = 0, odom_drift: float = 0.02,
-               odom_noise: tuple[float, float] = (0.005, 0.003), range_noise: float = 0.01,
-               n_beams: int = 180, max_range: float = 30.0, with_odom: bool = True,
-               dt: float = 0.2) -> list[ScanRecord]:
+def make_scans(
+    truth: list[Pose2],
+    seed: int = 0,
+    odom_drift: float = 0.02,
+    odom_noise: tuple[float, float] = (0.005, 0.003),
+    range_noise: float = 0.01,
+    n_beams: int = 180,
+    max_range: float = 30.0,
+    with_odom: bool = True,
+    dt: float = 0.2,
+) -> list[ScanRecord]:
     """Scans along ``truth`` with odometry that drifts (yaw bias ``odom_drift`` rad/m)."""
     rng = np.random.default_rng(seed)
     segs = loop_world()
@@ -86,15 +101,26 @@ def make_scans(truth: list[Pose2], seed: int = 0, odom_drift: float = 0.02,
         if i > 0:
             d = truth[i - 1].between(p)
             dist = d.translation_norm()
-            d = Pose2(d.x * (1 + rng.normal(0, odom_noise[0] * 10)) + rng.normal(0, odom_noise[0]),
-                      d.y + rng.normal(0, odom_noise[0]),
-                      d.yaw + odom_drift * dist + rng.normal(0, odom_noise[1]))
+            d = Pose2(
+                d.x * (1 + rng.normal(0, odom_noise[0] * 10)) + rng.normal(0, odom_noise[0]),
+                d.y + rng.normal(0, odom_noise[0]),
+                d.yaw + odom_drift * dist + rng.normal(0, odom_noise[1]),
+            )
             odom = odom @ d
         r = raycast(segs, p, angles, max_range)
         r = np.where(np.isfinite(r), r + rng.normal(0, range_noise, r.shape), max_range + 1.0)
         stamp = 1000.0 + dt * i
-        scans.append(ScanRecord(
-            timestamp=stamp, timestamp_text=f"{stamp:.6f}", ranges=r.astype(np.float32),
-            angle_min=-math.pi / 2, angle_increment=math.pi / n_beams, range_min=0.0,
-            range_max=max_range + 1.0, odom=odom if with_odom else None, index=i))
+        scans.append(
+            ScanRecord(
+                timestamp=stamp,
+                timestamp_text=f"{stamp:.6f}",
+                ranges=r.astype(np.float32),
+                angle_min=-math.pi / 2,
+                angle_increment=math.pi / n_beams,
+                range_min=0.0,
+                range_max=max_range + 1.0,
+                odom=odom if with_odom else None,
+                index=i,
+            )
+        )
     return scans

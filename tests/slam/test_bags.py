@@ -23,16 +23,21 @@ def _msgs(store, n: int = 30, with_odom: bool = True, tf_odom: bool = False):  #
     if "tf2_msgs/msg/TFMessage" not in store.types:  # ROS 1 noetic store lacks tf2_msgs
         from rosbags.typesys import get_types_from_msg
 
-        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
-                                          "tf2_msgs/msg/TFMessage"))
+        store.register(
+            get_types_from_msg(
+                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+            )
+        )
     T = store.types
     Time = T["builtin_interfaces/msg/Time"]
     H = T["std_msgs/msg/Header"]
     ros1 = "seq" in H.__dataclass_fields__
 
     def Header(stamp: object, frame_id: str) -> object:
-        return H(seq=0, stamp=stamp, frame_id=frame_id) if ros1 else H(stamp=stamp,
-                                                                       frame_id=frame_id)
+        return (
+            H(seq=0, stamp=stamp, frame_id=frame_id) if ros1 else H(stamp=stamp, frame_id=frame_id)
+        )
+
     truth = loop_path()[:n]
     scans = make_scans(truth, seed=0)
     out = []
@@ -44,10 +49,13 @@ def _msgs(store, n: int = 30, with_odom: bool = True, tf_odom: bool = False):  #
             child_frame_id=child,
             transform=T["geometry_msgs/msg/Transform"](
                 translation=T["geometry_msgs/msg/Vector3"](x=p.x, y=p.y, z=0.0),
-                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
+                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+            ),
+        )
 
-    static = T["tf2_msgs/msg/TFMessage"](transforms=[
-        tf("base_link", "laser", Pose2(0.15, 0.0, 0.0), 0, 0)])
+    static = T["tf2_msgs/msg/TFMessage"](
+        transforms=[tf("base_link", "laser", Pose2(0.15, 0.0, 0.0), 0, 0)]
+    )
     out.append(("/tf_static", "tf2_msgs/msg/TFMessage", static, 0))
     for i, s in enumerate(scans):
         sec, nsec = 1000 + i // 5, (i % 5) * 200_000_000
@@ -57,27 +65,44 @@ def _msgs(store, n: int = 30, with_odom: bool = True, tf_odom: bool = False):  #
             q = yaw_to_quat(s.odom.yaw)
             pose = T["geometry_msgs/msg/Pose"](
                 position=T["geometry_msgs/msg/Point"](x=s.odom.x, y=s.odom.y, z=0.0),
-                orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))
+                orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+            )
             od = T["nav_msgs/msg/Odometry"](
                 header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id="odom"),
                 child_frame_id="base_link",
-                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose,
-                                                                covariance=np.zeros(36)),
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
                 twist=T["geometry_msgs/msg/TwistWithCovariance"](
                     twist=T["geometry_msgs/msg/Twist"](
                         linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
-                        angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)),
-                    covariance=np.zeros(36)))
+                        angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                    ),
+                    covariance=np.zeros(36),
+                ),
+            )
             out.append(("/odom", "nav_msgs/msg/Odometry", od, stamp_ns))
         if tf_odom:
-            out.append(("/tf", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](
-                transforms=[tf("odom", "base_link", s.odom, sec, nsec)]), stamp_ns))
+            out.append(
+                (
+                    "/tf",
+                    "tf2_msgs/msg/TFMessage",
+                    T["tf2_msgs/msg/TFMessage"](
+                        transforms=[tf("odom", "base_link", s.odom, sec, nsec)]
+                    ),
+                    stamp_ns,
+                )
+            )
         ls = T["sensor_msgs/msg/LaserScan"](
             header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id="laser"),
-            angle_min=s.angle_min, angle_max=s.angle_min + s.angle_increment * (s.n_beams - 1),
-            angle_increment=s.angle_increment, time_increment=0.0, scan_time=0.1,
-            range_min=0.05, range_max=30.0, ranges=s.ranges.astype(np.float32),
-            intensities=np.zeros(0, dtype=np.float32))
+            angle_min=s.angle_min,
+            angle_max=s.angle_min + s.angle_increment * (s.n_beams - 1),
+            angle_increment=s.angle_increment,
+            time_increment=0.0,
+            scan_time=0.1,
+            range_min=0.05,
+            range_max=30.0,
+            ranges=s.ranges.astype(np.float32),
+            intensities=np.zeros(0, dtype=np.float32),
+        )
         out.append(("/scan", "sensor_msgs/msg/LaserScan", ls, stamp_ns + 1))
     return out, scans
 

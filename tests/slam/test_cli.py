@@ -22,8 +22,10 @@ def _write_log(path: Path, n: int = 120) -> list:  # type: ignore[no-untyped-def
     for s in scans:
         r = " ".join(f"{v:.3f}" for v in s.ranges)
         o = s.odom
-        lines.append(f"FLASER {s.n_beams} {r} {o.x:.6f} {o.y:.6f} {o.yaw:.6f} {o.x:.6f} {o.y:.6f} "
-                     f"{o.yaw:.6f} {s.timestamp_text} nohost 0.0")
+        lines.append(
+            f"FLASER {s.n_beams} {r} {o.x:.6f} {o.y:.6f} {o.yaw:.6f} {o.x:.6f} {o.y:.6f} "
+            f"{o.yaw:.6f} {s.timestamp_text} nohost 0.0"
+        )
     path.write_text("\n".join(lines) + "\n")
     return scans
 
@@ -34,8 +36,15 @@ def test_slam_cli_outputs(tmp_path: Path) -> None:
     out = tmp_path / "out"
     r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet"])
     assert r.exit_code == 0, r.output
-    for name in ("map.yaml", "map.pgm", "map.png", "trajectory.txt", "posegraph.json",
-                 "stats.json", "config.yaml"):
+    for name in (
+        "map.yaml",
+        "map.pgm",
+        "map.png",
+        "trajectory.txt",
+        "posegraph.json",
+        "stats.json",
+        "config.yaml",
+    ):
         assert (out / name).is_file(), name
     traj = read_tum(out / "trajectory.txt")
     assert [t for t, _ in traj] == [s.timestamp_text for s in scans]
@@ -54,17 +63,30 @@ def test_slam_cli_outputs(tmp_path: Path) -> None:
     # relations from the truth: evaluate through the CLI
     truth = loop_path(laps=0.15)[: len(scans)]
     rel = tmp_path / "t.relations"
-    rel.write_text("\n".join(
-        f"{scans[i].timestamp_text} {scans[i + 5].timestamp_text} "
-        f"{d.x:.6f} {d.y:.6f} 0 0 0 {d.yaw:.6f}"
-        for i in range(0, len(scans) - 5, 5)
-        for d in [truth[i].between(truth[i + 5])]) + "\n")
-    r2 = CliRunner().invoke(app, ["eval", "relations", str(out / "trajectory.txt"), str(rel),
-                                  "--json"])
+    rel.write_text(
+        "\n".join(
+            f"{scans[i].timestamp_text} {scans[i + 5].timestamp_text} "
+            f"{d.x:.6f} {d.y:.6f} 0 0 0 {d.yaw:.6f}"
+            for i in range(0, len(scans) - 5, 5)
+            for d in [truth[i].between(truth[i + 5])]
+        )
+        + "\n"
+    )
+    r2 = CliRunner().invoke(
+        app, ["eval", "relations", str(out / "trajectory.txt"), str(rel), "--json"]
+    )
     assert r2.exit_code == 0, r2.output
     res = json.loads(r2.output)
-    assert set(res) >= {"n", "missing", "trans_mean", "trans_std", "rot_mean", "rot_std",
-                        "trans2_mean", "rot2_mean"}
+    assert set(res) >= {
+        "n",
+        "missing",
+        "trans_mean",
+        "trans_std",
+        "rot_mean",
+        "rot_std",
+        "trans2_mean",
+        "rot2_mean",
+    }
     assert res["missing"] == 0 and res["n"] == len(range(0, len(scans) - 5, 5))
     assert res["trans_mean"] < 0.03
     r3 = CliRunner().invoke(app, ["eval", "relations", str(out / "trajectory.txt"), str(rel)])
@@ -75,17 +97,32 @@ def test_laser_frame_and_max_scans(tmp_path: Path) -> None:
     log = tmp_path / "loop.clf"
     _write_log(log, n=60)
     out = tmp_path / "o"
-    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet", "--frame",
-                                 "laser", "--max-scans", "30", "--no-loop-closure",
-                                 "--resolution", "0.1"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "slam",
+            str(log),
+            "--out",
+            str(out),
+            "--quiet",
+            "--frame",
+            "laser",
+            "--max-scans",
+            "30",
+            "--no-loop-closure",
+            "--resolution",
+            "0.1",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert len((out / "trajectory.txt").read_text().splitlines()) == 30
     assert read_map(out / "map.yaml").spec.resolution == 0.1
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "augmap.cli", *args], capture_output=True,
-                          text=True, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "augmap.cli", *args], capture_output=True, text=True, check=False
+    )
 
 
 def test_bad_inputs_exit_2_with_message(tmp_path: Path) -> None:
@@ -118,8 +155,9 @@ def test_skip_bad_lines(tmp_path: Path) -> None:
     text.insert(5, "FLASER 180 broken")
     log.write_text("\n".join(text) + "\n")
     out = tmp_path / "o"
-    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet",
-                                 "--skip-bad-lines"])
+    r = CliRunner().invoke(
+        app, ["slam", str(log), "--out", str(out), "--quiet", "--skip-bad-lines"]
+    )
     assert r.exit_code == 0, r.output
     assert json.loads((out / "stats.json").read_text())["bad_lines"] == 1
     assert np.isfinite(len((out / "trajectory.txt").read_text().splitlines()))

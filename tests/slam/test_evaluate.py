@@ -37,8 +37,11 @@ def _traj(n: int, seed: int = 0) -> list[tuple[str, Pose2]]:
     out = []
     p = Pose2()
     for i in range(n):
-        p = p @ Pose2(0.2 + 0.05 * rng.standard_normal(), 0.02 * rng.standard_normal(),
-                      0.1 * rng.standard_normal())
+        p = p @ Pose2(
+            0.2 + 0.05 * rng.standard_normal(),
+            0.02 * rng.standard_normal(),
+            0.1 * rng.standard_normal(),
+        )
         out.append((f"{100 + 0.1 * i:.6f}", p))
     return out
 
@@ -87,8 +90,11 @@ def test_error_is_invariant_to_a_global_transform(x: float, y: float, yaw: float
 
 def test_timestamp_matching_exact_nearest_and_missing() -> None:
     # two scans 0.4 ms apart: exact keys pick the right one; rounding to ms could not.
-    tr = [("10.000000", Pose2(0, 0, 0)), ("10.000400", Pose2(0.05, 0, 0)),
-          ("11.000000", Pose2(1.0, 0, 0))]
+    tr = [
+        ("10.000000", Pose2(0, 0, 0)),
+        ("10.000400", Pose2(0.05, 0, 0)),
+        ("11.000000", Pose2(1.0, 0, 0)),
+    ]
     rel = [Relation("10.000400", "11.000000", Pose2(0.95, 0, 0), 0)]
     assert evaluate_relations(tr, rel)["trans_mean"] == pytest.approx(0.0, abs=1e-12)
     # nearest within 1 ms: 10.000350 -> 10.000400 (not 10.000000)

@@ -15,33 +15,50 @@ from augmap.errors import InputError
 from augmap.slam.logs import read_carmen, valid_mask
 
 
-def flaser(ranges: list[float], laser: tuple[float, float, float],
-           odom: tuple[float, float, float], stamp: str) -> str:
+def flaser(
+    ranges: list[float],
+    laser: tuple[float, float, float],
+    odom: tuple[float, float, float],
+    stamp: str,
+) -> str:
     r = " ".join(f"{v:.2f}" for v in ranges)
     lx, ly, lt = laser
     ox, oy, ot = odom
-    return (f"FLASER {len(ranges)} {r} {lx:.6f} {ly:.6f} {lt:.6f} {ox:.6f} {oy:.6f} {ot:.6f} "
-            f"{stamp} nohost 0.1")
+    return (
+        f"FLASER {len(ranges)} {r} {lx:.6f} {ly:.6f} {lt:.6f} {ox:.6f} {oy:.6f} {ot:.6f} "
+        f"{stamp} nohost 0.1"
+    )
 
 
-def robotlaser(ranges: list[float], start: float, res: float, laser: tuple[float, float, float],
-               robot: tuple[float, float, float], stamp: str, max_range: float = 81.9) -> str:
+def robotlaser(
+    ranges: list[float],
+    start: float,
+    res: float,
+    laser: tuple[float, float, float],
+    robot: tuple[float, float, float],
+    stamp: str,
+    max_range: float = 81.9,
+) -> str:
     r = " ".join(f"{v:.3f}" for v in ranges)
-    return (f"ROBOTLASER1 0 {start:.6f} 3.141593 {res:.6f} {max_range:.6f} 0.010000 0 "
-            f"{len(ranges)} "
-            f"{r} 0 {laser[0]:.6f} {laser[1]:.6f} {laser[2]:.6f} {robot[0]:.6f} {robot[1]:.6f} "
-            f"{robot[2]:.6f} 0.0 0.0 0.0 0.0 0.0 {stamp} host 0.5")
+    return (
+        f"ROBOTLASER1 0 {start:.6f} 3.141593 {res:.6f} {max_range:.6f} 0.010000 0 "
+        f"{len(ranges)} "
+        f"{r} 0 {laser[0]:.6f} {laser[1]:.6f} {laser[2]:.6f} {robot[0]:.6f} {robot[1]:.6f} "
+        f"{robot[2]:.6f} 0.0 0.0 0.0 0.0 0.0 {stamp} host 0.5"
+    )
 
 
-LOG = "\n".join([
-    "# a comment",
-    "PARAM robot_frontlaser_offset 0.0 nohost 0",
-    "ODOM 0.000000 0.000000 0.000000 0.0 0.0 0.0 100.000000 nohost 0.0",
-    flaser([1.0] * 90 + [81.83] * 90, (0, 0, 0), (0, 0, 0), "100.000100"),
-    flaser([2.0] * 180, (0.5, 0, 0.1), (0.5, 0, 0.1), "100.000050"),  # time runs backwards
-    flaser([3.0] * 180, (1.0, 0.2, 0.2), (1.0, 0.2, 0.2), "100.200000"),
-    "",
-])
+LOG = "\n".join(
+    [
+        "# a comment",
+        "PARAM robot_frontlaser_offset 0.0 nohost 0",
+        "ODOM 0.000000 0.000000 0.000000 0.0 0.0 0.0 100.000000 nohost 0.0",
+        flaser([1.0] * 90 + [81.83] * 90, (0, 0, 0), (0, 0, 0), "100.000100"),
+        flaser([2.0] * 180, (0.5, 0, 0.1), (0.5, 0, 0.1), "100.000050"),  # time runs backwards
+        flaser([3.0] * 180, (1.0, 0.2, 0.2), (1.0, 0.2, 0.2), "100.200000"),
+        "",
+    ]
+)
 
 
 @pytest.mark.parametrize("compress", ["plain", "gz", "bz2"])
@@ -75,8 +92,9 @@ def test_robotlaser_offset_and_angles(tmp_path: Path) -> None:
     lines = []
     for i, start in enumerate([-1.570796, -1.566433, -1.562070]):
         x = 0.1 * i
-        lines.append(robotlaser([5.0] * 181, start, 0.017453, (x + 0.22, 0, 0), (x, 0, 0),
-                                f"50.{i:06d}"))
+        lines.append(
+            robotlaser([5.0] * 181, start, 0.017453, (x + 0.22, 0, 0), (x, 0, 0), f"50.{i:06d}")
+        )
     p = tmp_path / "r.log"
     p.write_text("\n".join(lines) + "\n")
     log = read_carmen(p)
@@ -90,8 +108,10 @@ def test_robotlaser_offset_and_angles(tmp_path: Path) -> None:
 
 def test_valid_mask_invalid_values(tmp_path: Path) -> None:
     p = tmp_path / "v.clf"
-    p.write_text(flaser([0.0, 1.0, 81.83, float("inf")] + [1.0] * 176, (0, 0, 0), (0, 0, 0),
-                        "1.000000") + "\n")
+    p.write_text(
+        flaser([0.0, 1.0, 81.83, float("inf")] + [1.0] * 176, (0, 0, 0), (0, 0, 0), "1.000000")
+        + "\n"
+    )
     s = read_carmen(p, range_max=81.83)[0]
     hit, nor = valid_mask(s)
     assert not hit[0] and not nor[0]  # <= range_min: neither
@@ -146,8 +166,9 @@ def test_no_scans_and_missing_file(tmp_path: Path) -> None:
 
 def test_constant_odometry_means_none(tmp_path: Path) -> None:
     p = tmp_path / "c.clf"
-    p.write_text("\n".join(flaser([1.0] * 180, (0, 0, 0), (0, 0, 0), f"{i}.000000")
-                           for i in range(3)) + "\n")
+    p.write_text(
+        "\n".join(flaser([1.0] * 180, (0, 0, 0), (0, 0, 0), f"{i}.000000") for i in range(3)) + "\n"
+    )
     log = read_carmen(p)
     assert not log.has_odometry and log[0].odom is None
 

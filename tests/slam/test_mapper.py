@@ -95,8 +95,9 @@ def test_loop_closure_on_synthetic_loop() -> None:
         ({"odom_drift": 0.0, "odom_noise": (0.005, 0.02)}, False),  # 1.1 deg heading noise/step
     ],
 )
-def test_odometry_heading_is_trusted_only_when_it_proves_accurate(odometry: dict,
-                                                                  trusted: bool) -> None:
+def test_odometry_heading_is_trusted_only_when_it_proves_accurate(
+    odometry: dict, trusted: bool
+) -> None:
     scans = make_scans(loop_path(laps=0.4), seed=2, **odometry)
     m = _run(scans, SlamConfig(loop_enabled=False))
     n = m.stats()["scans_odometry_trusted"]
@@ -122,7 +123,8 @@ def test_odometry_heading_is_trusted_only_when_it_proves_accurate(odometry: dict
     ],
 )
 def test_synthetic_loop_closes_with_trusted_odometry_and_360_beams(
-        odometry: dict, beams: int, end_bound: float, max_bound: float) -> None:
+    odometry: dict, beams: int, end_bound: float, max_bound: float
+) -> None:
     truth = loop_path()
     scans = make_scans(truth, seed=0, n_beams=beams, **odometry)
     m = _run(scans, SlamConfig())

@@ -44,10 +44,26 @@ def test_recovers_known_offset_of_real_scan(dataset: Callable[..., Path]) -> Non
     truth = (0.0, 0.0, 0.0)
     for off in [(0.07, -0.04, math.radians(3.0)), (-0.09, 0.06, math.radians(-4.0))]:
         init = (truth[0] + off[0], truth[1] + off[1], truth[2] + off[2])
-        c = correlative_match(sm.grid, sm.origin, sm.resolution, pts, init, 0.15,
-                              math.radians(8.0), translation_cost=0.0, rotation_cost=0.0)
-        r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, (c.x, c.y, c.yaw),
-                        translation_weight=0.0, rotation_weight=0.0)
+        c = correlative_match(
+            sm.grid,
+            sm.origin,
+            sm.resolution,
+            pts,
+            init,
+            0.15,
+            math.radians(8.0),
+            translation_cost=0.0,
+            rotation_cost=0.0,
+        )
+        r = refine_pose(
+            sm.grid,
+            sm.origin,
+            sm.resolution,
+            pts,
+            (c.x, c.y, c.yaw),
+            translation_weight=0.0,
+            rotation_weight=0.0,
+        )
         assert math.hypot(r.x - truth[0], r.y - truth[1]) < 0.01
         assert abs(math.degrees(r.yaw - truth[2])) < 0.5
         assert r.score > score_pose(sm.grid, sm.origin, 0.05, pts, init) + 0.1
@@ -60,8 +76,9 @@ def test_refinement_subcell_on_synthetic_scan() -> None:
     rng = np.random.default_rng(1)
     for _ in range(5):
         off = (rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(-0.01, 0.01))
-        r = refine_pose(sm.grid, sm.origin, 0.05, pts, off, translation_weight=0.0,
-                        rotation_weight=0.0)
+        r = refine_pose(
+            sm.grid, sm.origin, 0.05, pts, off, translation_weight=0.0, rotation_weight=0.0
+        )
         assert math.hypot(r.x, r.y) < 0.01 and abs(math.degrees(r.yaw)) < 0.3
 
 
@@ -69,16 +86,19 @@ def test_priors_hold_the_pose() -> None:
     truth = loop_path()[:1]
     sm, pts = _submap_of(make_scans(truth * 5, range_noise=0.0))
     init = (0.03, -0.02, 0.0)
-    free = refine_pose(sm.grid, sm.origin, 0.05, pts, init, translation_weight=0.0,
-                       rotation_weight=0.0)
-    held = refine_pose(sm.grid, sm.origin, 0.05, pts, init, translation_weight=1e4,
-                       rotation_weight=1e4)
+    free = refine_pose(
+        sm.grid, sm.origin, 0.05, pts, init, translation_weight=0.0, rotation_weight=0.0
+    )
+    held = refine_pose(
+        sm.grid, sm.origin, 0.05, pts, init, translation_weight=1e4, rotation_weight=1e4
+    )
     assert math.hypot(free.x, free.y) < 0.01
     assert math.hypot(held.x - init[0], held.y - init[1]) < 0.002
 
 
-def _exhaustive(pre, pts: np.ndarray, init: tuple[float, float, float], wx: int, n_ang: int,
-                step: float) -> tuple[float, float, float, float]:
+def _exhaustive(
+    pre, pts: np.ndarray, init: tuple[float, float, float], wx: int, n_ang: int, step: float
+) -> tuple[float, float, float, float]:
     lvl = pre.stack[0]
     best = (-1.0, 0.0, 0.0, 0.0)
     for a in range(-n_ang, n_ang + 1):
@@ -116,8 +136,12 @@ def test_branch_and_bound_is_exact() -> None:
     assert m.x == pytest.approx(init[0] + dx * 0.05, abs=1e-9)
     assert m.y == pytest.approx(init[1] + dy * 0.05, abs=1e-9)
     assert m.yaw == pytest.approx(init[2] + a * step, abs=1e-9)
-    assert branch_and_bound(pre, pts, init, wx * 0.05, n_ang * step, min_score=sc + 1e-3,
-                            angle_step=step) is None
+    assert (
+        branch_and_bound(
+            pre, pts, init, wx * 0.05, n_ang * step, min_score=sc + 1e-3, angle_step=step
+        )
+        is None
+    )
 
 
 def test_branch_and_bound_finds_far_offset() -> None:
@@ -125,8 +149,9 @@ def test_branch_and_bound_finds_far_offset() -> None:
     sm, pts = _submap_of(make_scans(truth * 5, range_noise=0.0))
     sm.finish()
     assert sm.precomputed is not None
-    m = branch_and_bound(sm.precomputed, pts, (1.4, -1.1, math.radians(12.0)), 2.0,
-                         math.radians(20.0), 0.5)
+    m = branch_and_bound(
+        sm.precomputed, pts, (1.4, -1.1, math.radians(12.0)), 2.0, math.radians(20.0), 0.5
+    )
     assert m is not None
     assert math.hypot(m.x, m.y) < 0.06 and abs(math.degrees(m.yaw)) < 0.5
 
@@ -151,7 +176,8 @@ def test_precomputed_levels_are_box_maxima() -> None:
 
 
 def test_yaw_margin_keeps_the_predicted_heading_only_when_ambiguous(
-        dataset: Callable[..., Path]) -> None:
+    dataset: Callable[..., Path],
+) -> None:
     """A clear match moves the heading even with a margin; an all-ambiguous margin keeps it."""
     log = read_carmen(dataset("slam", "intel", "intel.clf.bz2"))
     sm, pts = _submap_of(log[:20])

@@ -128,8 +128,10 @@ def marker_alignment(
         marker_on_robot: 4x4 fixed pose of the marker in the robot's base frame.
     """
     t_hm = _as_pose3(marker_in_hmd, "marker_in_hmd")
-    t_mr = pose2_to_pose3(robot_in_map) if isinstance(robot_in_map, Pose2) else _as_pose3(
-        robot_in_map, "robot_in_map"
+    t_mr = (
+        pose2_to_pose3(robot_in_map)
+        if isinstance(robot_in_map, Pose2)
+        else _as_pose3(robot_in_map, "robot_in_map")
     )
     t_rk = np.eye(4) if marker_on_robot is None else _as_pose3(marker_on_robot, "marker_on_robot")
     return vertical_part(t_mr @ t_rk @ pose3_inverse(t_hm))
@@ -146,8 +148,9 @@ class HmdAlignment:
         align.mark_lost("headset lost tracking")        # observations now refused
     """
 
-    def __init__(self, marker_on_robot: npt.ArrayLike | None = None,
-                 max_tilt: float = math.radians(15.0)) -> None:
+    def __init__(
+        self, marker_on_robot: npt.ArrayLike | None = None, max_tilt: float = math.radians(15.0)
+    ) -> None:
         self.marker_on_robot = (
             np.eye(4) if marker_on_robot is None else _as_pose3(marker_on_robot, "marker_on_robot")
         )
@@ -189,8 +192,17 @@ class HmdAlignment:
         return self._epochs[epoch].matrix()
 
     # -- changes -----------------------------------------------------------------------------
-    def _set(self, x: float, y: float, z: float, yaw: float, source: str, tilt: float,
-             stamp: float | None, new_epoch: bool | None) -> Alignment:
+    def _set(
+        self,
+        x: float,
+        y: float,
+        z: float,
+        yaw: float,
+        source: str,
+        tilt: float,
+        stamp: float | None,
+        new_epoch: bool | None,
+    ) -> Alignment:
         vals = (x, y, z, yaw)
         if not all(math.isfinite(v) for v in vals):
             raise InputError(f"alignment values must be finite, got {vals}")
@@ -201,8 +213,17 @@ class HmdAlignment:
         else:
             epoch = self._current
             version = self._epochs[epoch].version + 1
-        a = Alignment(epoch, version, float(x), float(y), float(z), float(Pose2(0, 0, yaw).yaw),
-                      source, float(tilt), time.time() if stamp is None else float(stamp))
+        a = Alignment(
+            epoch,
+            version,
+            float(x),
+            float(y),
+            float(z),
+            float(Pose2(0, 0, yaw).yaw),
+            source,
+            float(tilt),
+            time.time() if stamp is None else float(stamp),
+        )
         self._epochs[epoch] = a
         self._current = epoch
         self.state = AlignmentState.TRACKING
@@ -258,7 +279,16 @@ class HmdAlignment:
         if epoch not in self._epochs:
             raise InputError(f"unknown alignment epoch {epoch}")
         old = self._epochs[epoch]
-        a = Alignment(epoch, old.version + 1, float(x), float(y), float(z),
-                      float(Pose2(0, 0, yaw).yaw), "manual", 0.0, time.time())
+        a = Alignment(
+            epoch,
+            old.version + 1,
+            float(x),
+            float(y),
+            float(z),
+            float(Pose2(0, 0, yaw).yaw),
+            "manual",
+            0.0,
+            time.time(),
+        )
         self._epochs[epoch] = a
         return a

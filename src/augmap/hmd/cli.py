@@ -61,8 +61,9 @@ def project(
     ] = None,
     pose_frame: Annotated[
         str,
-        typer.Option("--pose-frame",
-                     help="head (x forward, z up) | optical (camera: z forward, y down)"),
+        typer.Option(
+            "--pose-frame", help="head (x forward, z up) | optical (camera: z forward, y down)"
+        ),
     ] = "head",
     every: Annotated[int, typer.Option("--every", help="use every N-th pose")] = 1,
     max_distance: Annotated[
@@ -132,8 +133,9 @@ def project(
         skipped = len(series.skipped)
         if skipped:
             first = series.skipped[0]
-            typer.echo(f"warning: skipped {skipped} malformed poses ({first[0]}: {first[1]})",
-                       err=True)
+            typer.echo(
+                f"warning: skipped {skipped} malformed poses ({first[0]}: {first[1]})", err=True
+            )
         series = series.every(every)
         if len(series) == 0:
             raise InputError(f"{poses}: no usable poses")
@@ -145,18 +147,27 @@ def project(
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
         with Progress(
-            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-            TimeRemainingColumn(), transient=True,
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            transient=True,
         ) as bar:
             task = bar.add_task("casting sweeps", total=len(heads))
             result = project_mesh(
-                mesh, spec, chosen, cfg, heads, backend,
+                mesh,
+                spec,
+                chosen,
+                cfg,
+                heads,
+                backend,
                 progress=lambda done, _total: bar.update(task, completed=done),
             )
     else:
         result = project_mesh(mesh, spec, chosen, cfg, heads, backend)
-    yaml_path, png = write_result(result, out, map_mode=map_mode,
-                                  title=f"hmd {chosen}: {mesh_path.name}")
+    yaml_path, png = write_result(
+        result, out, map_mode=map_mode, title=f"hmd {chosen}: {mesh_path.name}"
+    )
     info = summary(result, report, skipped)
     info["yaml"] = str(yaml_path)
     info["png"] = str(png)

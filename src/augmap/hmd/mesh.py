@@ -491,8 +491,9 @@ class NumpyEngine:
 
     name = "numpy"
 
-    def __init__(self, mesh: trimesh.Trimesh, chunk_elements: int = 2_000_000,
-                 eps: float = 1e-12) -> None:
+    def __init__(
+        self, mesh: trimesh.Trimesh, chunk_elements: int = 2_000_000, eps: float = 1e-12
+    ) -> None:
         self.mesh = mesh
         tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
         self._v0 = tri[:, 0]

@@ -148,8 +148,9 @@ def write_result(
     return yaml_path, png
 
 
-def summary(result: ProjectResult, report: LoadReport | None = None,
-            skipped_poses: int = 0) -> dict[str, Any]:
+def summary(
+    result: ProjectResult, report: LoadReport | None = None, skipped_poses: int = 0
+) -> dict[str, Any]:
     """JSON-ready facts about a projection."""
     counts = cell_counts(result.trinary())
     out: dict[str, Any] = {

@@ -756,7 +756,9 @@ class VirtualLidar:
     """
 
     def __init__(
-        self, spec: GridSpec, config: HmdSensorConfig | None = None,
+        self,
+        spec: GridSpec,
+        config: HmdSensorConfig | None = None,
         layer: OccupancyLayer | None = None,
     ) -> None:
         self.config = config or HmdSensorConfig()

@@ -396,7 +396,7 @@ def _padded_free(cost: U8Array, lut: FloatArray, ok: U8Array) -> None:
     H, W = cost.shape
     W2 = W + 2
     ok[:W2] = 0
-    ok[(H + 1) * W2:] = 0
+    ok[(H + 1) * W2 :] = 0
     for y in range(H):
         r = (y + 1) * W2
         ok[r] = 0
@@ -821,8 +821,12 @@ class AStarPlanner:
                     f"({cell[0]}, {cell[1]}), map {spec.width} x {spec.height} cells, "
                     f"bbox {tuple(round(v, 3) for v in spec.bbox())})",
                 )
-        return self.plan_cells(costmap, spec, (int(cells[0, 0]), int(cells[0, 1])),
-                               (int(cells[1, 0]), int(cells[1, 1])))
+        return self.plan_cells(
+            costmap,
+            spec,
+            (int(cells[0, 0]), int(cells[0, 1])),
+            (int(cells[1, 0]), int(cells[1, 1])),
+        )
 
     def plan_cells(
         self, costmap: npt.ArrayLike, spec: GridSpec, start: tuple[int, int], goal: tuple[int, int]
@@ -854,12 +858,21 @@ class AStarPlanner:
             if self._ok.shape[0] != (H + 2) * (W + 2):
                 self._ok = np.empty((H + 2) * (W + 2), dtype=np.uint8)
             _padded_free(c, self._lut, self._ok)
-            found, expanded, g_goal = _jps(self._ok, W, m, s, t, hkind, self._g, self._parent,
-                                           self._state, self._gen)
+            found, expanded, g_goal = _jps(
+                self._ok, W, m, s, t, hkind, self._g, self._parent, self._state, self._gen
+            )
         else:
             found, expanded, g_goal = _astar(
-                c, self._lut, s, t, self.config.connectivity == 8, hkind,
-                self._g, self._parent, self._state, self._gen,
+                c,
+                self._lut,
+                s,
+                t,
+                self.config.connectivity == 8,
+                hkind,
+                self._g,
+                self._parent,
+                self._state,
+                self._gen,
             )
         if not found:
             what = "jump points expanded" if m > 0.0 else "cells reachable"
@@ -872,18 +885,38 @@ class AStarPlanner:
         cells = _trace_back(self._parent, s, t, W)
         if m > 0.0 and len(cells) > 1:
             cells = _dense_cells(cells)  # jump point to jump point runs -> every cell
-        return _make_path(cells, spec, float(g_goal) * spec.resolution, int(expanded),
-                          time.perf_counter() - t0, False, self.config)
+        return _make_path(
+            cells,
+            spec,
+            float(g_goal) * spec.resolution,
+            int(expanded),
+            time.perf_counter() - t0,
+            False,
+            self.config,
+        )
 
 
 def _make_path(
-    cells: IntArray, spec: GridSpec, cost_m: float, expanded: int, time_s: float, smoothed: bool,
+    cells: IntArray,
+    spec: GridSpec,
+    cost_m: float,
+    expanded: int,
+    time_s: float,
+    smoothed: bool,
     config: AStarConfig,
 ) -> Path:
     d = np.diff(cells.astype(np.float64), axis=0)
     length = float(np.hypot(d[:, 0], d[:, 1]).sum()) * spec.resolution if len(d) else 0.0
-    return Path(cells=cells, points=spec.cell_to_world(cells), length_m=length, cost=cost_m,
-                expanded=expanded, time_s=time_s, smoothed=smoothed, config=config)
+    return Path(
+        cells=cells,
+        points=spec.cell_to_world(cells),
+        length_m=length,
+        cost=cost_m,
+        expanded=expanded,
+        time_s=time_s,
+        smoothed=smoothed,
+        config=config,
+    )
 
 
 def plan(
@@ -914,13 +947,15 @@ def smooth_path(path: Path, costmap: npt.ArrayLike, spec: GridSpec, tolerance: f
     lut = path.config.multipliers()
     cells = _smooth(c, lut, np.ascontiguousarray(path.cells, dtype=np.int64), float(tolerance))
     cost = _polyline_cost(c, lut, cells) * spec.resolution
-    out = _make_path(cells, spec, cost, path.expanded, path.time_s + time.perf_counter() - t0, True,
-                     path.config)
+    out = _make_path(
+        cells, spec, cost, path.expanded, path.time_s + time.perf_counter() - t0, True, path.config
+    )
     return out
 
 
-def path_cost(cells: npt.ArrayLike, costmap: npt.ArrayLike, spec: GridSpec,
-              config: AStarConfig | None = None) -> float:
+def path_cost(
+    cells: npt.ArrayLike, costmap: npt.ArrayLike, spec: GridSpec, config: AStarConfig | None = None
+) -> float:
     """Multiplier-weighted length (m) of a polyline through cell centres; inf if it is blocked."""
     c = _check_costmap(costmap, spec)
     cfg = config if config is not None else AStarConfig()

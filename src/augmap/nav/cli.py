@@ -64,11 +64,17 @@ def plan_command(
     s = parse_xy(start, "--start")
     g = parse_xy(goal, "--goal")
     m = read_map(map_yaml)
-    cost = build_costmap(m.data, m.spec, robot_radius=robot_radius,
-                         inflation_radius=inflation_radius,
-                         cost_scaling_factor=cost_scaling_factor, unknown="unknown")
-    cfg = AStarConfig(connectivity=connectivity, cost_weight=cost_weight,
-                      allow_unknown=allow_unknown)
+    cost = build_costmap(
+        m.data,
+        m.spec,
+        robot_radius=robot_radius,
+        inflation_radius=inflation_radius,
+        cost_scaling_factor=cost_scaling_factor,
+        unknown="unknown",
+    )
+    cfg = AStarConfig(
+        connectivity=connectivity, cost_weight=cost_weight, allow_unknown=allow_unknown
+    )
     planner = AStarPlanner(cfg)
     planner.warmup()
     t0 = time.perf_counter()
@@ -86,10 +92,14 @@ def plan_command(
         "raw_length_m": raw.length_m,
         "raw_cost": raw.cost,
         "raw_cells": len(raw),
-        "config": {"connectivity": connectivity, "cost_weight": cost_weight,
-                   "allow_unknown": allow_unknown, "robot_radius": robot_radius,
-                   "inflation_radius": inflation_radius,
-                   "cost_scaling_factor": cost_scaling_factor},
+        "config": {
+            "connectivity": connectivity,
+            "cost_weight": cost_weight,
+            "allow_unknown": allow_unknown,
+            "robot_radius": robot_radius,
+            "inflation_radius": inflation_radius,
+            "cost_scaling_factor": cost_scaling_factor,
+        },
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1))
@@ -99,11 +109,15 @@ def plan_command(
     pic.path(path.points, colour=(0, 110, 255), width=2)
     pic.point(np.asarray(s), colour=(0, 170, 0), radius=4)
     pic.point(np.asarray(g), colour=(220, 0, 0), radius=4)
-    pic.title(f"A* {path.length_m:.2f} m, cost {path.cost:.2f}, {path.expanded} expanded, "
-              f"{elapsed * 1000:.1f} ms")
+    pic.title(
+        f"A* {path.length_m:.2f} m, cost {path.cost:.2f}, {path.expanded} expanded, "
+        f"{elapsed * 1000:.1f} ms"
+    )
     png = pic.save(out.with_suffix(".png"))
-    typer.echo(f"path {path.length_m:.2f} m ({len(path)} points, {path.expanded} cells expanded, "
-               f"{elapsed * 1000:.1f} ms): wrote {out} and {png}")
+    typer.echo(
+        f"path {path.length_m:.2f} m ({len(path)} points, {path.expanded} cells expanded, "
+        f"{elapsed * 1000:.1f} ms): wrote {out} and {png}"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -138,8 +138,10 @@ class FuzzyConfig:
                     f"rule {key!r} -> {out!r}: outputs must be two of {list(OUTPUT_SETS)}"
                 )
         if self.defuzzification not in ("centroid", "weighted_average"):
-            raise InputError(f"defuzzification must be 'centroid' or 'weighted_average', got "
-                             f"{self.defuzzification!r}")
+            raise InputError(
+                f"defuzzification must be 'centroid' or 'weighted_average', got "
+                f"{self.defuzzification!r}"
+            )
         if self.output_samples < 3:
             raise InputError(f"output_samples must be >= 3, got {self.output_samples!r}")
 
@@ -213,8 +215,9 @@ def bearing_to_angle(bearing_rad: npt.ArrayLike) -> FloatArray:
     return np.degrees(np.asarray(bearing_rad, dtype=np.float64)) + 90.0
 
 
-def nearest_obstacle(ranges: npt.ArrayLike, bearings: npt.ArrayLike,
-                     max_range: float = math.inf) -> tuple[float, float]:
+def nearest_obstacle(
+    ranges: npt.ArrayLike, bearings: npt.ArrayLike, max_range: float = math.inf
+) -> tuple[float, float]:
     """Nearest valid return in the frontal 180 degrees: (distance m, angle deg) or (inf, 90).
 
     ``ranges`` and ``bearings`` (rad, REP 103) come from a laser scan or from the camera's 3D
@@ -232,8 +235,9 @@ def nearest_obstacle(ranges: npt.ArrayLike, bearings: npt.ArrayLike,
 
 
 @njit(cache=True)
-def _bilinear(table: FloatArray, d0: float, dd: float, a0: float, da: float,
-              d: float, a: float) -> tuple[float, float]:
+def _bilinear(
+    table: FloatArray, d0: float, dd: float, a0: float, da: float, d: float, a: float
+) -> tuple[float, float]:
     nd = table.shape[0]
     na = table.shape[1]
     fd = (d - d0) / dd
@@ -248,10 +252,18 @@ def _bilinear(table: FloatArray, d0: float, dd: float, a0: float, da: float,
     w01 = (1 - u) * v
     w10 = u * (1 - v)
     w11 = u * v
-    left = (w00 * table[i, j, 0] + w01 * table[i, j + 1, 0] + w10 * table[i + 1, j, 0]
-            + w11 * table[i + 1, j + 1, 0])
-    right = (w00 * table[i, j, 1] + w01 * table[i, j + 1, 1] + w10 * table[i + 1, j, 1]
-             + w11 * table[i + 1, j + 1, 1])
+    left = (
+        w00 * table[i, j, 0]
+        + w01 * table[i, j + 1, 0]
+        + w10 * table[i + 1, j, 0]
+        + w11 * table[i + 1, j + 1, 0]
+    )
+    right = (
+        w00 * table[i, j, 1]
+        + w01 * table[i, j + 1, 1]
+        + w10 * table[i + 1, j, 1]
+        + w11 * table[i + 1, j + 1, 1]
+    )
     return left, right
 
 
@@ -265,16 +277,24 @@ class FuzzyController:
         v_left, v_right = fc.step(v_left, v_right, d, theta)
     """
 
-    def __init__(self, config: FuzzyConfig | None = None, distance_samples: int = 301,
-                 angle_samples: int = 361) -> None:
+    def __init__(
+        self,
+        config: FuzzyConfig | None = None,
+        distance_samples: int = 301,
+        angle_samples: int = 361,
+    ) -> None:
         self.config = config if config is not None else FuzzyConfig()
         cfg = self.config
         self._u = cfg.output_universe()
         self._out_mf = np.stack([trapmf(self._u, *cfg.output_sets[k]) for k in OUTPUT_SETS])
         self._centres = np.array([cfg.set_centre(k) for k in OUTPUT_SETS])
         self._rules = [
-            (DISTANCE_SETS.index(dk), ANGLE_SETS.index(ak),
-             OUTPUT_SETS.index(lo), OUTPUT_SETS.index(ro))
+            (
+                DISTANCE_SETS.index(dk),
+                ANGLE_SETS.index(ak),
+                OUTPUT_SETS.index(lo),
+                OUTPUT_SETS.index(ro),
+            )
             for (dk, ak), (lo, ro) in cfg.rules.items()
         ]
         self._d = np.linspace(0.0, cfg.max_range, distance_samples)
@@ -319,17 +339,26 @@ class FuzzyController:
     def decide(self, distance: float, angle_deg: float) -> tuple[float, float]:
         """One decision from the precomputed surface: (dV_L, dV_R) in m/s (x ``max_delta``)."""
         d = distance if distance < self.config.max_range else self.config.max_range
-        left, right = _bilinear(self._table, 0.0, self._dd, 0.0, self._da, float(d),
-                                float(angle_deg))
+        left, right = _bilinear(
+            self._table, 0.0, self._dd, 0.0, self._da, float(d), float(angle_deg)
+        )
         return left * self.config.max_delta, right * self.config.max_delta
 
-    def step(self, v_left: float, v_right: float, distance: float, angle_deg: float,
-             v_max: float = math.inf) -> tuple[float, float]:
+    def step(
+        self,
+        v_left: float,
+        v_right: float,
+        distance: float,
+        angle_deg: float,
+        v_max: float = math.inf,
+    ) -> tuple[float, float]:
         """Apply one decision: V_L + dV_L, V_R + dV_R, clamped to [-v_max, v_max] (m/s)."""
         dl, dr = self.decide(distance, angle_deg)
         return (min(max(v_left + dl, -v_max), v_max), min(max(v_right + dr, -v_max), v_max))
 
     def rule_table(self) -> list[dict[str, str]]:
         """The rules as rows (distance, angle, left, right), e.g. for a report."""
-        return [{"distance": d, "angle": a, "left": lo, "right": ro}
-                for (d, a), (lo, ro) in self.config.rules.items()]
+        return [
+            {"distance": d, "angle": a, "left": lo, "right": ro}
+            for (d, a), (lo, ro) in self.config.rules.items()
+        ]

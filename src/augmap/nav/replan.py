@@ -84,21 +84,26 @@ class PredictedObstacle:
         e = np.asarray(self.shapes, dtype=np.float64).reshape(-1, 2, 2)
         t = np.asarray(self.times, dtype=np.float64).reshape(-1)
         if not (p.shape[0] == e.shape[0] == t.shape[0]) or p.shape[0] == 0:
-            raise InputError(f"obstacle {self.id}: points {p.shape}, shapes {e.shape} and times "
-                             f"{t.shape} must have the same, non-zero length")
+            raise InputError(
+                f"obstacle {self.id}: points {p.shape}, shapes {e.shape} and times "
+                f"{t.shape} must have the same, non-zero length"
+            )
         if not (np.isfinite(p).all() and np.isfinite(e).all()):
             raise InputError(f"obstacle {self.id}: points and shapes must be finite")
         lam = np.linalg.eigvalsh(0.5 * (e + np.swapaxes(e, 1, 2)))
         if (lam <= 0).any():
-            raise InputError(f"obstacle {self.id}: shapes must be positive definite "
-                             f"(radii > 0), smallest eigenvalue {lam.min():.3g}")
+            raise InputError(
+                f"obstacle {self.id}: shapes must be positive definite "
+                f"(radii > 0), smallest eigenvalue {lam.min():.3g}"
+            )
         object.__setattr__(self, "points", p)
         object.__setattr__(self, "shapes", e)
         object.__setattr__(self, "times", t)
 
     @staticmethod
-    def discs(id: int, points: npt.ArrayLike, radii: npt.ArrayLike,
-              times: npt.ArrayLike | None = None) -> PredictedObstacle:
+    def discs(
+        id: int, points: npt.ArrayLike, radii: npt.ArrayLike, times: npt.ArrayLike | None = None
+    ) -> PredictedObstacle:
         """Round blocking regions of the given radii (m)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (p.shape[0],))
@@ -106,9 +111,15 @@ class PredictedObstacle:
         return PredictedObstacle(id, p, r[:, None, None] ** 2 * np.eye(2), t)
 
     @staticmethod
-    def from_gaussian(id: int, means: npt.ArrayLike, covs: npt.ArrayLike, times: npt.ArrayLike,
-                      person_radius: float, n_sigma: float,
-                      max_growth: float = math.inf) -> PredictedObstacle:
+    def from_gaussian(
+        id: int,
+        means: npt.ArrayLike,
+        covs: npt.ArrayLike,
+        times: npt.ArrayLike,
+        person_radius: float,
+        n_sigma: float,
+        max_growth: float = math.inf,
+    ) -> PredictedObstacle:
         """The ``n_sigma`` ellipse of each predicted covariance, each semi-axis grown by the
         person's radius (and its uncertainty part capped at ``max_growth`` m)."""
         c = np.asarray(covs, dtype=np.float64).reshape(-1, 2, 2)
@@ -116,8 +127,9 @@ class PredictedObstacle:
         semi = np.minimum(n_sigma * np.sqrt(np.maximum(lam, 0.0)), max_growth) + person_radius
         semi = np.maximum(semi, 1e-6)
         shapes = np.einsum("kij,kj,klj->kil", vec, semi**2, vec)
-        return PredictedObstacle(id, np.asarray(means, dtype=np.float64), shapes,
-                                 np.asarray(times, dtype=np.float64))
+        return PredictedObstacle(
+            id, np.asarray(means, dtype=np.float64), shapes, np.asarray(times, dtype=np.float64)
+        )
 
     @property
     def radii(self) -> FloatArray:
@@ -171,9 +183,20 @@ class ReplanConfig:
     smooth: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("horizon_s", "person_radius", "n_sigma", "max_growth", "ttl_s", "lookahead",
-                     "slow_distance", "pause_distance", "max_pause_s", "clear_time_s",
-                     "max_deviation", "goal_tolerance"):
+        for name in (
+            "horizon_s",
+            "person_radius",
+            "n_sigma",
+            "max_growth",
+            "ttl_s",
+            "lookahead",
+            "slow_distance",
+            "pause_distance",
+            "max_pause_s",
+            "clear_time_s",
+            "max_deviation",
+            "goal_tolerance",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"ReplanConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -182,24 +205,31 @@ class ReplanConfig:
                 f"ReplanConfig.slow_factor must be in [0, 1], got {self.slow_factor!r}"
             )
         if self.pause_distance > self.slow_distance:
-            raise InputError(f"ReplanConfig.pause_distance ({self.pause_distance}) must not exceed "
-                             f"slow_distance ({self.slow_distance})")
+            raise InputError(
+                f"ReplanConfig.pause_distance ({self.pause_distance}) must not exceed "
+                f"slow_distance ({self.slow_distance})"
+            )
         if self.steps < 0:
             raise InputError(f"ReplanConfig.steps must be >= 0, got {self.steps!r}")
         if self.policy not in ("pause_then_replan", "replan"):
-            raise InputError(f"ReplanConfig.policy must be 'pause_then_replan' or 'replan', got "
-                             f"{self.policy!r}")
+            raise InputError(
+                f"ReplanConfig.policy must be 'pause_then_replan' or 'replan', got {self.policy!r}"
+            )
 
 
-def obstacles_from_tracker(tracker: PeopleTracker, now: float,
-                           config: ReplanConfig | None = None) -> list[PredictedObstacle]:
+def obstacles_from_tracker(
+    tracker: PeopleTracker, now: float, config: ReplanConfig | None = None
+) -> list[PredictedObstacle]:
     """Predicted obstacles of the tracker's confirmed people, from ``now`` to the horizon."""
     cfg = config if config is not None else ReplanConfig()
     out = []
     times = np.linspace(0.0, cfg.horizon_s, cfg.steps + 1)
     for tid, means, covs in tracker.predictions(cfg.horizon_s, cfg.steps, t=now):
-        out.append(PredictedObstacle.from_gaussian(tid, means, covs, times, cfg.person_radius,
-                                                   cfg.n_sigma, cfg.max_growth))
+        out.append(
+            PredictedObstacle.from_gaussian(
+                tid, means, covs, times, cfg.person_radius, cfg.n_sigma, cfg.max_growth
+            )
+        )
     return out
 
 
@@ -331,9 +361,13 @@ class Replanner:
         planner_config: the A* graph (connectivity, cost weight, unknown handling).
     """
 
-    def __init__(self, spec: GridSpec, costmap_provider: Callable[[], npt.ArrayLike],
-                 config: ReplanConfig | None = None,
-                 planner_config: AStarConfig | None = None) -> None:
+    def __init__(
+        self,
+        spec: GridSpec,
+        costmap_provider: Callable[[], npt.ArrayLike],
+        config: ReplanConfig | None = None,
+        planner_config: AStarConfig | None = None,
+    ) -> None:
         self.spec = spec
         self.costmap_provider = costmap_provider
         self.config = config if config is not None else ReplanConfig()
@@ -352,8 +386,10 @@ class Replanner:
     def _static(self) -> U8Array:
         cost = np.asarray(self.costmap_provider())
         if cost.shape != self.spec.shape or cost.dtype != np.uint8:
-            raise InputError(f"costmap_provider returned {cost.dtype} {cost.shape}, expected "
-                             f"uint8 {self.spec.shape}")
+            raise InputError(
+                f"costmap_provider returned {cost.dtype} {cost.shape}, expected "
+                f"uint8 {self.spec.shape}"
+            )
         return cost
 
     @property
@@ -361,15 +397,17 @@ class Replanner:
         """Latency (s) of every planning attempt, in order."""
         return [e.latency_s for e in self.events]
 
-    def set_goal(self, start: Sequence[float] | FloatArray, goal: Sequence[float] | FloatArray,
-                 now: float) -> Path:
+    def set_goal(
+        self, start: Sequence[float] | FloatArray, goal: Sequence[float] | FloatArray, now: float
+    ) -> Path:
         """Plan a new route (timed like every replan). Raises NoPathError if there is none."""
         self.goal = np.asarray(goal, dtype=np.float64).reshape(2)
         self.state = "follow"
         self._pause_since = None
         self._clear_since = None
-        path = self._plan(np.asarray(start, dtype=np.float64).reshape(2), now, "new goal",
-                          with_dynamic=True)
+        path = self._plan(
+            np.asarray(start, dtype=np.float64).reshape(2), now, "new goal", with_dynamic=True
+        )
         if path is None:
             self.state = "blocked"
             err = self.events[-1].reason
@@ -410,8 +448,12 @@ class Replanner:
         self._track = _Track(dense, pts, np.concatenate([[0.0], np.cumsum(seg)]), 0)
 
     # -- per tick ---------------------------------------------------------------------------------
-    def step(self, now: float, robot: Sequence[float] | FloatArray,
-             obstacles: Iterable[PredictedObstacle] = ()) -> Decision:
+    def step(
+        self,
+        now: float,
+        robot: Sequence[float] | FloatArray,
+        obstacles: Iterable[PredictedObstacle] = (),
+    ) -> Decision:
         """One control tick at time ``now`` (s) with the robot at ``robot`` (x, y) in metres."""
         cfg = self.config
         xy = np.asarray(robot, dtype=np.float64).reshape(-1)[:2]
@@ -452,14 +494,16 @@ class Replanner:
                     self._clear_since = now
                 if now - self._clear_since >= cfg.clear_time_s:
                     return self._replan(now, xy, "the corridor is clear", with_dynamic=True)
-                return Decision(now, "pause", 0.0, self.path,
-                                "waiting for the corridor to stay clear", conflict)
+                return Decision(
+                    now, "pause", 0.0, self.path, "waiting for the corridor to stay clear", conflict
+                )
             self.state = "follow"
             return Decision(now, "continue", 1.0, self.path, "path clear", conflict)
         self._clear_since = None
         if cfg.policy == "replan":
-            d = self._replan(now, xy, f"person predicted on the path {conflict:.2f} m ahead",
-                             with_dynamic=True)
+            d = self._replan(
+                now, xy, f"person predicted on the path {conflict:.2f} m ahead", with_dynamic=True
+            )
             if d.action == "replan":
                 return d
             # no way around: fall back to slowing / pausing
@@ -469,21 +513,44 @@ class Replanner:
                 self._pause_since = now
             assert self._pause_since is not None
             if now - self._pause_since >= cfg.max_pause_s and cfg.policy != "replan":
-                d = self._replan(now, xy, f"paused {now - self._pause_since:.1f} s: going around",
-                                 with_dynamic=True)
+                d = self._replan(
+                    now,
+                    xy,
+                    f"paused {now - self._pause_since:.1f} s: going around",
+                    with_dynamic=True,
+                )
                 if d.action == "replan":
                     return d
                 self.state = "pause"
-                return Decision(now, "pause", 0.0, self.path,
-                                "person on the path and no way around", conflict)
-            return Decision(now, "pause", 0.0, self.path,
-                            f"person predicted on the path {conflict:.2f} m ahead", conflict)
+                return Decision(
+                    now, "pause", 0.0, self.path, "person on the path and no way around", conflict
+                )
+            return Decision(
+                now,
+                "pause",
+                0.0,
+                self.path,
+                f"person predicted on the path {conflict:.2f} m ahead",
+                conflict,
+            )
         if self.state == "pause":  # still paused: wait until the conflict is gone
-            return Decision(now, "pause", 0.0, self.path,
-                            f"person still predicted {conflict:.2f} m ahead", conflict)
+            return Decision(
+                now,
+                "pause",
+                0.0,
+                self.path,
+                f"person still predicted {conflict:.2f} m ahead",
+                conflict,
+            )
         self.state = "slow"
-        return Decision(now, "slow", cfg.slow_factor, self.path,
-                        f"person predicted on the path {conflict:.2f} m ahead", conflict)
+        return Decision(
+            now,
+            "slow",
+            cfg.slow_factor,
+            self.path,
+            f"person predicted on the path {conflict:.2f} m ahead",
+            conflict,
+        )
 
     def _replan(self, now: float, xy: FloatArray, reason: str, with_dynamic: bool) -> Decision:
         path = self._plan(xy, now, reason, with_dynamic)
@@ -504,13 +571,21 @@ class Replanner:
         lat = np.asarray(self.latencies)
         if lat.size == 0:
             return {"count": 0.0, "mean_s": math.nan, "median_s": math.nan, "max_s": math.nan}
-        return {"count": float(lat.size), "mean_s": float(lat.mean()),
-                "median_s": float(np.median(lat)), "max_s": float(lat.max())}
+        return {
+            "count": float(lat.size),
+            "mean_s": float(lat.mean()),
+            "median_s": float(np.median(lat)),
+            "max_s": float(lat.max()),
+        }
 
 
-def replan_picture(replanner: Replanner, now: float, robot: Sequence[float] | FloatArray,
-                   obstacles: Iterable[PredictedObstacle] = (),
-                   decision: Decision | None = None) -> MapPicture:
+def replan_picture(
+    replanner: Replanner,
+    now: float,
+    robot: Sequence[float] | FloatArray,
+    obstacles: Iterable[PredictedObstacle] = (),
+    decision: Decision | None = None,
+) -> MapPicture:
     """A picture of one tick: the static costmap, the blocked dynamic cells (orange), each
     person's predicted track (magenta), the current path (blue), the robot and the goal.
 

@@ -79,8 +79,14 @@ def _pixels(a: npt.ArrayLike, name: str) -> FloatArray:
     return p
 
 
-def image_motion(centre_a: npt.ArrayLike, centre_b: npt.ArrayLike, depth_m: npt.ArrayLike,
-                 fx: float, fy: float, dt: float) -> ImageMotion:
+def image_motion(
+    centre_a: npt.ArrayLike,
+    centre_b: npt.ArrayLike,
+    depth_m: npt.ArrayLike,
+    fx: float,
+    fy: float,
+    dt: float,
+) -> ImageMotion:
     """The paper's displacement and speed of detections from frame B (previous) to A (current).
 
     Args:
@@ -118,15 +124,21 @@ def camera_points(
     return np.stack([d, -(c[:, 0] - cx) / fx * d], axis=1)
 
 
-def detections_to_map(centres: npt.ArrayLike, depth_m: npt.ArrayLike, fx: float, cx: float,
-                      camera: Pose2) -> FloatArray:
+def detections_to_map(
+    centres: npt.ArrayLike, depth_m: npt.ArrayLike, fx: float, cx: float, camera: Pose2
+) -> FloatArray:
     """Detections -> (N, 2) map-frame positions, ``camera`` the optical centre's pose on the
     floor plane (map frame, yaw along the optical axis)."""
     return camera.apply(camera_points(centres, depth_m, fx, cx))
 
 
-def image_motion_to_map(motion: ImageMotion, depth_a: npt.ArrayLike, depth_b: npt.ArrayLike,
-                        camera_yaw: float, dt: float) -> FloatArray:
+def image_motion_to_map(
+    motion: ImageMotion,
+    depth_a: npt.ArrayLike,
+    depth_b: npt.ArrayLike,
+    camera_yaw: float,
+    dt: float,
+) -> FloatArray:
     """(N, 2) map-frame velocity (m/s) from the image-plane displacement plus the depth change.
 
     The lateral part is the paper's ``x_S`` (camera x = right, so map direction yaw - 90 deg);
@@ -148,8 +160,9 @@ def image_motion_to_map(motion: ImageMotion, depth_a: npt.ArrayLike, depth_b: np
 
 def transition(dt: float) -> FloatArray:
     """The constant-velocity transition F(dt) on [x, y, vx, vy]."""
-    return np.array([[1.0, 0.0, dt, 0.0], [0.0, 1.0, 0.0, dt], [0.0, 0.0, 1.0, 0.0],
-                     [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+        [[1.0, 0.0, dt, 0.0], [0.0, 1.0, 0.0, dt], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 def process_noise(dt: float, accel_noise: float) -> FloatArray:
@@ -198,14 +211,23 @@ class TrackerConfig:
     birth_gate: float = 4.0 * CHI2_2DOF_999
 
     def __post_init__(self) -> None:
-        for name in ("accel_noise", "pos_std", "vel_std", "init_vel_std", "gate", "max_age_s",
-                     "birth_gate"):
+        for name in (
+            "accel_noise",
+            "pos_std",
+            "vel_std",
+            "init_vel_std",
+            "gate",
+            "max_age_s",
+            "birth_gate",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise InputError(f"TrackerConfig.{name} must be a finite number > 0, got {v!r}")
         if self.confirm_hits < 1 or self.max_misses < 0:
-            raise InputError(f"confirm_hits must be >= 1 and max_misses >= 0, got "
-                             f"{self.confirm_hits!r}, {self.max_misses!r}")
+            raise InputError(
+                f"confirm_hits must be >= 1 and max_misses >= 0, got "
+                f"{self.confirm_hits!r}, {self.max_misses!r}"
+            )
 
 
 @dataclass
@@ -289,8 +311,9 @@ class PeopleTracker:
         c = self.config
         return np.diag([c.pos_std**2, c.pos_std**2, c.vel_std**2, c.vel_std**2])
 
-    def update(self, t: float, positions: npt.ArrayLike,
-               velocities: npt.ArrayLike | None = None) -> list[Track]:
+    def update(
+        self, t: float, positions: npt.ArrayLike, velocities: npt.ArrayLike | None = None
+    ) -> list[Track]:
         """Advance to time ``t`` (s) with this frame's detections and return the confirmed tracks.
 
         Args:
@@ -337,8 +360,15 @@ class PeopleTracker:
             if vel is not None:
                 x0[2:] = vel[di]
                 P0[2, 2] = P0[3, 3] = cfg.vel_std**2
-            tr = Track(self._next_id, self.t, x0, P0, cfg, last_update=self.t,
-                       confirmed=cfg.confirm_hits <= 1)
+            tr = Track(
+                self._next_id,
+                self.t,
+                x0,
+                P0,
+                cfg,
+                last_update=self.t,
+                confirmed=cfg.confirm_hits <= 1,
+            )
             tr.history.append((self.t, float(z[di, 0]), float(z[di, 1])))
             self._next_id += 1
             self.tracks.append(tr)
@@ -374,14 +404,19 @@ class PeopleTracker:
         matches = [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < big]
         mt = {r for r, _ in matches}
         md = {c for _, c in matches}
-        return (matches, [i for i in range(nt) if i not in mt],
-                [j for j in range(nd) if j not in md], d2)
+        return (
+            matches,
+            [i for i in range(nt) if i not in mt],
+            [j for j in range(nd) if j not in md],
+            d2,
+        )
 
     def confirmed(self) -> list[Track]:
         return [tr for tr in self.tracks if tr.confirmed]
 
-    def predictions(self, horizon: float = 1.0, steps: int = 5,
-                    t: float | None = None) -> list[tuple[int, FloatArray, FloatArray]]:
+    def predictions(
+        self, horizon: float = 1.0, steps: int = 5, t: float | None = None
+    ) -> list[tuple[int, FloatArray, FloatArray]]:
         """For each confirmed track: (id, positions (steps + 1, 2), covariances) from time ``t``
         (default: the last update) to ``t + horizon``."""
         out = []

@@ -129,7 +129,9 @@ def map_from_camera(
 def ray_terms(
     model: int, p: npt.NDArray[np.float64], w: int, h: int, stride: int
 ) -> tuple[
-    npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
     npt.NDArray[np.float64],
 ]:
     """Per-column and per-row ray terms, the same arithmetic as per pixel but done once.

@@ -659,6 +659,7 @@ def _safe_name(name: str | None, suffixes: tuple[str, ...], field: str) -> str:
 
 # -- the app --
 
+
 def _json_request(model: type[BaseModel], required: bool = False) -> dict[str, Any]:
     """OpenAPI ``requestBody`` of a JSON body described by a pydantic model (the handlers read
     and validate the body themselves, so FastAPI would not document it)."""
@@ -666,6 +667,7 @@ def _json_request(model: type[BaseModel], required: bool = False) -> dict[str, A
     if required:
         body["required"] = True
     return {"requestBody": body}
+
 
 def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     """The FastAPI app serving one session.

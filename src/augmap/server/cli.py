@@ -60,8 +60,10 @@ def register(app: typer.Typer) -> None:
         ] = None,
         sync: Annotated[
             str,
-            typer.Option(help="SQLite durability: full (an acknowledged edit survives a power "
-                              "loss) or normal (survives a crash or kill -9; faster commits)"),
+            typer.Option(
+                help="SQLite durability: full (an acknowledged edit survives a power "
+                "loss) or normal (survives a crash or kill -9; faster commits)"
+            ),
         ] = "full",
         log_level: Annotated[str, typer.Option(help="uvicorn log level")] = "info",
     ) -> None:
@@ -72,8 +74,10 @@ def register(app: typer.Typer) -> None:
 
         tok = token or os.environ.get("AUGMAP_TOKEN") or None
         if not is_loopback(host) and not tok:
-            raise InputError(f"--host {host} is not a loopback address: give --token (or set "
-                             "AUGMAP_TOKEN) so that writes need it")
+            raise InputError(
+                f"--host {host} is not a loopback address: give --token (or set "
+                "AUGMAP_TOKEN) so that writes need it"
+            )
         if dialect not in ("ros1", "ros2"):
             raise InputError(f"--dialect must be ros1 or ros2, got {dialect!r}")
         if not 0 < port < 65536:
@@ -82,19 +86,34 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--fragment-size must be >= 100, got {fragment_size}")
         if sync.lower() not in ("full", "normal"):
             raise InputError(f"--sync must be full or normal, got {sync!r}")
-        session = open_session(map_yaml, db, size, resolution, policy, robot_radius,
-                               inflation_radius, sync.upper())
-        cfg = ServerConfig(token=tok, rosbridge_dialect=dialect,  # type: ignore[arg-type]
-                           fragment_size=fragment_size)
+        session = open_session(
+            map_yaml, db, size, resolution, policy, robot_radius, inflation_radius, sync.upper()
+        )
+        cfg = ServerConfig(
+            token=tok,
+            rosbridge_dialect=dialect,  # type: ignore[arg-type]
+            fragment_size=fragment_size,
+        )
         app_ = create_app(session, cfg)
         where = f"http://{host}:{port}/"
-        typer.echo(f"augmap serve: {where} (rosbridge ws://{host}:{port}/, db {db or 'none'}, "
-                   f"version {session.version})", err=True)
-        uvicorn.run(app_, host=host, port=port, log_level=log_level, ws_max_size=64 * 1024 * 1024,
-                    ws_ping_interval=20.0, ws_ping_timeout=20.0, timeout_graceful_shutdown=3,
-                    # one frame goes to many clients: compressing it once per client costs
-                    # more CPU than the bandwidth it saves on a LAN
-                    ws_per_message_deflate=False)
+        typer.echo(
+            f"augmap serve: {where} (rosbridge ws://{host}:{port}/, db {db or 'none'}, "
+            f"version {session.version})",
+            err=True,
+        )
+        uvicorn.run(
+            app_,
+            host=host,
+            port=port,
+            log_level=log_level,
+            ws_max_size=64 * 1024 * 1024,
+            ws_ping_interval=20.0,
+            ws_ping_timeout=20.0,
+            timeout_graceful_shutdown=3,
+            # one frame goes to many clients: compressing it once per client costs
+            # more CPU than the bandwidth it saves on a LAN
+            ws_per_message_deflate=False,
+        )
 
 
 def _parse_size(size: str) -> tuple[float, float]:
@@ -107,9 +126,16 @@ def _parse_size(size: str) -> tuple[float, float]:
     return w, h
 
 
-def open_session(map_yaml: Path | None, db: Path | None, size: str, resolution: float,
-                 policy: str, robot_radius: float, inflation_radius: float,
-                 synchronous: str = "FULL") -> Session:
+def open_session(
+    map_yaml: Path | None,
+    db: Path | None,
+    size: str,
+    resolution: float,
+    policy: str,
+    robot_radius: float,
+    inflation_radius: float,
+    synchronous: str = "FULL",
+) -> Session:
     """Resume ``db`` if it holds a session, else start one from ``map_yaml`` or an empty map.
 
     A ``--map`` given with an existing session replaces its robot map (a new version).
@@ -131,8 +157,14 @@ def open_session(map_yaml: Path | None, db: Path | None, size: str, resolution: 
             raise InputError(f"--resolution must be in (0, 10] m, got {resolution}")
         w, h = _parse_size(size)
         spec = GridSpec(resolution, round(w / resolution), round(h / resolution), (0.0, 0.0, 0.0))
-    s = Session(spec, db=db, policy=policy, robot_radius=robot_radius,
-                inflation_radius=inflation_radius, synchronous=synchronous)
+    s = Session(
+        spec,
+        db=db,
+        policy=policy,
+        robot_radius=robot_radius,
+        inflation_radius=inflation_radius,
+        synchronous=synchronous,
+    )
     if m is not None:
         s.set_robot_map(m.data, m.spec)
     return s

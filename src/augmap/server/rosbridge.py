@@ -340,8 +340,9 @@ class Connection:
                 for f in frames:
                     await asyncio.wait_for(self._send_text(f), timeout=self.hub.send_timeout)
         except TimeoutError:
-            log.warning("rosbridge client %s: a send took over %.1f s", self.peer,
-                        self.hub.send_timeout)
+            log.warning(
+                "rosbridge client %s: a send took over %.1f s", self.peer, self.hub.send_timeout
+            )
             self.hub._drop_slow(self)
         except Exception:
             self.closed = True

@@ -68,8 +68,12 @@ class DiffDriveParams:
 class DiffDriveRobot:
     """A differential-drive robot: wheel speeds in, true pose and drifting odometry out."""
 
-    def __init__(self, start: Pose2, params: DiffDriveParams | None = None,
-                 rng: np.random.Generator | None = None) -> None:
+    def __init__(
+        self,
+        start: Pose2,
+        params: DiffDriveParams | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> None:
         self.params = params or DiffDriveParams()
         self.pose = start
         self.odom = Pose2()
@@ -201,9 +205,15 @@ class Wearer:
     ``look_period``; the pitch alternates between looking down (at furniture) and ahead.
     """
 
-    def __init__(self, setup: WearerSetup, eye_height: float = 1.6,
-                 look_amplitude_deg: float = 70.0, look_period: float = 5.0,
-                 pitch_down_deg: float = 35.0, pitch_up_deg: float = -5.0) -> None:
+    def __init__(
+        self,
+        setup: WearerSetup,
+        eye_height: float = 1.6,
+        look_amplitude_deg: float = 70.0,
+        look_period: float = 5.0,
+        pitch_down_deg: float = 35.0,
+        pitch_up_deg: float = -5.0,
+    ) -> None:
         self.setup = setup
         self.path = Polyline(setup.path) if setup.path else Polyline([[0.0, 0.0]])
         self.eye_height = eye_height
@@ -249,8 +259,14 @@ class Pedestrians:
     not driving into people stays the robot's job. With ``give_way=False`` people never stop.
     """
 
-    def __init__(self, people: Sequence[Person], give_way: bool = True, clearance: float = 0.35,
-                 cone_deg: float = 50.0, max_wait: float = 10.0) -> None:
+    def __init__(
+        self,
+        people: Sequence[Person],
+        give_way: bool = True,
+        clearance: float = 0.35,
+        cone_deg: float = 50.0,
+        max_wait: float = 10.0,
+    ) -> None:
         self.people = tuple(people)
         self.give_way = give_way
         self.clearance = clearance

@@ -14,7 +14,8 @@ def register(app: typer.Typer) -> None:
     @app.command("demo")
     def demo(
         world: Annotated[str, typer.Option(help="built-in world name or a world YAML file")] = (
-            "classroom"),
+            "classroom"
+        ),
         seed: Annotated[int, typer.Option(help="random seed (noise, detector, people)")] = 0,
         trials: Annotated[int, typer.Option(min=0, help="patrol trials (legs of the loop)")] = 20,
         out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-out"),
@@ -28,7 +29,7 @@ def register(app: typer.Typer) -> None:
         import json
 
         from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
         from augmap.sim.demo import DemoConfig, run_demo
         from augmap.sim.scenarios import resolve_world
@@ -39,16 +40,21 @@ def register(app: typer.Typer) -> None:
         if quiet:
             result = run_demo(w, cfg)
         else:
-            with Progress(TextColumn("[bold]{task.fields[phase]:8}"), BarColumn(),
-                          TextColumn("{task.description}"), TimeElapsedColumn(),
-                          console=console, refresh_per_second=4) as prog:
-                tasks: dict[str, int] = {}
+            with Progress(
+                TextColumn("[bold]{task.fields[phase]:8}"),
+                BarColumn(),
+                TextColumn("{task.description}"),
+                TimeElapsedColumn(),
+                console=console,
+                refresh_per_second=4,
+            ) as prog:
+                tasks: dict[str, int] = {}  # phase -> rich TaskID
 
                 def update(phase: str, done: float, total: float, msg: str) -> None:
                     if phase not in tasks:
                         tasks[phase] = int(prog.add_task(msg, total=total, phase=phase))
-                    prog.update(tasks[phase], completed=done, total=total,  # type: ignore[arg-type]
-                                description=msg)
+                    task = TaskID(tasks[phase])
+                    prog.update(task, completed=done, total=total, description=msg)
 
                 result = run_demo(w, cfg, update)
         m = result.metrics
@@ -58,6 +64,13 @@ def register(app: typer.Typer) -> None:
             f"{m['map_iou']['all']:.3f}; completeness {m['semantic_completeness']['single_view']}"
             f" -> {m['semantic_completeness']['multi_view']}; trials {nav['reached_goal']}/"
             f"{nav['trials']} reached, {nav['collisions']} collisions; real-time factor "
-            f"{m['timing']['realtime_factor']}")
-        typer.echo(json.dumps({"report": str(result.files["report.html"]),
-                               "metrics": str(result.files["metrics"])}))
+            f"{m['timing']['realtime_factor']}"
+        )
+        typer.echo(
+            json.dumps(
+                {
+                    "report": str(result.files["report.html"]),
+                    "metrics": str(result.files["metrics"]),
+                }
+            )
+        )

@@ -53,8 +53,15 @@ METRIC_KEYS: dict[str, tuple[str, ...]] = {
     "semantic_completeness": ("single_view", "multi_view"),
     "object_position_error_m": ("pinhole", "angle"),
     "slam_ate_m": (),
-    "navigation": ("trials", "reached_goal", "collisions", "pedestrian_encounters", "avoided",
-                   "replans", "replan_time_s"),
+    "navigation": (
+        "trials",
+        "reached_goal",
+        "collisions",
+        "pedestrian_encounters",
+        "avoided",
+        "replans",
+        "replan_time_s",
+    ),
     "timing": ("loop_hz", "realtime_factor"),
     "mapping_time_s": ("robot_only", "collaborative"),
     "events": ("by_kind", "scripted_changes", "scripted_reported"),
@@ -65,10 +72,16 @@ PAPER_FIGURES: dict[str, tuple[str, float, str]] = {
     "map_iou.all": ("global map IoU", 0.97, "Chiang & Huang 2026"),
     "object_iou.chair": ("chair IoU", 0.973, "Chiang & Huang 2026"),
     "semantic_completeness.single_view": ("completeness, one view", 0.687, "Chiang & Huang 2026"),
-    "semantic_completeness.multi_view": ("completeness, several views", 0.941,
-                                         "Chiang & Huang 2026"),
-    "object_position_error_m.mean": ("mean object position error (m)", 0.031,
-                                     "Chiang & Huang 2026"),
+    "semantic_completeness.multi_view": (
+        "completeness, several views",
+        0.941,
+        "Chiang & Huang 2026",
+    ),
+    "object_position_error_m.mean": (
+        "mean object position error (m)",
+        0.031,
+        "Chiang & Huang 2026",
+    ),
     "navigation.reliability": ("navigation reliability", 0.98, "Chiang & Huang 2026"),
     "navigation.avoided_ratio": ("moving obstacles avoided", 0.90, "Chiang & Huang 2026"),
     "navigation.replan_mean_s": ("replanning time (s)", 0.42, "Chiang & Huang 2026"),
@@ -136,20 +149,23 @@ def _object_metrics(world: World, mres: MappingResult) -> dict[str, Any]:
         reports[model] = evaluate_objects(fused, truth, fusion.spec, masks)
     rep = reports["pinhole"]
     by_truth = {m.truth_id: m for m in rep.matches}
-    out["object_iou"] = {t.id: round(by_truth[t.id].iou, 4) if t.id in by_truth else 0.0
-                         for t in truth}
+    out["object_iou"] = {
+        t.id: round(by_truth[t.id].iou, 4) if t.id in by_truth else 0.0 for t in truth
+    }
     comps = [by_truth[t.id].completeness if t.id in by_truth else 0.0 for t in truth]
     multi = float(np.mean([c or 0.0 for c in comps])) if comps else math.nan
-    single_per = [float(np.mean(v)) for k, v in mres.single_view.items()
-                  if any(t.id == k for t in truth)]
+    single_per = [
+        float(np.mean(v)) for k, v in mres.single_view.items() if any(t.id == k for t in truth)
+    ]
     single = float(np.mean(single_per)) if single_per else math.nan
-    out["semantic_completeness"] = {"single_view": round(single, 4),
-                                    "multi_view": round(multi, 4)}
+    out["semantic_completeness"] = {"single_view": round(single, 4), "multi_view": round(multi, 4)}
     pos: dict[str, dict[str, float]] = {}
     for model, r in reports.items():
         errs = [m.position_error for m in r.matches]
-        pos[model] = {"mean": round(float(np.mean(errs)), 4) if errs else math.nan,
-                      "max": round(float(np.max(errs)), 4) if errs else math.nan}
+        pos[model] = {
+            "mean": round(float(np.mean(errs)), 4) if errs else math.nan,
+            "max": round(float(np.max(errs)), 4) if errs else math.nan,
+        }
     out["object_position_error_m"] = pos
     out["_reports"] = reports
     out["_truth"] = truth
@@ -171,8 +187,9 @@ def map_variants(mres: MappingResult) -> dict[str, npt.NDArray[np.int8]]:
     }
 
 
-def compute_metrics(world: World, mres: MappingResult, pres: PatrolResult,
-                    cfg: DemoConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+def compute_metrics(
+    world: World, mres: MappingResult, pres: PatrolResult, cfg: DemoConfig
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """(metrics.json content, extra figures for the report)."""
     variants = map_variants(mres)
     ious = {k: round(free_iou(v, mres.truth), 4) for k, v in variants.items()}
@@ -247,13 +264,15 @@ def _clean(v: Any) -> Any:
 
 
 def write_json(path: Path, doc: Any) -> Path:
-    path.write_text(json.dumps(_clean(doc), indent=2, default=_json_default) + "\n",
-                    encoding="utf-8")
+    path.write_text(
+        json.dumps(_clean(doc), indent=2, default=_json_default) + "\n", encoding="utf-8"
+    )
     return path
 
 
-def run_demo(world: World, cfg: DemoConfig,
-             progress: Callable[[str, float, float, str], None] | None = None) -> DemoResult:
+def run_demo(
+    world: World, cfg: DemoConfig, progress: Callable[[str, float, float, str], None] | None = None
+) -> DemoResult:
     """Run the whole loop and write every output into ``cfg.out``.
 
     Args:
@@ -269,8 +288,10 @@ def run_demo(world: World, cfg: DemoConfig,
 
     where = world.source or world.name
     if len(world.robot.patrol) < 2 and cfg.trials > 0:
-        raise InputError(f"{where}: robot.patrol: the demo needs at least 2 patrol way points, "
-                         f"got {len(world.robot.patrol)}")
+        raise InputError(
+            f"{where}: robot.patrol: the demo needs at least 2 patrol way points, "
+            f"got {len(world.robot.patrol)}"
+        )
 
     wall0 = time.perf_counter()
     out = Path(cfg.out)
@@ -286,9 +307,15 @@ def run_demo(world: World, cfg: DemoConfig,
         if progress is not None:
             progress("mapping", min(t, est_total), est_total, msg)
 
-    mres = run_mapping(world, cfg.mapping, cfg.seed, map_prog,
-                       lambda spec: make_session(world, spec, db if cfg.session_db else None,
-                                                 cfg.patrol.inflation_radius))
+    mres = run_mapping(
+        world,
+        cfg.mapping,
+        cfg.seed,
+        map_prog,
+        lambda spec: make_session(
+            world, spec, db if cfg.session_db else None, cfg.patrol.inflation_radius
+        ),
+    )
     if progress is not None:
         progress("mapping", est_total, est_total, f"mapped {mres.sim_time:.0f} s")
     pcfg = PatrolConfig(**{**cfg.patrol.__dict__, "trials": cfg.trials})
@@ -308,6 +335,8 @@ def run_demo(world: World, cfg: DemoConfig,
     result = DemoResult(metrics, mres, pres, files, time.perf_counter() - wall0)
     nav = metrics["navigation"]
     if nav["trials"] > 0 and nav["reached_goal"] == 0:
-        raise DemoFailedError(f"the patrol failed: no trial of {nav['trials']} reached its goal "
-                         f"(see {out / 'report.html'})")
+        raise DemoFailedError(
+            f"the patrol failed: no trial of {nav['trials']} reached its goal "
+            f"(see {out / 'report.html'})"
+        )
     return result

@@ -75,22 +75,33 @@ class ChangeMonitor:
 
     def set_map(self, objects: list[Any]) -> None:
         """The semantic map's objects (``class_name``, ``centroid``, ``polygon``)."""
-        self.known = [_Known(f"map#{o.id}", o.class_name,
-                             (float(o.centroid[0]), float(o.centroid[1])), o.polygon)
-                      for o in objects if o.action == "occupied"]
+        self.known = [
+            _Known(
+                f"map#{o.id}", o.class_name, (float(o.centroid[0]), float(o.centroid[1])), o.polygon
+            )
+            for o in objects
+            if o.action == "occupied"
+        ]
 
     def person(self, t: float, track_id: int, xy: FloatArray) -> dict[str, Any] | None:
         """A confirmed people track; reported once per track."""
         if track_id in self._people:
             return None
         self._people.add(track_id)
-        ev = {"t": round(t, 2), "kind": "person", "class": "person", "track": int(track_id),
-              "x": round(float(xy[0]), 3), "y": round(float(xy[1]), 3)}
+        ev = {
+            "t": round(t, 2),
+            "kind": "person",
+            "class": "person",
+            "track": int(track_id),
+            "x": round(float(xy[0]), 3),
+            "y": round(float(xy[1]), 3),
+        }
         self.events.append(ev)
         return ev
 
-    def observe(self, t: float, detections: list[tuple[str, FloatArray]],
-                visible: Any) -> list[dict[str, Any]]:
+    def observe(
+        self, t: float, detections: list[tuple[str, FloatArray]], visible: Any
+    ) -> list[dict[str, Any]]:
         """One frame: detections as (class, map xy) and a visibility test for map points.
 
         Args:
@@ -110,8 +121,11 @@ class ChangeMonitor:
             for i, k in enumerate(self.known):
                 if k.cls != cls or k.missing:
                     continue
-                d = float(k.polygon.distance(p)) if k.polygon is not None else math.hypot(
-                    xy[0] - k.xy[0], xy[1] - k.xy[1])
+                d = (
+                    float(k.polygon.distance(p))
+                    if k.polygon is not None
+                    else math.hypot(xy[0] - k.xy[0], xy[1] - k.xy[1])
+                )
                 if d < best_d:
                     best, best_d = i, d
             if best >= 0 and best_d <= self.match_distance:
@@ -137,12 +151,16 @@ class ChangeMonitor:
                 c.xy = (c.xy * c.hits + xy) / (c.hits + 1)
                 c.hits += 1
                 c.last = t
-                if (not c.reported and c.hits >= self.confirm
-                        and c.last - c.first >= self.confirm_time):
+                if (
+                    not c.reported
+                    and c.hits >= self.confirm
+                    and c.last - c.first >= self.confirm_time
+                ):
                     c.reported = True
                     key = f"new#{len(self.known)}"
-                    self.known.append(_Known(key, cls, (float(c.xy[0]), float(c.xy[1])), None,
-                                             seen=t))
+                    self.known.append(
+                        _Known(key, cls, (float(c.xy[0]), float(c.xy[1])), None, seen=t)
+                    )
                     out.append(self._emit(t, "appeared", cls, c.xy, object=key))
                 return
         self.candidates.append(_Candidate(cls, np.asarray(xy, dtype=np.float64), 1, t, t))
@@ -156,13 +174,28 @@ class ChangeMonitor:
                 if m.get("paired") or m["class"] != a["class"]:
                     continue
                 a["paired"] = m["paired"] = True
-                out.append(self._emit(t, "moved", a["class"], (a["x"], a["y"]),
-                                      from_x=m["x"], from_y=m["y"], object=m["object"]))
+                out.append(
+                    self._emit(
+                        t,
+                        "moved",
+                        a["class"],
+                        (a["x"], a["y"]),
+                        from_x=m["x"],
+                        from_y=m["y"],
+                        object=m["object"],
+                    )
+                )
                 break
 
     def _emit(self, t: float, kind: str, cls: str, xy: Any, **extra: Any) -> dict[str, Any]:
-        ev: dict[str, Any] = {"t": round(t, 2), "kind": kind, "class": cls,
-                              "x": round(float(xy[0]), 3), "y": round(float(xy[1]), 3), **extra}
+        ev: dict[str, Any] = {
+            "t": round(t, 2),
+            "kind": kind,
+            "class": cls,
+            "x": round(float(xy[0]), 3),
+            "y": round(float(xy[1]), 3),
+            **extra,
+        }
         self.events.append(ev)
         return ev
 
@@ -174,8 +207,12 @@ class ChangeMonitor:
         return out
 
 
-def scripted_reported(changes: list[Any], world_objects: dict[str, Any],
-                      events: list[dict[str, Any]], tolerance: float = 0.8) -> list[dict[str, Any]]:
+def scripted_reported(
+    changes: list[Any],
+    world_objects: dict[str, Any],
+    events: list[dict[str, Any]],
+    tolerance: float = 0.8,
+) -> list[dict[str, Any]]:
     """Which scripted changes the patrol reported (an event of the right kind, class and place).
 
     A ``move`` counts when a ``moved`` event (or an ``appeared`` one) of the object's class lies
@@ -198,11 +235,19 @@ def scripted_reported(changes: list[Any], world_objects: dict[str, Any],
             elif ch.action == "move" and e["kind"] in ("moved", "appeared") and ch.pose is not None:
                 ok = math.hypot(ex - ch.pose.x, ey - ch.pose.y) <= tolerance
             elif ch.action == "remove" and e["kind"] in ("missing", "moved"):
-                fx, fy = (e.get("from_x", ex), e.get("from_y", ey)) if e["kind"] == "moved" else (
-                    ex, ey)
+                fx, fy = (
+                    (e.get("from_x", ex), e.get("from_y", ey)) if e["kind"] == "moved" else (ex, ey)
+                )
                 ok = math.hypot(fx - obj.pose.x, fy - obj.pose.y) <= tolerance
             if ok:
                 break
-        out.append({"time": ch.time, "action": ch.action, "object": ch.object_id,
-                    "class": cls, "reported": ok})
+        out.append(
+            {
+                "time": ch.time,
+                "action": ch.action,
+                "object": ch.object_id,
+                "class": cls,
+                "reported": ok,
+            }
+        )
     return out

@@ -89,7 +89,8 @@ def require(names: list[str] | None = None) -> None:
     miss = missing_modules(names)
     if miss:
         raise NotAvailableError(
-            "augmap demo needs parts that are not available yet: " + "; ".join(miss))
+            "augmap demo needs parts that are not available yet: " + "; ".join(miss)
+        )
 
 
 @dataclass(frozen=True)
@@ -202,9 +203,13 @@ def objects_layer(fusion: Any, spec: GridSpec | None = None) -> Int8Array:
     return out
 
 
-def merged(robot: Int8Array | None = None, hmd: Int8Array | None = None,
-           edits: npt.NDArray[np.uint8] | None = None, objects: Int8Array | None = None,
-           policy: str = "default") -> Int8Array:
+def merged(
+    robot: Int8Array | None = None,
+    hmd: Int8Array | None = None,
+    edits: npt.NDArray[np.uint8] | None = None,
+    objects: Int8Array | None = None,
+    policy: str = "default",
+) -> Int8Array:
     """The augmented map of the given layers under a merge policy."""
     from augmap.merge.policy import merge_layers
 
@@ -221,9 +226,14 @@ def make_detector(noise: DetectorNoise, classes: list[str], seed: int) -> Any:
     from augmap.semantic.detectors import GroundTruthDetector
 
     return GroundTruthDetector(
-        miss_rate=noise.miss_rate, mask_jitter=noise.mask_jitter,
-        false_positives=noise.false_positives, confusion=noise.confusion,
-        classes_of_interest=classes, vocabulary=classes, seed=seed)
+        miss_rate=noise.miss_rate,
+        mask_jitter=noise.mask_jitter,
+        false_positives=noise.false_positives,
+        confusion=noise.confusion,
+        classes_of_interest=classes,
+        vocabulary=classes,
+        seed=seed,
+    )
 
 
 def detector_frame(frame: RgbdFrame, labels: Labels) -> Any:
@@ -232,8 +242,13 @@ def detector_frame(frame: RgbdFrame, labels: Labels) -> Any:
 
     present = np.unique(frame.instance)
     classes = {int(i): labels.classes[int(labels.instance_class[i])] for i in present if i > 0}
-    return RGBDFrame(color=frame.rgb, depth=frame.depth, instance=frame.instance,
-                     classes=classes, stamp=frame.stamp)
+    return RGBDFrame(
+        color=frame.rgb,
+        depth=frame.depth,
+        instance=frame.instance,
+        classes=classes,
+        stamp=frame.stamp,
+    )
 
 
 def camera_mount_matrix(cfg: CameraConfig) -> npt.NDArray[np.float64]:
@@ -251,10 +266,18 @@ def intrinsics(cfg: CameraConfig) -> Any:
 def scan_record(scan: Any, t: float, odom: Pose2, mount_x: float) -> Any:
     from augmap.slam.logs import ScanRecord
 
-    return ScanRecord(timestamp=t, timestamp_text=f"{t:.6f}", ranges=scan.ranges,
-                      angle_min=scan.angle_min, angle_increment=scan.angle_increment,
-                      range_min=scan.range_min, range_max=scan.range_max, odom=odom,
-                      laser_offset=Pose2(mount_x, 0.0, 0.0), source="SIM")
+    return ScanRecord(
+        timestamp=t,
+        timestamp_text=f"{t:.6f}",
+        ranges=scan.ranges,
+        angle_min=scan.angle_min,
+        angle_increment=scan.angle_increment,
+        range_min=scan.range_min,
+        range_max=scan.range_max,
+        odom=odom,
+        laser_offset=Pose2(mount_x, 0.0, 0.0),
+        source="SIM",
+    )
 
 
 def edit_codes(session: Any) -> npt.NDArray[np.uint8]:
@@ -282,18 +305,28 @@ def object_footprints(fusion: Any) -> list[Any]:
     return out
 
 
-def make_session(world: World, spec: GridSpec, db: Any = None,
-                 inflation_radius: float = 0.45) -> Any:
+def make_session(
+    world: World, spec: GridSpec, db: Any = None, inflation_radius: float = 0.45
+) -> Any:
     """The session the demo drives (robot radius from the world, nav2-like inflation)."""
     from augmap.session import Session
 
-    return Session(spec, db=db, robot_radius=world.robot.radius,
-                   inflation_radius=inflation_radius, unknown="unknown")
+    return Session(
+        spec,
+        db=db,
+        robot_radius=world.robot.radius,
+        inflation_radius=inflation_radius,
+        unknown="unknown",
+    )
 
 
-def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
-                progress: Callable[[float, str], None] | None = None,
-                session_factory: Callable[[GridSpec], Any] | None = None) -> MappingResult:
+def run_mapping(
+    world: World,
+    cfg: MappingConfig,
+    seed: int = 0,
+    progress: Callable[[float, str], None] | None = None,
+    session_factory: Callable[[GridSpec], Any] | None = None,
+) -> MappingResult:
     """Run the collaborative mapping phase (see the module docstring).
 
     The layers live in a :class:`augmap.session.Session` (made by ``session_factory``, in memory
@@ -324,10 +357,18 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
     mapper = Mapper(cfg.slam)
     wearer = Wearer(world.hmd)
     mesh_sensor = SpatialMeshSensor(world, cfg.hmd_mesh, labels=labels, seed=seed + 2)
-    vlidar = VirtualLidar(spec, HmdSensorConfig(
-        z_min=cfg.band[0], z_max=cfg.band[1], floor_z=0.0, max_distance=4.0,
-        yaw_step=math.radians(1.0), pitch_step=math.radians(1.5),
-        heading_cone=math.radians(cfg.hmd_cone_deg)))
+    vlidar = VirtualLidar(
+        spec,
+        HmdSensorConfig(
+            z_min=cfg.band[0],
+            z_max=cfg.band[1],
+            floor_z=0.0,
+            max_distance=4.0,
+            yaw_step=math.radians(1.0),
+            pitch_step=math.radians(1.5),
+            heading_cone=math.radians(cfg.hmd_cone_deg),
+        ),
+    )
     engine: Any = None
     engine_version = -1
     # The headset maps in its own world frame (origin where it started, z up); the wearer
@@ -344,13 +385,16 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
     noise_xy, noise_deg = cfg.marker_noise
     sighting = T_hmd_world @ pose2_to_pose3(robot.pose) @ T_robot_marker
     nx, ny, nz = (float(v) for v in rng.normal(0.0, noise_xy, 3))
-    sighting = sighting @ head_pose(nx, ny, math.radians(float(rng.normal(0.0, noise_deg))),
-                                    0.0, nz)
+    sighting = sighting @ head_pose(
+        nx, ny, math.radians(float(rng.normal(0.0, noise_deg))), 0.0, nz
+    )
     align.from_marker(sighting, start, stamp=0.0)  # the SLAM pose at t = 0
     T_map_hmd = align.transform()
     err = T_map_hmd @ T_hmd_world  # identity when the alignment is perfect
-    align_err = (float(math.hypot(err[0, 3], err[1, 3])),
-                 float(abs(math.degrees(math.atan2(err[1, 0], err[0, 0])))))
+    align_err = (
+        float(math.hypot(err[0, 3], err[1, 3])),
+        float(abs(math.degrees(math.atan2(err[1, 0], err[0, 0])))),
+    )
     session = (session_factory or (lambda s: make_session(world, s)))(spec)
     n_edits = 0
     pending = sorted(world.edits, key=lambda e: float(e.get("time", 0.0)))
@@ -359,8 +403,7 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
     # objects are polygons in metres: fuse them on a finer grid than the map's
     sem_spec = world.grid_spec(cfg.semantic_resolution, margin=0.5)
     fusion = SemanticFusion(sem_spec, _fusion_params(cfg, "pinhole"), classes=classes)
-    fusion_angle = SemanticFusion(sem_spec, _fusion_params(cfg, "angle"),
-                                  classes=classes)
+    fusion_angle = SemanticFusion(sem_spec, _fusion_params(cfg, "angle"), classes=classes)
     single: dict[str, list[float]] = {}
     true_path: list[tuple[float, float, float]] = []
     est_path: list[tuple[float, float, float]] = []
@@ -435,19 +478,51 @@ def run_mapping(world: World, cfg: MappingConfig, seed: int = 0,
             if reached["collaborative"] is None and c_iou >= cfg.iou_target:
                 reached["collaborative"] = round(t, 2)
         if progress is not None:
-            progress(t, f"mapping t={t:5.1f}s  mesh {mesh_sensor.seen_faces} faces  "
-                        f"objects {len(fusion.objects())}")
+            progress(
+                t,
+                f"mapping t={t:5.1f}s  mesh {mesh_sensor.seen_faces} faces  "
+                f"objects {len(fusion.objects())}",
+            )
     _push(session, mapper, spec, vlidar, fusion, est, wearer.head_pose(t))
     return MappingResult(
-        spec, truth, session.layer("robot"), session.layer("hmd"), edit_codes(session),
-        session.keepout_mask() >= 50, session, fusion, fusion_angle, mapper, robot, est,
-        mesh_sensor, align, align_err, true_path, est_path, wearer_path, timeline, reached,
-        single, t,
-        time.perf_counter() - wall0, steps, frames, labels)
+        spec,
+        truth,
+        session.layer("robot"),
+        session.layer("hmd"),
+        edit_codes(session),
+        session.keepout_mask() >= 50,
+        session,
+        fusion,
+        fusion_angle,
+        mapper,
+        robot,
+        est,
+        mesh_sensor,
+        align,
+        align_err,
+        true_path,
+        est_path,
+        wearer_path,
+        timeline,
+        reached,
+        single,
+        t,
+        time.perf_counter() - wall0,
+        steps,
+        frames,
+        labels,
+    )
 
 
-def _push(session: Any, mapper: Any, spec: GridSpec, vlidar: Any, fusion: Any, est: Pose2,
-          head: npt.NDArray[np.float64]) -> None:
+def _push(
+    session: Any,
+    mapper: Any,
+    spec: GridSpec,
+    vlidar: Any,
+    fusion: Any,
+    est: Pose2,
+    head: npt.NDArray[np.float64],
+) -> None:
     """Send the current robot map, HMD layer, objects and poses to the session."""
     session.set_robot_map(slam_layer(mapper, spec))
     session.set_hmd_layer(vlidar.layer_int8())
@@ -459,13 +534,22 @@ def _push(session: Any, mapper: Any, spec: GridSpec, vlidar: Any, fusion: Any, e
 def _fusion_params(cfg: MappingConfig, model: str) -> Any:
     from augmap.semantic.fusion import FusionParams
 
-    return FusionParams(model=model, band=cfg.band,  # type: ignore[arg-type]
-                        min_points=cfg.semantic_min_points)
+    params: Any = {"model": model, "band": cfg.band, "min_points": cfg.semantic_min_points}
+    return FusionParams(**params)
 
 
-def _single_views(single: dict[str, list[float]], dets: list[Any], frame: RgbdFrame,
-                  intr: Any, pose: Pose2, mount: npt.NDArray[np.float64], spec: GridSpec,
-                  truth: GroundTruth, labels: Labels, cfg: MappingConfig) -> None:
+def _single_views(
+    single: dict[str, list[float]],
+    dets: list[Any],
+    frame: RgbdFrame,
+    intr: Any,
+    pose: Pose2,
+    mount: npt.NDArray[np.float64],
+    spec: GridSpec,
+    truth: GroundTruth,
+    labels: Labels,
+    cfg: MappingConfig,
+) -> None:
     """Completeness of each object from this one view alone (a fresh fusion per detection)."""
     from augmap.eval.metrics import semantic_completeness
     from augmap.semantic.fusion import SemanticFusion

@@ -113,8 +113,9 @@ class PatrolResult:
 class _Clearance:
     """Distance (m) from a point of the room to the nearest thing in the band (ground truth)."""
 
-    def __init__(self, world: World, t: float, band: tuple[float, float],
-                 res: float = 0.02) -> None:
+    def __init__(
+        self, world: World, t: float, band: tuple[float, float], res: float = 0.02
+    ) -> None:
         from scipy import ndimage
 
         self.spec = GridSpec.covering(world.bounds(0.3), res)
@@ -129,9 +130,13 @@ class _Clearance:
         return float(self.dist[c[1], c[0]])
 
 
-def _visible_fn(frame_depth: npt.NDArray[np.float32], T_map_cam: npt.NDArray[np.float64],
-                cam: CameraConfig, view: tuple[float, float],
-                height: float = 0.35) -> Callable[[npt.NDArray[np.float64]], bool]:
+def _visible_fn(
+    frame_depth: npt.NDArray[np.float32],
+    T_map_cam: npt.NDArray[np.float64],
+    cam: CameraConfig,
+    view: tuple[float, float],
+    height: float = 0.35,
+) -> Callable[[npt.NDArray[np.float64]], bool]:
     """Whether a map point (at ``height``) is in view with nothing nearer in the depth image."""
     inv = np.linalg.inv(T_map_cam)
 
@@ -152,12 +157,28 @@ def _visible_fn(frame_depth: npt.NDArray[np.float32], T_map_cam: npt.NDArray[np.
     return visible
 
 
-def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingConfig,
-               pcfg: PatrolConfig, seed: int = 0,
-               progress: Callable[[float, str], None] | None = None) -> PatrolResult:
+def run_patrol(
+    world: World,
+    mres: MappingResult,
+    session: Any,
+    mcfg: MappingConfig,
+    pcfg: PatrolConfig,
+    seed: int = 0,
+    progress: Callable[[float, str], None] | None = None,
+) -> PatrolResult:
     """Run the patrol trials on the session's costmap (see the module docstring)."""
-    require([m for m in ("augmap.nav.astar", "augmap.nav.fuzzy", "augmap.nav.tracking",
-                         "augmap.nav.replan", "augmap.semantic.projection")])
+    require(
+        [
+            m
+            for m in (
+                "augmap.nav.astar",
+                "augmap.nav.fuzzy",
+                "augmap.nav.tracking",
+                "augmap.nav.replan",
+                "augmap.semantic.projection",
+            )
+        ]
+    )
     from augmap.nav.astar import AStarConfig, NoPathError
     from augmap.nav.fuzzy import FuzzyController, bearing_to_angle
     from augmap.nav.replan import ReplanConfig, Replanner, obstacles_from_tracker
@@ -187,8 +208,8 @@ def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingCon
 
     def costmap() -> npt.NDArray[np.uint8]:
         return live_cost[0]
-    rcfg = ReplanConfig(person_radius=r_person + r_robot, n_sigma=1.5,
-                        policy=pcfg.replan_policy)  # type: ignore[arg-type]
+
+    rcfg = ReplanConfig(person_radius=r_person + r_robot, n_sigma=1.5, policy=pcfg.replan_policy)  # type: ignore[arg-type]
     replanner = Replanner(spec, costmap, rcfg, AStarConfig(cost_weight=2.0))
     person_hits: dict[int, int] = {}
     person_seen: dict[int, float] = {}
@@ -236,8 +257,9 @@ def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingCon
         follower: PathFollower | None = None
         try:
             cur = replanner.set_goal((est.x, est.y), goal, t)
-            follower = PathFollower(Polyline(cur.points), v_max=pcfg.speed,
-                                    goal_tolerance=rcfg.goal_tolerance * 0.8)
+            follower = PathFollower(
+                Polyline(cur.points), v_max=pcfg.speed, goal_tolerance=rcfg.goal_tolerance * 0.8
+            )
         except NoPathError as e:  # the replanner retries on every tick
             trial.note = str(e)
         trial.replans = 0
@@ -250,8 +272,9 @@ def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingCon
             crowd = Crowd.of_states(world.people, people_now, labels)
             # -- sense
             scan = lidar.scan(scene, robot.pose, crowd, rng=rng, stamp=t_slam + t)
-            est = mapper.add_scan(scan_record(scan, t_slam + t, odom0 @ robot.odom,
-                                              mcfg.lidar.mount_x))
+            est = mapper.add_scan(
+                scan_record(scan, t_slam + t, odom0 @ robot.odom, mcfg.lidar.mount_x)
+            )
             frame = camera.capture(scene, robot.pose, crowd, rng=rng, stamp=t, colour=False)
             dets = detector.detect(detector_frame(frame, labels))
             people_xy: list[npt.NDArray[np.float64]] = []
@@ -281,24 +304,41 @@ def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingCon
                     if person_hits[tr.id] >= 3:
                         monitor.person(t, tr.id, tr.position)
             # people (seen as such lately, or moving) are predicted; the rest is an obstacle
-            movers = [tr for tr in tracks if tr.speed > 0.4 or (
-                person_hits.get(tr.id, 0) >= 3 and t - person_seen.get(tr.id, -1e9) <= 2.0)]
-            new_mask = _obstacle_update(obstacle_layer, scan, est, mcfg.lidar.mount_x,
-                                        lethal_static, np.array([tr.position for tr in movers]))
+            movers = [
+                tr
+                for tr in tracks
+                if tr.speed > 0.4
+                or (person_hits.get(tr.id, 0) >= 3 and t - person_seen.get(tr.id, -1e9) <= 2.0)
+            ]
+            new_mask = _obstacle_update(
+                obstacle_layer,
+                scan,
+                est,
+                mcfg.lidar.mount_x,
+                lethal_static,
+                np.array([tr.position for tr in movers]),
+            )
             if not np.array_equal(new_mask, live_mask):
                 live_mask = new_mask
-                live_cost[0] = build_costmap(
-                    augmented, spec, r_robot, pcfg.inflation_radius, keepout=keepout,
-                    obstacles=live_mask) if live_mask.any() else static_cost
+                live_cost[0] = (
+                    build_costmap(
+                        augmented,
+                        spec,
+                        r_robot,
+                        pcfg.inflation_radius,
+                        keepout=keepout,
+                        obstacles=live_mask,
+                    )
+                    if live_mask.any()
+                    else static_cost
+                )
             if t >= next_monitor:
                 next_monitor += pcfg.change_period
                 T = camera.camera_pose(est)
-                monitor.observe(t, others, _visible_fn(frame.depth, T, cam_cfg,
-                                                       monitor.view_range))
+                monitor.observe(t, others, _visible_fn(frame.depth, T, cam_cfg, monitor.view_range))
             # -- decide
             mover_ids = {tr.id for tr in movers}
-            obstacles = [o for o in obstacles_from_tracker(tracker, t, rcfg)
-                         if o.id in mover_ids]
+            obstacles = [o for o in obstacles_from_tracker(tracker, t, rcfg) if o.id in mover_ids]
             dec = replanner.step(t, (est.x, est.y), obstacles)
             decisions[dec.action] = decisions.get(dec.action, 0) + 1
             if dec.action == "pause" and not (dynamic_snapshot >= 0).any():
@@ -310,18 +350,24 @@ def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingCon
                 trial.replans += 1
             if dec.path is not None and dec.path is not cur:
                 cur = dec.path
-                follower = PathFollower(Polyline(cur.points), v_max=pcfg.speed,
-                                        goal_tolerance=rcfg.goal_tolerance * 0.8)
-            if (follower is None or dec.action in ("pause", "blocked")
-                    or dec.speed_scale <= 0):
+                follower = PathFollower(
+                    Polyline(cur.points), v_max=pcfg.speed, goal_tolerance=rcfg.goal_tolerance * 0.8
+                )
+            if follower is None or dec.action in ("pause", "blocked") or dec.speed_scale <= 0:
                 vl = vr = _back_off(est, movers, live_cost[0], spec, pcfg)
                 if vl != 0.0:
                     decisions["back_off"] = decisions.get("back_off", 0) + 1
             else:
                 vl, vr = follower.command(est, dec.speed_scale)
-                dist, ang = _unexpected_obstacle(scan, est, spec, live_cost[0] >= 253,
-                                                 pcfg.fuzzy_range, bearing_to_angle,
-                                                 mcfg.lidar.mount_x)
+                dist, ang = _unexpected_obstacle(
+                    scan,
+                    est,
+                    spec,
+                    live_cost[0] >= 253,
+                    pcfg.fuzzy_range,
+                    bearing_to_angle,
+                    mcfg.lidar.mount_x,
+                )
                 if dist < pcfg.fuzzy_range:
                     fuzzy_on += 1
                     vl, vr = fuzzy.step(vl, vr, dist, ang, robot.params.max_wheel_speed)
@@ -355,32 +401,65 @@ def run_patrol(world: World, mres: MappingResult, session: Any, mcfg: MappingCon
                 if j not in encounter and d < pcfg.encounter_distance:
                     encounters += 1
                     encounter[j] = {"collided": contact}
-                elif (j in encounter and d > pcfg.encounter_release
-                      and not encounter.pop(j)["collided"]):
+                elif (
+                    j in encounter
+                    and d > pcfg.encounter_release
+                    and not encounter.pop(j)["collided"]
+                ):
                     avoided += 1
             if progress is not None:
-                progress(t, f"patrol trial {ti + 1}/{pcfg.trials} t={t:5.1f}s "
-                            f"reached {sum(tr.reached for tr in trials)} collisions {collisions}")
+                progress(
+                    t,
+                    f"patrol trial {ti + 1}/{pcfg.trials} t={t:5.1f}s "
+                    f"reached {sum(tr.reached for tr in trials)} collisions {collisions}",
+                )
         trial.end_t = t
     avoided += sum(1 for enc in encounter.values() if not enc["collided"])
     objs = {o.id: o for o in world.all_objects()}
     scripted = scripted_reported(list(world.changes), objs, monitor.events)
     lat = [ev.latency_s for ev in replanner.events if ev.reason != "new goal"]
     return PatrolResult(
-        trials, collisions, encounters, avoided, lat, len(lat), monitor.events, monitor.counts(),
-        scripted, t, time.perf_counter() - wall0, steps, true_path, people_paths,
-        dynamic_snapshot, fuzzy_on, decisions, collision_log)
+        trials,
+        collisions,
+        encounters,
+        avoided,
+        lat,
+        len(lat),
+        monitor.events,
+        monitor.counts(),
+        scripted,
+        t,
+        time.perf_counter() - wall0,
+        steps,
+        true_path,
+        people_paths,
+        dynamic_snapshot,
+        fuzzy_on,
+        decisions,
+        collision_log,
+    )
 
 
-def _collision(t: float, trial: int, what: str, robot: Any, est: Pose2, dec: Any,
-               person: tuple[float, float, float, float] | None) -> dict[str, Any]:
+def _collision(
+    t: float,
+    trial: int,
+    what: str,
+    robot: Any,
+    est: Pose2,
+    dec: Any,
+    person: tuple[float, float, float, float] | None,
+) -> dict[str, Any]:
     """A record of one collision for the report."""
     v, _ = robot.velocity
     rec: dict[str, Any] = {
-        "t": round(t, 2), "trial": trial + 1, "with": what,
-        "x": round(robot.pose.x, 3), "y": round(robot.pose.y, 3),
+        "t": round(t, 2),
+        "trial": trial + 1,
+        "with": what,
+        "x": round(robot.pose.x, 3),
+        "y": round(robot.pose.y, 3),
         "est_error_m": round(math.hypot(est.x - robot.pose.x, est.y - robot.pose.y), 3),
-        "speed": round(v, 3), "decision": dec.action if dec is not None else "-",
+        "speed": round(v, 3),
+        "decision": dec.action if dec is not None else "-",
     }
     if person is not None:
         rec["person_x"], rec["person_y"] = round(person[0], 3), round(person[1], 3)
@@ -388,9 +467,15 @@ def _collision(t: float, trial: int, what: str, robot: Any, est: Pose2, dec: Any
     return rec
 
 
-def _unexpected_obstacle(scan: Any, est: Pose2, spec: GridSpec, lethal: npt.NDArray[np.bool_],
-                         max_range: float, to_angle: Any,
-                         mount_x: float = 0.0) -> tuple[float, float]:
+def _unexpected_obstacle(
+    scan: Any,
+    est: Pose2,
+    spec: GridSpec,
+    lethal: npt.NDArray[np.bool_],
+    max_range: float,
+    to_angle: Any,
+    mount_x: float = 0.0,
+) -> tuple[float, float]:
     """Nearest LiDAR return in the frontal 180 degrees that the static map does not explain."""
     r = scan.ranges.astype(np.float64)
     a = scan.angle_min + np.arange(len(r)) * scan.angle_increment
@@ -410,9 +495,17 @@ def _unexpected_obstacle(scan: Any, est: Pose2, spec: GridSpec, lethal: npt.NDAr
     return float(rr[i]), float(np.clip(to_angle(wrap_angle(float(aa[i]))), 0.0, 180.0))
 
 
-def _lidar_blobs(scan: Any, est: Pose2, spec: GridSpec, lethal: npt.NDArray[np.bool_],
-                 mount_x: float, person_radius: float, max_range: float = 6.0,
-                 min_points: int = 4, max_extent: float = 0.8) -> npt.NDArray[np.float64]:
+def _lidar_blobs(
+    scan: Any,
+    est: Pose2,
+    spec: GridSpec,
+    lethal: npt.NDArray[np.bool_],
+    mount_x: float,
+    person_radius: float,
+    max_range: float = 6.0,
+    min_points: int = 4,
+    max_extent: float = 0.8,
+) -> npt.NDArray[np.float64]:
     """Centres (N, 2) of compact groups of LiDAR returns the static map does not explain.
 
     Consecutive returns (in angle order) closer than 0.2 m form a group; a group of at least
@@ -452,8 +545,9 @@ def _lidar_blobs(scan: Any, est: Pose2, spec: GridSpec, lethal: npt.NDArray[np.b
     return np.asarray(out, dtype=np.float64).reshape(-1, 2)
 
 
-def _back_off(est: Pose2, tracks: list[Any], cost: npt.NDArray[np.uint8], spec: GridSpec,
-              cfg: PatrolConfig) -> float:
+def _back_off(
+    est: Pose2, tracks: list[Any], cost: npt.NDArray[np.uint8], spec: GridSpec, cfg: PatrolConfig
+) -> float:
     """Wheel speed (both wheels) that backs the waiting robot away from a person too close.
 
     The recovery behaviour of a paused or blocked robot (as nav2's BackUp): when the nearest
@@ -472,17 +566,25 @@ def _back_off(est: Pose2, tracks: list[Any], cost: npt.NDArray[np.uint8], spec: 
     if abs(along) < 0.3:
         return 0.0
     sign = 1.0 if along > 0 else -1.0
-    probe = spec.world_to_cell([[est.x + sign * 0.3 * math.cos(est.yaw),
-                                 est.y + sign * 0.3 * math.sin(est.yaw)]])[0]
+    probe = spec.world_to_cell(
+        [[est.x + sign * 0.3 * math.cos(est.yaw), est.y + sign * 0.3 * math.sin(est.yaw)]]
+    )[0]
     if not spec.contains(probe)[0] or cost[probe[1], probe[0]] >= 253:
         return 0.0
     return sign * cfg.backup_speed
 
 
-def _obstacle_update(layer: Any, scan: Any, est: Pose2, mount_x: float,
-                     lethal: npt.NDArray[np.bool_], people: npt.NDArray[np.float64],
-                     max_range: float = 4.0, people_radius: float = 0.6,
-                     footprint: float = 0.3) -> npt.NDArray[np.bool_]:
+def _obstacle_update(
+    layer: Any,
+    scan: Any,
+    est: Pose2,
+    mount_x: float,
+    lethal: npt.NDArray[np.bool_],
+    people: npt.NDArray[np.float64],
+    max_range: float = 4.0,
+    people_radius: float = 0.6,
+    footprint: float = 0.3,
+) -> npt.NDArray[np.bool_]:
     """Insert a scan into the obstacle layer; return the live obstacle cells.
 
     Live obstacles are the layer's occupied cells that the static costmap does not already
@@ -500,10 +602,9 @@ def _obstacle_update(layer: Any, scan: Any, est: Pose2, mount_x: float,
     ends = sensor.apply(np.stack([clipped * np.cos(a), clipped * np.sin(a)], axis=1))
     layer.update_beams(np.array([sensor.x, sensor.y]), ends[valid], hits[valid])
     spec = layer.spec
-    win = spec.window((est.x - footprint, est.y - footprint, est.x + footprint,
-                       est.y + footprint))
+    win = spec.window((est.x - footprint, est.y - footprint, est.x + footprint, est.y + footprint))
     if not win.empty:
-        iy, ix = np.mgrid[win.iy0:win.iy1, win.ix0:win.ix1]
+        iy, ix = np.mgrid[win.iy0 : win.iy1, win.ix0 : win.ix1]
         c = spec.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
         under = np.hypot(c[:, 0] - est.x, c[:, 1] - est.y) <= footprint
         sub = layer.logodds[win.slices].reshape(-1)

@@ -62,8 +62,13 @@ def _world_outline(pic: MapPicture, world: World, t: float | None = None) -> Non
             pic.polygon(np.asarray(g.exterior.coords), outline=colour, width=1)
 
 
-def _ablation_png(path: Path, spec: GridSpec, variants: dict[str, npt.NDArray[np.int8]],
-                  ious: dict[str, float], truth: npt.NDArray[np.int8]) -> Path:
+def _ablation_png(
+    path: Path,
+    spec: GridSpec,
+    variants: dict[str, npt.NDArray[np.int8]],
+    ious: dict[str, float],
+    truth: npt.NDArray[np.int8],
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -75,8 +80,9 @@ def _ablation_png(path: Path, spec: GridSpec, variants: dict[str, npt.NDArray[np
     from augmap.grid.occupancy import int8_to_trinary
 
     for ax, name in zip(axes.ravel()[:6], names, strict=True):
-        ax.imshow(layer_rgb(int8_to_trinary(variants[name])), origin="lower",
-                  extent=(x0, x1, y0, y1))
+        ax.imshow(
+            layer_rgb(int8_to_trinary(variants[name])), origin="lower", extent=(x0, x1, y0, y1)
+        )
         ax.set_title(f"{VARIANT_TITLES[name]}\nfree-space IoU {ious[name]:.3f}", fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])
@@ -168,17 +174,25 @@ def _mesh_png(path: Path, mesh: Any, world: World) -> Path:
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
-    ax.set_title(f"headset spatial mesh seen so far ({len(tri)} triangles), floor and "
-                 "ceiling hidden", fontsize=9)
+    ax.set_title(
+        f"headset spatial mesh seen so far ({len(tri)} triangles), floor and ceiling hidden",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
 
 
-def write_outputs(out: Path, world: World, cfg: DemoConfig, mres: MappingResult,
-                  pres: PatrolResult, metrics: dict[str, Any],
-                  extra: dict[str, Any]) -> dict[str, Path]:
+def write_outputs(
+    out: Path,
+    world: World,
+    cfg: DemoConfig,
+    mres: MappingResult,
+    pres: PatrolResult,
+    metrics: dict[str, Any],
+    extra: dict[str, Any],
+) -> dict[str, Path]:
     """Write maps, pictures, GeoJSON, events and the HTML report; returns the paths."""
     from augmap.grid.mapio import write_map
     from augmap.merge.costmap import costmap_to_occupancy_grid, write_keepout_mask
@@ -189,23 +203,32 @@ def write_outputs(out: Path, world: World, cfg: DemoConfig, mres: MappingResult,
     spec = mres.spec
     s = mres.session
     layers = {
-        "robot": s.layer("robot"), "hmd": s.layer("hmd"), "edits": s.layer("edits"),
-        "objects": s.layer("objects"), "augmented": s.layer("augmented"),
+        "robot": s.layer("robot"),
+        "hmd": s.layer("hmd"),
+        "edits": s.layer("edits"),
+        "objects": s.layer("objects"),
+        "augmented": s.layer("augmented"),
         "ground_truth": mres.truth.occupancy,
     }
     for name, data in layers.items():
         files[f"{name}.yaml"] = write_map(out / f"{name}.yaml", data, spec)
     cost = s.costmap()
-    files["costmap.yaml"] = write_map(out / "costmap.yaml", costmap_to_occupancy_grid(cost), spec,
-                                      mode="raw")
+    files["costmap.yaml"] = write_map(
+        out / "costmap.yaml", costmap_to_occupancy_grid(cost), spec, mode="raw"
+    )
     files["keepout.yaml"], _ = write_keepout_mask(out / "keepout.yaml", s.keepout_mask(), spec)
-    files["objects.geojson"] = write_geojson(out / "objects.geojson", mres.fusion.objects(), spec,
-                                             world=world.name)
+    files["objects.geojson"] = write_geojson(
+        out / "objects.geojson", mres.fusion.objects(), spec, world=world.name
+    )
     # pictures
     pngs: dict[str, Path] = {}
-    titles = {"robot": "robot SLAM map", "hmd": "headset layer (virtual 3D LiDAR)",
-              "edits": "human edits", "objects": "semantic objects layer",
-              "ground_truth": "ground truth (0.05-1.3 m)"}
+    titles = {
+        "robot": "robot SLAM map",
+        "hmd": "headset layer (virtual 3D LiDAR)",
+        "edits": "human edits",
+        "objects": "semantic objects layer",
+        "ground_truth": "ground truth (0.05-1.3 m)",
+    }
     for name, title in titles.items():
         pic = _picture(spec, layers[name], title)
         if name == "edits":
@@ -221,9 +244,14 @@ def write_outputs(out: Path, world: World, cfg: DemoConfig, mres: MappingResult,
 
     fspec = mres.fusion.spec
     pngs["semantic"] = save_semantic_png(
-        out / "semantic.png", fspec, mres.fusion.objects(),
-        resample(layers["robot"], spec, fspec, -1), mres.fusion.labels,
-        mres.fusion.class_names, title="semantic map (multi-view fusion)")
+        out / "semantic.png",
+        fspec,
+        mres.fusion.objects(),
+        resample(layers["robot"], spec, fspec, -1),
+        mres.fusion.labels,
+        mres.fusion.class_names,
+        title="semantic map (multi-view fusion)",
+    )
     pic = _picture(spec, layers["augmented"], "paths: mapping and patrol")
     _world_outline(pic, world)
     if mres.wearer_path:
@@ -237,8 +265,12 @@ def write_outputs(out: Path, world: World, cfg: DemoConfig, mres: MappingResult,
     for x, y in world.robot.patrol:
         pic.point((x, y), (0, 0, 0), 4)
     for e in pres.events:
-        colour = {"person": (230, 0, 60), "appeared": (0, 150, 0), "missing": (200, 0, 200),
-                  "moved": (255, 120, 0)}.get(e["kind"], (0, 0, 0))
+        colour = {
+            "person": (230, 0, 60),
+            "appeared": (0, 150, 0),
+            "missing": (200, 0, 200),
+            "moved": (255, 120, 0),
+        }.get(e["kind"], (0, 0, 0))
         if e["kind"] != "person":
             pic.point((e["x"], e["y"]), colour, 5)
             pic.text((e["x"], e["y"]), f"{e['kind']} {e['class']}", colour)
@@ -247,10 +279,12 @@ def write_outputs(out: Path, world: World, cfg: DemoConfig, mres: MappingResult,
         pic = _picture(spec, layers["augmented"], "dynamic layer: predicted people")
         pic.tint(pres.dynamic == 100, (230, 0, 60), 0.7)
         pngs["dynamic"] = pic.save(out / "dynamic.png")
-    pngs["ablation"] = _ablation_png(out / "ablation.png", spec, extra["variants"], extra["ious"],
-                                     mres.truth.occupancy)
-    pngs["mapping_progress"] = _timeline_png(out / "mapping_progress.png", mres.iou_timeline,
-                                             cfg.mapping.iou_target)
+    pngs["ablation"] = _ablation_png(
+        out / "ablation.png", spec, extra["variants"], extra["ious"], mres.truth.occupancy
+    )
+    pngs["mapping_progress"] = _timeline_png(
+        out / "mapping_progress.png", mres.iou_timeline, cfg.mapping.iou_target
+    )
     if mres.frames:
         pngs["camera"] = _frame_png(out / "camera.png", mres.frames[0], mres.labels)
     pngs["hmd_mesh"] = _mesh_png(out / "hmd_mesh.png", mres.mesh_sensor.mesh(), world)
@@ -261,16 +295,19 @@ def write_outputs(out: Path, world: World, cfg: DemoConfig, mres: MappingResult,
         for e in pres.events:
             f.write(json.dumps({k: v for k, v in e.items() if k != "paired"}) + "\n")
     files["events.jsonl"] = ev_path
-    files["report.html"] = _write_html(out / "report.html", world, cfg, mres, pres, metrics,
-                                       extra, pngs)
+    files["report.html"] = _write_html(
+        out / "report.html", world, cfg, mres, pres, metrics, extra, pngs
+    )
     return files
 
 
 def _img(path: Path, alt: str, width: str = "100%") -> str:
     data = base64.b64encode(path.read_bytes()).decode("ascii")
-    return (f'<figure><img alt="{html.escape(alt)}" style="max-width:{width}" '
-            f'src="data:image/png;base64,{data}"><figcaption>{html.escape(alt)}</figcaption>'
-            "</figure>")
+    return (
+        f'<figure><img alt="{html.escape(alt)}" style="max-width:{width}" '
+        f'src="data:image/png;base64,{data}"><figcaption>{html.escape(alt)}</figcaption>'
+        "</figure>"
+    )
 
 
 def _table(rows: list[list[str]], head: list[str]) -> str:
@@ -279,47 +316,113 @@ def _table(rows: list[list[str]], head: list[str]) -> str:
     return f"<table><thead><tr>{h}</tr></thead><tbody>{b}</tbody></table>"
 
 
-def _write_html(path: Path, world: World, cfg: DemoConfig, mres: MappingResult,
-                pres: PatrolResult, m: dict[str, Any], extra: dict[str, Any],
-                pngs: dict[str, Path]) -> Path:
+def _write_html(
+    path: Path,
+    world: World,
+    cfg: DemoConfig,
+    mres: MappingResult,
+    pres: PatrolResult,
+    m: dict[str, Any],
+    extra: dict[str, Any],
+    pngs: dict[str, Path],
+) -> Path:
     nav = m["navigation"]
     trials = max(nav["trials"], 1)
     chair = [v for k, v in m["object_iou"].items() if k.startswith("chair")]
     enc = nav["pedestrian_encounters"]
     comparison = [
         ["map IoU (all sources)", _fmt(m["map_iou"]["all"]), "0.970", "Chiang & Huang: global map"],
-        ["map IoU (robot only)", _fmt(m["map_iou"]["robot_only"]), "-",
-         "LiDAR misses table tops, glass, the low box"],
-        ["chair IoU (mean of chairs)", _fmt(float(np.mean(chair)) if chair else None), "0.973",
-         "Chiang & Huang"],
-        ["semantic completeness, one view", _fmt(m["semantic_completeness"]["single_view"]),
-         "0.687", "Chiang & Huang"],
-        ["semantic completeness, several views", _fmt(m["semantic_completeness"]["multi_view"]),
-         "0.941", "Chiang & Huang"],
-        ["object position error, pinhole (m)",
-         _fmt(m["object_position_error_m"]["pinhole"]["mean"]), "0.031",
-         "Chiang & Huang (exact pinhole)"],
-        ["object position error, angle model (m)",
-         _fmt(m["object_position_error_m"]["angle"]["mean"]), "0.031", "the paper's model"],
-        ["navigation reliability", _fmt(nav["reached_goal"] / trials), "0.980",
-         f"{nav['reached_goal']} of {nav['trials']} trials, {nav['collisions']} collisions"],
-        ["moving obstacles avoided", _fmt(nav["avoided"] / enc if enc else None), "0.900",
-         f"{nav['avoided']} of {enc} encounters"],
-        ["replanning time, median (s)", _fmt(nav["replan_time_s"]["median"], 4), "0.42 (mean)",
-         f"mean {_fmt(extra['replan_mean_s'], 4)} s, p95 {_fmt(nav['replan_time_s']['p95'], 4)} s"],
-        ["loop rate (Hz, simulated)", _fmt(m["timing"]["loop_hz"], 1), "10",
-         f"{_fmt(extra['wall_loop_hz'], 1)} loop iterations per wall-clock second"],
-        ["real-time factor", _fmt(m["timing"]["realtime_factor"], 2), "-",
-         f"{extra['sim_time']:.0f} s simulated in {extra['wall_time']:.0f} s"],
-        ["mapping time to IoU 0.9 (s), robot only", _fmt(m["mapping_time_s"]["robot_only"], 1),
-         "-", "null: never reached"],
-        ["mapping time to IoU 0.9 (s), collaborative",
-         _fmt(m["mapping_time_s"]["collaborative"], 1), "shorter", "Sidaoui et al. claim"],
-        ["SLAM absolute trajectory error (m)", _fmt(m["slam_ate_m"], 4), "-",
-         "RMSE over the mapping run"],
-        ["headset alignment error (m, deg)",
-         f"{mres.alignment_error[0]:.3f}, {mres.alignment_error[1]:.2f}", "-",
-         "map <- headset from one marker sighting on the robot"],
+        [
+            "map IoU (robot only)",
+            _fmt(m["map_iou"]["robot_only"]),
+            "-",
+            "LiDAR misses table tops, glass, the low box",
+        ],
+        [
+            "chair IoU (mean of chairs)",
+            _fmt(float(np.mean(chair)) if chair else None),
+            "0.973",
+            "Chiang & Huang",
+        ],
+        [
+            "semantic completeness, one view",
+            _fmt(m["semantic_completeness"]["single_view"]),
+            "0.687",
+            "Chiang & Huang",
+        ],
+        [
+            "semantic completeness, several views",
+            _fmt(m["semantic_completeness"]["multi_view"]),
+            "0.941",
+            "Chiang & Huang",
+        ],
+        [
+            "object position error, pinhole (m)",
+            _fmt(m["object_position_error_m"]["pinhole"]["mean"]),
+            "0.031",
+            "Chiang & Huang (exact pinhole)",
+        ],
+        [
+            "object position error, angle model (m)",
+            _fmt(m["object_position_error_m"]["angle"]["mean"]),
+            "0.031",
+            "the paper's model",
+        ],
+        [
+            "navigation reliability",
+            _fmt(nav["reached_goal"] / trials),
+            "0.980",
+            f"{nav['reached_goal']} of {nav['trials']} trials, {nav['collisions']} collisions",
+        ],
+        [
+            "moving obstacles avoided",
+            _fmt(nav["avoided"] / enc if enc else None),
+            "0.900",
+            f"{nav['avoided']} of {enc} encounters",
+        ],
+        [
+            "replanning time, median (s)",
+            _fmt(nav["replan_time_s"]["median"], 4),
+            "0.42 (mean)",
+            f"mean {_fmt(extra['replan_mean_s'], 4)} s, "
+            f"p95 {_fmt(nav['replan_time_s']['p95'], 4)} s",
+        ],
+        [
+            "loop rate (Hz, simulated)",
+            _fmt(m["timing"]["loop_hz"], 1),
+            "10",
+            f"{_fmt(extra['wall_loop_hz'], 1)} loop iterations per wall-clock second",
+        ],
+        [
+            "real-time factor",
+            _fmt(m["timing"]["realtime_factor"], 2),
+            "-",
+            f"{extra['sim_time']:.0f} s simulated in {extra['wall_time']:.0f} s",
+        ],
+        [
+            "mapping time to IoU 0.9 (s), robot only",
+            _fmt(m["mapping_time_s"]["robot_only"], 1),
+            "-",
+            "null: never reached",
+        ],
+        [
+            "mapping time to IoU 0.9 (s), collaborative",
+            _fmt(m["mapping_time_s"]["collaborative"], 1),
+            "shorter",
+            "Sidaoui et al. claim",
+        ],
+        [
+            "SLAM absolute trajectory error (m)",
+            _fmt(m["slam_ate_m"], 4),
+            "-",
+            "RMSE over the mapping run",
+        ],
+        [
+            "headset alignment error (m, deg)",
+            f"{mres.alignment_error[0]:.3f}, {mres.alignment_error[1]:.2f}",
+            "-",
+            "map <- headset from one marker sighting on the robot",
+        ],
     ]
     obj_rows = []
     rep = extra["object_reports"]["pinhole"]
@@ -329,21 +432,54 @@ def _write_html(path: Path, world: World, cfg: DemoConfig, mres: MappingResult,
         mm = by_truth.get(t.id)
         am = angle_by.get(t.id)
         single = mres.single_view.get(t.id)
-        obj_rows.append([
-            html.escape(str(t.id)), html.escape(t.class_name),
-            _fmt(mm.iou if mm else 0.0), _fmt(mm.completeness if mm else 0.0),
-            _fmt(float(np.mean(single)) if single else None),
-            _fmt(mm.position_error if mm else None), _fmt(am.position_error if am else None)])
-    trial_rows = [[str(tr.index + 1), f"({tr.goal[0]:.1f}, {tr.goal[1]:.1f})",
-                   "yes" if tr.reached else "no", f"{tr.end_t - tr.start_t:.1f}",
-                   str(tr.collisions), str(tr.replans)] for tr in pres.trials]
-    ev_rows = [[_fmt(e["t"], 1), html.escape(e["kind"]), html.escape(e["class"]),
-                f"({e['x']:.2f}, {e['y']:.2f})",
-                html.escape(", ".join(f"{k}={v}" for k, v in e.items()
-                                      if k not in ("t", "kind", "class", "x", "y", "paired")))]
-               for e in pres.events]
-    scripted_rows = [[_fmt(s["time"], 1), s["action"], html.escape(s["object"]), s["class"],
-                      "yes" if s["reported"] else "no"] for s in pres.scripted]
+        obj_rows.append(
+            [
+                html.escape(str(t.id)),
+                html.escape(t.class_name),
+                _fmt(mm.iou if mm else 0.0),
+                _fmt(mm.completeness if mm else 0.0),
+                _fmt(float(np.mean(single)) if single else None),
+                _fmt(mm.position_error if mm else None),
+                _fmt(am.position_error if am else None),
+            ]
+        )
+    trial_rows = [
+        [
+            str(tr.index + 1),
+            f"({tr.goal[0]:.1f}, {tr.goal[1]:.1f})",
+            "yes" if tr.reached else "no",
+            f"{tr.end_t - tr.start_t:.1f}",
+            str(tr.collisions),
+            str(tr.replans),
+        ]
+        for tr in pres.trials
+    ]
+    ev_rows = [
+        [
+            _fmt(e["t"], 1),
+            html.escape(e["kind"]),
+            html.escape(e["class"]),
+            f"({e['x']:.2f}, {e['y']:.2f})",
+            html.escape(
+                ", ".join(
+                    f"{k}={v}"
+                    for k, v in e.items()
+                    if k not in ("t", "kind", "class", "x", "y", "paired")
+                )
+            ),
+        ]
+        for e in pres.events
+    ]
+    scripted_rows = [
+        [
+            _fmt(s["time"], 1),
+            s["action"],
+            html.escape(s["object"]),
+            s["class"],
+            "yes" if s["reported"] else "no",
+        ]
+        for s in pres.scripted
+    ]
     iou_rows = [[VARIANT_TITLES[k], _fmt(v)] for k, v in extra["ious"].items()]
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'>",
@@ -369,38 +505,81 @@ def _write_html(path: Path, world: World, cfg: DemoConfig, mres: MappingResult,
         _table(iou_rows, ["map", "free-space IoU"]),
         _img(pngs["mapping_progress"], "IoU over the mapping run", "70%"),
         "<h2>Maps</h2><div class='grid'>",
-        *(_img(pngs[k], k) for k in ("robot", "hmd", "edits", "objects", "merged", "costmap",
-                                     "semantic", "ground_truth") if k in pngs),
+        *(
+            _img(pngs[k], k)
+            for k in (
+                "robot",
+                "hmd",
+                "edits",
+                "objects",
+                "merged",
+                "costmap",
+                "semantic",
+                "ground_truth",
+            )
+            if k in pngs
+        ),
         "</div>",
         _img(pngs["hmd_mesh"], "headset spatial mesh", "80%"),
         *([_img(pngs["camera"], "an RGB-D frame of the mapping run")] if "camera" in pngs else []),
         "<h2>Objects</h2>",
-        _table(obj_rows, ["object", "class", "IoU", "completeness (multi-view)",
-                          "completeness (one view)", "position error pinhole (m)",
-                          "position error angle model (m)"]),
+        _table(
+            obj_rows,
+            [
+                "object",
+                "class",
+                "IoU",
+                "completeness (multi-view)",
+                "completeness (one view)",
+                "position error pinhole (m)",
+                "position error angle model (m)",
+            ],
+        ),
         "<p>Completeness and position error are limited by what a depth camera at 1 m can see: "
         "a tall cabinet against a wall shows only its front face inside the height band, so its "
         "fused footprint is a strip of the true one. The object position error includes the "
         "SLAM pose error at the time of each view (see the SLAM trajectory error above).</p>",
         "<h2>Patrol</h2>",
         _img(pngs["paths"], "robot, wearer and pedestrian paths; patrol events"),
-        *([_img(pngs["dynamic"], "dynamic layer while pausing for a person", "70%")]
-          if "dynamic" in pngs else []),
+        *(
+            [_img(pngs["dynamic"], "dynamic layer while pausing for a person", "70%")]
+            if "dynamic" in pngs
+            else []
+        ),
         _table(trial_rows, ["trial", "goal", "reached", "time (s)", "collisions", "replans"]),
         f"<p>Replanner decisions per tick: {html.escape(json.dumps(pres.decisions))}; fuzzy "
         f"avoidance active in {pres.fuzzy_activations} ticks.</p>",
         "<h3>Collisions (ground truth)</h3>",
-        _table([[_fmt(c["t"], 1), str(c["trial"]), html.escape(str(c["with"])),
-                 f"({c['x']:.2f}, {c['y']:.2f})", _fmt(c["speed"], 2), html.escape(c["decision"]),
-                 _fmt(c["est_error_m"], 3)] for c in pres.collision_log],
-               ["t (s)", "trial", "with", "robot at (m)", "robot speed (m/s)", "decision",
-                "SLAM error (m)"]) if pres.collision_log else "<p>No collision.</p>",
+        _table(
+            [
+                [
+                    _fmt(c["t"], 1),
+                    str(c["trial"]),
+                    html.escape(str(c["with"])),
+                    f"({c['x']:.2f}, {c['y']:.2f})",
+                    _fmt(c["speed"], 2),
+                    html.escape(c["decision"]),
+                    _fmt(c["est_error_m"], 3),
+                ]
+                for c in pres.collision_log
+            ],
+            [
+                "t (s)",
+                "trial",
+                "with",
+                "robot at (m)",
+                "robot speed (m/s)",
+                "decision",
+                "SLAM error (m)",
+            ],
+        )
+        if pres.collision_log
+        else "<p>No collision.</p>",
         "<h3>Scripted changes and whether the patrol reported them</h3>",
         _table(scripted_rows, ["time (s)", "change", "object", "class", "reported"]),
         "<h3>Event log (events.jsonl)</h3>",
         _table(ev_rows, ["t (s)", "kind", "class", "where (m)", "details"]),
-        "<h2>metrics.json</h2><pre>" + html.escape(json.dumps(m, indent=2, default=str))
-        + "</pre>",
+        "<h2>metrics.json</h2><pre>" + html.escape(json.dumps(m, indent=2, default=str)) + "</pre>",
         "</body></html>",
     ]
     path.write_text("\n".join(parts), encoding="utf-8")

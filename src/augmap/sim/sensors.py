@@ -90,7 +90,8 @@ class Labels:
     def first_person(self) -> int:
         """Instance id of the first person (people follow the objects)."""
         return len(self.instance_names) - sum(
-            1 for c in self.instance_class if c == self.class_id("person"))
+            1 for c in self.instance_class if c == self.class_id("person")
+        )
 
 
 class RayCaster:
@@ -137,7 +138,8 @@ class RayCaster:
             return dist, face
         origins = np.broadcast_to(origins, dirs.shape)
         tri, ray, loc = self._embree.intersects_id(
-            np.ascontiguousarray(origins), dirs, multiple_hits=False, return_locations=True)
+            np.ascontiguousarray(origins), dirs, multiple_hits=False, return_locations=True
+        )
         if len(ray):
             dist[ray] = np.linalg.norm(loc - origins[ray], axis=1)
             face[ray] = tri
@@ -154,9 +156,15 @@ class Scene:
     caster: RayCaster = field(repr=False)
 
     @staticmethod
-    def build(world: World, objects: tuple[WorldObject, ...] | None = None, *,
-              glass: bool = False, max_edge: float | None = None,
-              labels: Labels | None = None, ceiling: bool = True) -> Scene:
+    def build(
+        world: World,
+        objects: tuple[WorldObject, ...] | None = None,
+        *,
+        glass: bool = False,
+        max_edge: float | None = None,
+        labels: Labels | None = None,
+        ceiling: bool = True,
+    ) -> Scene:
         """Triangulate walls, floor, ceiling and objects.
 
         Args:
@@ -195,8 +203,9 @@ class Scene:
         face_instance = np.repeat(np.asarray(inst, dtype=np.int32), counts)
         return Scene(mesh, face_instance, labels, RayCaster(mesh))
 
-    def cast(self, origins: FloatArray,
-             dirs: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+    def cast(
+        self, origins: FloatArray, dirs: FloatArray
+    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
         """Distances and instance ids (0 for no hit) of the first hits."""
         dist, face = self.caster.cast(origins, dirs)
         inst = np.where(face >= 0, self.face_instance[np.maximum(face, 0)], 0).astype(np.int32)
@@ -214,8 +223,9 @@ def _grid_faces(nu: int, nv: int, flip: bool) -> IntArray:
     return f[:, ::-1].copy() if flip else f
 
 
-def _patch(origin: FloatArray, du: FloatArray, dv: FloatArray, max_edge: float | None,
-           flip: bool) -> tuple[FloatArray, IntArray]:
+def _patch(
+    origin: FloatArray, du: FloatArray, dv: FloatArray, max_edge: float | None, flip: bool
+) -> tuple[FloatArray, IntArray]:
     """A flat rectangle origin + s du + t dv (s, t in [0, 1]) tessellated to max_edge."""
     lu, lv = float(np.linalg.norm(du)), float(np.linalg.norm(dv))
     nu = 1 if max_edge is None else max(1, math.ceil(lu / max_edge))
@@ -225,17 +235,27 @@ def _patch(origin: FloatArray, du: FloatArray, dv: FloatArray, max_edge: float |
     return v, _grid_faces(nu, nv, flip)
 
 
-def _plane_mesh(lo: tuple[float, float], hi: tuple[float, float], z: float,
-                max_edge: float | None, up: bool) -> Any:
+def _plane_mesh(
+    lo: tuple[float, float], hi: tuple[float, float], z: float, max_edge: float | None, up: bool
+) -> Any:
     import trimesh
 
-    v, f = _patch(np.array([lo[0], lo[1], z]), np.array([hi[0] - lo[0], 0, 0.0]),
-                  np.array([0, hi[1] - lo[1], 0.0]), max_edge, flip=not up)
+    v, f = _patch(
+        np.array([lo[0], lo[1], z]),
+        np.array([hi[0] - lo[0], 0, 0.0]),
+        np.array([0, hi[1] - lo[1], 0.0]),
+        max_edge,
+        flip=not up,
+    )
     return trimesh.Trimesh(v, f, process=False)
 
 
-def _box_mesh(centre: tuple[float, float, float], size: tuple[float, float, float], yaw: float,
-              max_edge: float | None = None) -> Any:
+def _box_mesh(
+    centre: tuple[float, float, float],
+    size: tuple[float, float, float],
+    yaw: float,
+    max_edge: float | None = None,
+) -> Any:
     """A box with outward-facing triangles, each face tessellated to max_edge (m)."""
     import trimesh
 
@@ -243,9 +263,12 @@ def _box_mesh(centre: tuple[float, float, float], size: tuple[float, float, floa
     ex, ey, ez = np.array([2 * hx, 0, 0]), np.array([0, 2 * hy, 0]), np.array([0, 0, 2 * hz])
     lo = np.array([-hx, -hy, -hz])
     faces_def = [  # origin, du, dv with du x dv pointing outwards
-        (lo, ey, ex), (lo + ez, ex, ey),  # bottom, top
-        (lo, ex, ez), (lo + ey, ez, ex),  # -y, +y
-        (lo, ez, ey), (lo + ex, ey, ez),  # -x, +x
+        (lo, ey, ex),
+        (lo + ez, ex, ey),  # bottom, top
+        (lo, ex, ez),
+        (lo + ey, ez, ex),  # -y, +y
+        (lo, ez, ey),
+        (lo + ex, ey, ez),  # -x, +x
     ]
     verts, faces, n = [], [], 0
     for o, du, dv in faces_def:
@@ -318,26 +341,38 @@ class Crowd:
             ids.append(labels.instance(p.id))
         if not xy:
             return Crowd.empty()
-        return Crowd(np.asarray(xy, dtype=np.float64), np.asarray(r), np.asarray(h),
-                     np.asarray(ids, dtype=np.int32), np.asarray(vel, dtype=np.float64))
+        return Crowd(
+            np.asarray(xy, dtype=np.float64),
+            np.asarray(r),
+            np.asarray(h),
+            np.asarray(ids, dtype=np.int32),
+            np.asarray(vel, dtype=np.float64),
+        )
 
     @staticmethod
-    def of_states(people: Sequence[Any], states: Sequence[tuple[float, float, float, float] | None],
-                  labels: Labels) -> Crowd:
+    def of_states(
+        people: Sequence[Any],
+        states: Sequence[tuple[float, float, float, float] | None],
+        labels: Labels,
+    ) -> Crowd:
         """The people at given states (x, y, vx, vy), None for those not in the room."""
         keep = [(p, s) for p, s in zip(people, states, strict=True) if s is not None]
         if not keep:
             return Crowd.empty()
-        return Crowd(np.array([[s[0], s[1]] for _, s in keep], dtype=np.float64),
-                     np.array([p.radius for p, _ in keep]), np.array([p.height for p, _ in keep]),
-                     np.array([labels.instance(p.id) for p, _ in keep], dtype=np.int32),
-                     np.array([[s[2], s[3]] for _, s in keep], dtype=np.float64))
+        return Crowd(
+            np.array([[s[0], s[1]] for _, s in keep], dtype=np.float64),
+            np.array([p.radius for p, _ in keep]),
+            np.array([p.height for p, _ in keep]),
+            np.array([labels.instance(p.id) for p, _ in keep], dtype=np.int32),
+            np.array([[s[2], s[3]] for _, s in keep], dtype=np.float64),
+        )
 
     def __len__(self) -> int:
         return len(self.xy)
 
-    def cast(self, origins: FloatArray,
-             dirs: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+    def cast(
+        self, origins: FloatArray, dirs: FloatArray
+    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
         """First hits of rays on the cylinders (side and top cap): distance (inf) and instance."""
         n = len(dirs)
         best = np.full(n, np.inf)
@@ -373,8 +408,9 @@ class Crowd:
         return best, inst
 
 
-def cast_all(scene: Scene, crowd: Crowd, origins: FloatArray,
-             dirs: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+def cast_all(
+    scene: Scene, crowd: Crowd, origins: FloatArray, dirs: FloatArray
+) -> tuple[FloatArray, npt.NDArray[np.int32]]:
     """Nearest hit among the static scene and the people."""
     d0, i0 = scene.cast(origins, dirs)
     if len(crowd) == 0:
@@ -423,8 +459,9 @@ class LidarConfig:
         return -math.pi
 
     def angles(self) -> FloatArray:
-        return np.asarray(self.angle_min + np.arange(self.beams) * self.angle_increment,
-                          dtype=np.float64)
+        return np.asarray(
+            self.angle_min + np.arange(self.beams) * self.angle_increment, dtype=np.float64
+        )
 
 
 @dataclass(frozen=True)
@@ -461,8 +498,14 @@ class Lidar2D:
     def sensor_pose(self, robot: Pose2) -> Pose2:
         return robot @ Pose2(self.config.mount_x, 0.0, 0.0)
 
-    def scan(self, scene: Scene, robot: Pose2, crowd: Crowd | None = None,
-             rng: np.random.Generator | None = None, stamp: float = 0.0) -> SimScan:
+    def scan(
+        self,
+        scene: Scene,
+        robot: Pose2,
+        crowd: Crowd | None = None,
+        rng: np.random.Generator | None = None,
+        stamp: float = 0.0,
+    ) -> SimScan:
         """A scan from the robot's true pose (noise-free when rng is None)."""
         cfg = self.config
         sp = self.sensor_pose(robot)
@@ -480,8 +523,16 @@ class Lidar2D:
             inst[drop] = 0
         r[np.isfinite(r) & (r >= cfg.range_max)] = np.inf
         inst[~np.isfinite(r)] = 0
-        return SimScan(stamp, r.astype(np.float32), cfg.angle_min, cfg.angle_increment,
-                       cfg.range_min, cfg.range_max, sp, inst)
+        return SimScan(
+            stamp,
+            r.astype(np.float32),
+            cfg.angle_min,
+            cfg.angle_increment,
+            cfg.range_min,
+            cfg.range_max,
+            sp,
+            inst,
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -581,8 +632,9 @@ class RgbdCamera:
     def __init__(self, config: CameraConfig | None = None) -> None:
         self.config = config or CameraConfig()
         cfg = self.config
-        u, v = np.meshgrid(np.arange(cfg.width, dtype=np.float64),
-                           np.arange(cfg.height, dtype=np.float64))
+        u, v = np.meshgrid(
+            np.arange(cfg.width, dtype=np.float64), np.arange(cfg.height, dtype=np.float64)
+        )
         rays = np.stack([(u - cfg.cx) / cfg.fx, (v - cfg.cy) / cfg.fy, np.ones_like(u)], axis=-1)
         rays = rays.reshape(-1, 3)  # z = 1, so z-depth = distance / |ray|
         norm = np.linalg.norm(rays, axis=1)
@@ -603,9 +655,15 @@ class RgbdCamera:
         m[:3, 3] = [robot.x + c * mx - s * my, robot.y + s * mx + c * my, mz]
         return m
 
-    def capture(self, scene: Scene, robot: Pose2, crowd: Crowd | None = None,
-                rng: np.random.Generator | None = None, stamp: float = 0.0,
-                colour: bool = True) -> RgbdFrame:
+    def capture(
+        self,
+        scene: Scene,
+        robot: Pose2,
+        crowd: Crowd | None = None,
+        rng: np.random.Generator | None = None,
+        stamp: float = 0.0,
+        colour: bool = True,
+    ) -> RgbdFrame:
         """Render depth, instances, classes (and colour) from the robot's true pose."""
         cfg = self.config
         T = self.camera_pose(robot)
@@ -632,8 +690,9 @@ class RgbdCamera:
             rgb = np.clip(cols * lum[:, None], 0, 255).astype(np.uint8).reshape(h, w, 3)
         else:
             rgb = np.zeros((h, w, 3), dtype=np.uint8)
-        return RgbdFrame(stamp, depth, inst.reshape(h, w), labels.reshape(h, w), rgb, cfg.K, T,
-                         robot)
+        return RgbdFrame(
+            stamp, depth, inst.reshape(h, w), labels.reshape(h, w), rgb, cfg.K, T, robot
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -646,7 +705,8 @@ def head_pose(x: float, y: float, yaw: float, pitch: float = 0.0, z: float = 1.6
     cp, sp = math.cos(pitch), math.sin(pitch)
     m = np.eye(4)
     m[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array(
-        [[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        [[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]]
+    )
     m[:3, 3] = (x, y, z)
     return m
 
@@ -675,15 +735,19 @@ class HmdMeshConfig:
 class SpatialMeshSensor:
     """The spatial mesh a headset builds as its wearer looks around (what was seen so far)."""
 
-    def __init__(self, world: World, config: HmdMeshConfig | None = None,
-                 objects: tuple[WorldObject, ...] | None = None, seed: int = 0,
-                 labels: Labels | None = None) -> None:
+    def __init__(
+        self,
+        world: World,
+        config: HmdMeshConfig | None = None,
+        objects: tuple[WorldObject, ...] | None = None,
+        seed: int = 0,
+        labels: Labels | None = None,
+    ) -> None:
         import trimesh
 
         self.config = config or HmdMeshConfig()
         cfg = self.config
-        self.scene = Scene.build(world, objects, glass=False, max_edge=cfg.max_edge,
-                                 labels=labels)
+        self.scene = Scene.build(world, objects, glass=False, max_edge=cfg.max_edge, labels=labels)
         rng = np.random.default_rng(seed)
         v = np.asarray(self.scene.mesh.vertices, dtype=np.float64)
         noisy = v + rng.normal(0.0, cfg.vertex_noise, v.shape)

@@ -180,8 +180,9 @@ class WorldObject:
         parts = [Part("box", (0.0, 0.0, z0 + seat_z - seat_t / 2), (sx, sy, seat_t))]
         back_t = 0.04
         back_h = sz - seat_z
-        parts.append(Part("box", (-sx / 2 + back_t / 2, 0.0, z0 + seat_z + back_h / 2),
-                          (back_t, sy, back_h)))
+        parts.append(
+            Part("box", (-sx / 2 + back_t / 2, 0.0, z0 + seat_z + back_h / 2), (back_t, sy, back_h))
+        )
         leg_h = seat_z - seat_t
         for ex in (-1, 1):
             for ey in (-1, 1):
@@ -211,8 +212,12 @@ class WorldObject:
             if z1 < band[0] or z0 > band[1]:
                 continue
             if p.kind == "box":
-                poly = box(p.centre[0] - p.size[0] / 2, p.centre[1] - p.size[1] / 2,
-                           p.centre[0] + p.size[0] / 2, p.centre[1] + p.size[1] / 2)
+                poly = box(
+                    p.centre[0] - p.size[0] / 2,
+                    p.centre[1] - p.size[1] / 2,
+                    p.centre[0] + p.size[0] / 2,
+                    p.centre[1] + p.size[1] / 2,
+                )
             elif p.kind == "cylinder":
                 poly = Point(p.centre[0], p.centre[1]).buffer(p.size[0] / 2, quad_segs=16)
             else:
@@ -368,8 +373,7 @@ class World:
     objects: tuple[WorldObject, ...]
     people: tuple[Person, ...] = ()
     changes: tuple[Change, ...] = ()
-    robot: RobotSetup = field(
-        default_factory=lambda: RobotSetup(Pose2(0.5, 0.5, 0.0), 0.2, (), ()))
+    robot: RobotSetup = field(default_factory=lambda: RobotSetup(Pose2(0.5, 0.5, 0.0), 0.2, (), ()))
     hmd: WearerSetup = field(default_factory=lambda: WearerSetup(()))
     edits: tuple[dict[str, Any], ...] = ()
     source: Path | None = None
@@ -417,11 +421,20 @@ class World:
             horizontal = name in ("south", "north")
             lo, hi = (a[0], b[0]) if horizontal else (a[1], b[1])
             fixed = a[1] if horizontal else a[0]
-            gaps = sorted((d.at - d.width / 2, d.at + d.width / 2, d.height)
-                          for d in self.doors if d.wall == name)
+            gaps = sorted(
+                (d.at - d.width / 2, d.at + d.width / 2, d.height)
+                for d in self.doors
+                if d.wall == name
+            )
 
-            def seg(u0: float, u1: float, z: float, height: float,
-                    horizontal: bool = horizontal, fixed: float = fixed) -> Wall:
+            def seg(
+                u0: float,
+                u1: float,
+                z: float,
+                height: float,
+                horizontal: bool = horizontal,
+                fixed: float = fixed,
+            ) -> Wall:
                 if horizontal:
                     return Wall((u0, fixed), (u1, fixed), t, height, z)
                 return Wall((fixed, u0), (fixed, u1), t, height, z)
@@ -447,8 +460,9 @@ class World:
         return GridSpec.covering(self.bounds(), resolution, margin)
 
     # -- ground truth -------------------------------------------------------------------------
-    def ground_truth(self, spec: GridSpec, t: float | None = None,
-                     band: tuple[float, float] = BAND) -> GroundTruth:
+    def ground_truth(
+        self, spec: GridSpec, t: float | None = None, band: tuple[float, float] = BAND
+    ) -> GroundTruth:
         """The 2D occupancy of everything in the height band, on ``spec``, at patrol time t.
 
         A cell is occupied when an obstacle's footprint meets the closed cell (its centre lies
@@ -557,7 +571,13 @@ class _Ctx:
         return InputError(f"{where}{path}: {msg}, got {value!r}")
 
 
-def _get(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ..., ) -> Any:
+def _get(
+    ctx: _Ctx,
+    node: Any,
+    key: str,
+    path: str,
+    default: Any = ...,
+) -> Any:
     if not isinstance(node, dict):
         raise ctx.fail(None, None, path, "expected a mapping", node)
     if key not in node:
@@ -567,8 +587,16 @@ def _get(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ..., ) -> Any
     return node[key]
 
 
-def _number(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ..., *,
-            positive: bool = False, nonneg: bool = False) -> float:
+def _number(
+    ctx: _Ctx,
+    node: Any,
+    key: str,
+    path: str,
+    default: Any = ...,
+    *,
+    positive: bool = False,
+    nonneg: bool = False,
+) -> float:
     v = _get(ctx, node, key, path, default)
     p = f"{path}.{key}" if path else key
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -580,12 +608,18 @@ def _number(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ..., *,
     return float(v)
 
 
-def _vector(ctx: _Ctx, node: Any, key: str, path: str, n: int, default: Any = ..., *,
-            positive: bool = False) -> tuple[float, ...]:
+def _vector(
+    ctx: _Ctx, node: Any, key: str, path: str, n: int, default: Any = ..., *, positive: bool = False
+) -> tuple[float, ...]:
     v = _get(ctx, node, key, path, default)
     p = f"{path}.{key}" if path else key
-    ok = isinstance(v, list | tuple) and len(v) == n and all(
-        not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in v)
+    ok = (
+        isinstance(v, list | tuple)
+        and len(v) == n
+        and all(
+            not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in v
+        )
+    )
     if not ok:
         raise ctx.fail(node, key, p, f"expected a list of {n} finite numbers", v)
     if positive and any(x <= 0 for x in v):
@@ -593,24 +627,37 @@ def _vector(ctx: _Ctx, node: Any, key: str, path: str, n: int, default: Any = ..
     return tuple(float(x) for x in v)
 
 
-def _points(ctx: _Ctx, node: Any, key: str, path: str, min_len: int = 1,
-            default: Any = ...) -> tuple[Point, ...]:
+def _points(
+    ctx: _Ctx, node: Any, key: str, path: str, min_len: int = 1, default: Any = ...
+) -> tuple[Point, ...]:
     v = _get(ctx, node, key, path, default)
     p = f"{path}.{key}" if path else key
     if not isinstance(v, list) or len(v) < min_len:
         raise ctx.fail(node, key, p, f"expected a list of at least {min_len} [x, y] points", v)
     out: list[Point] = []
     for i, q in enumerate(v):
-        ok = isinstance(q, list | tuple) and len(q) == 2 and all(
-            not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in q)
+        ok = (
+            isinstance(q, list | tuple)
+            and len(q) == 2
+            and all(
+                not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x)
+                for x in q
+            )
+        )
         if not ok:
             raise ctx.fail(node, key, f"{p}[{i}]", "expected [x, y] finite numbers", q)
         out.append((float(q[0]), float(q[1])))
     return tuple(out)
 
 
-def _string(ctx: _Ctx, node: Any, key: str, path: str, default: Any = ...,
-            choices: Sequence[str] | None = None) -> str:
+def _string(
+    ctx: _Ctx,
+    node: Any,
+    key: str,
+    path: str,
+    default: Any = ...,
+    choices: Sequence[str] | None = None,
+) -> str:
     v = _get(ctx, node, key, path, default)
     p = f"{path}.{key}" if path else key
     if not isinstance(v, str) or not v:
@@ -653,8 +700,9 @@ def _parse_object(ctx: _Ctx, node: Any, path: str, base: Path | None) -> WorldOb
     return WorldObject(oid, cls, shape, Pose2(x, y, yaw), size, material, z, leg, verts, faces)
 
 
-def _load_mesh(ctx: _Ctx, node: Any, path: str,
-               fpath: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+def _load_mesh(
+    ctx: _Ctx, node: Any, path: str, fpath: Path
+) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     import trimesh
 
     if not fpath.is_file():
@@ -686,8 +734,9 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
             raise ctx.fail(doc, k, str(k), f"unknown key (known: {', '.join(sorted(known))})", k)
     fmt = _get(ctx, doc, "format", "", 1)
     if fmt != 1:
-        raise ctx.fail(doc, "format", "format", "unsupported world format (this reader knows 1)",
-                       fmt)
+        raise ctx.fail(
+            doc, "format", "format", "unsupported world format (this reader knows 1)", fmt
+        )
     name = _string(ctx, doc, "name", "", src_path.stem if src_path else "world")
     room = _get(ctx, doc, "room", "")
     sx, sy = _vector(ctx, room, "size", "room", 2, positive=True)
@@ -702,8 +751,9 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
         dh = _number(ctx, d, "height", p, min(2.1, height), positive=True)
         extent = sx if wall in ("south", "north") else sy
         if at - width / 2 < 0 or at + width / 2 > extent:
-            raise ctx.fail(d, "at", f"{p}.at",
-                           f"door does not fit in the {wall} wall (0..{extent})", at)
+            raise ctx.fail(
+                d, "at", f"{p}.at", f"door does not fit in the {wall} wall (0..{extent})", at
+            )
         doors.append(Door(wall, at, width, dh))
 
     objects: list[WorldObject] = []
@@ -721,15 +771,17 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
     people: list[Person] = []
     for i, q in enumerate(_get(ctx, doc, "people", "", []) or []):
         p = f"people[{i}]"
-        people.append(Person(
-            _string(ctx, q, "id", p),
-            _points(ctx, q, "path", p, 2),
-            _number(ctx, q, "speed", p, 1.2, positive=True),
-            _number(ctx, q, "start", p, 0.0, nonneg=True),
-            _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
-            _number(ctx, q, "radius", p, 0.22, positive=True),
-            _number(ctx, q, "height", p, 1.7, positive=True),
-        ))
+        people.append(
+            Person(
+                _string(ctx, q, "id", p),
+                _points(ctx, q, "path", p, 2),
+                _number(ctx, q, "speed", p, 1.2, positive=True),
+                _number(ctx, q, "start", p, 0.0, nonneg=True),
+                _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
+                _number(ctx, q, "radius", p, 0.22, positive=True),
+                _number(ctx, q, "height", p, 1.7, positive=True),
+            )
+        )
 
     changes: list[Change] = []
     for i, c in enumerate(_get(ctx, doc, "changes", "", []) or []):
@@ -777,8 +829,20 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
         _number(ctx, e, "time", p, 0.0, nonneg=True)
         edits.append(_plain(e))
 
-    world = World(name, (sx, sy), height, wall_t, tuple(doors), tuple(objects), tuple(people),
-                  tuple(changes), robot, hmd, tuple(edits), src_path)
+    world = World(
+        name,
+        (sx, sy),
+        height,
+        wall_t,
+        tuple(doors),
+        tuple(objects),
+        tuple(people),
+        tuple(changes),
+        robot,
+        hmd,
+        tuple(edits),
+        src_path,
+    )
     _check_inside(ctx, doc, world)
     return world
 
@@ -801,12 +865,21 @@ def _check_inside(ctx: _Ctx, doc: Any, w: World) -> None:
     for i, o in enumerate(w.objects):
         if not inside(o.pose.x, o.pose.y):
             node = doc["objects"][i]
-            raise ctx.fail(node, "pose", f"objects[{i}].pose",
-                           f"outside the room [0, {sx}] x [0, {sy}]",
-                           [o.pose.x, o.pose.y, o.pose.yaw])
+            raise ctx.fail(
+                node,
+                "pose",
+                f"objects[{i}].pose",
+                f"outside the room [0, {sx}] x [0, {sy}]",
+                [o.pose.x, o.pose.y, o.pose.yaw],
+            )
     if not inside(w.robot.start.x, w.robot.start.y):
-        raise ctx.fail(doc["robot"], "start", "robot.start", "outside the room",
-                       [w.robot.start.x, w.robot.start.y])
+        raise ctx.fail(
+            doc["robot"],
+            "start",
+            "robot.start",
+            "outside the room",
+            [w.robot.start.x, w.robot.start.y],
+        )
     for key, pts in (("explore", w.robot.explore), ("patrol", w.robot.patrol)):
         for j, (x, y) in enumerate(pts):
             if not inside(x, y):

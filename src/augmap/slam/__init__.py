@@ -29,8 +29,15 @@ _EXPORTS = {
 }
 
 __all__ = [
-    "Mapper", "ScanRecord", "SlamConfig", "evaluate_relations", "read_bag", "read_carmen",
-    "read_relations", "read_tum", "write_tum",
+    "Mapper",
+    "ScanRecord",
+    "SlamConfig",
+    "evaluate_relations",
+    "read_bag",
+    "read_carmen",
+    "read_relations",
+    "read_tum",
+    "write_tum",
 ]
 
 

@@ -67,8 +67,9 @@ def _messages(path: Path) -> Iterator[tuple[str, str, Any]]:
     bag = path.parent if path.suffix in (".db3", ".mcap") else path
     try:
         with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
-            wanted = [c for c in reader.connections
-                      if c.msgtype in SCAN_TYPES + ODOM_TYPES + TF_TYPES]
+            wanted = [
+                c for c in reader.connections if c.msgtype in SCAN_TYPES + ODOM_TYPES + TF_TYPES
+            ]
             for conn, _t, raw in reader.messages(connections=wanted):
                 yield conn.topic, conn.msgtype, reader.deserialize(raw, conn.msgtype)
     except InputError:
@@ -159,8 +160,13 @@ def _interp(ts: np.ndarray, poses: list[Pose2], t: float) -> Pose2 | None:
     return a @ Pose2(f * d.x, f * d.y, f * d.yaw)
 
 
-def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | None = None,
-             odom_frame: str = "odom", base_frame: str | None = None) -> BagScans:
+def read_bag(
+    path: str | Path,
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+    odom_frame: str = "odom",
+    base_frame: str | None = None,
+) -> BagScans:
     """Read LaserScan messages with odometry and laser offset (see the module doc)."""
     p = Path(path)
     if not p.exists():
@@ -177,8 +183,11 @@ def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | 
         elif mtype in ODOM_TYPES:
             t, _ = _stamp(msg.header)
             q = msg.pose.pose.orientation
-            pose = Pose2(float(msg.pose.pose.position.x), float(msg.pose.pose.position.y),
-                         quat_to_yaw((q.x, q.y, q.z, q.w)))
+            pose = Pose2(
+                float(msg.pose.pose.position.x),
+                float(msg.pose.pose.position.y),
+                quat_to_yaw((q.x, q.y, q.z, q.w)),
+            )
             odom_msgs.setdefault(topic, []).append((t, pose, msg.child_frame_id.lstrip("/")))
         else:
             for tr in msg.transforms:
@@ -191,8 +200,10 @@ def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | 
                     tf_dyn.setdefault((parent, child), []).append((t, pose))
     scan_topics = sorted({t for t, _ in raw_scans})
     if not scan_topics:
-        raise InputError(f"{p}: no sensor_msgs/LaserScan messages (topics: "
-                         f"{', '.join(f'{k} [{v}]' for k, v in topics.items()) or 'none'})")
+        raise InputError(
+            f"{p}: no sensor_msgs/LaserScan messages (topics: "
+            f"{', '.join(f'{k} [{v}]' for k, v in topics.items()) or 'none'})"
+        )
     if scan_topic is None:
         named = [t for t in scan_topics if t.strip("/") == "scan"]
         if len(scan_topics) == 1:
@@ -200,8 +211,10 @@ def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | 
         elif named:
             scan_topic = named[0]
         else:
-            raise InputError(f"{p}: several LaserScan topics ({', '.join(scan_topics)}); "
-                             "choose one with --scan-topic")
+            raise InputError(
+                f"{p}: several LaserScan topics ({', '.join(scan_topics)}); "
+                "choose one with --scan-topic"
+            )
     elif scan_topic not in scan_topics:
         raise InputError(f"{p}: no LaserScan topic {scan_topic!r} (have {', '.join(scan_topics)})")
     # odometry source
@@ -209,8 +222,9 @@ def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | 
     odom_poses: list[Pose2] = []
     source: str | None = None
     if odom_topic is not None and odom_topic not in odom_msgs:
-        raise InputError(f"{p}: no Odometry topic {odom_topic!r} "
-                         f"(have {', '.join(odom_msgs) or 'none'})")
+        raise InputError(
+            f"{p}: no Odometry topic {odom_topic!r} (have {', '.join(odom_msgs) or 'none'})"
+        )
     if odom_topic is None and len(odom_msgs) == 1:
         odom_topic = next(iter(odom_msgs))
     if odom_topic is not None:
@@ -221,8 +235,11 @@ def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | 
         if base_frame is None and msgs[0][2]:
             base_frame = msgs[0][2]
     else:
-        cands = [(pa, ch) for (pa, ch) in tf_dyn if pa == odom_frame.lstrip("/")
-                 and (base_frame is None or ch == base_frame)]
+        cands = [
+            (pa, ch)
+            for (pa, ch) in tf_dyn
+            if pa == odom_frame.lstrip("/") and (base_frame is None or ch == base_frame)
+        ]
         if cands:
             pa, ch = cands[0]
             msgs2 = sorted(tf_dyn[(pa, ch)], key=lambda m: m[0])
@@ -249,11 +266,20 @@ def read_bag(path: str | Path, scan_topic: str | None = None, odom_topic: str | 
                     break
         rmin = float(msg.range_min)
         rmax = float(msg.range_max) if msg.range_max > 0 else math.inf
-        scans.append(ScanRecord(
-            timestamp=t, timestamp_text=text,
-            ranges=np.asarray(msg.ranges, dtype=np.float32).copy(),
-            angle_min=float(msg.angle_min), angle_increment=float(msg.angle_increment),
-            range_min=rmin, range_max=rmax,
-            odom=_interp(odom_ts, odom_poses, t) if source else None,
-            laser_offset=off, index=len(scans), line=0, source="sensor_msgs/LaserScan"))
+        scans.append(
+            ScanRecord(
+                timestamp=t,
+                timestamp_text=text,
+                ranges=np.asarray(msg.ranges, dtype=np.float32).copy(),
+                angle_min=float(msg.angle_min),
+                angle_increment=float(msg.angle_increment),
+                range_min=rmin,
+                range_max=rmax,
+                odom=_interp(odom_ts, odom_poses, t) if source else None,
+                laser_offset=off,
+                index=len(scans),
+                line=0,
+                source="sensor_msgs/LaserScan",
+            )
+        )
     return BagScans(p, scans, scan_topic, source, base_frame, topics)

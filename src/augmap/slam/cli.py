@@ -23,8 +23,9 @@ def slam(
         bool, typer.Option("--skip-bad-lines", help="count malformed lines, do not stop")
     ] = False,
     max_scans: Annotated[Optional[int], typer.Option(help="use the first N scans")] = None,  # noqa: UP045
-    no_loop_closure: Annotated[bool, typer.Option("--no-loop-closure",
-                                                  help="local SLAM only")] = False,
+    no_loop_closure: Annotated[
+        bool, typer.Option("--no-loop-closure", help="local SLAM only")
+    ] = False,
     scan_topic: Annotated[Optional[str], typer.Option(help="bag: LaserScan topic")] = None,  # noqa: UP045
     odom_topic: Annotated[Optional[str], typer.Option(help="bag: Odometry topic")] = None,  # noqa: UP045
     quiet: Annotated[bool, typer.Option("--quiet", help="no progress bar")] = False,
@@ -46,12 +47,14 @@ def slam(
         changes["loop_enabled"] = False
     if changes:
         cfg = cfg.replace(**changes)
-    loaded = load_scans(log, skip_bad_lines=skip_bad_lines, scan_topic=scan_topic,
-                        odom_topic=odom_topic)
+    loaded = load_scans(
+        log, skip_bad_lines=skip_bad_lines, scan_topic=scan_topic, odom_topic=odom_topic
+    )
     scans = loaded.scans[:max_scans] if max_scans else loaded.scans
     if loaded.bad_lines:
-        typer.echo(f"skipped {len(loaded.bad_lines)} bad lines (first: {loaded.bad_lines[0][1]})",
-                   err=True)
+        typer.echo(
+            f"skipped {len(loaded.bad_lines)} bad lines (first: {loaded.bad_lines[0][1]})", err=True
+        )
     if quiet:
         mapper, stats = run_mapper(scans, cfg)
     else:
@@ -63,9 +66,14 @@ def slam(
             TimeRemainingColumn,
         )
 
-        with Progress(TextColumn("slam"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("{task.fields[rate]}"),
-                      TimeRemainingColumn(), transient=False) as prog:
+        with Progress(
+            TextColumn("slam"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TimeRemainingColumn(),
+            transient=False,
+        ) as prog:
             task = prog.add_task("slam", total=len(scans), rate="")
             import time
 
@@ -80,9 +88,11 @@ def slam(
     stats["input"] = str(log)
     stats["bad_lines"] = len(loaded.bad_lines)
     paths = write_outputs(mapper, out, stats, frame=frame, resolution=resolution)
-    typer.echo(f"{stats['scans']} scans, {stats['inserted']} inserted, {stats['loop_closures']} "
-               f"loop closures, {stats['wall_s']:.1f} s wall, real-time factor "
-               f"{stats['realtime_factor']}")
+    typer.echo(
+        f"{stats['scans']} scans, {stats['inserted']} inserted, {stats['loop_closures']} "
+        f"loop closures, {stats['wall_s']:.1f} s wall, real-time factor "
+        f"{stats['realtime_factor']}"
+    )
     typer.echo(f"wrote {paths['map']}, {paths['trajectory']}, {paths['png']}")
 
 
@@ -101,10 +111,14 @@ def eval_relations(
         return
     typer.echo(f"relations: {res['n']} matched, {res['missing']} missing")
     if res["n"]:
-        typer.echo(f"translation: {res['trans_mean']:.4f} +- {res['trans_std']:.4f} m "
-                   f"(squared {res['trans2_mean']:.6f} m^2)")
-        typer.echo(f"rotation:    {res['rot_mean']:.3f} +- {res['rot_std']:.3f} deg "
-                   f"(squared {res['rot2_mean']:.4f} deg^2)")
+        typer.echo(
+            f"translation: {res['trans_mean']:.4f} +- {res['trans_std']:.4f} m "
+            f"(squared {res['trans2_mean']:.6f} m^2)"
+        )
+        typer.echo(
+            f"rotation:    {res['rot_mean']:.3f} +- {res['rot_std']:.3f} deg "
+            f"(squared {res['rot2_mean']:.4f} deg^2)"
+        )
 
 
 def register(app: typer.Typer) -> None:

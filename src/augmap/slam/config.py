@@ -32,15 +32,18 @@ class SlamConfig:
     max_range: float = _f(30.0, "returns beyond this range are not used as hits (m)")
     no_return_margin: float = _f(0.05, "readings >= range_max - margin are no-returns (m)")
     missing_data_ray_length: float = _f(
-        0.0, "free-space ray length for no-return beams; 0 = no-returns clear nothing (m)")
+        0.0, "free-space ray length for no-return beams; 0 = no-returns clear nothing (m)"
+    )
     voxel_filter_size: float = _f(0.025, "one return per voxel of this size (m)")
     # -- motion filter (which scans become graph nodes) -------------------------------------------
     motion_max_distance: float = _f(0.2, "a scan becomes a node after this travel (m)")
     motion_max_angle: float = _f(1.0, "... or this rotation (deg)")
     motion_max_time: float = _f(5.0, "... or this time since the last node (s)")
     # -- submaps ---------------------------------------------------------------------------------
-    submap_scans: int = _f(90, "scans inserted into a submap before the next one starts; each "
-                               "submap holds 2x this many")
+    submap_scans: int = _f(
+        90,
+        "scans inserted into a submap before the next one starts; each submap holds 2x this many",
+    )
     p_hit: float = _f(0.55, "hit probability of submap cells")
     p_miss: float = _f(0.49, "miss probability of submap cells")
     p_min: float = _f(0.1, "lower probability clamp; unknown cells read as this")
@@ -49,65 +52,87 @@ class SlamConfig:
     csm_enabled: bool = _f(True, "real-time correlative search before refinement")
     csm_linear_window: float = _f(0.1, "correlative search half window, with odometry (m)")
     csm_angular_window: float = _f(10.0, "correlative search half window, with odometry (deg)")
-    csm_min_angle_step: float = _f(0.2, "finest angular step of the search (deg); the "
-                                        "refinement resolves below it")
+    csm_min_angle_step: float = _f(
+        0.2, "finest angular step of the search (deg); the refinement resolves below it"
+    )
     csm_linear_window_no_odom: float = _f(0.3, "half window when the log has no odometry (m)")
     csm_angular_window_no_odom: float = _f(35.0, "half window without odometry (deg)")
     csm_translation_cost: float = _f(10.0, "score *= exp(-(w_t |dt| + w_r |dtheta|)^2): w_t")
     csm_rotation_cost: float = _f(1.0, "... w_r (per rad)")
-    csm_rotation_cost_trusted: float = _f(40.0, "w_r while odometry is trusted (see "
-                                                "local_rotation_prior)")
-    csm_translation_cost_no_odom: float = _f(1.0, "w_t without odometry (the constant-velocity "
-                                                  "guess is weaker than odometry)")
-    csm_yaw_margin: float = _f(0.0, "with odometry: search angles scoring within this relative "
-                                    "margin of the best are ambiguous; the one closest to the "
-                                    "prediction's heading wins (0 = plain argmax; off by default: "
-                                    "it follows biased odometry, see NOTES.md)")
+    csm_rotation_cost_trusted: float = _f(
+        40.0, "w_r while odometry is trusted (see local_rotation_prior)"
+    )
+    csm_translation_cost_no_odom: float = _f(
+        1.0, "w_t without odometry (the constant-velocity guess is weaker than odometry)"
+    )
+    csm_yaw_margin: float = _f(
+        0.0,
+        "with odometry: search angles scoring within this relative "
+        "margin of the best are ambiguous; the one closest to the "
+        "prediction's heading wins (0 = plain argmax; off by default: "
+        "it follows biased odometry, see NOTES.md)",
+    )
     csm_rotation_cost_no_odom: float = _f(0.1, "w_r without odometry")
     local_occupied_weight: float = _f(1.0, "refinement: weight of the grid term")
-    local_translation_weight: float = _f(10.0, "refinement: weight pulling to the predicted "
-                                               "translation")
+    local_translation_weight: float = _f(
+        10.0, "refinement: weight pulling to the predicted translation"
+    )
     local_rotation_weight: float = _f(40.0, "refinement: weight of the rotation prior")
     local_rotation_weight_trusted: float = _f(400.0, "... while odometry is trusted")
     local_iterations: int = _f(20, "refinement iterations")
-    local_rotation_prior: str = _f("auto", "with odometry, the refinement's rotation prior pulls "
-                                           "to the search's yaw (search) or to the odometry "
-                                           "prediction (prediction, with the *_trusted weights); "
-                                           "auto = prediction while odometry is trusted (its "
-                                           "heading innovation RMS is under odom_trust_rms); "
-                                           "without odometry always to the search's")
-    odom_trust_rms: float = _f(0.46, "auto: odometry is trusted while the running RMS of its "
-                                     "heading innovation (search heading minus prediction) is "
-                                     "below this (deg; 10% hysteresis)")
-    odom_trust_bias: float = _f(0.2, "auto: ... and its running mean is below this fraction "
-                                     "of the RMS (a steady heading bias is not trusted)")
+    local_rotation_prior: str = _f(
+        "auto",
+        "with odometry, the refinement's rotation prior pulls "
+        "to the search's yaw (search) or to the odometry "
+        "prediction (prediction, with the *_trusted weights); "
+        "auto = prediction while odometry is trusted (its "
+        "heading innovation RMS is under odom_trust_rms); "
+        "without odometry always to the search's",
+    )
+    odom_trust_rms: float = _f(
+        0.46,
+        "auto: odometry is trusted while the running RMS of its "
+        "heading innovation (search heading minus prediction) is "
+        "below this (deg; 10% hysteresis)",
+    )
+    odom_trust_bias: float = _f(
+        0.2,
+        "auto: ... and its running mean is below this fraction "
+        "of the RMS (a steady heading bias is not trusted)",
+    )
     odom_trust_window: float = _f(1000.0, "auto: horizon of that running RMS (moving scans)")
-    odom_trust_min_scans: int = _f(50, "auto: moving scans matched before odometry can be "
-                                        "trusted")
+    odom_trust_min_scans: int = _f(50, "auto: moving scans matched before odometry can be trusted")
     # -- loop closure ----------------------------------------------------------------------------
     loop_enabled: bool = _f(True, "search loop closures against finished submaps")
     loop_min_score: float = _f(0.55, "accept a branch-and-bound match above this score")
     loop_max_distance: float = _f(15.0, "only pairs of node and submap this close (m)")
-    loop_distance_to: str = _f("trajectory", "what loop_max_distance is measured to: the "
-                                             "submap's own trajectory (trajectory) or its origin "
-                                             "(origin, as Cartographer)")
+    loop_distance_to: str = _f(
+        "trajectory",
+        "what loop_max_distance is measured to: the "
+        "submap's own trajectory (trajectory) or its origin "
+        "(origin, as Cartographer)",
+    )
     loop_sampling_ratio: float = _f(0.3, "fraction of candidate pairs searched, per submap")
     loop_linear_window: float = _f(7.0, "largest linear half window of the search (m)")
     loop_angular_window: float = _f(30.0, "largest angular half window (deg)")
     loop_min_linear_window: float = _f(1.0, "half window right after a loop closure (m)")
     loop_min_angular_window: float = _f(10.0, "angular half window right after a closure (deg)")
-    loop_window_growth: float = _f(0.05, "window growth per metre travelled without a "
-                                         "closure (m/m; the angle grows in proportion)")
+    loop_window_growth: float = _f(
+        0.05,
+        "window growth per metre travelled without a closure (m/m; the angle grows in proportion)",
+    )
     loop_depth: int = _f(7, "branch-and-bound pyramid depth (coarsest cell = 2^(d-1) cells)")
-    loop_max_point_range: float = _f(15.0, "points farther than this are not used in the "
-                                           "loop-closure search (m)")
+    loop_max_point_range: float = _f(
+        15.0, "points farther than this are not used in the loop-closure search (m)"
+    )
     loop_occupied_weight: float = _f(20.0, "loop refinement: grid weight")
     loop_translation_weight: float = _f(10.0, "loop refinement: translation prior weight")
     loop_rotation_weight: float = _f(1.0, "loop refinement: rotation prior weight")
     loop_iterations: int = _f(10, "loop refinement iterations")
     # -- pose graph ------------------------------------------------------------------------------
-    optimize_every_n_nodes: int = _f(90, "optimise the graph after this many new nodes; 0 = only "
-                                         "at the end")
+    optimize_every_n_nodes: int = _f(
+        90, "optimise the graph after this many new nodes; 0 = only at the end"
+    )
     optimize_iterations: int = _f(3, "Levenberg-Marquardt iterations per optimisation")
     final_iterations: int = _f(200, "iterations of the final optimisation")
     intra_sigma_xy: float = _f(0.02, "node-in-submap constraint std (m)")
@@ -130,29 +155,54 @@ class SlamConfig:
                 continue
             if isinstance(v, int | float) and not math.isfinite(float(v)):
                 raise InputError(f"config field {f.name} = {v!r}: must be finite")
-        positive = ("resolution", "max_range", "submap_scans", "loop_depth", "local_iterations",
-                    "final_iterations", "loop_max_distance", "loop_max_point_range",
-                    "odom_trust_rms", "odom_trust_bias", "odom_trust_window")
+        positive = (
+            "resolution",
+            "max_range",
+            "submap_scans",
+            "loop_depth",
+            "local_iterations",
+            "final_iterations",
+            "loop_max_distance",
+            "loop_max_point_range",
+            "odom_trust_rms",
+            "odom_trust_bias",
+            "odom_trust_window",
+        )
         for name in positive:
             if getattr(self, name) <= 0:
                 raise InputError(f"config field {name} = {getattr(self, name)!r}: must be > 0")
-        for name in ("p_hit", "p_miss", "p_min", "p_max", "map_p_hit", "map_p_miss",
-                     "loop_min_score"):
+        for name in (
+            "p_hit",
+            "p_miss",
+            "p_min",
+            "p_max",
+            "map_p_hit",
+            "map_p_miss",
+            "loop_min_score",
+        ):
             v = getattr(self, name)
             if not 0.0 < v < 1.0:
                 raise InputError(f"config field {name} = {v!r}: must be in (0, 1)")
         if not self.p_min < self.p_miss < 0.5 < self.p_hit < self.p_max:
-            raise InputError("config: need p_min < p_miss < 0.5 < p_hit < p_max, got "
-                             f"{self.p_min}, {self.p_miss}, {self.p_hit}, {self.p_max}")
+            raise InputError(
+                "config: need p_min < p_miss < 0.5 < p_hit < p_max, got "
+                f"{self.p_min}, {self.p_miss}, {self.p_hit}, {self.p_max}"
+            )
         if not 0.0 <= self.loop_sampling_ratio <= 1.0:
-            raise InputError(f"config field loop_sampling_ratio = {self.loop_sampling_ratio!r}: "
-                             "must be in [0, 1]")
+            raise InputError(
+                f"config field loop_sampling_ratio = {self.loop_sampling_ratio!r}: "
+                "must be in [0, 1]"
+            )
         if self.local_rotation_prior not in ("search", "prediction", "auto"):
-            raise InputError(f"config field local_rotation_prior = {self.local_rotation_prior!r}: "
-                             "must be search, prediction or auto")
+            raise InputError(
+                f"config field local_rotation_prior = {self.local_rotation_prior!r}: "
+                "must be search, prediction or auto"
+            )
         if self.loop_distance_to not in ("trajectory", "origin"):
-            raise InputError(f"config field loop_distance_to = {self.loop_distance_to!r}: "
-                             "must be trajectory or origin")
+            raise InputError(
+                f"config field loop_distance_to = {self.loop_distance_to!r}: "
+                "must be trajectory or origin"
+            )
         if self.loop_depth > 12:
             raise InputError(f"config field loop_depth = {self.loop_depth}: must be <= 12")
 

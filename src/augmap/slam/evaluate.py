@@ -69,8 +69,9 @@ def read_relations(path: str | Path) -> list[Relation]:
             if not tok or tok[0].startswith("#"):
                 continue
             if len(tok) < 8:
-                raise InputError(f"{p}:{lineno}: expected 8 fields (t1 t2 x y z roll pitch yaw), "
-                                 f"got {len(tok)}")
+                raise InputError(
+                    f"{p}:{lineno}: expected 8 fields (t1 t2 x y z roll pitch yaw), got {len(tok)}"
+                )
             vals = []
             for k, name in enumerate(names):
                 try:
@@ -79,7 +80,8 @@ def read_relations(path: str | Path) -> list[Relation]:
                         stamp_us(tok[k])
                 except ValueError:
                     raise InputError(
-                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number") from None
+                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number"
+                    ) from None
                 if not math.isfinite(v):
                     raise InputError(f"{p}:{lineno}: field {name} = {tok[k]!r} is not finite")
                 vals.append(v)
@@ -95,8 +97,9 @@ def write_tum(path: str | Path, trajectory: list[tuple[str, Pose2]]) -> Path:
     lines = []
     for text, pose in trajectory:
         q = yaw_to_quat(pose.yaw)
-        lines.append(f"{text} {pose.x:.6f} {pose.y:.6f} 0.000000 "
-                     f"{q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}")
+        lines.append(
+            f"{text} {pose.x:.6f} {pose.y:.6f} 0.000000 {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}"
+        )
     p.write_text("\n".join(lines) + ("\n" if lines else ""), encoding="utf-8")
     return p
 
@@ -112,8 +115,9 @@ def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
             if not tok or tok[0].startswith("#"):
                 continue
             if len(tok) < 8:
-                raise InputError(f"{p}:{lineno}: expected 8 fields (t x y z qx qy qz qw), "
-                                 f"got {len(tok)}")
+                raise InputError(
+                    f"{p}:{lineno}: expected 8 fields (t x y z qx qy qz qw), got {len(tok)}"
+                )
             vals = []
             for k, name in enumerate(names):
                 try:
@@ -122,7 +126,8 @@ def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
                         stamp_us(tok[0])
                 except ValueError:
                     raise InputError(
-                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number") from None
+                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number"
+                    ) from None
                 if not math.isfinite(v):
                     raise InputError(f"{p}:{lineno}: field {name} = {tok[k]!r} is not finite")
                 vals.append(v)
@@ -134,8 +139,9 @@ def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
     return out
 
 
-def _match_indices(keys: npt.NDArray[np.int64], queries: npt.NDArray[np.int64],
-                   tol_us: int) -> npt.NDArray[np.int64]:
+def _match_indices(
+    keys: npt.NDArray[np.int64], queries: npt.NDArray[np.int64], tol_us: int
+) -> npt.NDArray[np.int64]:
     """Index into ``keys`` of each query: exact key (first occurrence), else nearest within tol."""
     order = np.argsort(keys, kind="stable")
     sk = keys[order]
@@ -157,8 +163,14 @@ def _match_indices(keys: npt.NDArray[np.int64], queries: npt.NDArray[np.int64],
 
 def _compose_arrays(a: F64Array, b: F64Array) -> F64Array:
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    return np.stack([a[:, 0] + c * b[:, 0] - s * b[:, 1], a[:, 1] + s * b[:, 0] + c * b[:, 1],
-                     wrap_angles(a[:, 2] + b[:, 2])], axis=1)
+    return np.stack(
+        [
+            a[:, 0] + c * b[:, 0] - s * b[:, 1],
+            a[:, 1] + s * b[:, 0] + c * b[:, 1],
+            wrap_angles(a[:, 2] + b[:, 2]),
+        ],
+        axis=1,
+    )
 
 
 def _inverse_arrays(a: F64Array) -> F64Array:
@@ -166,8 +178,9 @@ def _inverse_arrays(a: F64Array) -> F64Array:
     return np.stack([-c * a[:, 0] - s * a[:, 1], s * a[:, 0] - c * a[:, 1], -a[:, 2]], axis=1)
 
 
-def evaluate_relations(trajectory: list[tuple[str, Pose2]], relations: list[Relation],
-                       tolerance_s: float = 1e-3) -> dict[str, Any]:
+def evaluate_relations(
+    trajectory: list[tuple[str, Pose2]], relations: list[Relation], tolerance_s: float = 1e-3
+) -> dict[str, Any]:
     """The relation error of a trajectory (see the module doc). Missing timestamps are counted.
 
     Returns a dict with ``n``, ``missing``, ``trans_mean``, ``trans_std``, ``rot_mean``,

@@ -235,8 +235,9 @@ def _parse_flaser(tok: list[str], lineno: int) -> _RawScan:
     if len(tok) < k + 7:
         raise _BadLineError("fields", str(len(tok)), f"FLASER with {n} readings needs {k + 9}")
     laser = Pose2(_num(tok, k, "x"), _num(tok, k + 1, "y"), _num(tok, k + 2, "theta"))
-    odom = Pose2(_num(tok, k + 3, "odom_x"), _num(tok, k + 4, "odom_y"),
-                 _num(tok, k + 5, "odom_theta"))
+    odom = Pose2(
+        _num(tok, k + 3, "odom_x"), _num(tok, k + 4, "odom_y"), _num(tok, k + 5, "odom_theta")
+    )
     stamp, text = _stamp(tok, k + 6)
     amin, inc = _flaser_angles(n)
     return _RawScan(stamp, text, r, amin, inc, None, laser, odom, lineno, tok[0])
@@ -252,12 +253,19 @@ def _parse_robotlaser(tok: list[str], lineno: int) -> _RawScan:
     m = _count(tok, 9 + n, "num_remissions")
     k = 10 + n + m
     if len(tok) < k + 12:
-        raise _BadLineError("fields", str(len(tok)),
-                            f"ROBOTLASER1 with {n} readings needs {k + 14}")
-    laser = Pose2(_num(tok, k, "laser_pose_x"), _num(tok, k + 1, "laser_pose_y"),
-                  _num(tok, k + 2, "laser_pose_theta"))
-    robot = Pose2(_num(tok, k + 3, "robot_pose_x"), _num(tok, k + 4, "robot_pose_y"),
-                  _num(tok, k + 5, "robot_pose_theta"))
+        raise _BadLineError(
+            "fields", str(len(tok)), f"ROBOTLASER1 with {n} readings needs {k + 14}"
+        )
+    laser = Pose2(
+        _num(tok, k, "laser_pose_x"),
+        _num(tok, k + 1, "laser_pose_y"),
+        _num(tok, k + 2, "laser_pose_theta"),
+    )
+    robot = Pose2(
+        _num(tok, k + 3, "robot_pose_x"),
+        _num(tok, k + 4, "robot_pose_y"),
+        _num(tok, k + 5, "robot_pose_theta"),
+    )
     stamp, text = _stamp(tok, k + 11)
     if max_range <= 0:
         raise _BadLineError("maximum_range", tok[5], "must be > 0")
@@ -306,7 +314,8 @@ def read_carmen(
     for m in messages:
         if m not in LASER_MESSAGES:
             raise InputError(
-                f"unknown CARMEN laser message {m!r}; known: {', '.join(LASER_MESSAGES)}")
+                f"unknown CARMEN laser message {m!r}; known: {', '.join(LASER_MESSAGES)}"
+            )
     raws: list[_RawScan] = []
     odometry: list[OdomRecord] = []
     params: dict[str, str] = {}
@@ -341,17 +350,24 @@ def read_carmen(
         raise InputError(f"{p}: no laser scans ({'/'.join(messages)}) found")
 
     if range_max is None:
-        for key in ("laser_front_laser_max_range", "robot_front_laser_max",
-                    "laser_front_laser_maxrange"):
+        for key in (
+            "laser_front_laser_max_range",
+            "robot_front_laser_max",
+            "laser_front_laser_maxrange",
+        ):
             if key in params:
                 try:
                     range_max = float(params[key])
                 except ValueError:
                     raise InputError(
-                        f"{p}: PARAM {key} = {params[key]!r} is not a number") from None
+                        f"{p}: PARAM {key} = {params[key]!r} is not a number"
+                    ) from None
                 break
-    flaser_max = range_max if range_max is not None else _sentinel_range(
-        [s for s in raws if s.range_max is None])
+    flaser_max = (
+        range_max
+        if range_max is not None
+        else _sentinel_range([s for s in raws if s.range_max is None])
+    )
 
     # The laser offset on the robot: constant on real logs; take the median when lines agree to
     # 1 mm / 0.1 degree (removes the logs' 6-decimal rounding), else keep each line's own.

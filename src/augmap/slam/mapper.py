@@ -145,8 +145,13 @@ class Mapper:
         self._traj_start = np.zeros(0, dtype=np.int64)
         self._traj_submaps: list[int] = []
         self.timing: dict[str, float] = {"local": 0.0, "insert": 0.0, "loop": 0.0, "optimize": 0.0}
-        self.counts: dict[str, int] = {"loop_searches": 0, "loop_closures": 0, "csm": 0,
-                                       "no_points": 0, "odom_trusted": 0}
+        self.counts: dict[str, int] = {
+            "loop_searches": 0,
+            "loop_closures": 0,
+            "csm": 0,
+            "no_points": 0,
+            "odom_trusted": 0,
+        }
 
     # ------------------------------------------------------------------------------------------
     # helpers
@@ -160,7 +165,7 @@ class Mapper:
             lo = max(c.min_range, scan.range_min)
             nor_thr = scan.range_max - c.no_return_margin
             hit = finite & (r > lo) & (r < nor_thr) & (r <= c.max_range)
-            nor = (np.isposinf(r) | (finite & ((r >= nor_thr) | (r > c.max_range))))
+            nor = np.isposinf(r) | (finite & ((r >= nor_thr) | (r > c.max_range)))
         cs, sn = np.cos(a), np.sin(a)
         hp = np.stack([r[hit] * cs[hit], r[hit] * sn[hit]], axis=1)
         off = scan.laser_offset
@@ -183,8 +188,10 @@ class Mapper:
 
     def _recent_closure(self, submap: int) -> float:
         """Path length at the last loop closure to this submap or its neighbours (+-2)."""
-        return max((self._closure_travel.get(k, -math.inf) for k in range(submap - 2, submap + 3)),
-                   default=-math.inf)
+        return max(
+            (self._closure_travel.get(k, -math.inf) for k in range(submap - 2, submap + 3)),
+            default=-math.inf,
+        )
 
     def _pair_window(self, n: Node, sm: Submap) -> tuple[float, float]:
         """Search window for a node/submap pair: grows with the path travelled since the two
@@ -200,8 +207,7 @@ class Mapper:
 
     def _loop_window(self, travel: float) -> tuple[float, float]:
         c = self.config
-        lin = min(c.loop_linear_window,
-                  c.loop_min_linear_window + c.loop_window_growth * travel)
+        lin = min(c.loop_linear_window, c.loop_min_linear_window + c.loop_window_growth * travel)
         span = max(c.loop_linear_window - c.loop_min_linear_window, 1e-9)
         frac = (lin - c.loop_min_linear_window) / span
         ang = c.loop_min_angular_window + frac * (c.loop_angular_window - c.loop_min_angular_window)
@@ -230,8 +236,11 @@ class Mapper:
             matching = self.active[0] if self.active else None
             if matching is not None and len(pts) >= 10:
                 local, free_yaw = self._match_local(matching, pts, pred, odom is not None)
-                if (odom is not None and free_yaw is not None
-                        and (delta.translation_norm() > 0.01 or abs(delta.yaw) > 0.0035)):
+                if (
+                    odom is not None
+                    and free_yaw is not None
+                    and (delta.translation_norm() > 0.01 or abs(delta.yaw) > 0.0035)
+                ):
                     # only while moving: standing still, odometry and scans agree trivially
                     self._update_odom_trust(wrap_angle(free_yaw - pred.yaw))
             elif len(pts) < 10:
@@ -252,8 +261,9 @@ class Mapper:
         if insert:
             self._insert_node(scan, local, pts, frees)
         node = self.nodes[-1].id if self.nodes else -1
-        self.scans.append(_Tracked(scan.timestamp, scan.timestamp_text, local, node, insert,
-                                   scan.laser_offset))
+        self.scans.append(
+            _Tracked(scan.timestamp, scan.timestamp_text, local, node, insert, scan.laser_offset)
+        )
         return self._correction() @ local
 
     def _update_odom_trust(self, innovation: float) -> None:
@@ -289,8 +299,9 @@ class Mapper:
         """Whether the local match currently pulls its heading to the odometry prediction."""
         return self._odom_trusted
 
-    def _match_local(self, sm: Submap, pts: F64Array, pred: Pose2,
-                     has_odom: bool) -> tuple[Pose2, float | None]:
+    def _match_local(
+        self, sm: Submap, pts: F64Array, pred: Pose2, has_odom: bool
+    ) -> tuple[Pose2, float | None]:
         """(matched local pose, the search's heading under the free rotation cost or None)."""
         c = self.config
         inv = sm.local_pose.inverse()
@@ -298,8 +309,10 @@ class Mapper:
         init = (p_s.x, p_s.y, p_s.yaw)
         use_csm = c.csm_enabled or not has_odom
         free_yaw: float | None = None
-        trust = has_odom and (c.local_rotation_prior == "prediction"
-                              or (c.local_rotation_prior == "auto" and self._odom_trusted))
+        trust = has_odom and (
+            c.local_rotation_prior == "prediction"
+            or (c.local_rotation_prior == "auto" and self._odom_trusted)
+        )
         self.counts["odom_trusted"] += int(trust)
         if use_csm:
             lin = c.csm_linear_window if has_odom else c.csm_linear_window_no_odom
@@ -310,22 +323,39 @@ class Mapper:
                 wr = c.csm_rotation_cost_no_odom
             else:
                 wr = c.csm_rotation_cost_trusted if trust else c.csm_rotation_cost
-            m = correlative_match(sm.grid, sm.origin, sm.resolution, pts, init, lin,
-                                  math.radians(ang), step, wt, wr, c.p_min,
-                                  yaw_margin=c.csm_yaw_margin if has_odom else 0.0,
-                                  free_rotation_cost=c.csm_rotation_cost if has_odom else None)
+            m = correlative_match(
+                sm.grid,
+                sm.origin,
+                sm.resolution,
+                pts,
+                init,
+                lin,
+                math.radians(ang),
+                step,
+                wt,
+                wr,
+                c.p_min,
+                yaw_margin=c.csm_yaw_margin if has_odom else 0.0,
+                free_rotation_cost=c.csm_rotation_cost if has_odom else None,
+            )
             self.counts["csm"] += 1
             init = (m.x, m.y, m.yaw)
             if m.free_yaw is not None:
                 free_yaw = (sm.local_pose @ Pose2(0.0, 0.0, m.free_yaw)).yaw
-        r = refine_pose(sm.grid, sm.origin, sm.resolution, pts, init,
-                        target=(p_s.x, p_s.y) if has_odom else (init[0], init[1]),
-                        occupied_weight=c.local_occupied_weight,
-                        translation_weight=c.local_translation_weight,
-                        rotation_weight=(c.local_rotation_weight_trusted if trust
-                                         else c.local_rotation_weight),
-                        max_iterations=c.local_iterations, p_min=c.p_min,
-                        target_yaw=p_s.yaw if trust else None)
+        r = refine_pose(
+            sm.grid,
+            sm.origin,
+            sm.resolution,
+            pts,
+            init,
+            target=(p_s.x, p_s.y) if has_odom else (init[0], init[1]),
+            occupied_weight=c.local_occupied_weight,
+            translation_weight=c.local_translation_weight,
+            rotation_weight=(c.local_rotation_weight_trusted if trust else c.local_rotation_weight),
+            max_iterations=c.local_iterations,
+            p_min=c.p_min,
+            target_yaw=p_s.yaw if trust else None,
+        )
         return sm.local_pose @ Pose2(r.x, r.y, r.yaw), free_yaw
 
     def _insert_node(self, scan: ScanRecord, local: Pose2, pts: F64Array, frees: F64Array) -> None:
@@ -347,8 +377,18 @@ class Mapper:
         lp = pts[rng <= c.loop_max_point_range]
         if len(lp) < 10:
             lp = pts
-        node = Node(len(self.nodes), len(self.scans), scan.timestamp, local, pts, frees,
-                    (off.x, off.y), lp, angular_step(lp, c.resolution), self._travel)
+        node = Node(
+            len(self.nodes),
+            len(self.scans),
+            scan.timestamp,
+            local,
+            pts,
+            frees,
+            (off.x, off.y),
+            lp,
+            angular_step(lp, c.resolution),
+            self._travel,
+        )
         self.nodes.append(node)
         corr = self._correction()
         self.graph.add_node(node.id, corr @ local)
@@ -358,19 +398,35 @@ class Mapper:
             sm.insert(rel, pts, frees, node.sensor, sid)
             sm.node_ids.append(node.id)
             node.submaps.append(sm.index)
-            self.graph.add(Constraint("intra", ("s", sm.index), ("x", node.id), rel,
-                                      (c.intra_sigma_xy, c.intra_sigma_xy,
-                                       math.radians(c.intra_sigma_yaw))))
+            self.graph.add(
+                Constraint(
+                    "intra",
+                    ("s", sm.index),
+                    ("x", node.id),
+                    rel,
+                    (c.intra_sigma_xy, c.intra_sigma_xy, math.radians(c.intra_sigma_yaw)),
+                )
+            )
         if prev is not None:
-            self.graph.add(Constraint("local", ("x", prev.id), ("x", node.id),
-                                      prev.local.between(local),
-                                      (c.local_sigma_xy, c.local_sigma_xy,
-                                       math.radians(c.local_sigma_yaw))))
+            self.graph.add(
+                Constraint(
+                    "local",
+                    ("x", prev.id),
+                    ("x", node.id),
+                    prev.local.between(local),
+                    (c.local_sigma_xy, c.local_sigma_xy, math.radians(c.local_sigma_yaw)),
+                )
+            )
             if c.odom_sigma_xy > 0 and scan.odom is not None and self._prev_node_odom is not None:
-                self.graph.add(Constraint("odom", ("x", prev.id), ("x", node.id),
-                                          self._prev_node_odom.between(scan.odom),
-                                          (c.odom_sigma_xy, c.odom_sigma_xy,
-                                           math.radians(c.odom_sigma_yaw))))
+                self.graph.add(
+                    Constraint(
+                        "odom",
+                        ("x", prev.id),
+                        ("x", node.id),
+                        self._prev_node_odom.between(scan.odom),
+                        (c.odom_sigma_xy, c.odom_sigma_xy, math.radians(c.odom_sigma_yaw)),
+                    )
+                )
         self._prev_node_odom = scan.odom
         self._last_node_local = local
         self._last_node_time = scan.timestamp
@@ -410,18 +466,41 @@ class Mapper:
         gn = self._node_global(n)
         rel = gs.between(gn)
         self.counts["loop_searches"] += 1
-        m = branch_and_bound(sm.precomputed, n.loop_points, (rel.x, rel.y, rel.yaw), lin, ang,
-                             c.loop_min_score, n.loop_step)
+        m = branch_and_bound(
+            sm.precomputed,
+            n.loop_points,
+            (rel.x, rel.y, rel.yaw),
+            lin,
+            ang,
+            c.loop_min_score,
+            n.loop_step,
+        )
         if m is None:
             return False
-        r = refine_pose(sm.grid, sm.origin, sm.resolution, n.points, (m.x, m.y, m.yaw),
-                        target=(m.x, m.y), occupied_weight=c.loop_occupied_weight,
-                        translation_weight=c.loop_translation_weight,
-                        rotation_weight=c.loop_rotation_weight,
-                        max_iterations=c.loop_iterations, p_min=c.p_min)
-        self.graph.add(Constraint("loop", ("s", sm.index), ("x", n.id), Pose2(r.x, r.y, r.yaw),
-                                  (c.loop_sigma_xy, c.loop_sigma_xy,
-                                   math.radians(c.loop_sigma_yaw)), c.loop_huber, m.score))
+        r = refine_pose(
+            sm.grid,
+            sm.origin,
+            sm.resolution,
+            n.points,
+            (m.x, m.y, m.yaw),
+            target=(m.x, m.y),
+            occupied_weight=c.loop_occupied_weight,
+            translation_weight=c.loop_translation_weight,
+            rotation_weight=c.loop_rotation_weight,
+            max_iterations=c.loop_iterations,
+            p_min=c.p_min,
+        )
+        self.graph.add(
+            Constraint(
+                "loop",
+                ("s", sm.index),
+                ("x", n.id),
+                Pose2(r.x, r.y, r.yaw),
+                (c.loop_sigma_xy, c.loop_sigma_xy, math.radians(c.loop_sigma_yaw)),
+                c.loop_huber,
+                m.score,
+            )
+        )
         self.counts["loop_closures"] += 1
         jump = rel.between(Pose2(r.x, r.y, r.yaw))
         if jump.translation_norm() > 0.5 or abs(jump.yaw) > math.radians(5.0):
@@ -496,7 +575,7 @@ class Mapper:
         if c.loop_distance_to == "trajectory":
             k = self._traj_submaps.index(sm.index)
             end = self._traj_start[k + 1] if k + 1 < len(self._traj_start) else None
-            tx = xy[self._traj_nodes[self._traj_start[k]:end]]
+            tx = xy[self._traj_nodes[self._traj_start[k] : end]]
             dist = np.full(len(ids), np.inf)
             for p in tx:  # one vectorised pass per trajectory sample (about one per metre)
                 np.minimum(dist, np.hypot(xy[ids, 0] - p[0], xy[ids, 1] - p[1]), out=dist)
@@ -573,8 +652,9 @@ class Mapper:
             ps = [p @ s.laser_offset for p, s in zip(ps, self.scans, strict=True)]
         return [(s.timestamp_text, p) for s, p in zip(self.scans, ps, strict=True)]
 
-    def occupancy(self, resolution: float | None = None, margin: float = 1.0,
-                  spec: GridSpec | None = None) -> tuple[GridSpec, npt.NDArray[np.int8]]:
+    def occupancy(
+        self, resolution: float | None = None, margin: float = 1.0, spec: GridSpec | None = None
+    ) -> tuple[GridSpec, npt.NDArray[np.int8]]:
         """The robot map from the current node poses: (spec, int8 ROS values -1/0..100).
 
         The spec covers every beam (+ ``margin``) at ``resolution`` (default the config's), or is
@@ -598,8 +678,12 @@ class Mapper:
         O = np.concatenate(origins)
         H = np.concatenate(hits)
         allp = np.concatenate([E, O])
-        bbox = (float(allp[:, 0].min()), float(allp[:, 1].min()),
-                float(allp[:, 0].max()), float(allp[:, 1].max()))
+        bbox = (
+            float(allp[:, 0].min()),
+            float(allp[:, 1].min()),
+            float(allp[:, 0].max()),
+            float(allp[:, 1].max()),
+        )
         if spec is None:
             spec = GridSpec.covering(bbox, res, margin)
         layer = OccupancyLayer(spec, LogOddsParams(p_hit=c.map_p_hit, p_miss=c.map_p_miss))

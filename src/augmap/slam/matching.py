@@ -58,9 +58,20 @@ def angular_step(points: F64Array, resolution: float, percentile: float = 95.0) 
 
 
 @nb.njit(cache=True, nogil=True)
-def _csm_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
-                pts: F64Array, cx: float, cy: float, cyaw: float,
-                n_ang: int, dang: float, n_lin: int) -> F64Array:
+def _csm_kernel(
+    grid: F32Array,
+    x0: float,
+    y0: float,
+    res: float,
+    pmin: float,
+    pts: F64Array,
+    cx: float,
+    cy: float,
+    cyaw: float,
+    n_ang: int,
+    dang: float,
+    n_lin: int,
+) -> F64Array:
     """Scores [angle, dy, dx] (mean cell probability) of the candidates around (cx, cy, cyaw)."""
     H, W = grid.shape
     na = 2 * n_ang + 1
@@ -96,13 +107,21 @@ def _csm_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
     return out
 
 
-def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: float,
-                      points: F64Array, initial: tuple[float, float, float],
-                      linear_window: float, angular_window: float,
-                      angle_step: float | None = None, translation_cost: float = 0.1,
-                      rotation_cost: float = 0.1, p_min: float = 0.1,
-                      yaw_margin: float = 0.0,
-                      free_rotation_cost: float | None = None) -> MatchResult:
+def correlative_match(
+    grid: F32Array,
+    origin: tuple[float, float],
+    resolution: float,
+    points: F64Array,
+    initial: tuple[float, float, float],
+    linear_window: float,
+    angular_window: float,
+    angle_step: float | None = None,
+    translation_cost: float = 0.1,
+    rotation_cost: float = 0.1,
+    p_min: float = 0.1,
+    yaw_margin: float = 0.0,
+    free_rotation_cost: float | None = None,
+) -> MatchResult:
     """Best pose of ``points`` in a window around ``initial`` (exhaustive, one-cell steps).
 
     The returned score is the motion-weighted one (``exp(-(w_t |dt| + w_r |dtheta|)^2)``).
@@ -116,9 +135,20 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
     step = angle_step if angle_step is not None else angular_step(points, resolution)
     n_ang = max(0, math.ceil(angular_window / step))
     n_lin = max(0, math.ceil(linear_window / resolution))
-    raw = _csm_kernel(grid, origin[0], origin[1], resolution, p_min,
-                      np.ascontiguousarray(points), initial[0], initial[1], initial[2], n_ang,
-                      step, n_lin)
+    raw = _csm_kernel(
+        grid,
+        origin[0],
+        origin[1],
+        resolution,
+        p_min,
+        np.ascontiguousarray(points),
+        initial[0],
+        initial[1],
+        initial[2],
+        n_ang,
+        step,
+        n_lin,
+    )
     da = np.abs(np.arange(-n_ang, n_ang + 1) * step)[:, None, None]
     lin = np.arange(-n_lin, n_lin + 1) * resolution
     t = np.hypot(lin[None, :, None], lin[None, None, :]) * translation_cost
@@ -138,10 +168,13 @@ def correlative_match(grid: F32Array, origin: tuple[float, float], resolution: f
         free = raw * np.exp(-((t + da * free_rotation_cost) ** 2))
         af = int(np.unravel_index(int(np.argmax(free)), free.shape)[0])
         free_yaw = initial[2] + (af - n_ang) * step
-    return MatchResult(initial[0] + (int(k) - n_lin) * resolution,
-                       initial[1] + (int(j) - n_lin) * resolution,
-                       initial[2] + (int(a) - n_ang) * step, float(sc[a, j, k]),
-                       free_yaw=free_yaw)
+    return MatchResult(
+        initial[0] + (int(k) - n_lin) * resolution,
+        initial[1] + (int(j) - n_lin) * resolution,
+        initial[2] + (int(a) - n_ang) * step,
+        float(sc[a, j, k]),
+        free_yaw=free_yaw,
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -201,9 +234,20 @@ def _bicubic(grid: F32Array, pmin: float, u: float, v: float) -> tuple[float, fl
 
 
 @nb.njit(cache=True, nogil=True)
-def _cost(grid: F32Array, x0: float, y0: float, res: float, pmin: float, pts: F64Array,
-          xx: F64Array, init: F64Array, target: F64Array, wp: float, w_t: float,
-          w_r: float) -> float:
+def _cost(
+    grid: F32Array,
+    x0: float,
+    y0: float,
+    res: float,
+    pmin: float,
+    pts: F64Array,
+    xx: F64Array,
+    init: F64Array,
+    target: F64Array,
+    wp: float,
+    w_t: float,
+    w_r: float,
+) -> float:
     n = pts.shape[0]
     c = math.cos(xx[2])
     s = math.sin(xx[2])
@@ -221,9 +265,20 @@ def _cost(grid: F32Array, x0: float, y0: float, res: float, pmin: float, pts: F6
 
 
 @nb.njit(cache=True, nogil=True)
-def _refine_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
-                   pts: F64Array, init: F64Array, target: F64Array,
-                   w_occ: float, w_t: float, w_r: float, max_iter: int) -> F64Array:
+def _refine_kernel(
+    grid: F32Array,
+    x0: float,
+    y0: float,
+    res: float,
+    pmin: float,
+    pts: F64Array,
+    init: F64Array,
+    target: F64Array,
+    w_occ: float,
+    w_t: float,
+    w_r: float,
+    max_iter: int,
+) -> F64Array:
     """LM on (x, y, yaw). Returns [x, y, yaw, cost, mean_prob]."""
     n = pts.shape[0]
     wp = w_occ / math.sqrt(max(n, 1))
@@ -239,8 +294,9 @@ def _refine_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float
         for i in range(n):
             qx = c * pts[i, 0] - s * pts[i, 1]
             qy = s * pts[i, 0] + c * pts[i, 1]
-            val, gu, gv = _bicubic(grid, pmin, (qx + x[0] - x0) / res - 0.5,
-                                   (qy + x[1] - y0) / res - 0.5)
+            val, gu, gv = _bicubic(
+                grid, pmin, (qx + x[0] - x0) / res - 0.5, (qy + x[1] - y0) / res - 0.5
+            )
             r = wp * (1.0 - val)
             # d r / d(x, y, yaw); d(px)/dyaw = -qy, d(py)/dyaw = qx
             j0 = -wp * gu / res
@@ -267,20 +323,32 @@ def _refine_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float
             b11 = a11 * (1 + lam)
             b22 = a22 * (1 + lam)
             # solve [[b00 a01 a02] [a01 b11 a12] [a02 a12 b22]] d = -g (Cramer's rule)
-            det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
-                   + a02 * (a01 * a12 - b11 * a02))
+            det = (
+                b00 * (b11 * b22 - a12 * a12)
+                - a01 * (a01 * b22 - a12 * a02)
+                + a02 * (a01 * a12 - b11 * a02)
+            )
             if abs(det) < 1e-300:
                 lam *= 10
                 continue
             r0 = -g0
             r1 = -g1
             r2 = -g2
-            d0 = (r0 * (b11 * b22 - a12 * a12) - a01 * (r1 * b22 - a12 * r2)
-                  + a02 * (r1 * a12 - b11 * r2)) / det
-            d1 = (b00 * (r1 * b22 - a12 * r2) - r0 * (a01 * b22 - a12 * a02)
-                  + a02 * (a01 * r2 - r1 * a02)) / det
-            d2 = (b00 * (b11 * r2 - r1 * a12) - a01 * (a01 * r2 - r1 * a02)
-                  + r0 * (a01 * a12 - b11 * a02)) / det
+            d0 = (
+                r0 * (b11 * b22 - a12 * a12)
+                - a01 * (r1 * b22 - a12 * r2)
+                + a02 * (r1 * a12 - b11 * r2)
+            ) / det
+            d1 = (
+                b00 * (r1 * b22 - a12 * r2)
+                - r0 * (a01 * b22 - a12 * a02)
+                + a02 * (a01 * r2 - r1 * a02)
+            ) / det
+            d2 = (
+                b00 * (b11 * r2 - r1 * a12)
+                - a01 * (a01 * r2 - r1 * a02)
+                + r0 * (a01 * a12 - b11 * a02)
+            ) / det
             cand = np.array([x[0] + d0, x[1] + d1, x[2] + d2])
             cc = _cost(grid, x0, y0, res, pmin, pts, cand, init, target, wp, w_t, w_r)
             if cc < cur:
@@ -302,8 +370,9 @@ def _refine_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float
     for i in range(n):
         qx = c * pts[i, 0] - s * pts[i, 1]
         qy = s * pts[i, 0] + c * pts[i, 1]
-        val, gu, gv = _bicubic(grid, pmin, (qx + x[0] - x0) / res - 0.5,
-                               (qy + x[1] - y0) / res - 0.5)
+        val, gu, gv = _bicubic(
+            grid, pmin, (qx + x[0] - x0) / res - 0.5, (qy + x[1] - y0) / res - 0.5
+        )
         acc += val
         j0 = -wp * gu / res
         j1 = -wp * gv / res
@@ -324,12 +393,20 @@ def _refine_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float
     return out
 
 
-def refine_pose(grid: F32Array, origin: tuple[float, float], resolution: float,
-                points: F64Array, initial: tuple[float, float, float],
-                target: tuple[float, float] | None = None, occupied_weight: float = 1.0,
-                translation_weight: float = 10.0, rotation_weight: float = 40.0,
-                max_iterations: int = 20, p_min: float = 0.1,
-                target_yaw: float | None = None) -> MatchResult:
+def refine_pose(
+    grid: F32Array,
+    origin: tuple[float, float],
+    resolution: float,
+    points: F64Array,
+    initial: tuple[float, float, float],
+    target: tuple[float, float] | None = None,
+    occupied_weight: float = 1.0,
+    translation_weight: float = 10.0,
+    rotation_weight: float = 40.0,
+    max_iterations: int = 20,
+    p_min: float = 0.1,
+    target_yaw: float | None = None,
+) -> MatchResult:
     """Refine a pose by least squares on the bicubic grid (Cartographer's Ceres cost).
 
     Residuals: ``occupied_weight / sqrt(N) * (1 - p(T q_i))`` per point, ``translation_weight *
@@ -337,20 +414,46 @@ def refine_pose(grid: F32Array, origin: tuple[float, float], resolution: float,
     default to the initial pose.
     """
     t2 = target if target is not None else initial[:2]
-    tgt = np.array([t2[0], t2[1], initial[2] if target_yaw is None else target_yaw],
-                   dtype=np.float64)
-    out = _refine_kernel(grid, origin[0], origin[1], resolution, p_min,
-                         np.ascontiguousarray(points, dtype=np.float64),
-                         np.array(initial, dtype=np.float64), tgt, occupied_weight,
-                         translation_weight, rotation_weight, max_iterations)
-    info = (float(out[5]), float(out[6]), float(out[7]), float(out[8]), float(out[9]),
-            float(out[10]))
+    tgt = np.array(
+        [t2[0], t2[1], initial[2] if target_yaw is None else target_yaw], dtype=np.float64
+    )
+    out = _refine_kernel(
+        grid,
+        origin[0],
+        origin[1],
+        resolution,
+        p_min,
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.array(initial, dtype=np.float64),
+        tgt,
+        occupied_weight,
+        translation_weight,
+        rotation_weight,
+        max_iterations,
+    )
+    info = (
+        float(out[5]),
+        float(out[6]),
+        float(out[7]),
+        float(out[8]),
+        float(out[9]),
+        float(out[10]),
+    )
     return MatchResult(float(out[0]), float(out[1]), float(out[2]), float(out[4]), info)
 
 
 @nb.njit(cache=True, nogil=True)
-def _score_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
-                  pts: F64Array, px: float, py: float, pyaw: float) -> float:
+def _score_kernel(
+    grid: F32Array,
+    x0: float,
+    y0: float,
+    res: float,
+    pmin: float,
+    pts: F64Array,
+    px: float,
+    py: float,
+    pyaw: float,
+) -> float:
     H, W = grid.shape
     c = math.cos(pyaw)
     s = math.sin(pyaw)
@@ -367,11 +470,26 @@ def _score_kernel(grid: F32Array, x0: float, y0: float, res: float, pmin: float,
     return acc / max(n, 1)
 
 
-def score_pose(grid: F32Array, origin: tuple[float, float], resolution: float,
-               points: F64Array, pose: tuple[float, float, float], p_min: float = 0.1) -> float:
+def score_pose(
+    grid: F32Array,
+    origin: tuple[float, float],
+    resolution: float,
+    points: F64Array,
+    pose: tuple[float, float, float],
+    p_min: float = 0.1,
+) -> float:
     """Mean cell probability of the points placed at ``pose`` (nearest cell)."""
-    return float(_score_kernel(grid, origin[0], origin[1], resolution, p_min,
-                               np.ascontiguousarray(points, dtype=np.float64), *pose))
+    return float(
+        _score_kernel(
+            grid,
+            origin[0],
+            origin[1],
+            resolution,
+            p_min,
+            np.ascontiguousarray(points, dtype=np.float64),
+            *pose,
+        )
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -436,17 +554,34 @@ class PrecomputedGrids:
         return int(self.stack.nbytes)
 
 
-def precompute_grids(grid: F32Array, origin: tuple[float, float], resolution: float,
-                     depth: int = 7, p_min: float = 0.1) -> PrecomputedGrids:
+def precompute_grids(
+    grid: F32Array,
+    origin: tuple[float, float],
+    resolution: float,
+    depth: int = 7,
+    p_min: float = 0.1,
+) -> PrecomputedGrids:
     """Build the branch-and-bound pyramid of a finished submap (O(cells) per level)."""
     stack = _precompute_kernel(np.ascontiguousarray(grid, dtype=np.float32), p_min, depth)
     return PrecomputedGrids(stack, origin, resolution, (1 << (depth - 1)) - 1, p_min)
 
 
 @nb.njit(cache=True, nogil=True)
-def _bnb_kernel(stack: U8Array, pad: int, x0: float, y0: float, res: float,
-                pts: F64Array, cx: float, cy: float, cyaw: float, n_ang: int, dang: float,
-                wx: int, min_score: float) -> F64Array:
+def _bnb_kernel(
+    stack: U8Array,
+    pad: int,
+    x0: float,
+    y0: float,
+    res: float,
+    pts: F64Array,
+    cx: float,
+    cy: float,
+    cyaw: float,
+    n_ang: int,
+    dang: float,
+    wx: int,
+    min_score: float,
+) -> F64Array:
     """Returns [found, x, y, yaw, score]."""
     depth, Hp, Wp = stack.shape
     n = pts.shape[0]
@@ -575,9 +710,15 @@ def _bnb_kernel(stack: U8Array, pad: int, x0: float, y0: float, res: float,
     return out
 
 
-def branch_and_bound(pre: PrecomputedGrids, points: F64Array, initial: tuple[float, float, float],
-                     linear_window: float, angular_window: float, min_score: float,
-                     angle_step: float | None = None) -> MatchResult | None:
+def branch_and_bound(
+    pre: PrecomputedGrids,
+    points: F64Array,
+    initial: tuple[float, float, float],
+    linear_window: float,
+    angular_window: float,
+    min_score: float,
+    angle_step: float | None = None,
+) -> MatchResult | None:
     """Best pose within ``initial`` +- windows whose score exceeds ``min_score``, else None.
 
     Exact: returns the same optimum as an exhaustive search on the level-0 (uint8) grid.
@@ -585,9 +726,21 @@ def branch_and_bound(pre: PrecomputedGrids, points: F64Array, initial: tuple[flo
     step = angle_step if angle_step is not None else angular_step(points, pre.resolution)
     n_ang = max(0, math.ceil(angular_window / step))
     wx = max(0, math.ceil(linear_window / pre.resolution))
-    out = _bnb_kernel(pre.stack, pre.pad, pre.origin[0], pre.origin[1], pre.resolution,
-                      np.ascontiguousarray(points, dtype=np.float64), initial[0], initial[1],
-                      initial[2], n_ang, step, wx, min_score)
+    out = _bnb_kernel(
+        pre.stack,
+        pre.pad,
+        pre.origin[0],
+        pre.origin[1],
+        pre.resolution,
+        np.ascontiguousarray(points, dtype=np.float64),
+        initial[0],
+        initial[1],
+        initial[2],
+        n_ang,
+        step,
+        wx,
+        min_score,
+    )
     if out[0] == 0.0:
         return None
     return MatchResult(float(out[1]), float(out[2]), float(out[3]), float(out[4]))

@@ -106,8 +106,9 @@ class PoseGraph:
         if c.huber is not None:
             huber = gtsam.noiseModel.mEstimator.Huber.Create(c.huber)
             noise = gtsam.noiseModel.Robust.Create(huber, noise)
-        self.graph.add(gtsam.BetweenFactorPose2(self._key(c.a), self._key(c.b), _g(c.relative),
-                                                noise))
+        self.graph.add(
+            gtsam.BetweenFactorPose2(self._key(c.a), self._key(c.b), _g(c.relative), noise)
+        )
         self.constraints.append(c)
 
     def count(self, kind: str) -> int:
@@ -136,8 +137,9 @@ class PoseGraph:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "submaps": [{"id": i, "pose": [p.x, p.y, p.yaw]}
-                        for i, p in sorted(self.submaps.items())],
+            "submaps": [
+                {"id": i, "pose": [p.x, p.y, p.yaw]} for i, p in sorted(self.submaps.items())
+            ],
             "nodes": [{"id": j, "pose": [p.x, p.y, p.yaw]} for j, p in sorted(self.nodes.items())],
             "edges": [c.to_json() for c in self.constraints if c.kind != "loop"],
             "loop_closures": [c.to_json() for c in self.constraints if c.kind == "loop"],

@@ -35,12 +35,17 @@ class LoadedLog:
 
 def is_bag(path: Path) -> bool:
     """ROS 1 ``.bag``, MCAP, or a ROS 2 bag folder (``metadata.yaml``)."""
-    return path.suffix in (".bag", ".mcap", ".db3") or (path.is_dir() and
-                                                         (path / "metadata.yaml").is_file())
+    return path.suffix in (".bag", ".mcap", ".db3") or (
+        path.is_dir() and (path / "metadata.yaml").is_file()
+    )
 
 
-def load_scans(path: str | Path, skip_bad_lines: bool = False, scan_topic: str | None = None,
-               odom_topic: str | None = None) -> LoadedLog:
+def load_scans(
+    path: str | Path,
+    skip_bad_lines: bool = False,
+    scan_topic: str | None = None,
+    odom_topic: str | None = None,
+) -> LoadedLog:
     """Read a CARMEN log or a ROS bag (chosen by the path)."""
     p = Path(path)
     if not p.exists():
@@ -63,9 +68,12 @@ def log_duration(scans: Sequence[ScanRecord]) -> float:
     return float(ts.max() - ts.min())
 
 
-def run_mapper(scans: Sequence[ScanRecord], config: SlamConfig | None = None,
-               progress: Callable[[int], None] | None = None,
-               measure_memory: bool = False) -> tuple[Mapper, dict[str, Any]]:
+def run_mapper(
+    scans: Sequence[ScanRecord],
+    config: SlamConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+    measure_memory: bool = False,
+) -> tuple[Mapper, dict[str, Any]]:
     """Feed every scan, finish, and return the mapper with run statistics."""
     if measure_memory:
         tracemalloc.start()
@@ -79,11 +87,13 @@ def run_mapper(scans: Sequence[ScanRecord], config: SlamConfig | None = None,
     wall = time.perf_counter() - t0
     dur = log_duration(scans)
     stats: dict[str, Any] = mapper.stats()
-    stats.update({
-        "wall_s": round(wall, 3),
-        "log_duration_s": round(dur, 3),
-        "realtime_factor": round(dur / wall, 2) if wall > 0 else None,
-    })
+    stats.update(
+        {
+            "wall_s": round(wall, 3),
+            "log_duration_s": round(dur, 3),
+            "realtime_factor": round(dur / wall, 2) if wall > 0 else None,
+        }
+    )
     if measure_memory:
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
@@ -91,8 +101,13 @@ def run_mapper(scans: Sequence[ScanRecord], config: SlamConfig | None = None,
     return mapper, stats
 
 
-def write_outputs(mapper: Mapper, out: str | Path, stats: dict[str, Any], frame: str = "robot",
-                  resolution: float | None = None) -> dict[str, Path]:
+def write_outputs(
+    mapper: Mapper,
+    out: str | Path,
+    stats: dict[str, Any],
+    frame: str = "robot",
+    resolution: float | None = None,
+) -> dict[str, Path]:
     """Write map, picture, trajectory, pose graph, stats and config into ``out``."""
     from augmap.grid.mapio import write_map
     from augmap.grid.render import MapPicture, layer_rgb
@@ -108,8 +123,9 @@ def write_outputs(mapper: Mapper, out: str | Path, stats: dict[str, Any], frame:
     if traj:
         pts = np.array([[p.x, p.y] for _, p in traj])
         pic.path(pts, colour=(0, 110, 255), width=1)
-    pic.title(f"augmap slam: {stats.get('scans', 0)} scans, {stats.get('loop_closures', 0)} "
-              "loop closures")
+    pic.title(
+        f"augmap slam: {stats.get('scans', 0)} scans, {stats.get('loop_closures', 0)} loop closures"
+    )
     paths["png"] = pic.save(d / "map.png")
     paths["trajectory"] = write_tum(d / "trajectory.txt", traj)
     pg = d / "posegraph.json"

@@ -49,9 +49,22 @@ def _update(p: float, odds_f: float, first: float, pmin: float, pmax: float) -> 
 
 
 @nb.njit(cache=True, nogil=True)
-def _insert_kernel(grid: F32Array, stamp: I32Array, sid: int, x0: float, y0: float, res: float,
-                   ox: float, oy: float, hits: F64Array, frees: F64Array,
-                   p_hit: float, p_miss: float, pmin: float, pmax: float) -> int:
+def _insert_kernel(
+    grid: F32Array,
+    stamp: I32Array,
+    sid: int,
+    x0: float,
+    y0: float,
+    res: float,
+    ox: float,
+    oy: float,
+    hits: F64Array,
+    frees: F64Array,
+    p_hit: float,
+    p_miss: float,
+    pmin: float,
+    pmax: float,
+) -> int:
     """Insert one scan (points in the grid's frame, metres). Returns the number of cell updates."""
     H, W = grid.shape
     oh = p_hit / (1.0 - p_hit)
@@ -132,8 +145,14 @@ class Submap:
 
     GROW_MARGIN = 4.0  # metres added beyond a scan's extent when the grid must grow
 
-    def __init__(self, index: int, local_pose: Pose2, resolution: float,
-                 params: ProbabilityParams | None = None, initial_extent: float = 8.0) -> None:
+    def __init__(
+        self,
+        index: int,
+        local_pose: Pose2,
+        resolution: float,
+        params: ProbabilityParams | None = None,
+        initial_extent: float = 8.0,
+    ) -> None:
         self.index = index
         self.local_pose = Pose2(local_pose.x, local_pose.y, 0.0)
         self.resolution = float(resolution)
@@ -184,8 +203,14 @@ class Submap:
         self.origin = (self.origin[0] + lo_x * r, self.origin[1] + lo_y * r)
 
     # -- updates ---------------------------------------------------------------------------------
-    def insert(self, pose: Pose2, hits: F64Array, frees: F64Array, sensor: tuple[float, float],
-               scan_id: int) -> int:
+    def insert(
+        self,
+        pose: Pose2,
+        hits: F64Array,
+        frees: F64Array,
+        sensor: tuple[float, float],
+        scan_id: int,
+    ) -> int:
         """Insert a scan whose points are given in the robot frame.
 
         Args:
@@ -202,10 +227,24 @@ class Submap:
         o = pose.apply(np.asarray(sensor, dtype=np.float64).reshape(1, 2))[0]
         self._ensure(np.concatenate([h, f, o[None, :]]))
         p = self.params
-        n = int(_insert_kernel(self.grid, self._stamp, int(scan_id), self.origin[0], self.origin[1],
-                               self.resolution, float(o[0]), float(o[1]),
-                               np.ascontiguousarray(h), np.ascontiguousarray(f),
-                               p.p_hit, p.p_miss, p.p_min, p.p_max))
+        n = int(
+            _insert_kernel(
+                self.grid,
+                self._stamp,
+                int(scan_id),
+                self.origin[0],
+                self.origin[1],
+                self.resolution,
+                float(o[0]),
+                float(o[1]),
+                np.ascontiguousarray(h),
+                np.ascontiguousarray(f),
+                p.p_hit,
+                p.p_miss,
+                p.p_min,
+                p.p_max,
+            )
+        )
         self.num_scans += 1
         return n
 
@@ -222,8 +261,9 @@ class Submap:
             self.origin = (self.origin[0] + x0 * r, self.origin[1] + y0 * r)
         self._stamp = None
         self.finished = True
-        self.precomputed = precompute_grids(self.grid, self.origin, self.resolution, depth,
-                                            self.params.p_min)
+        self.precomputed = precompute_grids(
+            self.grid, self.origin, self.resolution, depth, self.params.p_min
+        )
 
     @property
     def nbytes(self) -> int:
