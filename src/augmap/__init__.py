@@ -23,7 +23,8 @@ __version__ = "0.1.0"
 _LAZY: dict[str, str] = {
     "Session": "augmap.session",
     "ChangeEvent": "augmap.session",
-    "ObjectFootprint": "augmap.session",
+    "ObjectFootprint": "augmap.merge.objects",
+    "ObjectAction": "augmap.merge.objects",
     "Mapper": "augmap.slam.mapper",
     "SlamConfig": "augmap.slam.mapper",
     "ScanRecord": "augmap.slam.logs",

@@ -103,6 +103,7 @@ from augmap.merge.costmap import (
     inflation_cells,
     merge_costmap,
 )
+from augmap.merge.objects import ObjectFootprint
 from augmap.merge.policy import MergeThresholds, Policy, merge_into
 
 I8Array = npt.NDArray[np.int8]
@@ -120,7 +121,6 @@ LAYERS = (
     "keepout",
     "provenance",
 )
-OBJECT_ACTIONS = ("occupy", "free", "keepout", "ignore")
 EVENT_HISTORY = 4096
 HMD_COMPACT_MIN = 1 << 20  # HMD patches (bytes) kept before they are folded into a snapshot
 HMD_P_MIN = 0.001  # int8 0 / 100 -> log-odds that convert back to exactly 0 / 100
@@ -143,76 +143,6 @@ class ChangeEvent:
             "window": self.window.as_list(),
             "time": self.time,
         }
-
-
-@dataclass(frozen=True, slots=True)
-class ObjectFootprint:
-    """An object's footprint on the map (map-frame metres) and what it does to the map.
-
-    ``action``: "occupy" (an obstacle the LiDAR may not see, e.g. a table top), "free",
-    "keepout" (the robot must not enter, e.g. a staircase) or "ignore" (a label only).
-    """
-
-    id: str
-    class_name: str
-    polygon: tuple[tuple[float, float], ...]
-    action: str = "occupy"
-
-    def __post_init__(self) -> None:
-        pts = tuple((float(x), float(y)) for x, y in self.polygon)
-        object.__setattr__(self, "polygon", pts)
-        if len(pts) < 3:
-            raise InputError(
-                f"object {self.id!r}: field 'polygon' needs >= 3 points, got {len(pts)}"
-            )
-        if not all(math.isfinite(v) for p in pts for v in p):
-            raise InputError(f"object {self.id!r}: field 'polygon' must hold finite numbers")
-        if self.action not in OBJECT_ACTIONS:
-            raise InputError(
-                f"object {self.id!r}: field 'action' must be one of "
-                f"{', '.join(OBJECT_ACTIONS)}, got {self.action!r}"
-            )
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "class_name": self.class_name,
-            "polygon": [list(p) for p in self.polygon],
-            "action": self.action,
-        }
-
-    @staticmethod
-    def from_json(d: dict[str, Any]) -> ObjectFootprint:
-        """From ``{"id", "class_name", "polygon": [[x, y], ...], "action"}`` (InputError names
-        the missing or malformed field)."""
-        if not isinstance(d, dict):
-            raise InputError(f"object: expected a JSON object, got {type(d).__name__}")
-        for key in ("id", "class_name", "polygon"):
-            if key not in d:
-                raise InputError(f"object {d.get('id')!r}: missing field '{key}'")
-        poly = d["polygon"]
-        if not isinstance(poly, list | tuple) or not all(
-            isinstance(p, list | tuple)
-            and len(p) == 2
-            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in p)
-            for p in poly
-        ):
-            raise InputError(f"object {d['id']!r}: field 'polygon' must be [[x, y], ...] numbers")
-        return ObjectFootprint(
-            str(d["id"]),
-            str(d["class_name"]),
-            tuple((float(x), float(y)) for x, y in poly),
-            str(d.get("action", "occupy")),
-        )
-
-    def bbox(self) -> tuple[float, float, float, float]:
-        a = np.asarray(self.polygon)
-        return (
-            float(a[:, 0].min()),
-            float(a[:, 1].min()),
-            float(a[:, 0].max()),
-            float(a[:, 1].max()),
-        )
 
 
 @dataclass

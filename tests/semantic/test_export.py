@@ -73,8 +73,8 @@ def test_geojson_round_trip(tmp_path: Path) -> None:
         (
             '{"type": "FeatureCollection", "features": [{"geometry": {"type": "Polygon", '
             '"coordinates": [[[0, 0], [1, 0], [1, 1]]]}, '
-            '"properties": {"class": "a", "id": "x1"}}]}',
-            "properties.id must be an integer",
+            '"properties": {"class": "a", "id": [1]}}]}',
+            "properties.id must be an integer or a non-empty string",
         ),
     ],
 )
@@ -113,7 +113,7 @@ def test_hand_written_geojson_gets_default_actions(tmp_path: Path) -> None:
         )
     )
     (r,) = read_geojson(p)
-    assert (r.id, r.action, r.confidence) == (7, "passable", 1.0)
+    assert (r.id, r.action, r.confidence) == (7, "free", 1.0)
 
 
 def test_semantic_png_shows_class_colours(tmp_path: Path) -> None:
@@ -133,3 +133,71 @@ def test_semantic_png_shows_class_colours(tmp_path: Path) -> None:
         col = np.array(class_colour(name))
         assert np.any(np.all(img == col, axis=-1)), name
     assert class_colour("sofa") == class_colour("sofa") != class_colour("lamp")
+
+
+def test_merge_reads_the_geojson_semantic_writes(tmp_path: Path) -> None:
+    """``augmap merge --objects objects.geojson`` takes the file as ``write_geojson`` wrote it:
+    the fused chair and table become occupied cells of the augmented map."""
+    from typer.testing import CliRunner
+
+    from augmap.cli import app
+    from augmap.grid.mapio import read_map, write_map
+
+    f = fused()
+    objs = [o for o in f.objects() if o.class_name in ("chair", "table")]
+    geo = write_geojson(tmp_path / "objects.geojson", objs, SPEC)
+    robot = write_map(tmp_path / "robot.yaml", np.zeros(SPEC.shape, np.int8), SPEC)
+    res = CliRunner().invoke(
+        app,
+        ["merge", "--robot", str(robot), "--objects", str(geo), "--out", str(tmp_path / "m")],
+    )
+    assert res.exit_code == 0, res.output
+    stats = json.loads((tmp_path / "m" / "stats.json").read_text())
+    assert stats["objects"] == len(objs) == 2
+    aug = read_map(tmp_path / "m" / "augmented.yaml")
+    for o in objs:
+        ix, iy = SPEC.world_to_cell([o.centroid])[0]
+        assert aug.data[iy, ix] == 100, o.class_name
+    assert stats["augmented"]["occupied"] > 0
+
+
+def test_read_objects_takes_both_formats_and_names_bad_ones(tmp_path: Path) -> None:
+    from augmap.merge.objects import ObjectAction
+    from augmap.semantic.export import footprints_to_geojson, read_objects
+
+    legacy = tmp_path / "o.json"
+    legacy.write_text(
+        json.dumps(
+            {
+                "objects": [
+                    {"id": "d", "class_name": "door", "polygon": [[0, 0], [1, 0], [1, 1]]},
+                    {
+                        "id": "p",
+                        "class_name": "person",
+                        "polygon": [[0, 0], [1, 0], [1, 1]],
+                        "action": "dynamic",
+                    },
+                    {
+                        "id": "r",
+                        "class_name": "rug",
+                        "polygon": [[0, 0], [1, 0], [1, 1]],
+                        "action": "passable",
+                    },
+                ]
+            }
+        )
+    )
+    fps = read_objects(legacy)
+    assert [(o.id, o.action) for o in fps] == [("d", ObjectAction.OCCUPY), ("r", "free")]
+    # a session's footprints written as GeoJSON read back the same
+    geo = tmp_path / "s.geojson"
+    geo.write_text(json.dumps(footprints_to_geojson(fps, SPEC)))
+    assert read_objects(geo) == fps
+    bad = tmp_path / "b.json"
+    bad.write_text('{"things": []}')
+    with pytest.raises(InputError, match=r"b\.json: expected a GeoJSON FeatureCollection"):
+        read_objects(bad)
+    img = tmp_path / "b.png"
+    img.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(InputError, match=r"b\.png: not a text file"):
+        read_objects(img)

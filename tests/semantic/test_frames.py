@@ -239,7 +239,7 @@ def test_cli_with_an_onnx_detector_fuses_objects(scene: Path, tmp_path: Path) ->
     classes = {f["properties"]["class"] for f in feats}
     assert "chair" in classes
     acts = {f["properties"]["class"]: f["properties"]["action"] for f in feats}
-    assert acts["chair"] == "occupied"
+    assert acts["chair"] == "occupy"
     assert all(f["properties"]["views"] >= 1 for f in feats)
 
 

@@ -63,7 +63,7 @@ def test_more_views_complete_the_footprint() -> None:
     assert c1 < 0.3
     assert c3 > 0.9
     (obj,) = many.objects()
-    assert obj.class_name == "chair" and obj.action == "occupied"
+    assert obj.class_name == "chair" and obj.action == "occupy"
     assert object_iou(obj, TRUTH) > 0.7
     assert position_error(obj.centroid, (CX, CY)) < 0.03
     assert obj.views == 3 and obj.first_seen == 0.0 and obj.last_seen == 2.0
@@ -144,26 +144,23 @@ def test_people_are_dynamic_and_stay_out_of_the_footprints() -> None:
     person = [Box(3, "person", (CX - 0.2, CY + 1.0, 0.0), (CX + 0.2, CY + 1.3, 1.7))]
     f = fuse(CHAIR + person, [Pose2(CX - 2.0, CY + 0.5, 0.0)] * 2)
     acts = {o.class_name: o.action for o in f.objects()}
-    assert acts == {"chair": "occupied", "person": "dynamic"}
+    assert acts == {"chair": "occupy", "person": "dynamic"}
     fps = f.footprints()
-    assert [fp.class_name if hasattr(fp, "class_name") else fp[1] for fp in fps] == ["chair"]
+    assert [fp.class_name for fp in fps] == ["chair"]
     dyn = f.dynamic_mask()
     pid = next(o.id for o in f.objects() if o.action == "dynamic")
     np.testing.assert_array_equal(dyn, f.ids == pid)
-    assert action_for("door") == "passable" and action_for("sofa") == "occupied"
+    assert action_for("door") == "free" and action_for("sofa") == "occupy"
     assert action_for("chair", {"chair": "ignore"}) == "ignore"
 
 
-def test_footprints_are_session_object_footprints_when_available() -> None:
+def test_footprints_are_merge_object_footprints() -> None:
+    from augmap.merge.objects import ObjectAction, ObjectFootprint
+
     f = fuse(CHAIR, [OBLIQUE, SIDE])
     (fp,) = f.footprints()
-    try:
-        from augmap.session import ObjectFootprint
-    except ImportError:
-        assert isinstance(fp, tuple) and fp[1] == "chair"
-    else:
-        assert isinstance(fp, ObjectFootprint)
-        assert fp.class_name == "chair" and fp.action == "occupy" and len(fp.polygon) >= 4
+    assert isinstance(fp, ObjectFootprint)
+    assert fp.class_name == "chair" and fp.action is ObjectAction.OCCUPY and len(fp.polygon) >= 4
 
 
 def test_numpy_point_path_equals_the_fused_kernel() -> None:
@@ -203,8 +200,10 @@ def test_grow_keeps_ids_and_world_geometry() -> None:
 
 
 def test_geojson_is_a_feature_collection_of_the_objects() -> None:
+    from augmap.semantic.export import objects_to_geojson
+
     f = fuse(CHAIR, [OBLIQUE, SIDE])
-    doc = f.to_geojson()
+    doc = objects_to_geojson(f.objects(), f.spec)
     assert doc["type"] == "FeatureCollection" and doc["spec"]["resolution"] == 0.05
     (feat,) = doc["features"]
     assert feat["geometry"]["type"] == "Polygon"
@@ -216,7 +215,7 @@ def test_bad_parameters_and_inputs() -> None:
         FusionParams(p_hit=1.2)
     with pytest.raises(InputError, match=r"p_hit > 0\.5"):
         FusionParams(p_hit=0.4)
-    with pytest.raises(InputError, match="unknown action"):
+    with pytest.raises(InputError, match=r"action of class .chair. must be one of"):
         SemanticFusion(SPEC, actions={"chair": "explode"})
     f = SemanticFusion(SPEC)
     d = np.full(SMALL.shape, 2.0, np.float32)

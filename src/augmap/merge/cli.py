@@ -11,7 +11,7 @@ import typer
 from augmap.errors import InputError
 
 if TYPE_CHECKING:
-    from augmap.session import ObjectFootprint
+    from augmap.merge.objects import ObjectFootprint
 
 
 def merge(
@@ -22,7 +22,9 @@ def merge(
     objects: Annotated[
         Optional[Path],  # noqa: UP045
         typer.Option(
-            "--objects", help='OBJECTS.json: {"objects": [{id, class_name, polygon, action}]}'
+            "--objects",
+            help="objects.geojson (as augmap semantic project and augmap demo write it) or "
+            'OBJECTS.json: {"objects": [{id, class_name, polygon, action}]}',
         ),
     ] = None,
     policy: Annotated[
@@ -126,31 +128,9 @@ def merge(
 
 
 def _load_objects(path: Path) -> list[ObjectFootprint]:
-    from augmap.session import ObjectFootprint
+    from augmap.semantic.export import read_objects
 
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as e:
-        raise InputError(f"{path}: cannot read objects file ({e.strerror})") from e
-    except json.JSONDecodeError as e:
-        raise InputError(
-            f"{path}: not valid JSON: line {e.lineno} column {e.colno}: {e.msg}"
-        ) from e
-    items = doc.get("objects") if isinstance(doc, dict) else None
-    if not isinstance(items, list):
-        raise InputError(f'{path}: expected {{"objects": [...]}}')
-    out: list[ObjectFootprint] = []
-    for i, o in enumerate(items):
-        if not isinstance(o, dict):
-            raise InputError(f"{path}: objects[{i}]: expected an object, got {type(o).__name__}")
-        for key in ("id", "class_name", "polygon"):
-            if key not in o:
-                raise InputError(f"{path}: objects[{i}]: missing field '{key}'")
-        try:
-            out.append(ObjectFootprint.from_json(o))
-        except (TypeError, ValueError) as e:
-            raise InputError(f"{path}: objects[{i}]: {e}") from None
-    return out
+    return read_objects(path)
 
 
 def register(app: typer.Typer) -> None:

@@ -1,6 +1,7 @@
 """RGB-D semantics: camera models, depth alignment, projection into the map, detectors, and
 multi-view fusion of object masks into labelled map objects."""
 
+from augmap.merge.objects import ACTIONS, DEFAULT_ACTIONS, ObjectAction, action_for
 from augmap.semantic.camera import (
     Intrinsics,
     align_depth_to_color,
@@ -15,15 +16,8 @@ from augmap.semantic.detectors import (
     RGBDFrame,
     ground_truth_detections,
 )
-from augmap.semantic.fusion import (
-    ACTIONS,
-    DEFAULT_ACTIONS,
-    SESSION_ACTIONS,
-    FusionParams,
-    SemanticFusion,
-    SemanticObject,
-    action_for,
-)
+from augmap.semantic.fusion import FusionParams, SemanticFusion
+from augmap.semantic.objects import SemanticObject
 from augmap.semantic.projection import (
     MapPoints,
     camera_mount,
@@ -37,13 +31,13 @@ from augmap.semantic.projection import (
 __all__ = [
     "ACTIONS",
     "DEFAULT_ACTIONS",
-    "SESSION_ACTIONS",
     "Detection",
     "Detector",
     "FusionParams",
     "GroundTruthDetector",
     "Intrinsics",
     "MapPoints",
+    "ObjectAction",
     "OnnxSegmentationDetector",
     "RGBDFrame",
     "SemanticFusion",

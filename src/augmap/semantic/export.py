@@ -23,7 +23,8 @@ import numpy.typing as npt
 from augmap.errors import InputError
 from augmap.grid.render import RGB, MapPicture, layer_rgb
 from augmap.grid.spec import GridSpec
-from augmap.semantic.fusion import ACTIONS, SemanticObject, action_for
+from augmap.merge.objects import ObjectAction, ObjectFootprint, action_for
+from augmap.semantic.objects import SemanticObject
 
 FORMAT = "augmap.objects/1"
 
@@ -70,7 +71,7 @@ def objects_to_geojson(
                 "properties": {
                     "id": o.id,
                     "class": o.class_name,
-                    "action": o.action,
+                    "action": o.action.value,
                     "confidence": round(o.confidence, 4),
                     "area_m2": round(o.area, 6),
                     "centroid": [round(o.centroid[0], 6), round(o.centroid[1], 6)],
@@ -78,6 +79,10 @@ def objects_to_geojson(
                     "first_seen": o.first_seen,
                     "last_seen": o.last_seen,
                     "cells": o.cells,
+                    "times_seen": o.views,
+                    "class_probabilities": {
+                        k: round(float(v), 4) for k, v in o.class_probabilities.items()
+                    },
                 },
             }
         )
@@ -113,15 +118,40 @@ def write_geojson(
 class ObjectRecord:
     """An object read from GeoJSON: what the merge and the metrics need."""
 
-    id: int
+    id: int | str
     class_name: str
     polygon: Any
-    action: str
+    action: ObjectAction
     confidence: float = 1.0
     properties: dict[str, Any] | None = None
 
     def footprint_points(self) -> list[tuple[float, float]]:
+        """The exterior ring (x, y) in metres, without the repeated closing point."""
         return [(float(x), float(y)) for x, y in list(self.polygon.exterior.coords)[:-1]]
+
+    def footprint(self) -> ObjectFootprint | None:
+        """The object as a merge input (None for "dynamic" objects)."""
+        if self.action == ObjectAction.DYNAMIC:
+            return None
+        return ObjectFootprint(
+            str(self.id), self.class_name, tuple(self.footprint_points()), self.action
+        )
+
+
+def _load_json(path: str | Path, what: str) -> Any:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: {what} file does not exist")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise InputError(f"{p}: cannot read {what} file ({e.strerror})") from e
+    except UnicodeDecodeError as e:
+        raise InputError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from e
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"{p}:{e.lineno}: not valid JSON: {e.msg}") from e
 
 
 def read_geojson(path: str | Path) -> list[ObjectRecord]:
@@ -131,15 +161,15 @@ def read_geojson(path: str | Path) -> list[ObjectRecord]:
     property; ``id`` (feature or property), ``action`` (default from the class table) and
     ``confidence`` are optional. Errors name the file, the feature index and the field.
     """
+    p = Path(path)
+    return geojson_records(_load_json(p, "objects"), str(p))
+
+
+def geojson_records(doc: Any, where_file: str = "objects") -> list[ObjectRecord]:
+    """The objects of a parsed GeoJSON FeatureCollection (see :func:`read_geojson`)."""
     from shapely.geometry import Polygon
 
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: objects file does not exist")
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise InputError(f"{p}:{e.lineno}: not valid JSON: {e.msg}") from e
+    p = where_file
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
         raise InputError(
             f"{p}: field type must be 'FeatureCollection', got "
@@ -180,15 +210,20 @@ def read_geojson(path: str | Path) -> list[ObjectRecord]:
         if not isinstance(cls, str) or not cls:
             raise InputError(f"{where}.properties.class must be a non-empty string, got {cls!r}")
         raw_id: Any = props.get("id", f.get("id", i + 1))
+        rid: int | str
+        if isinstance(raw_id, bool) or not isinstance(raw_id, int | str) or raw_id == "":
+            raise InputError(
+                f"{where}.properties.id must be an integer or a non-empty string, got {raw_id!r}"
+            )
         try:
             rid = int(raw_id)
-        except (TypeError, ValueError) as e:
-            raise InputError(f"{where}.properties.id must be an integer, got {raw_id!r}") from e
-        action = props.get("action", action_for(cls))
-        if action not in ACTIONS:
-            raise InputError(
-                f"{where}.properties.action must be one of {', '.join(ACTIONS)}, got {action!r}"
-            )
+        except ValueError:
+            rid = str(raw_id)
+        action = (
+            ObjectAction.parse(props["action"], f"{where}.properties.action")
+            if "action" in props
+            else action_for(cls)
+        )
         conf = props.get("confidence", 1.0)
         try:
             conf = float(conf)
@@ -196,6 +231,81 @@ def read_geojson(path: str | Path) -> list[ObjectRecord]:
             raise InputError(f"{where}.properties.confidence must be a number, got {conf!r}") from e
         out.append(ObjectRecord(rid, cls, poly, action, conf, props))
     return out
+
+
+def read_objects(path: str | Path) -> list[ObjectFootprint]:
+    """Object footprints for the merge from either file format augmap writes or reads:
+
+    - a GeoJSON FeatureCollection (``objects.geojson`` from ``augmap semantic project`` and
+      ``augmap demo``; see :func:`read_geojson`), or
+    - ``{"objects": [{"id", "class_name", "polygon": [[x, y], ...], "action"}, ...]}``.
+
+    "dynamic" objects (people) are not footprints and are left out. Errors name the file and
+    the entry.
+    """
+    p = Path(path)
+    doc = _load_json(p, "objects")
+    if isinstance(doc, dict) and doc.get("type") == "FeatureCollection":
+        return [fp for r in geojson_records(doc, str(p)) if (fp := r.footprint()) is not None]
+    items = doc.get("objects") if isinstance(doc, dict) else None
+    if not isinstance(items, list):
+        raise InputError(
+            f'{p}: expected a GeoJSON FeatureCollection or {{"objects": [...]}}, got '
+            f"{type(doc).__name__}"
+            + (f" with keys {', '.join(sorted(map(str, doc)))}" if isinstance(doc, dict) else "")
+        )
+    out: list[ObjectFootprint] = []
+    for i, o in enumerate(items):
+        if not isinstance(o, dict):
+            raise InputError(f"{p}: objects[{i}]: expected an object, got {type(o).__name__}")
+        for key in ("id", "class_name", "polygon"):
+            if key not in o:
+                raise InputError(f"{p}: objects[{i}]: missing field '{key}'")
+        if ObjectAction.parse(o.get("action", "occupy"), f"{p}: objects[{i}].action") == (
+            ObjectAction.DYNAMIC
+        ):
+            continue
+        try:
+            out.append(ObjectFootprint.from_json(o))
+        except InputError as e:
+            raise InputError(f"{p}: objects[{i}]: {e}") from None
+    return out
+
+
+def footprints_to_geojson(
+    footprints: Sequence[ObjectFootprint], spec: GridSpec | None = None, **properties: Any
+) -> dict[str, Any]:
+    """Merge inputs (e.g. ``Session.objects()``) as a GeoJSON FeatureCollection in the same
+    layout as :func:`objects_to_geojson` (closed rings; ``id, class, action, centroid``)."""
+    from shapely.geometry import Polygon
+
+    feats = []
+    for o in footprints:
+        poly = Polygon(o.polygon)
+        c = poly.centroid if poly.is_valid and poly.area > 0 else poly.envelope.centroid
+        feats.append(
+            {
+                "type": "Feature",
+                "id": o.id,
+                "geometry": {"type": "Polygon", "coordinates": [_ring(poly.exterior.coords)]},
+                "properties": {
+                    "id": o.id,
+                    "class": o.class_name,
+                    "action": o.action.value,
+                    "centroid": [round(float(c.x), 6), round(float(c.y), 6)],
+                },
+            }
+        )
+    doc: dict[str, Any] = {
+        "type": "FeatureCollection",
+        "format": FORMAT,
+        "crs": {"type": "name", "properties": {"name": spec.frame_id if spec else "map"}},
+        "features": feats,
+    }
+    if spec is not None:
+        doc["spec"] = spec.to_dict()
+    doc.update(properties)
+    return doc
 
 
 def semantic_picture(

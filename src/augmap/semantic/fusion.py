@@ -20,12 +20,12 @@ views complete its footprint; groups that merge keep the oldest id, a split keep
 larger part. Each object carries id, class, footprint polygon (shapely, exact union of its
 cells), centroid, area, confidence (mean P of its cells), number of views and first/last seen.
 
-The class -> action table decides how objects enter the merge: "occupied" (tables, chairs: an
-obstacle footprint the LiDAR may miss), "passable" (doors, rugs), "keepout", "ignore" (a label
-only) and "dynamic" (people: not a footprint but live obstacle cells,
-:meth:`SemanticFusion.dynamic_mask`, for ``Session.set_dynamic``).
-:meth:`SemanticFusion.footprints` turns them into the session's ``ObjectFootprint`` values
-(occupied -> "occupy", passable -> "free").
+The class -> action table (:mod:`augmap.merge.objects`) decides how objects enter the merge:
+"occupy" (tables, chairs: an obstacle footprint the LiDAR may miss), "free" (doors, rugs),
+"keepout", "ignore" (a label only) and "dynamic" (people: not a footprint but live obstacle
+cells, :meth:`SemanticFusion.dynamic_mask`, for ``Session.set_dynamic``).
+:meth:`SemanticFusion.footprints` turns the others into
+:class:`~augmap.merge.objects.ObjectFootprint` values.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -43,40 +43,13 @@ from scipy import ndimage
 from augmap.errors import InputError
 from augmap.grid.occupancy import logit
 from augmap.grid.spec import GridSpec, Window, embed
+from augmap.merge.objects import ObjectAction, ObjectFootprint, action_for
 from augmap.semantic.camera import Intrinsics, Splat, align_depth_to_color
 from augmap.semantic.detectors import Detection
+from augmap.semantic.objects import SemanticObject
 from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera, ray_terms
 
 F32Array = npt.NDArray[np.float32]
-Action = Literal["occupied", "passable", "keepout", "ignore", "dynamic"]
-ACTIONS: tuple[str, ...] = ("occupied", "passable", "keepout", "ignore", "dynamic")
-SESSION_ACTIONS: dict[str, str] = {
-    "occupied": "occupy",
-    "passable": "free",
-    "keepout": "keepout",
-    "ignore": "ignore",
-}
-"""Object action -> ``augmap.session.ObjectFootprint.action`` ("dynamic" has none)."""
-
-DEFAULT_ACTIONS: dict[str, Action] = {
-    "person": "dynamic",
-    "people": "dynamic",
-    "pedestrian": "dynamic",
-    "dog": "dynamic",
-    "cat": "dynamic",
-    "robot": "dynamic",
-    "door": "passable",
-    "doorway": "passable",
-    "open_door": "passable",
-    "rug": "passable",
-    "carpet": "passable",
-    "mat": "passable",
-    "floor": "ignore",
-    "ceiling": "ignore",
-    "wall": "ignore",
-    "window": "ignore",
-}
-"""Classes not listed here (table, chair, desk, cabinet, ...) default to "occupied"."""
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -299,15 +272,6 @@ def _component_stats(
     return cnt, cx, cy, nraw, psum, p_comp, p_old, p_cnt
 
 
-def action_for(
-    class_name: str, table: Mapping[str, str] | None = None, default: str = "occupied"
-) -> str:
-    """The merge action of a class: the table's entry, else the built-in one, else ``default``."""
-    if table is not None and class_name in table:
-        return table[class_name]
-    return DEFAULT_ACTIONS.get(class_name, default)
-
-
 @dataclass(frozen=True, slots=True)
 class FusionParams:
     """Parameters of :class:`SemanticFusion` (probabilities, metres, counts).
@@ -359,41 +323,6 @@ class FusionParams:
             raise InputError("fusion needs p_hit > 0.5 and p_miss, p_empty < 0.5")
         if self.band[0] > self.band[1]:
             raise InputError(f"fusion band must have zmin <= zmax, got {self.band!r}")
-
-
-@dataclass(frozen=True)
-class SemanticObject:
-    """A fused object in the map frame.
-
-    Attributes:
-        id: stable id (> 0).
-        class_name: class.
-        polygon: footprint, shapely Polygon (map metres; exact union of the object's cells).
-        centroid: (x, y) metres.
-        area: m^2.
-        confidence: mean class probability over its cells.
-        views: frames that gave it positive evidence.
-        first_seen, last_seen: stamps of the first and latest such frame.
-        action: how the merge treats it ("occupied", "passable", "keepout", "ignore", "dynamic").
-        cells: number of cells.
-    """
-
-    id: int
-    class_name: str
-    polygon: Any
-    centroid: tuple[float, float]
-    area: float
-    confidence: float
-    views: int
-    first_seen: float
-    last_seen: float
-    action: str
-    cells: int
-
-    def footprint_points(self) -> list[tuple[float, float]]:
-        """The exterior ring (x, y) in metres, without the repeated closing point."""
-        coords = list(self.polygon.exterior.coords)
-        return [(float(x), float(y)) for x, y in coords[:-1]]
 
 
 @dataclass
@@ -448,7 +377,8 @@ class SemanticFusion:
     Args:
         spec: the map grid (shared with the other layers).
         params: fusion parameters.
-        actions: class -> action overrides (see :data:`DEFAULT_ACTIONS`).
+        actions: class -> action overrides (see :data:`augmap.merge.objects.DEFAULT_ACTIONS`;
+            the older words "occupied" and "passable" are accepted).
         classes: classes to register up front (more are added as detections name them).
 
     Example::
@@ -468,11 +398,9 @@ class SemanticFusion:
     ) -> None:
         self.spec = spec
         self.params = params or FusionParams()
-        if actions is not None:
-            bad = {k: v for k, v in actions.items() if v not in ACTIONS}
-            if bad:
-                raise InputError(f"unknown action(s) {bad}; expected one of {', '.join(ACTIONS)}")
-        self.actions: dict[str, str] = dict(actions or {})
+        self.actions: dict[str, ObjectAction] = {
+            k: ObjectAction.parse(v, f"action of class {k!r}") for k, v in (actions or {}).items()
+        }
         self.class_names: list[str] = []
         self._class_index: dict[str, int] = {}
         self.evidence: F32Array = np.zeros((0, *spec.shape), dtype=np.float32)
@@ -1009,43 +937,28 @@ class SemanticFusion:
             )
         return out
 
-    def footprints(self, include_ignored: bool = False) -> list[Any]:
+    def footprints(self, include_ignored: bool = False) -> list[ObjectFootprint]:
         """The objects as the merge's inputs (``Session.set_objects``).
 
-        Returns ``augmap.session.ObjectFootprint(id, class_name, polygon, action)`` values (id
-        as a string, action in the session's words: occupied -> "occupy", passable -> "free")
-        when that module is importable, else plain tuples with the same fields. "dynamic"
-        objects are left out (see :meth:`dynamic_mask`), and "ignore" ones unless
-        ``include_ignored``.
+        "dynamic" objects are left out (they are live obstacles, :meth:`dynamic_mask`), and
+        "ignore" ones unless ``include_ignored``.
         """
-        ctor: Any = None
-        try:
-            from augmap.session import ObjectFootprint
-
-            ctor = ObjectFootprint
-        except ImportError:
-            ctor = None
-        out: list[Any] = []
+        out: list[ObjectFootprint] = []
         for o in self.objects():
-            if o.action == "dynamic" or (o.action == "ignore" and not include_ignored):
+            if o.action == ObjectAction.IGNORE and not include_ignored:
                 continue
-            args = (str(o.id), o.class_name, tuple(o.footprint_points()), SESSION_ACTIONS[o.action])
-            out.append(ctor(*args) if ctor is not None else args)
+            fp = o.footprint()
+            if fp is not None:
+                out.append(fp)
         return out
 
     def dynamic_mask(self) -> npt.NDArray[np.bool_]:
         """(H, W) cells of the objects whose action is "dynamic" (people), for
         ``Session.set_dynamic``."""
-        ids = [o.id for o in self.objects() if o.action == "dynamic"]
+        ids = [o.id for o in self.objects() if o.action == ObjectAction.DYNAMIC]
         if not ids:
             return np.zeros(self.spec.shape, dtype=bool)
         return np.isin(self.ids, ids)
-
-    def to_geojson(self, **properties: Any) -> dict[str, Any]:
-        """The objects as a GeoJSON FeatureCollection (see :mod:`augmap.semantic.export`)."""
-        from augmap.semantic.export import objects_to_geojson
-
-        return objects_to_geojson(self.objects(), self.spec, **properties)
 
 
 @njit(cache=True)

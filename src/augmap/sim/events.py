@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from augmap.merge.objects import ObjectAction
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -80,7 +82,7 @@ class ChangeMonitor:
                 f"map#{o.id}", o.class_name, (float(o.centroid[0]), float(o.centroid[1])), o.polygon
             )
             for o in objects
-            if o.action == "occupied"
+            if ObjectAction.parse(o.action) == ObjectAction.OCCUPY
         ]
 
     def person(self, t: float, track_id: int, xy: FloatArray) -> dict[str, Any] | None:

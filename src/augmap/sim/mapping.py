@@ -197,7 +197,7 @@ def objects_layer(fusion: Any, spec: GridSpec | None = None) -> Int8Array:
 
     spec = spec or fusion.spec
     out = np.full(spec.shape, -1, dtype=np.int8)
-    polys = [o.polygon for o in fusion.objects() if o.action == "occupied"]
+    polys = [o.polygon for o in fusion.objects() if o.action == "occupy"]
     if polys:
         out[rasterize(spec, polys)] = 100
     return out
@@ -293,16 +293,7 @@ def edit_codes(session: Any) -> npt.NDArray[np.uint8]:
 
 def object_footprints(fusion: Any) -> list[Any]:
     """The fused objects as the session's footprints (blocking classes occupy their cells)."""
-    from augmap.session import ObjectFootprint
-
-    actions = {"occupied": "occupy", "passable": "free"}
-    out = []
-    for o in fusion.objects():
-        act = actions.get(o.action)
-        if act is None or o.polygon.is_empty or o.polygon.geom_type != "Polygon":
-            continue
-        out.append(ObjectFootprint(str(o.id), o.class_name, tuple(o.footprint_points()), act))
-    return out
+    return list(fusion.footprints())
 
 
 def make_session(
