@@ -9,8 +9,6 @@ so a reader can place it on the map YAML it sits beside. :func:`read_geojson` re
 
 from __future__ import annotations
 
-import colorsys
-import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,34 +19,28 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.errors import InputError
-from augmap.grid.render import RGB, MapPicture, layer_rgb
+from augmap.grid.render import MapPicture, layer_rgb
 from augmap.grid.spec import GridSpec
 from augmap.merge.objects import ObjectAction, ObjectFootprint, action_for
 from augmap.semantic.objects import SemanticObject
+from augmap.semantic.palette import class_colour, class_colours
+
+__all__ = [
+    "FORMAT",
+    "ObjectRecord",
+    "class_colour",
+    "class_colours",
+    "footprints_to_geojson",
+    "geojson_records",
+    "objects_to_geojson",
+    "read_geojson",
+    "read_objects",
+    "save_semantic_png",
+    "semantic_picture",
+    "write_geojson",
+]
 
 FORMAT = "augmap.objects/1"
-
-_PALETTE: dict[str, RGB] = {
-    "table": (230, 120, 20),
-    "chair": (30, 140, 230),
-    "desk": (160, 90, 30),
-    "cabinet": (120, 60, 160),
-    "person": (220, 20, 60),
-    "door": (40, 170, 70),
-    "bin": (110, 110, 20),
-    "box": (200, 170, 40),
-    "bag": (200, 60, 160),
-    "glass_partition": (0, 190, 190),
-}
-
-
-def class_colour(name: str) -> RGB:
-    """A stable colour per class (fixed for common classes, hashed otherwise)."""
-    if name in _PALETTE:
-        return _PALETTE[name]
-    h = int(hashlib.md5(name.encode()).hexdigest()[:6], 16) / float(0xFFFFFF)
-    r, g, b = colorsys.hsv_to_rgb(h, 0.75, 0.85)
-    return (int(r * 255), int(g * 255), int(b * 255))
 
 
 def _ring(coords: Any) -> list[list[float]]:
@@ -321,20 +313,21 @@ def semantic_picture(
     ``class #id`` labels and a legend."""
     data = np.full(spec.shape, -1, dtype=np.int8) if base is None else np.asarray(base)
     pic = MapPicture(spec, layer_rgb(data), scale)
+    names = sorted({o.class_name for o in objects} | set(class_names))
+    cols = class_colours(names)
     if labels is not None:
         lab = np.asarray(labels)
         for k, name in enumerate(class_names):
             m = lab == k
             if m.any():
-                pic.tint(m, class_colour(name), alpha=0.45)
+                pic.tint(m, cols[name], alpha=0.45)
     for o in objects:
-        col = class_colour(o.class_name)
+        col = cols[o.class_name]
         pic.polygon(np.asarray(o.polygon.exterior.coords), outline=col, width=2)
         pic.text(o.centroid, f"{o.class_name} #{o.id}", colour=col)
-    names = sorted({o.class_name for o in objects} | set(class_names))
     y = 22 if title else 4
     for name in names:
-        pic.draw.rectangle([4, y, 14, y + 10], fill=class_colour(name))
+        pic.draw.rectangle([4, y, 14, y + 10], fill=cols[name])
         pic.draw.text((18, y - 2), name, fill=(0, 0, 0))
         y += 14
     if title:
