@@ -108,6 +108,9 @@ class SessionPublisher:
         full_interval: the least time (s) between two whole-map messages; changes in between go
             out at once as ``/augmap/map_update`` windows, and the next whole map follows.
         laser_offset: the laser in ``base_link`` (static TF).
+        duty: the largest share of wall time whole-map messages may take (a 4000 x 4000 grid
+            of five fields is 80 MB): after one that took ``c`` seconds the next waits at least
+            ``c / duty``; None (recordings at a simulated clock) for no such bound.
     """
 
     def __init__(
@@ -117,8 +120,12 @@ class SessionPublisher:
         clock: Callable[[], int] = time.time_ns,
         full_interval: float = 1.0,
         laser_offset: Pose2 | None = None,
+        duty: float | None = None,
     ) -> None:
         self.session = session
+        self.duty = duty
+        self._full_cost_s = 0.0
+        self._last_full_wall = 0.0
         self.ch = channels
         self.clock = clock
         self.full_interval = float(full_interval)
@@ -249,6 +256,16 @@ class SessionPublisher:
             t,
         )
 
+    def _full_allowed(self, t: int) -> bool:
+        if self._last_full_ns is None:
+            return True
+        if t - self._last_full_ns < self.full_interval * 1e9:
+            return False
+        if self.duty is None:
+            return True
+        # a whole map costs `_full_cost_s` of this process' time: send it at most `duty` of the time
+        return time.monotonic() - self._last_full_wall >= self._full_cost_s / self.duty
+
     def flush(self, force: bool = False) -> None:
         """Publish what changed since the last flush (``force``: the whole map and scene now)."""
         t = self.clock()
@@ -261,23 +278,24 @@ class SessionPublisher:
             people = list(self._people)
             odom = self._odom
         if dirty is not None:
-            full_due = True  # a whole map follows a window, at the bounded rate
-        interval_ok = (
-            self._last_full_ns is None or (t - self._last_full_ns) >= self.full_interval * 1e9
-        )
-        if full_due and (interval_ok or force):
+            # the changed window goes out at once; a whole map follows at the bounded rate
+            self.ch.map_update.log(self._grid(dirty, t), log_time=t)
+            self.published["map_update"] += 1
+            full_due = True
+        if full_due and (force or self._full_allowed(t)):
+            w0 = time.perf_counter()
             self.ch.map.log(self._grid(None, t), log_time=t)
+            self._full_cost_s = time.perf_counter() - w0
             self._last_full_ns = t
+            self._last_full_wall = time.monotonic()
             self.published["map"] += 1
+            full_due = False
+        if full_due:
+            with self._lock:
+                self._full_due = True
+        else:
             with self._lock:
                 self._full_due = False
-        else:
-            if full_due:
-                with self._lock:
-                    self._full_due = True
-            if dirty is not None:
-                self.ch.map_update.log(self._grid(dirty, t), log_time=t)
-                self.published["map_update"] += 1
         if scene_due:
             self._publish_scene(t, path, people)
         if poses_due:

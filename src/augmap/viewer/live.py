@@ -173,6 +173,8 @@ class FoxgloveLive:
             A* on the session's costmap.
         rate_hz: how often changes are flushed to clients.
         full_interval: the least time (s) between two whole-map messages.
+        duty: the largest share of time whole-map messages may take (see
+            :class:`~augmap.viewer.channels.SessionPublisher`).
     """
 
     close_distance = 0.25  # m: a clicked point this near the first corner closes the polygon
@@ -187,6 +189,7 @@ class FoxgloveLive:
         planner: Planner | None = None,
         rate_hz: float = 10.0,
         full_interval: float = 1.0,
+        duty: float = 0.1,
     ) -> None:
         if write and not is_loopback(host):
             raise InputError(
@@ -208,7 +211,9 @@ class FoxgloveLive:
             else None
         )
         self.channels = Channels(self.context)
-        self.publisher = SessionPublisher(session, self.channels, full_interval=full_interval)
+        self.publisher = SessionPublisher(
+            session, self.channels, full_interval=full_interval, duty=duty
+        )
         caps = [Capability.ClientPublish, Capability.Services] if self.write else []
         self.server = foxglove.start_server(
             name="augmap",
