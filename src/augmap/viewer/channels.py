@@ -42,6 +42,7 @@ from foxglove.channels import (
 
 from augmap.geometry import Pose2, pose2_to_pose3
 from augmap.grid.spec import Window
+from augmap.semantic.palette import class_colours
 from augmap.viewer import messages as m
 
 METRICS_SCHEMA = b'{"type": "object", "additionalProperties": {"type": "number"}}'
@@ -79,22 +80,6 @@ class Channels:
             schema=Schema(name="augmap.Classes", encoding="jsonschema", data=CLASSES_SCHEMA),
             context=context,
         )
-
-
-def class_colour(name: str) -> tuple[float, float, float]:
-    """The class's colour in pictures and the web editor (a fixed qualitative palette)."""
-    try:
-        from augmap.semantic.palette import class_rgb  # type: ignore[import-not-found]
-
-        r, g, b = class_rgb(name)
-        return (r / 255.0, g / 255.0, b / 255.0)
-    except ImportError:
-        import matplotlib as mpl
-
-        cmap = mpl.colormaps["tab20"]
-        k = sum(name.encode()) % 20
-        r, g, b, _ = cmap(k)
-        return (float(r), float(g), float(b))
 
 
 class SessionPublisher:
@@ -306,7 +291,12 @@ class SessionPublisher:
     ) -> None:
         s = self.session
         frame = s.spec.frame_id
-        entities = [m.object_entity(o, frame, t, class_colour(o.class_name)) for o in s.objects()]
+        objects = s.objects()
+        rgb = {
+            k: (r / 255.0, g / 255.0, b / 255.0)
+            for k, (r, g, b) in class_colours(o.class_name for o in objects).items()
+        }
+        entities = [m.object_entity(o, frame, t, rgb[o.class_name]) for o in objects]
         entities += [m.edit_entity(e, frame, t, s.spec.resolution) for e in s.edits()]
         if len(path) >= 2:
             entities.append(m.path_entity("robot", path, frame, t))
