@@ -190,3 +190,35 @@ def test_old_epochs_keep_their_alignment() -> None:
     mapper.sync()
     assert mapper.layer_int8().shape == first.shape
     assert [o.epoch for o in mapper.observations] == [1, 2]
+
+
+def test_a_mapper_without_a_mesh_refuses_sweeps_until_given_one() -> None:
+    al = HmdAlignment(marker_on_robot=MARKER_ON_ROBOT)
+    al.set_manual(0.8, 0.4, 0.25)
+    mapper = HmdMapper(SPEC, None, al, HmdSensorConfig(floor_z=0.0))
+    with pytest.raises(StateError, match="no headset mesh"):
+        mapper.observe(_heads_hmd()[0])
+    mapper.set_engine(make_engine(transform_mesh(room(), pose3_inverse(TRUTH))))
+    assert not mapper.observe(_heads_hmd()[0]).empty
+
+
+def test_a_superseding_mesh_is_used_when_sweeps_are_replayed() -> None:
+    # First sweeps into a mesh without the table; the grown mesh (with it) supersedes it, so a
+    # re-alignment replays every sweep into the grown mesh and the table appears.
+    bare = transform_mesh(room(table=False), pose3_inverse(TRUTH))
+    full = transform_mesh(room(), pose3_inverse(TRUTH))
+    al = HmdAlignment(marker_on_robot=MARKER_ON_ROBOT)
+    al.set_manual(0.8, 0.4, 0.25 + 0.01)
+    mapper = HmdMapper(SPEC, make_engine(bare), al, HmdSensorConfig(floor_z=0.0))
+    for h in _heads_hmd():
+        mapper.observe(h)
+    mapper.set_engine(make_engine(full), supersede=True)
+    assert len(mapper.engines) == 1
+    assert {o.engine for o in mapper.observations} == {0}
+    al.set_manual(0.8, 0.4, 0.25)  # tracking: refines epoch 1
+    mapper.sync()
+    ref, al_ref = _mapper()
+    al_ref.set_manual(0.8, 0.4, 0.25)
+    for h in _heads_hmd():
+        ref.observe(h)
+    np.testing.assert_array_equal(mapper.layer_int8(), ref.layer_int8())

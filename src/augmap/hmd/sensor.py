@@ -33,19 +33,26 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
 import trimesh
 from numba import njit
 
-from augmap.errors import InputError
+from augmap.errors import InputError, StateError
 from augmap.grid.occupancy import LogOddsParams, OccupancyLayer, logit
-from augmap.grid.raytrace import trace_into
 from augmap.grid.spec import GridSpec, Window, embed
 from augmap.hmd.alignment import HmdAlignment
-from augmap.hmd.mesh import RayEngine, estimate_floor_z
+from augmap.hmd.mesh import RayEngine, RayHits, estimate_floor_z
+from augmap.hmd.sweep import (
+    LogOddsStep,
+    SetLines,
+    SweepRays,
+    classify_rays,
+    link_segments,
+    sweep_update,
+)
 
 FloatArray = npt.NDArray[np.float64]
 Int8Array = npt.NDArray[np.int8]
@@ -160,389 +167,7 @@ class HmdSensorConfig:
 
 
 # ------------------------------------------------------------------------------------------------
-# numba kernels
-
-
-@njit(cache=True, inline="always")
-def _cell_span(cx: int, cy: int, ox: float, oy: float, ux: float, uy: float) -> tuple[float, float]:
-    """Distances (m) along o + s u where the line is inside cell (cx, cy); (inf, -inf) if never."""
-    lo = -math.inf
-    hi = math.inf
-    if ux != 0.0:
-        t0 = (cx - ox) / ux
-        t1 = (cx + 1 - ox) / ux
-        lo = max(lo, min(t0, t1))
-        hi = min(hi, max(t0, t1))
-    elif not (cx <= ox <= cx + 1):
-        return math.inf, -math.inf
-    if uy != 0.0:
-        t0 = (cy - oy) / uy
-        t1 = (cy + 1 - oy) / uy
-        lo = max(lo, min(t0, t1))
-        hi = min(hi, max(t0, t1))
-    elif not (cy <= oy <= cy + 1):
-        return math.inf, -math.inf
-    return lo, hi
-
-
-@njit(cache=True)
-def _sweep_update(
-    logodds: npt.NDArray[np.float32],
-    span_lo: npt.NDArray[np.float32],
-    span_hi: npt.NDArray[np.float32],
-    ox: float,
-    oy: float,
-    head_h: float,
-    set_ux: npt.NDArray[np.float64],
-    set_uy: npt.NDArray[np.float64],
-    ray_set: npt.NDArray[np.int64],
-    ray_tan: npt.NDArray[np.float64],
-    ray_a: npt.NDArray[np.float64],
-    ray_b: npt.NDArray[np.float64],
-    ray_s: npt.NDArray[np.float64],
-    hit_margin: float,
-    ray_mark: npt.NDArray[np.bool_],
-    mark_x: npt.NDArray[np.float64],
-    mark_y: npt.NDArray[np.float64],
-    mark_h: npt.NDArray[np.float64],
-    links: npt.NDArray[np.float64],
-    l_free: float,
-    l_occ: float,
-    l_min: float,
-    l_max: float,
-    l_free_thresh: float,
-    out_win: npt.NDArray[np.int64],
-) -> int:
-    """One sweep of rays into ``logodds`` (cell coordinates), each cell updated at most once.
-
-    Rays are grouped by set (``ray_set`` non-decreasing); the rays of set k share the horizontal
-    direction (set_ux[k], set_uy[k]) in cells per metre. Ray i clears its projection from
-    ``ray_a[i]`` to ``ray_b[i]`` metres (none when a > b) and, if ``ray_mark[i]``, marks the cell
-    holding (mark_x[i], mark_y[i]). The intervals of a set are merged, so a set costs one
-    traversal. A cell with a recorded obstacle height span [span_lo, span_hi] (NaN: none) is
-    cleared only by a ray that crosses it at a height inside that span: a ray passing above a
-    table top seen earlier says nothing about it, one passing where the obstacle was says it is
-    gone. Hit beats free within the sweep. Writes the changed window (ix0, iy0, ix1, iy1) to
-    ``out_win``; returns the number of cells updated. ``links`` (L, 4) are segments
-    (x0, y0, x1, y1) between neighbouring in-band hits whose cells are all marked. Marks widen
-    their cell's span by the hit height ``mark_h``; a cell whose log-odds fall below
-    ``l_free_thresh`` forgets its span (the obstacle is gone).
-    """
-    h, w = logodds.shape
-    n = ray_set.shape[0]
-    out_win[0] = 0
-    out_win[1] = 0
-    out_win[2] = 0
-    out_win[3] = 0
-    gx0 = ox
-    gx1 = ox
-    gy0 = oy
-    gy1 = oy
-    for i in range(n):
-        if ray_a[i] <= ray_b[i]:
-            k = ray_set[i]
-            ex = ox + set_ux[k] * ray_b[i]
-            ey = oy + set_uy[k] * ray_b[i]
-            gx0 = min(gx0, ex)
-            gx1 = max(gx1, ex)
-            gy0 = min(gy0, ey)
-            gy1 = max(gy1, ey)
-        if ray_mark[i]:
-            gx0 = min(gx0, mark_x[i])
-            gx1 = max(gx1, mark_x[i])
-            gy0 = min(gy0, mark_y[i])
-            gy1 = max(gy1, mark_y[i])
-    for i in range(links.shape[0]):
-        gx0 = min(gx0, links[i, 0], links[i, 2])
-        gx1 = max(gx1, links[i, 0], links[i, 2])
-        gy0 = min(gy0, links[i, 1], links[i, 3])
-        gy1 = max(gy1, links[i, 1], links[i, 3])
-    ix0 = max(0, int(math.floor(gx0)))
-    iy0 = max(0, int(math.floor(gy0)))
-    ix1 = min(w, int(math.floor(gx1)) + 1)
-    iy1 = min(h, int(math.floor(gy1)) + 1)
-    if ix1 <= ix0 or iy1 <= iy0:
-        return 0
-    ww = ix1 - ix0
-    wh = iy1 - iy0
-    scratch = np.zeros((wh, ww), dtype=np.uint8)
-    cap = w + h + 3
-    bx = np.empty(cap, dtype=np.int64)
-    by = np.empty(cap, dtype=np.int64)
-    # Scratch for one set: hit distances, zones and clear pieces (at most rays x (zones + 1)).
-    max_set = 1
-    i = 0
-    while i < n:
-        j = i
-        while j < n and ray_set[j] == ray_set[i]:
-            j += 1
-        max_set = max(max_set, j - i)
-        i = j
-    prot = np.empty(max_set, dtype=np.float64)
-    zs = np.empty(max_set, dtype=np.int64)
-    ze = np.empty(max_set, dtype=np.int64)
-    ia = np.empty(max_set * (max_set + 1), dtype=np.float64)
-    ib = np.empty(max_set * (max_set + 1), dtype=np.float64)
-    for i in range(links.shape[0]):
-        cnt, _ = trace_into(links[i, 0], links[i, 1], links[i, 2], links[i, 3], w, h, bx, by)
-        for c in range(cnt):
-            cx = bx[c]
-            cy = by[c]
-            if ix0 <= cx < ix1 and iy0 <= cy < iy1:
-                scratch[cy - iy0, cx - ix0] |= 2
-    i = 0
-    while i < n:
-        k = ray_set[i]
-        ux = set_ux[k]
-        uy = set_uy[k]
-        j = i
-        n_prot = 0
-        while j < n and ray_set[j] == k:
-            if ray_mark[j]:
-                cx = int(math.floor(mark_x[j]))
-                cy = int(math.floor(mark_y[j]))
-                if ix0 <= cx < ix1 and iy0 <= cy < iy1:
-                    scratch[cy - iy0, cx - ix0] |= 2
-                    hz = mark_h[j]
-                    if math.isnan(span_lo[cy, cx]):
-                        span_lo[cy, cx] = hz
-                        span_hi[cy, cx] = hz
-                    else:
-                        span_lo[cy, cx] = min(span_lo[cy, cx], hz)
-                        span_hi[cy, cx] = max(span_hi[cy, cx], hz)
-                n_prot += 1
-            j += 1
-        # Protected stretches around this set's in-band hits: a ray that flies past a hit does
-        # not clear within hit_margin of it (the surface it flies over likely goes on a little).
-        # Rays ending at the hit's distance (the same wall, other heights) are not cut.
-        if hit_margin <= 0.0:
-            n_prot = 0
-        p = 0
-        for r in range(i, j):
-            if ray_mark[r] and p < n_prot:
-                prot[p] = ray_s[r]
-                p += 1
-        prot[:n_prot].sort()
-        # Merge the protected stretches into zones; zone z covers hits [zs[z], ze[z]).
-        nz = 0
-        t = 0
-        while t < n_prot:
-            zs[nz] = t
-            t += 1
-            while t < n_prot and prot[t] - hit_margin <= prot[t - 1] + hit_margin + 1e-3:
-                t += 1
-            ze[nz] = t
-            nz += 1
-        m = 0
-        for r in range(i, j):
-            a = ray_a[r]
-            b = ray_b[r]
-            if a > b:
-                continue
-            # hits this ray flies past: prot[0:kk]
-            kk = np.searchsorted(prot[:n_prot], b - 1e-3)
-            for z in range(nz):
-                if zs[z] >= kk:
-                    break
-                lo = prot[zs[z]] - hit_margin
-                hi = prot[min(ze[z], kk) - 1] + hit_margin
-                if hi <= a:
-                    continue
-                if lo > a:
-                    ia[m] = a
-                    ib[m] = min(lo, b)
-                    m += 1
-                a = hi
-                if a > b:
-                    break
-            if a <= b:
-                ia[m] = a
-                ib[m] = b
-                m += 1
-        order = np.argsort(ia[:m])
-        sa = ia[:m][order]
-        sb = ib[:m][order]
-        q = 0
-        while q < m:
-            a = sa[q]
-            b = sb[q]
-            q += 1
-            while q < m and sa[q] <= b:
-                b = max(b, sb[q])
-                q += 1
-            cnt, _ = trace_into(ox + ux * a, oy + uy * a, ox + ux * b, oy + uy * b, w, h, bx, by)
-            for c in range(cnt):
-                cx = bx[c]
-                cy = by[c]
-                if not (ix0 <= cx < ix1 and iy0 <= cy < iy1):
-                    continue
-                if scratch[cy - iy0, cx - ix0] & 1:
-                    continue
-                zlo = span_lo[cy, cx]
-                if math.isnan(zlo):  # nothing seen here yet: any crossing clears
-                    scratch[cy - iy0, cx - ix0] |= 1
-                    continue
-                zhi = span_hi[cy, cx]
-                s_in, s_out = _cell_span(cx, cy, ox, oy, ux, uy)
-                for r in range(i, j):
-                    u0 = max(ray_a[r], s_in)
-                    u1 = min(ray_b[r], s_out)
-                    if u1 < u0:
-                        continue
-                    h0 = head_h + u0 * ray_tan[r]
-                    h1 = head_h + u1 * ray_tan[r]
-                    if max(h0, h1) >= zlo and min(h0, h1) <= zhi:
-                        scratch[cy - iy0, cx - ix0] |= 1
-                        break
-        i = j
-    total = 0
-    tx0 = ix1
-    ty0 = iy1
-    tx1 = ix0
-    ty1 = iy0
-    for r in range(wh):
-        for c in range(ww):
-            f = scratch[r, c]
-            if f == 0:
-                continue
-            gy = r + iy0
-            gx = c + ix0
-            if f & 2:
-                v = logodds[gy, gx] + l_occ
-                logodds[gy, gx] = l_max if v > l_max else v
-            else:
-                v = logodds[gy, gx] + l_free
-                v = l_min if v < l_min else v
-                logodds[gy, gx] = v
-                if v < l_free_thresh:
-                    span_lo[gy, gx] = np.nan
-                    span_hi[gy, gx] = np.nan
-            total += 1
-            tx0 = min(tx0, gx)
-            ty0 = min(ty0, gy)
-            tx1 = max(tx1, gx + 1)
-            ty1 = max(ty1, gy + 1)
-    if total > 0:
-        out_win[0] = tx0
-        out_win[1] = ty0
-        out_win[2] = tx1
-        out_win[3] = ty1
-    return total
-
-
-@njit(cache=True)
-def _prepare_rays(
-    dist: npt.NDArray[np.float64],
-    points: npt.NDArray[np.float64],
-    tri: npt.NDArray[np.int64],
-    cosp: npt.NDArray[np.float64],
-    tanp: npt.NDArray[np.float64],
-    head_h: float,
-    floor: float,
-    max_distance: float,
-    z_min: float,
-    z_max: float,
-    clear_above_band: bool,
-    clear_on_miss: bool,
-    aff: npt.NDArray[np.float64],
-    ray_a: npt.NDArray[np.float64],
-    ray_b: npt.NDArray[np.float64],
-    ray_s: npt.NDArray[np.float64],
-    mark: npt.NDArray[np.bool_],
-    mark_g: npt.NDArray[np.float64],
-    mark_h: npt.NDArray[np.float64],
-) -> int:
-    """Per-ray clearing interval, mark flag and mark cell coordinates from first hits.
-
-    ``aff`` (2, 3) maps mesh-frame xy to cell coordinates. Returns the number of hits.
-    """
-    n = dist.shape[0]
-    hits = 0
-    for i in range(n):
-        hit = tri[i] >= 0
-        horiz = dist[i] * cosp[i] if hit else math.inf
-        if hit:
-            hits += 1
-        end = min(horiz, max_distance)
-        a = 0.0
-        b = end
-        if not (hit or clear_on_miss):
-            a = math.inf
-        elif not clear_above_band:
-            t = tanp[i]
-            if head_h <= z_max:
-                if t > 0.0:
-                    b = min(b, (z_max - head_h) / t)
-            elif t < 0.0:
-                a = max(a, (z_max - head_h) / t)
-            else:
-                a = math.inf
-        ray_a[i] = a
-        ray_b[i] = b
-        mark[i] = False
-        ray_s[i] = math.inf
-        mark_g[i, 0] = math.nan
-        mark_g[i, 1] = math.nan
-        mark_h[i] = math.nan
-        if hit and horiz <= max_distance:
-            hz = points[i, 2] - floor
-            if z_min <= hz <= z_max:
-                mark[i] = True
-                ray_s[i] = horiz
-                mark_h[i] = hz
-                x = points[i, 0]
-                y = points[i, 1]
-                mark_g[i, 0] = aff[0, 0] * x + aff[0, 1] * y + aff[0, 2]
-                mark_g[i, 1] = aff[1, 0] * x + aff[1, 1] * y + aff[1, 2]
-    return hits
-
-
-@njit(cache=True)
-def _link_segments(
-    grid: npt.NDArray[np.int64],
-    points: npt.NDArray[np.float64],
-    mark_g: npt.NDArray[np.float64],
-    link_distance: float,
-    wrap: bool,
-) -> npt.NDArray[np.float64]:
-    """Segments (L, 4) joining in-band hits of neighbouring rays (``grid[set, pitch]`` holds the
-    ray index or -1) whose 3D hit points lie within ``link_distance`` (pairs inside one cell
-    are left out: their cell is marked by the hits themselves)."""
-    ns, npch = grid.shape
-    out = np.empty((2 * ns * npch, 4), dtype=np.float64)
-    n = 0
-    ld2 = link_distance * link_distance
-    for k in range(ns):
-        for j in range(npch):
-            r0 = grid[k, j]
-            if r0 < 0:
-                continue
-            for nb in range(2):
-                if nb == 0:
-                    if j + 1 >= npch:
-                        continue
-                    r1 = grid[k, j + 1]
-                elif k + 1 < ns:
-                    r1 = grid[k + 1, j]
-                elif wrap:
-                    r1 = grid[0, j]
-                else:
-                    continue
-                if r1 < 0:
-                    continue
-                dx = points[r0, 0] - points[r1, 0]
-                dy = points[r0, 1] - points[r1, 1]
-                dz = points[r0, 2] - points[r1, 2]
-                same_cell = math.floor(mark_g[r0, 0]) == math.floor(mark_g[r1, 0]) and (
-                    math.floor(mark_g[r0, 1]) == math.floor(mark_g[r1, 1])
-                )
-                if not same_cell and dx * dx + dy * dy + dz * dz <= ld2:
-                    out[n, 0] = mark_g[r0, 0]
-                    out[n, 1] = mark_g[r0, 1]
-                    out[n, 2] = mark_g[r1, 0]
-                    out[n, 3] = mark_g[r1, 1]
-                    n += 1
-    return out[:n]
+# full projection kernels
 
 
 @njit(cache=True, inline="always")
@@ -735,6 +360,25 @@ def optical_to_head(poses: npt.ArrayLike) -> FloatArray:
 
 
 @dataclass(frozen=True, slots=True)
+class ClassifiedSweep:
+    """A sweep after the height-band classification, ready for the update.
+
+    Attributes:
+        rays: per-ray clearing stretches and marks.
+        lines: the yaw sets' horizontal lines on the layer's cells.
+        links: (L, 4) segments joining neighbouring in-band hits (cell coordinates).
+        head_h: the head's height above the floor (m).
+        hits: how many rays hit the mesh.
+    """
+
+    rays: SweepRays
+    lines: SetLines
+    links: FloatArray
+    head_h: float
+    hits: int
+
+
+@dataclass(frozen=True, slots=True)
 class SweepStats:
     """What one :meth:`VirtualLidar.observe` did."""
 
@@ -840,6 +484,10 @@ class VirtualLidar:
     ) -> Window:
         """Cast one sweep from ``head_pose`` and update the layer.
 
+        The sweep's steps (see :mod:`augmap.hmd.sweep`): ray generation (:meth:`rays`),
+        casting (``engine.intersect``), height-band classification (:meth:`classify`) and the
+        free/occupied update (:meth:`update`).
+
         Args:
             engine: ray engine on the mesh.
             head_pose: 4x4 head pose (x forward, y left, z up) in the mesh's frame.
@@ -849,7 +497,6 @@ class VirtualLidar:
         Returns:
             The window of cells that changed (empty when nothing did).
         """
-        cfg = self.config
         t = check_vertical_transform(frame_to_map)
         head = np.asarray(head_pose, dtype=np.float64)
         if head.shape != (4, 4) or not np.isfinite(head).all():
@@ -860,7 +507,23 @@ class VirtualLidar:
             self.last = SweepStats(0, 0, 0, 0, Window(0, 0, 0, 0))
             return self.last.window
         hits = engine.intersect(p, d)
-        head_h = p[2] - floor
+        sweep = self.classify(head, t, floor, d, idx, hits)
+        return self.update(sweep)
+
+    def classify(
+        self,
+        head: FloatArray,
+        frame_to_map: FloatArray,
+        floor: float,
+        directions: FloatArray,
+        idx: npt.NDArray[np.int64],
+        hits: RayHits,
+    ) -> ClassifiedSweep:
+        """Step 3: the height-band classification of a cast sweep, on the layer's cells."""
+        cfg = self.config
+        t = frame_to_map
+        p = head[:3, 3]
+        head_h = float(p[2] - floor)
         spec = self.spec
         # mesh-frame xy -> map xy -> cell coordinates, as one 2x3 affine
         co, so = math.cos(spec.origin[2]), math.sin(spec.origin[2])
@@ -868,7 +531,7 @@ class VirtualLidar:
         aff = np.empty((2, 3))
         aff[:, :2] = to_grid @ t[:2, :2]
         aff[:, 2] = to_grid @ (t[:2, 3] - np.asarray(spec.origin[:2]))
-        n = len(d)
+        n = len(directions)
         a = np.empty(n)
         b = np.empty(n)
         ray_s = np.empty(n)
@@ -876,13 +539,13 @@ class VirtualLidar:
         mark_xy = np.empty((n, 2))
         mark_h = np.empty(n)
         tanp = np.ascontiguousarray(self._tan_pitch[idx])
-        n_hits = _prepare_rays(
+        n_hits = classify_rays(
             np.ascontiguousarray(hits.distance, dtype=np.float64),
             np.ascontiguousarray(hits.points, dtype=np.float64),
             np.ascontiguousarray(hits.triangle, dtype=np.int64),
             np.ascontiguousarray(self._cos_pitch[idx]),
             tanp,
-            float(head_h),
+            head_h,
             float(floor),
             float(cfg.max_distance),
             float(cfg.z_min),
@@ -900,41 +563,43 @@ class VirtualLidar:
         og = aff[:, :2] @ p[:2] + aff[:, 2]
         set_yaw = self._yaws + head_heading(head)[2] + math.atan2(t[1, 0], t[0, 0]) - spec.origin[2]
         inv_res = 1.0 / spec.resolution
-        set_ux = np.cos(set_yaw) * inv_res
-        set_uy = np.sin(set_yaw) * inv_res
-        ray_set = np.ascontiguousarray(self._ray_set[idx])
-        links = self._links(idx, mark, hits.points, mark_xy)
-        out = np.zeros(4, dtype=np.int64)
-        p_ = cfg.params
-        n_cells = _sweep_update(
-            self.layer.logodds,
-            self.span_lo,
-            self.span_hi,
-            float(og[0]),
-            float(og[1]),
-            float(head_h),
-            set_ux,
-            set_uy,
-            ray_set,
+        lines = SetLines(
+            float(og[0]), float(og[1]), np.cos(set_yaw) * inv_res, np.sin(set_yaw) * inv_res
+        )
+        rays = SweepRays(
+            np.ascontiguousarray(self._ray_set[idx]),
             tanp,
             a,
             b,
             ray_s,
-            float(cfg.hit_margin),
             mark,
             np.ascontiguousarray(mark_xy[:, 0]),
             np.ascontiguousarray(mark_xy[:, 1]),
             mark_h,
-            links,
-            p_.l_free,
-            p_.l_occ,
-            p_.l_min,
-            p_.l_max,
-            float(logit(p_.free_thresh)),
+        )
+        links = self._links(idx, mark, hits.points, mark_xy)
+        return ClassifiedSweep(rays, lines, links, head_h, int(n_hits))
+
+    def update(self, sweep: ClassifiedSweep) -> Window:
+        """Step 4: apply a classified sweep to the layer; the window of cells that changed."""
+        cfg = self.config
+        p_ = cfg.params
+        out = np.zeros(4, dtype=np.int64)
+        n_cells = sweep_update(
+            self.layer.logodds,
+            self.span_lo,
+            self.span_hi,
+            sweep.rays,
+            sweep.lines,
+            sweep.links,
+            sweep.head_h,
+            float(cfg.hit_margin),
+            LogOddsStep(p_.l_free, p_.l_occ, p_.l_min, p_.l_max, float(logit(p_.free_thresh))),
             out,
         )
         win = Window(int(out[0]), int(out[1]), int(out[2]), int(out[3]))
-        self.last = SweepStats(len(d), int(n_hits), int(mark.sum()), int(n_cells), win)
+        n = len(sweep.rays.set)
+        self.last = SweepStats(n, sweep.hits, int(sweep.rays.mark.sum()), int(n_cells), win)
         return win
 
     def _links(
@@ -956,7 +621,7 @@ class VirtualLidar:
         full = np.full(ns * npch, -1, dtype=np.int64)
         full[idx[mark]] = np.flatnonzero(mark)
         wrap = self._yaws[-1] + self.config.yaw_step - self._yaws[0] >= 2 * math.pi - 1e-9
-        return _link_segments(
+        return link_segments(
             full.reshape(ns, npch),
             np.ascontiguousarray(points),
             np.ascontiguousarray(mark_g),
@@ -1048,13 +713,13 @@ class HmdMapper:
     def __init__(
         self,
         spec: GridSpec,
-        engine: RayEngine,
+        engine: RayEngine | None,
         alignment: HmdAlignment,
         config: HmdSensorConfig | None = None,
     ) -> None:
         self.lidar = VirtualLidar(spec, config)
         self.alignment = alignment
-        self.engines: list[RayEngine] = [engine]
+        self.engines: list[RayEngine] = [] if engine is None else [engine]
         self.observations: list[HmdObservation] = []
         self._used: dict[int, int] = {}  # epoch -> alignment version the layer was built with
 
@@ -1066,16 +731,27 @@ class HmdMapper:
     def config(self) -> HmdSensorConfig:
         return self.lidar.config
 
-    def set_engine(self, engine: RayEngine) -> None:
-        """A new mesh (the headset refined its spatial map): used by later sweeps."""
-        self.engines.append(engine)
+    def set_engine(self, engine: RayEngine, supersede: bool = False) -> None:
+        """A new mesh (the headset refined its spatial map): used by later sweeps.
+
+        With ``supersede`` the new mesh replaces the earlier ones for replays too (a mesh that
+        only grew: re-projecting old sweeps into it is better, and the old meshes are freed).
+        """
+        if supersede:
+            self.engines = [engine]
+            self.observations = [replace(o, engine=0) for o in self.observations]
+        else:
+            self.engines.append(engine)
 
     def observe(self, head_pose: npt.ArrayLike, stamp: float | None = None) -> Window:
         """One sweep from a head pose in the headset frame; the changed window.
 
-        Raises :class:`~augmap.errors.StateError` unless the alignment is tracking.
+        Raises :class:`~augmap.errors.StateError` unless the alignment is tracking and a mesh
+        has been given.
         """
         a = self.alignment.require_tracking()
+        if not self.engines:
+            raise StateError("no headset mesh yet: give one before sweeping")
         head = np.asarray(head_pose, dtype=np.float64)
         if head.shape != (4, 4) or not np.isfinite(head).all():
             raise InputError(f"head pose must be a finite 4x4 matrix, got shape {head.shape}")

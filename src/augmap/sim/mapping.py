@@ -326,8 +326,9 @@ def run_mapping(
     """
     require([m for m in REQUIRED_MODULES if not m.startswith("augmap.nav")])
     from augmap.edits.ops import parse_edit
+    from augmap.hmd.alignment import HmdAlignment
     from augmap.hmd.mesh import make_engine
-    from augmap.hmd.sensor import HmdSensorConfig, VirtualLidar
+    from augmap.hmd.sensor import HmdMapper, HmdSensorConfig
     from augmap.semantic.fusion import SemanticFusion
     from augmap.slam.mapper import Mapper
 
@@ -348,24 +349,8 @@ def run_mapping(
     mapper = Mapper(cfg.slam)
     wearer = Wearer(world.hmd)
     mesh_sensor = SpatialMeshSensor(world, cfg.hmd_mesh, labels=labels, seed=seed + 2)
-    vlidar = VirtualLidar(
-        spec,
-        HmdSensorConfig(
-            z_min=cfg.band[0],
-            z_max=cfg.band[1],
-            floor_z=0.0,
-            max_distance=4.0,
-            yaw_step=math.radians(1.0),
-            pitch_step=math.radians(1.5),
-            heading_cone=math.radians(cfg.hmd_cone_deg),
-        ),
-    )
-    engine: Any = None
-    engine_version = -1
     # The headset maps in its own world frame (origin where it started, z up); the wearer
-    # aligns it once by looking at the marker on the robot (T_map_hmd from the sighting).
-    from augmap.hmd.alignment import HmdAlignment
-
+    # aligns it by looking at the marker on the robot (T_map_hmd from the sighting).
     hx, hy, hz, hyaw = cfg.hmd_frame
     T_world_hmd = head_pose(hx, hy, hyaw, 0.0, hz)
     T_hmd_world = np.linalg.inv(T_world_hmd)
@@ -373,6 +358,21 @@ def run_mapping(
     T_robot_marker[:3, 3] = cfg.marker_on_robot
     T_robot_marker[:3, :3] = head_pose(0, 0, math.pi, 0.0, 0.0)[:3, :3]  # facing backwards
     align = HmdAlignment(marker_on_robot=T_robot_marker)
+    hmd = HmdMapper(
+        spec,
+        None,
+        align,
+        HmdSensorConfig(
+            z_min=cfg.band[0],
+            z_max=cfg.band[1],
+            floor_z=-hz,  # the floor in the headset's frame
+            max_distance=4.0,
+            yaw_step=math.radians(1.0),
+            pitch_step=math.radians(1.5),
+            heading_cone=math.radians(cfg.hmd_cone_deg),
+        ),
+    )
+    engine_version = -1
     noise_xy, noise_deg = cfg.marker_noise
     sighting = T_hmd_world @ pose2_to_pose3(robot.pose) @ T_robot_marker
     nx, ny, nz = (float(v) for v in rng.normal(0.0, noise_xy, 3))
@@ -436,10 +436,10 @@ def run_mapping(
                 if mesh_sensor.version != engine_version:
                     mesh = mesh_sensor.mesh()
                     mesh.apply_transform(T_hmd_world)  # the headset's mesh, in its frame
-                    engine = make_engine(mesh, "embree")
+                    hmd.set_engine(make_engine(mesh, "embree"), supersede=True)
                     engine_version = mesh_sensor.version
-            if engine is not None:
-                vlidar.observe(engine, head_hmd, frame_to_map=align.transform(), floor_z=-hz)
+            if hmd.engines:
+                hmd.observe(head_hmd, stamp=t)
         # -- the wearer's edits
         while pending and float(pending[0].get("time", 0.0)) <= t:
             e = dict(pending.pop(0))
@@ -460,7 +460,7 @@ def run_mapping(
         # -- compare with the ground truth
         if t >= next_eval:
             next_eval += cfg.eval_period
-            _push(session, mapper, spec, vlidar, fusion, est, wearer.head_pose(t))
+            _push(session, mapper, spec, hmd, fusion, est, wearer.head_pose(t))
             r_iou = free_iou(merged(session.layer("robot"), policy="robot_only"), truth)
             c_iou = free_iou(session.layer("augmented"), truth)
             timeline.append((t, r_iou, c_iou))
@@ -474,7 +474,7 @@ def run_mapping(
                 f"mapping t={t:5.1f}s  mesh {mesh_sensor.seen_faces} faces  "
                 f"objects {len(fusion.objects())}",
             )
-    _push(session, mapper, spec, vlidar, fusion, est, wearer.head_pose(t))
+    _push(session, mapper, spec, hmd, fusion, est, wearer.head_pose(t))
     return MappingResult(
         spec,
         truth,
@@ -509,14 +509,14 @@ def _push(
     session: Any,
     mapper: Any,
     spec: GridSpec,
-    vlidar: Any,
+    hmd: Any,
     fusion: Any,
     est: Pose2,
     head: npt.NDArray[np.float64],
 ) -> None:
     """Send the current robot map, HMD layer, objects and poses to the session."""
     session.set_robot_map(slam_layer(mapper, spec))
-    session.set_hmd_layer(vlidar.layer_int8())
+    session.set_hmd_layer(hmd.layer_int8())
     session.set_objects(object_footprints(fusion))
     session.set_robot_pose(est)
     session.set_hmd_pose(head)
