@@ -439,3 +439,53 @@ def test_acknowledged_edit_survives_kill_9(tmp_path: Path) -> None:
     np.testing.assert_array_equal(s.layer("augmented"), ref.layer("augmented"))
     np.testing.assert_array_equal(s.costmap(), ref.costmap())
     s.check_consistency()
+
+
+def test_out_of_range_grids_and_settings_change_nothing(tmp_path: Path) -> None:
+    db = tmp_path / "s.sqlite"
+    s = Session(SPEC, db=db, **KW)  # type: ignore[arg-type]
+    s.set_robot_map(robot_map())
+    s.apply_edits([RectangleEdit(Action.OCCUPY, (0.0, 0.0), (0.5, 0.5))], author="a")
+    v, aug, cost = s.version, s.layer("augmented"), s.costmap()
+    bad_specs = [
+        (GridSpec(1e-300, 4, 4), "resolution"),
+        (GridSpec(5000.0, 4, 4), "resolution"),
+        (GridSpec(0.05, 10_000, 10_000), "cells"),
+        (GridSpec(0.05, 4, 4, (1e12, 0.0, 0.0)), "origin"),
+    ]
+    for spec, word in bad_specs:
+        with pytest.raises(InputError, match=word):
+            s.set_robot_map(np.zeros(spec.shape, dtype=np.int8), spec)
+    with pytest.raises(InputError, match="inflation_radius must be at most"):
+        s.configure(inflation_radius=1e9)
+    with pytest.raises(InputError, match="beyond the map's bound"):
+        s.add_hmd_observation((0.0, 0.0), [[2.0**64, 0.0]])
+    assert s.version == v and s.spec == SPEC
+    np.testing.assert_array_equal(s.layer("augmented"), aug)
+    np.testing.assert_array_equal(s.costmap(), cost)
+    s.close()
+    r = Session.open(db)  # nothing half-written: the same session opens
+    assert r.spec == SPEC and r.version == v
+    np.testing.assert_array_equal(r.costmap(), cost)
+    r.close()
+
+
+def test_edits_beyond_the_bound_or_too_costly_are_refused() -> None:
+    s = Session(SPEC)
+    far = {"op": "stroke", "action": "occupy", "points": [[0, 0], [9e6, 1.0]], "width": 0.1}
+    with pytest.raises(InputError, match=r"edits\[0\]: the stroke edit spans .* edit bound"):
+        s.apply_edits({"edits": [far]})
+    zig = [[-0.9 if i % 2 else 4.9, -0.9 + 0.0002 * i] for i in range(20_000)]
+    costly = {"op": "stroke", "action": "occupy", "points": zig, "width": 4.0}
+    with pytest.raises(InputError, match="split it into smaller edits"):
+        s.apply_edits({"edits": [costly]})
+    assert s.edits() == []
+    # an edit accepted on a large map draws nothing once the map shrinks far below it
+    big = GridSpec(0.5, 400, 400, (-100.0, -100.0, 0.0))
+    s.set_robot_map(np.zeros(big.shape, dtype=np.int8), big)
+    s.apply_edits(
+        {"edits": [{"op": "circle", "action": "occupy", "center": [90, 90], "radius": 5}]}
+    )
+    s.set_robot_map(robot_map(), SPEC)
+    assert len(s.edits()) == 1 and (s.layer("edits") == -1).all()
+    s.check_consistency()

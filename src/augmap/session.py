@@ -86,7 +86,15 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.edits.log import EditLog, EditRaster, EditRecord
-from augmap.edits.ops import Edit, ParsedEdit, check_inside, fill_polygon, parse_edit, parse_edits
+from augmap.edits.ops import (
+    Edit,
+    ParsedEdit,
+    check_inside,
+    edit_bound,
+    fill_polygon,
+    parse_edit,
+    parse_edits,
+)
 from augmap.edits.store import Store
 from augmap.errors import InputError, StateError
 from augmap.geometry import Pose2, pose3_to_pose2
@@ -125,6 +133,58 @@ EVENT_HISTORY = 4096
 HMD_COMPACT_MIN = 1 << 20  # HMD patches (bytes) kept before they are folded into a snapshot
 HMD_P_MIN = 0.001  # int8 0 / 100 -> log-odds that convert back to exactly 0 / 100
 EMPTY = Window(0, 0, 0, 0)
+
+#: Bounds of a session's grid (checked before anything is stored): resolution (m/cell), cells,
+#: and the origin's distance from the frame's origin (m).
+MIN_RESOLUTION = 1e-3
+MAX_RESOLUTION = 1e3
+MAX_CELLS = 64_000_000
+MAX_ORIGIN_M = 1e7
+#: Largest robot or inflation radius (m).
+MAX_RADIUS_M = 100.0
+#: The attributes that hold the map state (replaced, never mutated, by a re-homing).
+_STATE = (
+    "_spec",
+    "_settings",
+    "_robot",
+    "_hmd",
+    "_hmd_i8",
+    "_raster",
+    "_obj",
+    "_obj_keep",
+    "_dyn",
+    "_dyn_obs",
+    "_dyn_entries",
+    "_keep",
+    "_aug",
+    "_prov",
+    "_cost",
+)
+
+
+def check_spec(spec: GridSpec, what: str = "map") -> GridSpec:
+    """Refuse a grid a session cannot hold: resolution, size and origin within the bounds above.
+
+    Raises:
+        InputError: naming the field and the bound.
+    """
+    if not (MIN_RESOLUTION <= spec.resolution <= MAX_RESOLUTION):
+        raise InputError(
+            f"{what}: resolution {spec.resolution:.6g} m/cell is outside "
+            f"{MIN_RESOLUTION:g}..{MAX_RESOLUTION:g} m/cell"
+        )
+    cells = spec.width * spec.height
+    if cells == 0 or cells > MAX_CELLS:
+        raise InputError(
+            f"{what}: a grid of {spec.width} x {spec.height} cells is outside 1..{MAX_CELLS} cells"
+        )
+    x, y, _ = spec.origin
+    if abs(x) > MAX_ORIGIN_M or abs(y) > MAX_ORIGIN_M:
+        raise InputError(
+            f"{what}: origin ({x:.6g}, {y:.6g}) m is farther than {MAX_ORIGIN_M:g} m from the "
+            "frame's origin"
+        )
+    return spec
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,6 +256,10 @@ class _Settings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
+        for name in ("robot_radius", "inflation_radius"):
+            v = getattr(self, name)
+            if v > MAX_RADIUS_M:
+                raise InputError(f"{name} must be at most {MAX_RADIUS_M:g} m, got {v!r}")
         if self.unknown not in UNKNOWN_OPTIONS:
             raise InputError(
                 f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {self.unknown!r}"
@@ -264,6 +328,7 @@ class Session:
             hmd_params or LogOddsParams(),
         )
         settings.check()
+        check_spec(spec)
         store = Store.create(db, spec, settings.to_json(), synchronous) if db is not None else None
         self._init(spec, settings, store)
         self._full_recompute()
@@ -295,6 +360,18 @@ class Session:
         self.robot_pose: Pose2 | None = None
         self.hmd_pose: Pose2 | None = None
         self.hmd_pose3: npt.NDArray[np.float64] | None = None
+
+    def _snapshot(self, copy_arrays: bool = False) -> dict[str, Any]:
+        """The map state, to put back if an update fails before it is committed."""
+        snap = {k: getattr(self, k) for k in _STATE}
+        if copy_arrays:
+            for k in ("_aug", "_prov", "_keep", "_dyn_obs", "_cost"):
+                snap[k] = snap[k].copy()
+        return snap
+
+    def _restore(self, snap: dict[str, Any]) -> None:
+        for k, v in snap.items():
+            setattr(self, k, v)
 
     # ------------------------------------------------------------------------------------------
     # opening
@@ -552,7 +629,7 @@ class Session:
         """Replace the robot layer; a different ``spec`` re-homes every layer onto it."""
         self._expire_and_notify()
         with self._lock:
-            new_spec = spec or self._spec
+            new_spec = check_spec(spec, "robot map") if spec is not None else self._spec
             arr = _check_layer(data, new_spec, "robot map")
             if new_spec != self._spec:
                 events = self._rehome(new_spec, arr)
@@ -577,12 +654,30 @@ class Session:
         else:
             hmd = _resample(self._hmd.logodds, old, spec, 0.0)
         hmd = hmd.astype(np.float32)
-        if self._store is not None:
-            with self._store.tx() as cur:
-                Store.put_meta(cur, "spec", spec.to_dict())
-                Store.put_layer(cur, "robot", spec, robot)
-                self._store.put_hmd_snapshot(cur, spec, hmd)
-                self._save_version(cur)
+        # the whole new state is computed first; it is committed only once nothing can fail,
+        # and put back as it was when anything does (all or nothing)
+        saved = self._snapshot()
+        try:
+            self._rehome_state(spec, robot, hmd, offset)
+            if self._store is not None:
+                with self._store.tx() as cur:
+                    Store.put_meta(cur, "spec", spec.to_dict())
+                    Store.put_layer(cur, "robot", spec, robot)
+                    self._store.put_hmd_snapshot(cur, spec, hmd)
+                    self._save_version(cur)
+        except BaseException:
+            self._restore(saved)
+            raise
+        full = spec.full_window()
+        return self._emit([("spec", full), *((name, full) for name in LAYERS)])
+
+    def _rehome_state(
+        self,
+        spec: GridSpec,
+        robot: I8Array,
+        hmd: npt.NDArray[np.float32],
+        offset: tuple[int, int] | None,
+    ) -> None:
         # dynamic cells follow the lattice when it is shared, else they are dropped
         entries: dict[str, _Dynamic] = {}
         if offset is not None:
@@ -608,8 +703,6 @@ class Session:
         self._aug = np.full(spec.shape, -1, dtype=np.int8)
         self._prov = np.zeros(spec.shape, dtype=np.uint8)
         self._full_recompute()
-        full = spec.full_window()
-        return self._emit([("spec", full), *((name, full) for name in LAYERS)])
 
     # ------------------------------------------------------------------------------------------
     # HMD
@@ -656,6 +749,13 @@ class Session:
             pts = pts[np.isfinite(pts).all(axis=1)]
             if len(pts) == 0:
                 return []
+            bx0, by0, bx1, by1 = edit_bound(self._spec)
+            far = (pts[:, 0] < bx0) | (pts[:, 0] > bx1) | (pts[:, 1] < by0) | (pts[:, 1] > by1)
+            if far.any():
+                raise InputError(
+                    f"hmd observation: {int(far.sum())} beam point(s) lie beyond the map's "
+                    f"bound (x {bx0:.6g}..{bx1:.6g}, y {by0:.6g}..{by1:.6g} m)"
+                )
             # one cell of margin: a beam ending exactly on a cell edge may touch the next cell
             pad = self._spec.resolution
             win = self._spec.window(
@@ -941,14 +1041,22 @@ class Session:
             d.update(
                 {k: (Policy.parse(v).value if k == "policy" else v) for k, v in kwargs.items()}
             )
-            new = _Settings.from_json(d)
+            try:
+                new = _Settings.from_json(d)
+            except (TypeError, ValueError, IndexError) as e:
+                raise InputError(f"settings: {e}") from None
             new.check()
-            if self._store is not None:
-                with self._store.tx() as cur:
-                    Store.put_meta(cur, "settings", new.to_json())
-                    self._save_version(cur)
-            self._settings = new
-            self._full_recompute()
+            saved = self._snapshot(copy_arrays=True)
+            try:
+                self._settings = new
+                self._full_recompute()
+                if self._store is not None:
+                    with self._store.tx() as cur:
+                        Store.put_meta(cur, "settings", new.to_json())
+                        self._save_version(cur)
+            except BaseException:
+                self._restore(saved)
+                raise
             full = self._spec.full_window()
             events = self._emit([("augmented", full), ("costmap", full)])
         return self._notify(events)

@@ -47,6 +47,8 @@ def session(tmp_path: Path) -> Iterator[Session]:
 
 
 def make_client(session: Session, **cfg: object) -> TestClient:
+    # the test client names itself "testserver" in Host (websockets always do)
+    cfg.setdefault("allowed_hosts", ("testserver",))
     return TestClient(create_app(session, ServerConfig(**cfg)))  # type: ignore[arg-type]
 
 

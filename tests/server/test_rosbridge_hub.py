@@ -483,3 +483,103 @@ def test_each_malformed_op_is_reported(frame: dict[str, Any]) -> None:
         assert wa.closed is None
 
     run(body)
+
+
+# -- per-connection limits ---------------------------------------------------------------------
+def test_fragment_bytes_are_bounded_per_connection_and_freed_on_close() -> None:
+    async def body() -> None:
+        hub = RosbridgeHub(max_fragment_bytes=10_000)
+        c, w = connect(hub)
+        await hub.receive(c, dumps({"op": "set_level", "level": "error"}))
+        for k in range(12):  # 12 unfinished messages of 1000 bytes each: 12 000 > 10 000
+            frag = {"op": "fragment", "id": f"m{k}", "data": "x" * 1000, "num": 0, "total": 2}
+            await hub.receive(c, dumps(frag))
+        errors = [o for o in w.ops() if o["op"] == "status"]
+        assert errors and "exceed 10000 bytes" in errors[-1]["msg"]
+        assert c.fragment_bytes <= 10_000
+        assert not c.closed
+        await hub.disconnect(c)
+        assert c.fragment_bytes == 0 and not c._inbound_fragments
+
+    run(body)
+
+
+def test_topics_created_by_a_connection_are_bounded_and_forgotten() -> None:
+    async def body() -> None:
+        hub = RosbridgeHub(max_topics_per_connection=5)
+        hub.add_topic("/map", "nav_msgs/OccupancyGrid", latched=True, server_owned=True)
+        base = set(hub.topics)
+        c, w = connect(hub, can_write=False)
+        await hub.receive(c, dumps({"op": "set_level", "level": "error"}))
+        for k in range(8):
+            await hub.receive(c, dumps({"op": "subscribe", "topic": f"/t{k}"}))
+        await hub.receive(c, dumps({"op": "subscribe", "topic": "/map"}))  # exists: no count
+        assert len(set(hub.topics) - base) == 5
+        msgs = [o["msg"] for o in w.ops() if o["op"] == "status"]
+        assert len(msgs) == 3 and all("created 5 topics" in m for m in msgs)
+        # a connection without the token cannot advertise (create typed topics) at all
+        await hub.receive(c, dumps({"op": "advertise", "topic": "/x", "type": "std_msgs/String"}))
+        assert "/x" not in hub.topics and "token" in w.ops()[-1]["msg"]
+        await hub.receive(c, dumps({"op": "unsubscribe", "topic": "/t0"}))
+        assert "/t0" not in hub.topics
+        await hub.disconnect(c)
+        assert set(hub.topics) == base  # everything the client brought in is gone
+        # a topic another client advertises stays while that client is connected
+        a, _ = connect(hub)
+        b, _ = connect(hub)
+        await hub.receive(
+            a, dumps({"op": "advertise", "topic": "/chat", "type": "std_msgs/String"})
+        )
+        await hub.receive(b, dumps({"op": "subscribe", "topic": "/chat"}))
+        await hub.disconnect(b)
+        assert "/chat" in hub.topics
+        await hub.disconnect(a)
+        assert "/chat" not in hub.topics
+
+    run(body)
+
+
+def test_queued_bytes_are_bounded_per_connection() -> None:
+    async def body() -> None:
+        hub = RosbridgeHub(max_queued_bytes=50_000, max_backlog=10_000)
+        hub.add_topic("/big", "std_msgs/String", server_owned=True)
+        slow, _ = connect(hub, delay=5.0)  # never finishes a send in this test
+        await hub.receive(slow, dumps({"op": "subscribe", "topic": "/big"}))
+        payload = "y" * 10_000
+        for _ in range(8):
+            m = string_msg(payload)
+            m.text("ros2")
+            hub.publish("/big", m)
+            await settle(0.001)
+        await settle(0.05)
+        assert slow.dropped and slow.key not in hub.connections
+        assert slow.queued_bytes == 0  # released with its queues
+        assert hub.dropped_slow == 1
+
+    run(body)
+
+
+def test_a_fault_in_a_handler_answers_with_a_status() -> None:
+    async def body() -> None:
+        hub = RosbridgeHub()
+
+        async def handler(conn: Connection, msg: Any) -> TopicMessage | None:
+            raise ZeroDivisionError("a bug")
+
+        hub.add_topic("/augmap/edits", "std_msgs/String", handler=handler)
+        c, w = connect(hub)
+        await hub.receive(c, dumps({"op": "set_level", "level": "error"}))
+        await hub.receive(
+            c, dumps({"op": "publish", "id": 7, "topic": "/augmap/edits", "msg": {"data": "x"}})
+        )
+        (st,) = w.ops()
+        assert st["op"] == "status" and st["id"] == 7 and "ZeroDivisionError" in st["msg"]
+        assert not c.closed
+        await hub.receive(
+            c, '{"op": "publish", "topic": "/t", "msg": {"a": ' + "[" * 200 + "]" * 200 + "}}"
+        )
+        assert "nested deeper" in w.ops()[-1]["msg"]
+        await hub.receive(c, b'{"op": "publish", "msg": {"data": "\\ud800"}}')
+        assert "surrogate" in w.ops()[-1]["msg"]
+
+    run(body)

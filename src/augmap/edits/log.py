@@ -14,7 +14,8 @@ code (``NONE``, ``FREE``, ``OCCUPIED``, ``UNKNOWN``) and the keep-out flag, obta
 the active edits in log order (later edits paint over earlier ones; ``clear`` resets both). A new
 edit paints only its own cells; an undo or redo repaints only the undone edit's window from the
 active edits that overlap it, so both cost O(the edit's area x overlapping edits), not O(map).
-A new or grown map gets a fresh raster (the edits are in metres).
+A new or grown map gets a fresh raster (the edits are in metres). An edit that reaches beyond the
+edit bound of the raster's grid (accepted on an earlier, larger map) paints nothing on it.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from augmap.edits.ops import Action, Edit
+from augmap.edits.ops import Action, Edit, EditBoundsError, check_bounds
 from augmap.grid.spec import GridSpec, Window
 
 U8Array = npt.NDArray[np.uint8]
@@ -157,12 +158,19 @@ class EditRaster:
     def _window_of(self, rec: EditRecord) -> Window:
         win = self._windows.get(rec.id)
         if win is None:
-            win = self.spec.window(rec.edit.bbox())
+            try:
+                check_bounds(rec.edit, self.spec)
+                win = self.spec.window(rec.edit.bbox())
+            except EditBoundsError:
+                win = Window(0, 0, 0, 0)
             self._windows[rec.id] = win
         return win
 
     def _paint(self, edit: Edit, clip: Window | None) -> Window:
-        win, mask = edit.rasterize(self.spec, clip)
+        try:
+            win, mask = edit.rasterize(self.spec, clip)
+        except EditBoundsError:
+            return Window(0, 0, 0, 0)
         if win.empty:
             return win
         sl = win.slices

@@ -19,12 +19,25 @@ edit's bounding box, so an edit costs O(its area)):
   and every cell the centre line passes through, so even a zero-width wall is connected;
 - cells take the cell containing each point.
 
-Validation (the JSON form, :func:`parse_edits`): coordinates must be finite numbers (NaN and inf
-are rejected), widths >= 0, radii > 0, polygons need 3 points, lines exactly 2, strokes at least
-1; unknown fields are rejected; errors name the edit's index and the field. Edits partly outside
-a map are clipped to it (only cells inside are written); an edit that covers no cell of the map
-is rejected by :func:`check_inside` (the session calls it when an edit is accepted). Edits stay in
-metres, so a map that grows or is re-optimised re-rasterises them.
+Validation happens in two steps, both before any cell is computed:
+
+1. the JSON form (:func:`parse_edits`, no map needed): coordinates are finite numbers (not
+   strings or booleans) with ``|x|, |y| <=`` :data:`MAX_COORD_M`; widths and thicknesses in
+   ``[0,`` :data:`MAX_SIZE_M` ``]``, radii in ``(0,`` :data:`MAX_SIZE_M` ``]``; at most
+   :data:`MAX_POINTS` vertices; polygons need 3 points, lines exactly 2, strokes at least 1;
+   unknown fields are rejected; ``-0.0`` reads as ``0.0``; errors name the edit's index and the
+   field and quote the value shortly;
+2. against the map (:func:`check_bounds`, called by :func:`check_inside`, which the session runs
+   when it accepts an edit): the edit's bounding box (vertices, plus half the width or the
+   radius) must lie inside the *edit bound* of the grid, the grid's bounding box grown on every
+   side by :func:`edit_margin` (its longer side, at least :data:`MIN_MARGIN_M`), so cell
+   coordinates stay small whatever the input; and the rasterisation work it would cost (cells
+   visited, :func:`raster_work`) must stay under :data:`MAX_RASTER_WORK`.
+
+Edits partly outside a map are clipped to it (only cells inside are written); an edit that covers
+no cell of the map is rejected by :func:`check_inside`. Edits stay in metres, so a map that grows
+or is re-optimised re-rasterises them; an edit accepted on an earlier, larger map that now reaches
+beyond the edit bound is kept in the log but draws nothing on the current grid.
 
 The gaze helper :func:`gaze_cell` intersects the AR wearer's heading ray with the floor plane.
 """
@@ -47,11 +60,27 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 from augmap.errors import InputError
 from augmap.grid.raytrace import trace_cells
 from augmap.grid.spec import BBox, GridSpec, Window
+from augmap.jsonio import MAX_JSON_BYTES, loads_bounded, short_repr
 
 Point = tuple[float, float]
 BoolArray = npt.NDArray[np.bool_]
 
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "edits.schema.json"
+
+#: Largest ``|x|`` or ``|y|`` of an edit vertex (m): beyond any map, small enough for any kernel.
+MAX_COORD_M = 1.0e7
+#: Largest width, thickness or radius (m).
+MAX_SIZE_M = 1.0e5
+#: Most vertices in one edit.
+MAX_POINTS = 100_000
+#: Smallest margin (m) of the edit bound around a grid (see :func:`edit_margin`).
+MIN_MARGIN_M = 10.0
+#: Most cells one edit's rasterisation may visit (about a second of work at the worst).
+MAX_RASTER_WORK = 64_000_000
+
+
+class EditBoundsError(InputError):
+    """An edit outside the edit bound of a grid, or too costly to draw on it."""
 
 
 class Action(StrEnum):
@@ -87,7 +116,12 @@ class Edit:
 
         The window is the edit's bounding box on ``spec`` (clipped to the grid and to ``clip``);
         it may be empty when the edit lies outside.
+
+        Raises:
+            EditBoundsError: the edit reaches beyond the grid's edit bound or would cost more
+                than :data:`MAX_RASTER_WORK` (see :func:`check_bounds`); nothing is computed.
         """
+        check_bounds(self, spec)
         win = _spec_window(spec, self.bbox())
         if clip is not None:
             win = Window(
@@ -250,7 +284,7 @@ class CircleEdit(Edit):
     def _mask(self, spec: GridSpec, win: Window) -> BoolArray:
         c = _grid_xy(spec, (self.center,), win)[0]
         r = self.radius / spec.resolution
-        yy, xx = np.mgrid[0 : win.height, 0 : win.width]
+        yy, xx = np.ogrid[0 : win.height, 0 : win.width]
         return np.asarray((xx + 0.5 - c[0]) ** 2 + (yy + 0.5 - c[1]) ** 2 <= r * r)
 
     def to_json(self) -> dict[str, Any]:
@@ -350,8 +384,10 @@ def _capsules(spec: GridSpec, win: Window, pts: Sequence[Point], half_width: flo
 # ---------------------------------------------------------------------------------------------
 # JSON form (pydantic) and the published schema
 # ---------------------------------------------------------------------------------------------
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-XY = tuple[Finite, Finite]
+Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+Coord = Annotated[float, Field(allow_inf_nan=False, strict=True, ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Size = Annotated[float, Field(allow_inf_nan=False, strict=True, ge=0.0, le=MAX_SIZE_M)]
+XY = tuple[Coord, Coord]
 ActionName = Literal["occupy", "free", "unknown", "keepout", "clear"]
 
 
@@ -374,15 +410,19 @@ class CellsModel(_EditModel):
     """The cells under each point."""
 
     op: Literal["cells"]
-    points: list[XY] = Field(min_length=1, description="[[x, y], ...] map-frame metres")
+    points: list[XY] = Field(
+        min_length=1, max_length=MAX_POINTS, description="[[x, y], ...] map-frame metres"
+    )
 
 
 class StrokeModel(_EditModel):
     """A polyline drawn with a brush of ``width`` metres."""
 
     op: Literal["stroke"]
-    points: list[XY] = Field(min_length=1, description="[[x, y], ...] map-frame metres")
-    width: Finite = Field(default=0.0, ge=0.0, description="brush width (m); 0: one cell wide")
+    points: list[XY] = Field(
+        min_length=1, max_length=MAX_POINTS, description="[[x, y], ...] map-frame metres"
+    )
+    width: Size = Field(default=0.0, description="brush width (m); 0: one cell wide")
 
 
 class LineModel(_EditModel):
@@ -390,14 +430,16 @@ class LineModel(_EditModel):
 
     op: Literal["line"]
     points: list[XY] = Field(min_length=2, max_length=2, description="[[x0, y0], [x1, y1]] (m)")
-    thickness: Finite = Field(default=0.0, ge=0.0, description="wall thickness (m); 0: one cell")
+    thickness: Size = Field(default=0.0, description="wall thickness (m); 0: one cell")
 
 
 class PolygonModel(_EditModel):
     """A closed polygon (even-odd rule)."""
 
     op: Literal["polygon"]
-    points: list[XY] = Field(min_length=3, description="[[x, y], ...] map-frame metres")
+    points: list[XY] = Field(
+        min_length=3, max_length=MAX_POINTS, description="[[x, y], ...] map-frame metres"
+    )
 
 
 class RectangleModel(_EditModel):
@@ -412,7 +454,7 @@ class CircleModel(_EditModel):
 
     op: Literal["circle"]
     center: XY = Field(description="[x, y] map-frame metres")
-    radius: Finite = Field(gt=0.0, description="radius (m)")
+    radius: Size = Field(gt=0.0, description="radius (m)")
 
 
 EditModel = Annotated[
@@ -431,22 +473,31 @@ class EditsFile(BaseModel):
 _ONE = TypeAdapter(EditModel)
 
 
+def _pt(p: tuple[float, float]) -> Point:
+    # + 0.0 turns -0.0 into 0.0: the same edit has one JSON form
+    return (float(p[0]) + 0.0, float(p[1]) + 0.0)
+
+
+def _pts(points: list[tuple[float, float]]) -> tuple[Point, ...]:
+    return tuple(_pt(p) for p in points)
+
+
 def edit_from_model(m: BaseModel) -> Edit:
     a = Action(m.action)  # type: ignore[attr-defined]
     if isinstance(m, CellsModel):
-        return CellsEdit(a, tuple((float(x), float(y)) for x, y in m.points))
+        return CellsEdit(a, _pts(m.points))
     if isinstance(m, StrokeModel):
-        return StrokeEdit(a, tuple((float(x), float(y)) for x, y in m.points), float(m.width))
+        return StrokeEdit(a, _pts(m.points), float(m.width) + 0.0)
     if isinstance(m, LineModel):
-        (x0, y0), (x1, y1) = m.points
-        return LineEdit(a, (x0, y0), (x1, y1), float(m.thickness))
+        p0, p1 = m.points
+        return LineEdit(a, _pt(p0), _pt(p1), float(m.thickness) + 0.0)
     if isinstance(m, PolygonModel):
-        return PolygonEdit(a, tuple((float(x), float(y)) for x, y in m.points))
+        return PolygonEdit(a, _pts(m.points))
     if isinstance(m, RectangleModel):
-        (x0, y0), (x1, y1) = m.points
-        return RectangleEdit(a, (x0, y0), (x1, y1))
+        p0, p1 = m.points
+        return RectangleEdit(a, _pt(p0), _pt(p1))
     if isinstance(m, CircleModel):
-        return CircleEdit(a, (float(m.center[0]), float(m.center[1])), float(m.radius))
+        return CircleEdit(a, _pt(m.center), float(m.radius))
     raise TypeError(f"not an edit model: {type(m).__name__}")
 
 
@@ -467,7 +518,7 @@ def _format_error(e: ValidationError, where: str) -> str:
             loc = loc[1:]
         field = ".".join(loc) or "(edit)"
         value = err.get("input")
-        parts.append(f"{where}: field '{field}': {err['msg']} (got {value!r})")
+        parts.append(f"{where}: field '{field}': {err['msg']} (got {short_repr(value)})")
     return "; ".join(parts)
 
 
@@ -504,17 +555,24 @@ def parse_edits(obj: Any, source: str | None = None) -> list[ParsedEdit]:
     return [parse_edit(item, i, source) for i, item in enumerate(items)]
 
 
-def load_edits_file(path: str | Path) -> list[ParsedEdit]:
-    """Read and validate an EDITS.json file (errors name the file, index and field)."""
+def load_edits_file(path: str | Path, max_bytes: int = MAX_JSON_BYTES) -> list[ParsedEdit]:
+    """Read and validate an EDITS.json file (errors name the file, index and field).
+
+    The file is read as bounded JSON (:func:`augmap.jsonio.loads_bounded`: at most
+    ``max_bytes``, UTF-8, no NaN/inf or overflowing numbers, limited nesting).
+    """
     p = Path(path)
     try:
-        text = p.read_text()
+        size = p.stat().st_size
+        if size > max_bytes:
+            raise InputError(
+                f"{p}: the edits file has {size} bytes, more than the limit of {max_bytes}"
+            )
+        raw = p.read_bytes()
     except OSError as e:
         raise InputError(f"{p}: cannot read edits file ({e.strerror})") from e
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"{p}: not valid JSON: line {e.lineno} column {e.colno}: {e.msg}") from e
+    # non-finite numbers decode, to be refused below naming the edit and field
+    doc = loads_bounded(raw, str(p), max_bytes, allow_overflow=True, allow_constants=True)
     return parse_edits(doc, source=str(p))
 
 
@@ -539,12 +597,85 @@ def write_schema(path: str | Path = SCHEMA_PATH) -> Path:
     return p
 
 
+def edit_margin(spec: GridSpec) -> float:
+    """Margin (m) of the edit bound around ``spec``: its longer side, at least MIN_MARGIN_M."""
+    return max(MIN_MARGIN_M, *spec.size_m)
+
+
+def edit_bound(spec: GridSpec) -> BBox:
+    """The map-frame box every edit on ``spec`` must lie in (the grid's box plus the margin)."""
+    m = edit_margin(spec)
+    x0, y0, x1, y1 = spec.bbox()
+    return (x0 - m, y0 - m, x1 + m, y1 + m)
+
+
+def _segments_work(spec: GridSpec, pts: Sequence[Point], half_width: float) -> float:
+    """Cells the capsule kernel visits for a polyline: per segment, its (clipped) box."""
+    g = spec.world_to_grid(np.asarray(pts, dtype=np.float64).reshape(-1, 2))
+    r = half_width / spec.resolution + 1.0
+    a = g[:-1] if len(g) > 1 else g
+    b = g[1:] if len(g) > 1 else g
+    x0 = np.clip(np.minimum(a[:, 0], b[:, 0]) - r, 0, spec.width)
+    x1 = np.clip(np.maximum(a[:, 0], b[:, 0]) + r, 0, spec.width)
+    y0 = np.clip(np.minimum(a[:, 1], b[:, 1]) - r, 0, spec.height)
+    y1 = np.clip(np.maximum(a[:, 1], b[:, 1]) + r, 0, spec.height)
+    boxes = float(((x1 - x0 + 1) * (y1 - y0 + 1)).sum())
+    trace = float((np.abs(b - a).sum(axis=1) + 3).sum())
+    return boxes + trace
+
+
+def raster_work(edit: Edit, spec: GridSpec) -> float:
+    """About how many cells rasterising ``edit`` on ``spec`` visits (an upper bound).
+
+    Only meaningful for an edit inside the edit bound (:func:`check_bounds` checks that first).
+    """
+    win = spec.window(edit.bbox())
+    cells = float(max(win.width, 0) * max(win.height, 0))
+    if isinstance(edit, CellsEdit):
+        return float(len(edit.points))
+    if isinstance(edit, StrokeEdit):
+        return _segments_work(spec, edit.points, edit.width / 2.0)
+    if isinstance(edit, LineEdit):
+        return _segments_work(spec, (edit.start, edit.end), edit.thickness / 2.0)
+    if isinstance(edit, PolygonEdit):
+        return cells + float(max(win.height, 0)) * len(edit.points)
+    return cells + 4.0 * max(win.height, 0)
+
+
+def check_bounds(edit: Edit, spec: GridSpec, where: str = "edit") -> None:
+    """Refuse an edit that reaches beyond ``spec``'s edit bound or costs too much to draw.
+
+    Raises:
+        EditBoundsError: naming the edit's extent, the bound, or the work it would take.
+    """
+    x0, y0, x1, y1 = edit.bbox()
+    bx0, by0, bx1, by1 = edit_bound(spec)
+    if not (
+        math.isfinite(x0 + y0 + x1 + y1) and x0 >= bx0 and y0 >= by0 and x1 <= bx1 and y1 <= by1
+    ):
+        raise EditBoundsError(
+            f"{where}: the {edit.op} edit spans x {x0:.6g}..{x1:.6g}, y {y0:.6g}..{y1:.6g} m, "
+            f"beyond the edit bound of this map (x {bx0:.6g}..{bx1:.6g}, y {by0:.6g}..{by1:.6g} "
+            f"m: the map plus {edit_margin(spec):.6g} m on every side)"
+        )
+    work = raster_work(edit, spec)
+    if work > MAX_RASTER_WORK:
+        raise EditBoundsError(
+            f"{where}: the {edit.op} edit would visit about {work:.3g} cells to draw, more than "
+            f"the limit of {MAX_RASTER_WORK:.3g}: split it into smaller edits"
+        )
+
+
 def check_inside(edit: Edit, spec: GridSpec, where: str = "edit") -> Window:
-    """The edit's window on ``spec``; InputError when it covers no cell of the map."""
-    win, mask = edit.rasterize(spec)
-    if win.empty or not mask.any():
-        x0, y0, x1, y1 = edit.bbox()
-        mx0, my0, mx1, my1 = spec.bbox()
+    """The edit's window on ``spec``; InputError when it is out of bounds (:func:`check_bounds`)
+    or covers no cell of the map."""
+    x0, y0, x1, y1 = edit.bbox()
+    mx0, my0, mx1, my1 = spec.bbox()
+    apart = x1 < mx0 or x0 > mx1 or y1 < my0 or y0 > my1
+    if not apart:
+        check_bounds(edit, spec, where)
+        win, mask = edit.rasterize(spec)
+    if apart or win.empty or not mask.any():
         raise InputError(
             f"{where}: the {edit.op} edit covers no cell of the map (edit spans "
             f"x {x0:.3f}..{x1:.3f}, y {y0:.3f}..{y1:.3f}; the map spans "

@@ -17,7 +17,10 @@ Routes (see ``/docs`` and ``/openapi.json``):
 
 Security: a token (``ServerConfig.token``) makes every write require ``Authorization: Bearer
 <token>`` (or ``?token=`` for websockets and links); reads stay open. The CLI refuses a
-non-loopback host without a token.
+non-loopback host without a token. Token or not, web pages of other origins can neither write
+nor open websockets, and a foreign ``Host`` (DNS rebinding) is refused
+(:mod:`augmap.server.security`); JSON bodies need ``Content-Type: application/json``. Every
+client input is checked before it reaches the session; no client input gets a 5xx answer.
 """
 
 from __future__ import annotations
@@ -51,10 +54,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from augmap.errors import AugmapError, InputError, NotAvailableError, StateError
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec, Window
+from augmap.jsonio import JsonSyntaxError, loads_bounded
 from augmap.server import rosmsg
 from augmap.server.rosbridge import Connection, RosbridgeHub, TopicMessage, serve_websocket
 from augmap.server.rosmsg import Dialect
-from augmap.server.ws import DeltaHub
+from augmap.server.security import OriginGuard, OriginPolicy, is_json_content_type
+from augmap.server.ws import DeltaClient, DeltaHub
 
 log = logging.getLogger("augmap.server")
 T = TypeVar("T")
@@ -82,6 +87,16 @@ class ServerConfig:
         rosbridge_dialect: what ``/rosbridge`` speaks when a type string does not say.
         fragment_size: split rosbridge frames longer than this (None: never).
         author: the default author of edits without one.
+        allow_origins: web page origins (``http://host:port``) allowed to write besides the
+            server's own pages.
+        allowed_hosts: host names accepted in ``Host`` besides loopback names.
+        check_host: refuse foreign ``Host`` headers (off for a server on a public interface).
+        max_map_pixels: largest robot map image or grid accepted (pixels), checked from the
+            image header before decoding.
+        max_json_depth: deepest nesting of a JSON body.
+        rosbridge_topics_per_connection: topics one rosbridge connection may create.
+        rosbridge_fragment_bytes: bytes of unfinished fragments one connection may hold.
+        rosbridge_queued_bytes: bytes queued for one rosbridge connection before it is dropped.
     """
 
     token: str | None = None
@@ -95,6 +110,18 @@ class ServerConfig:
     rosbridge_dialect: Dialect = "ros2"
     fragment_size: int | None = None
     author: str = "anonymous"
+    allow_origins: tuple[str, ...] = ()
+    allowed_hosts: tuple[str, ...] = ()
+    check_host: bool = True
+    max_map_pixels: int = 16_000_000
+    max_json_depth: int = 64
+    rosbridge_topics_per_connection: int = 256
+    rosbridge_fragment_bytes: int = 64 * 1024 * 1024
+    rosbridge_queued_bytes: int = 256 * 1024 * 1024
+
+    def __post_init__(self) -> None:
+        if self.token is not None and not self.token.strip():
+            raise ValueError("the token must not be empty or whitespace")
 
 
 class ApiError(AugmapError):
@@ -516,24 +543,51 @@ def objects_geojson(session: Any) -> dict[str, Any]:
 
 
 # -- helpers at the HTTP boundary --
-def _reject_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not a number JSON allows")
+def parse_json(raw: bytes | str, where: str = "request body", max_depth: int = 64) -> Any:
+    """Bounded JSON (:func:`augmap.jsonio.loads_bounded`): UTF-8, no NaN/Infinity or numbers
+    beyond a float, limited nesting, no lone surrogates; 400 for bytes that are not JSON, 422
+    for values refused (errors name the line and column, or the field)."""
+    try:
+        # numbers beyond a float decode as inf: every consumer refuses it naming its field
+        return loads_bounded(
+            raw, where, max_bytes=len(raw) + 1, max_depth=max_depth, allow_overflow=True
+        )
+    except JsonSyntaxError as e:
+        raise ApiError(400, str(e)) from None
+    except InputError as e:
+        raise ApiError(422, str(e)) from None
 
 
-def parse_json(raw: bytes, where: str = "request body") -> Any:
-    """Strict JSON: UTF-8, no NaN/Infinity; errors name the line and column."""
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ApiError(400, f"{where}: not UTF-8 ({e.reason} at byte {e.start})") from None
-    try:
-        return json.loads(text, parse_constant=_reject_constant)
-    except json.JSONDecodeError as e:
+def error_answer(e: BaseException) -> tuple[int, str]:
+    """(HTTP status, message) of an exception, the same for REST, ``/ws`` and rosbridge."""
+    if isinstance(e, ApiError):
+        return e.status, str(e)
+    if isinstance(e, InputError):
+        return 422, str(e)
+    if isinstance(e, StateError):
+        return 409, str(e)
+    if isinstance(e, NotAvailableError):
+        return 501, str(e)
+    if isinstance(e, AugmapError):
+        return 400, str(e)
+    if isinstance(e, RecursionError):
+        return 422, "input nested too deeply"
+    if isinstance(e, ValueError | OverflowError):
+        return 422, f"invalid value: {str(e)[:200]}"
+    if isinstance(e, MemoryError):
+        return 413, "the request needs more memory than the server has"
+    raise e
+
+
+def require_json_content(request: Request) -> None:
+    """415 unless the body is declared JSON (browsers send text/plain across origins freely)."""
+    ctype = request.headers.get("content-type")
+    if not is_json_content_type(ctype):
         raise ApiError(
-            400, f"{where}: malformed JSON at line {e.lineno} column {e.colno}: {e.msg}"
-        ) from None
-    except ValueError as e:
-        raise ApiError(422, f"{where}: {e}") from None
+            415,
+            f"expected a JSON body with Content-Type: application/json, got "
+            f"{(ctype or 'no Content-Type')[:80]!r}",
+        )
 
 
 async def read_body(request: Request, limit: int) -> bytes:
@@ -677,13 +731,18 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
         config: limits, token and rosbridge options.
     """
     cfg = config or ServerConfig()
-    deltas = DeltaHub(max_queue=cfg.ws_queue, send_timeout=cfg.send_timeout)
+    deltas = DeltaHub(
+        max_queue=cfg.ws_queue, send_timeout=cfg.send_timeout, max_frame=cfg.max_json_bytes
+    )
     bridge = RosbridgeHub(
         default_dialect=cfg.rosbridge_dialect,
         fragment_size=cfg.fragment_size,
         max_backlog=cfg.rosbridge_backlog,
         send_timeout=cfg.send_timeout,
         max_inbound=max(cfg.max_upload_bytes, cfg.max_json_bytes),
+        max_topics_per_connection=cfg.rosbridge_topics_per_connection,
+        max_fragment_bytes=cfg.rosbridge_fragment_bytes,
+        max_queued_bytes=cfg.rosbridge_queued_bytes,
     )
     runner = SessionRunner(session, deltas, bridge)
     work = tempfile.TemporaryDirectory(prefix="augmap-serve-")
@@ -716,6 +775,17 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     app.state.bridge = bridge
     app.state.deltas = deltas
     app.state.config = cfg
+    policy = OriginPolicy.build(cfg.allow_origins, cfg.allowed_hosts, cfg.check_host)
+    if cfg.allow_origins:
+        from starlette.middleware.cors import CORSMiddleware
+
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=list(cfg.allow_origins),
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "Content-Type", "X-Augmap-Author"],
+        )
+    app.add_middleware(OriginGuard, policy=policy)  # outermost: before CORS and every route
 
     # -- errors --
     @app.exception_handler(ApiError)
@@ -737,6 +807,14 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     @app.exception_handler(AugmapError)
     async def _aug_error(request: Request, e: AugmapError) -> JSONResponse:
         return JSONResponse({"error": str(e)}, status_code=400)
+
+    async def _value_error(request: Request, e: Exception) -> JSONResponse:
+        status, why = error_answer(e)
+        log.info("%s %s: %s", request.method, request.url.path, why)
+        return JSONResponse({"error": why}, status_code=status)
+
+    for _exc in (RecursionError, OverflowError, ValueError, MemoryError):
+        app.add_exception_handler(_exc, _value_error)
 
     from fastapi.exceptions import RequestValidationError
 
@@ -767,7 +845,11 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
             )
 
     async def json_body(request: Request) -> Any:
-        return parse_json(await read_body(request, cfg.max_json_bytes))
+        require_json_content(request)
+        raw = await read_body(request, cfg.max_json_bytes)
+        if len(raw) > 256 * 1024:  # large bodies decode off the event loop
+            return await asyncio.to_thread(parse_json, raw, "request body", cfg.max_json_depth)
+        return parse_json(raw, "request body", cfg.max_json_depth)
 
     # -- reads --
     @app.get("/healthz", tags=["meta"])
@@ -952,7 +1034,8 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
         raw = await read_body(request, cfg.max_json_bytes)
         author = None
         if raw.strip():
-            body = parse_json(raw)
+            require_json_content(request)
+            body = parse_json(raw, "request body", cfg.max_json_depth)
             if not isinstance(body, dict) or set(body) - {"author"}:
                 raise ApiError(422, f'{which}: body must be {{"author": <name or null>}}')
             author = body.get("author")
@@ -1011,8 +1094,17 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
             data, spec = await _map_from_upload(request, cfg, Path(work.name))
         else:
             obj = await json_body(request)
+            if isinstance(obj, dict) and isinstance(obj.get("info"), dict):
+                info = obj["info"]
+                w, h = info.get("width"), info.get("height")
+                if isinstance(w, int) and isinstance(h, int) and w * h > cfg.max_map_pixels:
+                    raise ApiError(
+                        413,
+                        f"map: a grid of {w} x {h} cells is more than the budget of "
+                        f"{cfg.max_map_pixels} (augmap serve --max-map-pixels N raises it)",
+                    )
             try:
-                g = rosmsg.parse_occupancy_grid(obj, "map")
+                g = await asyncio.to_thread(rosmsg.parse_occupancy_grid, obj, "map")
             except InputError as e:
                 raise ApiError(422, str(e)) from None
             data, spec = g.data, g.spec
@@ -1216,7 +1308,40 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
                     code=1008, reason=f"since: not an integer: {since_raw[:20]!r}"
                 )
                 return
-        await deltas.serve(websocket, lambda: runner.catch_up(since))
+        can_write = authorised(websocket.query_params.get("token") or _ws_bearer(websocket))
+        await deltas.serve(websocket, lambda: runner.catch_up(since), can_write)
+
+    def ws_handler(
+        which: str,
+    ) -> Callable[[DeltaClient, dict[str, Any]], Awaitable[dict[str, Any]]]:
+        async def handle(client: DeltaClient, msg: dict[str, Any]) -> dict[str, Any]:
+            try:
+                if not client.can_write:
+                    raise ApiError(
+                        401, f"/ws {which}: this server requires a token for writes (?token=)"
+                    )
+                if which == "edits":
+                    extra = set(msg) - {"type", "id", "edits", "author"}
+                    if extra:
+                        raise ApiError(422, f"/ws edits: unknown fields {sorted(extra)}")
+                    body = {"edits": msg.get("edits"), "author": msg.get("author")}
+                    ids, v = await apply_edit_json(body, "ws", "/ws edits")
+                    return {"type": "ack", "ids": ids, "version": v}
+                if set(msg) - {"type", "id", "author"}:
+                    raise ApiError(422, f'/ws {which}: expected {{"type", "id", "author"}}')
+                author = msg.get("author")
+                if author is not None and not isinstance(author, str):
+                    raise ApiError(422, f"/ws {which}: field 'author': expected a string")
+                rec, v = await runner.call(undo_redo_record, session, which, author)
+                return {"type": "ack", "edit": rec, "version": v}
+            except Exception as e:
+                status, why = error_answer(e)
+                return {"type": "error", "status": status, "error": why}
+
+        return handle
+
+    for _kind in ("edits", "undo", "redo"):
+        deltas.handlers[_kind] = ws_handler(_kind)
 
     async def rosbridge_ws(websocket: WebSocket, dialect: Dialect | None) -> None:
         can_write = authorised(websocket.query_params.get("token") or _ws_bearer(websocket))
@@ -1318,15 +1443,39 @@ async def _map_from_upload(
         raise ApiError(422, f"map.yaml: not valid YAML: {e}") from None
     if not isinstance(doc, dict):
         raise ApiError(422, "map.yaml: expected a mapping of keys (image, resolution, origin, ...)")
+    check_image_pixels(ibytes, cfg.max_map_pixels, "map upload: the image")
     d = Path(tempfile.mkdtemp(dir=work))
     doc["image"] = img_name
     (d / img_name).write_bytes(ibytes)
     (d / "map.yaml").write_text(yaml.safe_dump(doc))
     try:
-        m = read_map(d / "map.yaml")
+        # decoding takes a while for large images: off the event loop
+        m = await asyncio.to_thread(read_map, d / "map.yaml")
     except InputError as e:
         raise ApiError(422, str(e).replace(str(d) + "/", "")) from None
     return m.data, m.spec
+
+
+def check_image_pixels(data: bytes, budget: int, what: str) -> None:
+    """413 when an image's header announces more than ``budget`` pixels (nothing is decoded).
+
+    Headers PIL cannot read are left to the map reader, which names the problem.
+    """
+    from PIL import Image
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            w, h = im.size
+    except Image.DecompressionBombError:
+        raise ApiError(413, f"{what} is far larger than {budget} pixels") from None
+    except Exception:
+        return
+    if w * h > budget:
+        raise ApiError(
+            413,
+            f"{what} has {w} x {h} = {w * h} pixels, more than the budget of {budget} "
+            "(augmap serve --max-map-pixels N raises it)",
+        )
 
 
 async def _save_mesh_upload(request: Request, cfg: ServerConfig, work: Path) -> Path:
@@ -1426,7 +1575,7 @@ def setup_ros_topics(
         if len(text) > cfg.max_json_bytes:
             raise InputError(f"/augmap/edits: {len(text)} bytes exceed {cfg.max_json_bytes}")
         try:
-            obj = parse_json(text.encode("utf-8"), "/augmap/edits data")
+            obj = parse_json(text, "/augmap/edits data", cfg.max_json_depth)
         except ApiError as e:
             raise InputError(str(e)) from None
         if isinstance(obj, dict) and "op" in obj:

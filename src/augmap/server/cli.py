@@ -66,13 +66,42 @@ def register(app: typer.Typer) -> None:
             ),
         ] = "full",
         log_level: Annotated[str, typer.Option(help="uvicorn log level")] = "info",
+        allow_origin: Annotated[
+            Optional[list[str]],  # noqa: UP045
+            typer.Option(
+                "--allow-origin",
+                help="a web page origin (http://host:port) allowed to write and open "
+                "websockets besides the server's own pages; repeatable",
+            ),
+        ] = None,
+        max_map_pixels: Annotated[
+            int, typer.Option(help="largest robot map accepted from clients (pixels)")
+        ] = 16_000_000,
     ) -> None:
         """Serve a live session: web editor at http://HOST:PORT/, rosbridge at ws://HOST:PORT/."""
         import uvicorn
 
         from augmap.server.app import ServerConfig, create_app
+        from augmap.server.security import normalise_origin
 
-        tok = token or os.environ.get("AUGMAP_TOKEN") or None
+        host = host.strip()
+        if host.startswith("[") and host.endswith("]"):
+            host = host[1:-1]  # [::1] -> ::1 (the URL spelling of an IPv6 address)
+        tok = token if token is not None else os.environ.get("AUGMAP_TOKEN")
+        if tok is not None and not tok.strip():
+            raise InputError(
+                "the token is empty or whitespace: give a real secret with --token "
+                "(or AUGMAP_TOKEN), or none at all"
+            )
+        tok = tok or None
+        origins = tuple(allow_origin or ())
+        for o in origins:
+            if normalise_origin(o) is None:
+                raise InputError(
+                    f"--allow-origin {o!r}: expected an origin like http://192.168.1.5:3000"
+                )
+        if max_map_pixels < 1:
+            raise InputError(f"--max-map-pixels must be >= 1, got {max_map_pixels}")
         if not is_loopback(host) and not tok:
             raise InputError(
                 f"--host {host} is not a loopback address: give --token (or set "
@@ -93,11 +122,16 @@ def register(app: typer.Typer) -> None:
             token=tok,
             rosbridge_dialect=dialect,  # type: ignore[arg-type]
             fragment_size=fragment_size,
+            allow_origins=origins,
+            # on a public interface (token required) clients use any of the machine's names
+            check_host=is_loopback(host),
+            max_map_pixels=max_map_pixels,
         )
         app_ = create_app(session, cfg)
-        where = f"http://{host}:{port}/"
+        url_host = f"[{host}]" if ":" in host else host
+        where = f"http://{url_host}:{port}/"
         typer.echo(
-            f"augmap serve: {where} (rosbridge ws://{host}:{port}/, db {db or 'none'}, "
+            f"augmap serve: {where} (rosbridge ws://{url_host}:{port}/, db {db or 'none'}, "
             f"version {session.version})",
             err=True,
         )

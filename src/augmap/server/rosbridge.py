@@ -12,6 +12,15 @@ stays open; ``publish`` echoes the topic spelled as the client subscribed it; la
 their last message on every subscribe; ``service_response`` echoes ``id`` and ``service``; no
 ``status`` is sent before a ``set_level``; ``png`` compression and outbound fragmentation are done
 only when the connection asked for them.
+
+Limits per connection (all freed when it closes): topics it brings into existence (subscribing
+to or advertising a topic nobody else has), subscriptions, services and pending calls; bytes of
+unfinished inbound fragments (and fragments left unfinished for :data:`FRAGMENT_TTL` seconds are
+dropped); bytes of messages queued for it (past the limit it counts as too slow and is closed).
+A topic no connection subscribes to or advertises, and which the server does not offer, is
+forgotten. Inbound JSON is bounded (:func:`augmap.jsonio.loads_bounded`). Any error in a
+frame, including a fault of the server itself, ends in a ``status`` (after ``set_level``) or a
+failed ``service_response``; the connection stays open.
 """
 
 from __future__ import annotations
@@ -21,7 +30,6 @@ import base64
 import contextlib
 import io
 import itertools
-import json
 import logging
 import math
 import time
@@ -31,6 +39,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from augmap.errors import AugmapError, InputError
+from augmap.jsonio import loads_bounded
 from augmap.server.rosmsg import (
     POSE_STAMPED,
     STRING,
@@ -46,6 +55,10 @@ from augmap.server.rosmsg import (
 log = logging.getLogger("augmap.rosbridge")
 
 COMPRESSION_RANK = {"none": 0, "png": 1, "cbor": 2, "cbor-raw": 3}
+#: Seconds an unfinished inbound fragmented message is kept.
+FRAGMENT_TTL = 60.0
+#: Unfinished fragmented messages one connection may have at once.
+MAX_FRAGMENTED = 16
 STATUS_LEVELS = {"info": 0, "warning": 1, "error": 2, "none": 3}
 #: ops a client may send (rosbridge v2); ``auth`` (ROS 1 only) is accepted and ignored.
 CLIENT_OPS = frozenset(
@@ -83,13 +96,16 @@ class TopicMessage:
         version: the session version it shows (for logs and latency measurement), if any.
     """
 
-    __slots__ = ("_cache", "_render", "created", "version")
+    __slots__ = ("_cache", "_render", "created", "size_hint", "version")
 
-    def __init__(self, render: Callable[[Dialect], str], version: int | None = None) -> None:
+    def __init__(
+        self, render: Callable[[Dialect], str], version: int | None = None, size_hint: int = 0
+    ) -> None:
         self._render = render
         self._cache: dict[str, str] = {}
         self.version = version
         self.created = time.monotonic()
+        self.size_hint = size_hint
 
     def text(self, dialect: Dialect) -> str:
         t = self._cache.get(dialect)
@@ -98,10 +114,17 @@ class TopicMessage:
             self._cache[dialect] = t
         return t
 
+    @property
+    def size(self) -> int:
+        """Bytes of the rendered text (the hint until it is rendered), for queue accounting."""
+        return max((len(t) for t in self._cache.values()), default=self.size_hint)
+
     @staticmethod
     def from_json(msg: Any) -> TopicMessage:
         """A message of any type given as a JSON value; times/headers follow each dialect."""
-        return TopicMessage(lambda d: dumps(convert_dialect(msg, d)))
+        m = TopicMessage(lambda d: dumps(convert_dialect(msg, d)))
+        m.size_hint = len(m.text("ros2"))
+        return m
 
 
 def publish_frame(topic_spelling: str, msg_text: str) -> str:
@@ -168,6 +191,9 @@ class Topic:
     server_owned: bool = False
     last: TopicMessage | None = None
     groups: dict[int, SubGroup] = field(default_factory=dict)
+    #: offered by the server (kept for the hub's life); client topics live while used
+    server: bool = False
+    advertisers: set[int] = field(default_factory=set)
 
 
 @dataclass
@@ -181,6 +207,12 @@ class Subscription:
     dialect: Dialect
 
 
+@dataclass(frozen=True, slots=True)
+class _Queued:
+    msg: TopicMessage
+    size_hint_queued: int
+
+
 class SubGroup:
     """Every subscription of one connection to one topic, and the sender that serves them."""
 
@@ -189,7 +221,7 @@ class SubGroup:
         self.topic = topic
         self.subs: dict[str, Subscription] = {}
         self.order: list[str] = []
-        self.queue: deque[TopicMessage] = deque()
+        self.queue: deque[_Queued] = deque()
         self.wake = asyncio.Event()
         self.last_sent = -math.inf
         self.task: asyncio.Task[None] | None = None
@@ -229,7 +261,33 @@ class SubGroup:
         n = self.queue_length
         maxlen = n if n > 0 else None
         if self.queue.maxlen != maxlen:
-            self.queue = deque(self.queue, maxlen=maxlen)
+            kept = list(self.queue)[-maxlen:] if maxlen else list(self.queue)
+            self._clear()
+            self.queue = deque(maxlen=maxlen)
+            for q in kept:
+                self._append(q.msg)
+
+    def _append(self, msg: TopicMessage) -> None:
+        if self.queue.maxlen is not None and len(self.queue) == self.queue.maxlen:
+            self.conn.queued_bytes -= self.queue[0].size_hint_queued
+        size = msg.size
+        self.queue.append(_Queued(msg, size))
+        self.conn.queued_bytes += size
+
+    def _clear(self) -> None:
+        self.conn.queued_bytes -= sum(q.size_hint_queued for q in self.queue)
+        self.queue.clear()
+
+    def _pop(self) -> TopicMessage:
+        q = self.queue.popleft()
+        self.conn.queued_bytes -= q.size_hint_queued
+        return q.msg
+
+    def close(self) -> None:
+        """Stop the sender and release what is queued."""
+        if self.task:
+            self.task.cancel()
+        self._clear()
 
     def offer(self, msg: TopicMessage, immediate: bool = False) -> bool:
         """Queue a message for this connection; False when the connection is too slow."""
@@ -242,9 +300,11 @@ class SubGroup:
         ):
             if not self.topic.latched:
                 return True  # throttled with no queue: dropped, as the reference does
-            self.queue.clear()  # latched: keep only the newest, sent when the gap ends
-        self.queue.append(msg)
+            self._clear()  # latched: keep only the newest, sent when the gap ends
+        self._append(msg)
         if self.queue.maxlen is None and len(self.queue) > self.conn.hub.max_backlog:
+            return False
+        if self.conn.queued_bytes > self.conn.hub.max_queued_bytes:
             return False
         self.wake.set()
         return True
@@ -263,7 +323,7 @@ class SubGroup:
                         await asyncio.sleep(wait)
                 if not self.queue or not self.subs:
                     continue
-                msg = self.queue.popleft()
+                msg = self._pop()
                 sub = self.latest
                 text = publish_frame(sub.spelling, msg.text(sub.dialect))
                 self.last_sent = time.monotonic()
@@ -323,6 +383,10 @@ class Connection:
         self._lock = asyncio.Lock()
         self._frag_n = itertools.count(1)
         self._inbound_fragments: dict[str, tuple[int, dict[int, str], float]] = {}
+        self.fragment_bytes = 0
+        self.queued_bytes = 0
+        self.created_topics: set[str] = set()
+        self.pending_calls = 0
 
     async def send_frame(self, text: str, compression: str = "none") -> None:
         """Send a frame (png-compressed or fragmented when asked); drop the client if it stalls."""
@@ -374,21 +438,48 @@ class Connection:
             raise ProtocolError("fragment: 'id' and string 'data' are required")
         if not isinstance(num, int) or not isinstance(total, int) or not 0 <= num < total:
             raise ProtocolError(f"fragment: bad num/total {num!r}/{total!r}")
-        key = str(fid)
-        if key not in self._inbound_fragments and len(self._inbound_fragments) >= 16:
-            raise ProtocolError("fragment: too many messages being reassembled")
+        key = str(fid)[:200]
+        self._expire_fragments()
+        if key not in self._inbound_fragments and len(self._inbound_fragments) >= MAX_FRAGMENTED:
+            raise ProtocolError(
+                f"fragment: {MAX_FRAGMENTED} messages are being reassembled already"
+            )
         n, parts, t0 = self._inbound_fragments.get(key, (total, {}, time.monotonic()))
         if n != total:
             raise ProtocolError(f"fragment {key}: total changed from {n} to {total}")
+        limit = min(self.hub.max_inbound, self.hub.max_fragment_bytes)
+        grown = len(data) - len(parts.get(num, ""))
+        if self.fragment_bytes + grown > limit:
+            self._drop_fragments(key)
+            raise ProtocolError(
+                f"fragment {key}: unfinished fragments of this connection exceed {limit} bytes"
+            )
         parts[num] = data
-        if sum(len(p) for p in parts.values()) > self.hub.max_inbound:
-            self._inbound_fragments.pop(key, None)
-            raise ProtocolError(f"fragment {key}: message larger than {self.hub.max_inbound} bytes")
+        self.fragment_bytes += grown
         self._inbound_fragments[key] = (n, parts, t0)
         if len(parts) < total:
             return None
-        self._inbound_fragments.pop(key)
+        self._drop_fragments(key)
         return "".join(parts[i] for i in range(total))
+
+    def _drop_fragments(self, key: str) -> None:
+        entry = self._inbound_fragments.pop(key, None)
+        if entry is not None:
+            self.fragment_bytes -= sum(len(p) for p in entry[1].values())
+
+    def _expire_fragments(self) -> None:
+        now = time.monotonic()
+        for k, (_, _, t0) in list(self._inbound_fragments.items()):
+            if now - t0 > FRAGMENT_TTL:
+                log.info(
+                    "rosbridge %s: fragment %s unfinished after %.0f s", self.peer, k, now - t0
+                )
+                self._drop_fragments(k)
+
+    def release(self) -> None:
+        """Free what the connection holds (fragments); its queues go with its groups."""
+        self._inbound_fragments.clear()
+        self.fragment_bytes = 0
 
 
 # -- the hub --
@@ -462,6 +553,9 @@ class RosbridgeHub:
         send_timeout: seconds a single frame may take to go out before the client is dropped.
         max_inbound: largest inbound message (bytes), fragments included.
         relay_unknown: relay publishes to topics the server does not own between clients.
+        max_topics_per_connection: topics one connection may bring into existence.
+        max_fragment_bytes: bytes of unfinished inbound fragments one connection may hold.
+        max_queued_bytes: bytes queued for one connection before it counts as too slow.
     """
 
     def __init__(
@@ -472,6 +566,9 @@ class RosbridgeHub:
         send_timeout: float = 5.0,
         max_inbound: int = 64 * 1024 * 1024,
         relay_unknown: bool = True,
+        max_topics_per_connection: int = 256,
+        max_fragment_bytes: int = 64 * 1024 * 1024,
+        max_queued_bytes: int = 256 * 1024 * 1024,
     ) -> None:
         self.default_dialect: Dialect = default_dialect
         self.fragment_size = fragment_size
@@ -479,6 +576,11 @@ class RosbridgeHub:
         self.send_timeout = send_timeout
         self.max_inbound = max_inbound
         self.relay_unknown = relay_unknown
+        self.max_topics_per_connection = max_topics_per_connection
+        self.max_fragment_bytes = max_fragment_bytes
+        self.max_queued_bytes = max_queued_bytes
+        #: subscriptions, services or pending calls one connection may hold (each)
+        self.max_items_per_connection = 4 * max_topics_per_connection
         self.topics: dict[str, Topic] = {}
         self.services: dict[str, _Service] = {}
         self.connections: dict[int, Connection] = {}
@@ -500,6 +602,7 @@ class RosbridgeHub:
         t.latched = latched
         t.handler = handler
         t.server_owned = server_owned
+        t.server = True
         return t
 
     def add_service(self, name: str, type_: str, handler: ServiceHandler) -> None:
@@ -508,7 +611,11 @@ class RosbridgeHub:
 
     def publish(self, name: str, msg: TopicMessage) -> None:
         """Send a message to every subscriber of a topic (and latch it if the topic latches)."""
-        t = self._topic(normalise_name(name))
+        n = normalise_name(name)
+        t = self.topics.get(n)
+        if t is None:
+            t = self._topic(n)
+            t.server = True
         if t.latched:
             t.last = msg
         for g in list(t.groups.values()):
@@ -525,6 +632,30 @@ class RosbridgeHub:
             t = self.topics[name] = Topic(name)
         return t
 
+    def _client_topic(self, conn: Connection, name: str) -> Topic:
+        """A topic a client names (subscribe, advertise): created within the client's limit."""
+        t = self.topics.get(name)
+        if t is not None:
+            return t
+        if len(conn.created_topics) >= self.max_topics_per_connection:
+            raise ProtocolError(
+                f"{name}: this connection has created {self.max_topics_per_connection} topics "
+                "already (the limit per connection)"
+            )
+        conn.created_topics.add(name)
+        return self._topic(name)
+
+    def _forget_if_unused(self, name: str) -> None:
+        t = self.topics.get(name)
+        if t is not None and not t.server and not t.groups and not t.advertisers:
+            del self.topics[name]
+
+    def _check_items(self, conn: Connection, n: int, what: str) -> None:
+        if n >= self.max_items_per_connection:
+            raise ProtocolError(
+                f"{what}: this connection holds {n} already (the limit per connection)"
+            )
+
     def _drop_slow(self, conn: Connection) -> None:
         """Disconnect a client that cannot keep up (its queue overflowed or a send stalled)."""
         if conn.dropped:
@@ -535,6 +666,7 @@ class RosbridgeHub:
         self.connections.pop(conn.key, None)
         for g in conn.groups.values():
             g.topic.groups.pop(conn.key, None)
+            g.close()
 
         async def drop() -> None:
             with contextlib.suppress(TimeoutError):
@@ -552,12 +684,20 @@ class RosbridgeHub:
         """Drop the connection's subscriptions, adverts, services; fail calls it was serving."""
         conn.closed = True
         self.connections.pop(conn.key, None)
+        touched = set(conn.groups) | set(conn.adverts) | conn.created_topics
         for g in list(conn.groups.values()):
             g.topic.groups.pop(conn.key, None)
-            if g.task:
-                g.task.cancel()
+            g.close()
         conn.groups.clear()
+        for name in conn.adverts:
+            t = self.topics.get(name)
+            if t is not None:
+                t.advertisers.discard(conn.key)
         conn.adverts.clear()
+        conn.created_topics.clear()
+        conn.release()
+        for name in touched:
+            self._forget_if_unused(name)
         for name in list(conn.services):
             s = self.services.get(name)
             if s and s.provider is conn:
@@ -569,6 +709,7 @@ class RosbridgeHub:
                 )
             elif p.caller is conn:
                 self._pending.pop(rid, None)
+                conn.pending_calls -= 1
                 if p.timer:
                     p.timer.cancel()
 
@@ -585,9 +726,9 @@ class RosbridgeHub:
             if len(frame) > self.max_inbound:
                 raise ProtocolError(f"message of {len(frame)} bytes exceeds {self.max_inbound}")
             try:
-                obj = json.loads(frame)
-            except json.JSONDecodeError as e:
-                raise ProtocolError(f"invalid JSON: {e}") from None
+                obj = loads_bounded(frame, "message", max_bytes=self.max_inbound + 1)
+            except InputError as e:
+                raise ProtocolError(str(e)) from None
             if not isinstance(obj, dict) or not isinstance(obj.get("op"), str):
                 raise ProtocolError("a message must be a JSON object with a string 'op'")
             op = obj
@@ -596,6 +737,12 @@ class RosbridgeHub:
             name = op.get("op") if op else None
             log.info("rosbridge %s: %s dropped: %s", conn.peer, name or "frame", e)
             await conn.status("error", str(e), _safe_id(op))
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # a fault of the server: reported, the connection stays open
+            name = op.get("op") if op else None
+            log.exception("rosbridge %s: %s failed", conn.peer, name or "frame")
+            await conn.status("error", f"internal error: {type(e).__name__}", _safe_id(op))
 
     async def _dispatch(self, conn: Connection, op: dict[str, Any]) -> None:
         kind = op["op"]
@@ -628,6 +775,7 @@ class RosbridgeHub:
         type_norm = None
         if type_raw is not None:
             type_norm = normalise_type(type_raw)
+        self._check_items(conn, sum(len(g.subs) for g in conn.groups.values()), "subscribe")
         compression = op.get("compression") or "none"
         if compression not in COMPRESSION_RANK:
             raise ProtocolError(f"subscribe: unknown compression {compression!r}")
@@ -642,7 +790,7 @@ class RosbridgeHub:
             compression=compression,
             dialect=conn.dialect if conn.dialect_forced else type_dialect(type_raw, conn.dialect),
         )
-        t = self._topic(name)
+        t = self._client_topic(conn, name)
         if type_norm and t.type and t.type != type_norm:
             raise ProtocolError(f"subscribe {spelling}: topic has type {t.type}, not {type_raw}")
         if t.type is None and type_norm:
@@ -669,20 +817,24 @@ class RosbridgeHub:
         if not g.subs:
             conn.groups.pop(name, None)
             g.topic.groups.pop(conn.key, None)
-            if g.task:
-                g.task.cancel()
+            g.close()
+            self._forget_if_unused(name)
 
     async def _op_advertise(self, conn: Connection, op: dict[str, Any]) -> None:
         spelling = _req_str(op, "topic")
         name = normalise_name(spelling)
         type_norm = normalise_type(_req_str(op, "type"))
-        t = self._topic(name)
+        if not conn.can_write:
+            raise AuthError(f"advertise {spelling}: refused, this connection has no valid token")
+        self._check_items(conn, sum(len(a) for a in conn.adverts.values()), "advertise")
+        t = self._client_topic(conn, name)
         if t.type and t.type != type_norm:
             raise ProtocolError(f"advertise {spelling}: topic has type {t.type}, not {op['type']}")
         t.type = type_norm
         if _opt_bool(op, "latch"):
             t.latched = True
         conn.adverts.setdefault(name, {})[str(_id(op))] = type_norm
+        t.advertisers.add(conn.key)
 
     async def _op_unadvertise(self, conn: Connection, op: dict[str, Any]) -> None:
         name = normalise_name(_req_str(op, "topic"))
@@ -695,6 +847,10 @@ class RosbridgeHub:
             ads.pop(str(_id(op)), None)
         if not ads:
             conn.adverts.pop(name, None)
+            t = self.topics.get(name)
+            if t is not None:
+                t.advertisers.discard(conn.key)
+            self._forget_if_unused(name)
 
     async def _op_publish(self, conn: Connection, op: dict[str, Any]) -> None:
         spelling = _req_str(op, "topic")
@@ -728,6 +884,8 @@ class RosbridgeHub:
         type_norm = normalise_type(_req_str(op, "type"))
         if not conn.can_write:
             raise AuthError(f"advertise_service {spelling}: refused, no valid token")
+        if name not in conn.services:
+            self._check_items(conn, len(conn.services), "advertise_service")
         cur = self.services.get(name)
         if cur is not None and cur.handler is not None:
             raise ProtocolError(f"advertise_service {spelling}: the server provides this service")
@@ -781,6 +939,8 @@ class RosbridgeHub:
             except (AugmapError, ValueError) as e:
                 await fail(str(e))
                 return
+            except asyncio.CancelledError:
+                raise
             except Exception as e:  # a fault in the server: reported, never kills the socket
                 log.exception("service %s failed", name)
                 await fail(f"{type(e).__name__}: {e}")
@@ -789,9 +949,13 @@ class RosbridgeHub:
             return
         provider = s.provider
         assert provider is not None
+        if conn.pending_calls >= self.max_items_per_connection:
+            await fail(f"Service {target}: this connection has too many calls waiting")
+            return
         rid = f"service_request:{name}:{next(self._req_n)}"
         pending = _PendingCall(conn, call_id, spelling, provider)
         self._pending[rid] = pending
+        conn.pending_calls += 1
         timeout = op.get("timeout")
         if isinstance(timeout, int | float) and not isinstance(timeout, bool) and timeout > 0:
             loop = asyncio.get_running_loop()
@@ -824,6 +988,7 @@ class RosbridgeHub:
         p = self._pending.pop(rid, None)
         if p is None:
             return
+        p.caller.pending_calls -= 1
         if p.timer:
             p.timer.cancel()
         reply: dict[str, Any] = {

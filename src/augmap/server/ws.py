@@ -17,6 +17,14 @@ Frames, server -> client (``type`` names them):
 - ``pose``: ``{type, version, which: "robot"|"hmd", x, y, yaw, frame_id}``.
 - ``path``: ``{type, version, points}``: a path planned through ``/api/plan``.
 - ``pong``: the answer to ``{"type": "ping"}`` (with the client's ``t`` echoed).
+- ``ack`` / ``error``: the answer to a request frame (below), with its ``id`` echoed;
+  ``error`` has ``status`` (the HTTP status the same request gets over REST) and ``error``.
+
+Frames, client -> server: ``{"type": "ping", "t"?}`` and the requests the server registers
+(``augmap serve``: ``{"type": "edits", "id"?, "edits": [...], "author"?}``, ``{"type":
+"undo"|"redo", "id"?, "author"?}``, answered like ``POST /api/edits`` and ``/api/undo``). A
+frame is at most ``max_frame`` bytes of bounded JSON; anything else is answered with an
+``error`` frame and the connection stays open.
 """
 
 from __future__ import annotations
@@ -30,7 +38,13 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from augmap.errors import InputError
+from augmap.jsonio import loads_bounded
+
 log = logging.getLogger("augmap.ws")
+
+#: A request frame's handler: (client, frame) -> the answer frame (``ack`` or ``error``).
+RequestHandler = Callable[["DeltaClient", dict[str, Any]], Awaitable[dict[str, Any]]]
 
 CLOSE_TOO_SLOW = 1013
 
@@ -58,6 +72,8 @@ class DeltaClient:
         self.closed = False
         self.sent = 0
         self.on_slow: Callable[[DeltaClient], None] | None = None
+        #: set by the server at connect: may this client's requests write
+        self.can_write = True
 
     def offer(self, frame: str, version: int = 1 << 62) -> bool:
         """Queue a frame (of a session version); False when the queue is full (too slow)."""
@@ -110,12 +126,16 @@ class DeltaHub:
         send_timeout: seconds one frame may take to leave before the client is dropped.
     """
 
-    def __init__(self, max_queue: int = 512, send_timeout: float = 5.0) -> None:
+    def __init__(
+        self, max_queue: int = 512, send_timeout: float = 5.0, max_frame: int = 8 * 1024 * 1024
+    ) -> None:
         self.max_queue = max_queue
         self.send_timeout = send_timeout
+        self.max_frame = max_frame
         self.clients: dict[int, DeltaClient] = {}
         self.dropped_slow = 0
         self.broadcasts = 0
+        self.handlers: dict[str, RequestHandler] = {}
 
     def broadcast(self, frame: dict[str, Any] | str, version: int = 1 << 62) -> None:
         """Queue one frame (showing session ``version``) for every client (event loop thread)."""
@@ -136,7 +156,10 @@ class DeltaHub:
         asyncio.get_running_loop().create_task(c.close_socket(CLOSE_TOO_SLOW, "client too slow"))
 
     async def serve(
-        self, websocket: Any, catch_up: Callable[[], Awaitable[tuple[int, list[dict[str, Any]]]]]
+        self,
+        websocket: Any,
+        catch_up: Callable[[], Awaitable[tuple[int, list[dict[str, Any]]]]],
+        can_write: bool = True,
     ) -> None:
         """Serve one Starlette websocket until it closes.
 
@@ -147,6 +170,7 @@ class DeltaHub:
                 ``version``. It is awaited after the client is registered, so no change falls
                 between the catch-up and the live stream; live frames up to ``version`` are
                 skipped.
+            can_write: whether the client's request frames may write (it had the token).
         """
         from starlette.websockets import WebSocketDisconnect
 
@@ -158,6 +182,7 @@ class DeltaHub:
 
         client = DeltaClient(websocket.send_text, close, self.max_queue, self.send_timeout, peer)
         client.on_slow = self._drop
+        client.can_write = can_write
         self.clients[client.key] = client
         writer: asyncio.Task[None] | None = None
         try:
@@ -187,18 +212,42 @@ class DeltaHub:
                     await writer
 
     async def _on_client_frame(self, client: DeltaClient, text: str) -> None:
-        if len(text) > 4096:
+        def error(status: int, why: str, rid: Any = None) -> None:
+            out: dict[str, Any] = {"type": "error", "status": status, "error": why}
+            if rid is not None:
+                out["id"] = rid
+            client.offer(json.dumps(out))
+
+        if len(text) > self.max_frame:
+            error(413, f"frame of {len(text)} bytes exceeds the limit of {self.max_frame}")
             return
         try:
-            msg = json.loads(text)
-        except json.JSONDecodeError:
-            client.offer(json.dumps({"type": "error", "error": "invalid JSON"}))
+            msg = loads_bounded(text, "frame", max_bytes=self.max_frame + 1)
+        except InputError as e:
+            error(400, str(e))
             return
-        if isinstance(msg, dict) and msg.get("type") == "ping":
+        kind = msg.get("type") if isinstance(msg, dict) else None
+        if kind == "ping":
             client.offer(
                 json.dumps({"type": "pong", "t": msg.get("t"), "server_time": time.time()})
             )
-        else:
-            client.offer(
-                json.dumps({"type": "error", "error": "unknown frame; only ping is accepted"})
-            )
+            return
+        rid = msg.get("id") if isinstance(msg, dict) else None
+        if not (rid is None or (isinstance(rid, str | int) and not isinstance(rid, bool))):
+            rid = None
+        handler = self.handlers.get(kind) if isinstance(kind, str) else None
+        if handler is None or not isinstance(msg, dict):
+            known = ", ".join(["ping", *sorted(self.handlers)])
+            error(400, f"unknown frame type {str(kind)[:40]!r} (accepted: {known})", rid)
+            return
+        try:
+            reply = await handler(client, msg)
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # a fault of the server: answered, the socket stays open
+            log.exception("/ws %s request failed", kind)
+            error(500, f"internal error: {type(e).__name__}", rid)
+            return
+        if rid is not None:
+            reply = {**reply, "id": rid}
+        client.offer(json.dumps(reply))
