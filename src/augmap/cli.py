@@ -101,14 +101,20 @@ def map_convert(
 @map_app.command("show")
 def map_show(
     map_yaml: Annotated[Path, typer.Argument(help="map_server YAML file")],
-    out: Annotated[Path, typer.Option("--out", help="PNG to write")],
+    out: Annotated[Path, typer.Option("--out", help="picture to write: .png, .jpg, .pdf or .svg")],
 ) -> None:
-    """Draw a map as PNG (unknown grey, free white, occupied black)."""
+    """Draw a map (free white, occupied black, unknown blue-grey) with a legend and scale bar."""
     from augmap.grid.mapio import read_map
-    from augmap.grid.render import save_layer_png
+    from augmap.grid.render import picture_format, save_layer_png
 
+    picture_format(out)  # refuse an unknown suffix before reading the map
     m = read_map(map_yaml)
-    save_layer_png(out, m.spec, m.data)
+    save_layer_png(
+        out,
+        m.spec,
+        m.data,
+        title=f"{map_yaml.name}: {m.spec.width} x {m.spec.height} cells at {m.spec.resolution:g} m",
+    )
     typer.echo(f"wrote {out}")
 
 

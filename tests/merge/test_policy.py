@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from augmap.errors import InputError
+from augmap.grid.render import UNKNOWN_RGB
 from augmap.grid.spec import Window
 from augmap.merge.policy import (
     MergeThresholds,
@@ -17,8 +18,10 @@ from augmap.merge.policy import (
     Source,
     merge_into,
     merge_layers,
+    merged_legend,
     merged_rgb,
     provenance_rgb,
+    source_legend,
 )
 
 SENSOR_VALUES = [-1, 0, 20, 25, 40, 65, 90, 100]
@@ -202,5 +205,9 @@ def test_pictures_colour_by_source() -> None:
     prov = np.array([[Source.ROBOT, Source.HMD, Source.ROBOT, Source.NONE]], np.uint8)
     rgb = merged_rgb(aug, prov)
     assert tuple(rgb[0, 0]) == (40, 40, 40) and tuple(rgb[0, 1]) == (0, 140, 255)
-    assert tuple(rgb[0, 2]) == (255, 255, 255) and tuple(rgb[0, 3]) == (205, 205, 205)
+    assert tuple(rgb[0, 2]) == (255, 255, 255) and tuple(rgb[0, 3]) == UNKNOWN_RGB
     assert provenance_rgb(prov).shape == (1, 4, 3)
+    # every colour the pictures use has its legend entry
+    legend = {item.colour for item in merged_legend()}
+    assert {tuple(int(v) for v in c) for c in rgb[0]} <= legend
+    assert {item.label for item in source_legend()} >= {"robot (SLAM)", "headset", "human edit"}

@@ -19,7 +19,7 @@ import trimesh
 
 from augmap.errors import InputError
 from augmap.grid.mapio import cell_counts, write_map
-from augmap.grid.render import MapPicture, layer_rgb
+from augmap.grid.render import MapPicture
 from augmap.grid.spec import GridSpec
 from augmap.hmd.mesh import LoadReport, estimate_floor_z, make_engine, mesh_bounds_xy
 from augmap.hmd.sensor import HmdSensorConfig, VirtualLidar, full_projection
@@ -139,9 +139,9 @@ def write_result(
     png = out.with_suffix(".png")
     if map_mode == "scale":  # the map image itself is <stem>.png
         png = out.with_name(out.stem + "_view.png")
-    pic = MapPicture(result.spec, layer_rgb(result.trinary()))
+    pic = MapPicture.of_layer(result.spec, result.trinary())
     if len(result.head_path) > 1:
-        pic.path(result.head_path, colour=(0, 110, 255), width=1)
+        pic.path(result.head_path, colour=(0, 110, 255), width=1, label="head path")
     if title:
         pic.title(title)
     pic.save(png)

@@ -52,9 +52,16 @@ def merge(
 
     from augmap.edits.ops import load_edits_file
     from augmap.grid.mapio import read_map, write_map
-    from augmap.grid.render import MapPicture, costmap_rgb
+    from augmap.grid.render import MapPicture
     from augmap.merge.costmap import costmap_to_occupancy_grid, write_keepout_mask
-    from augmap.merge.policy import Policy, Source, merged_rgb, provenance_rgb
+    from augmap.merge.policy import (
+        Policy,
+        Source,
+        merged_legend,
+        merged_rgb,
+        provenance_rgb,
+        source_legend,
+    )
     from augmap.session import Session, rehome_layer
 
     pol = Policy.parse(policy)
@@ -92,11 +99,16 @@ def merge(
         out / "costmap.yaml", costmap_to_occupancy_grid(cost), spec, mode="raw", image_format="png"
     )
     write_keepout_mask(out / "keepout.yaml", keep == 100, spec)
-    pic = MapPicture(spec, merged_rgb(aug, prov))
-    pic.tint(keep == 100, (200, 0, 200), 0.45)  # keep-out zones, magenta
+    pic = MapPicture(spec, merged_rgb(aug, prov), legend=merged_legend())
+    pic.tint(keep == 100, (200, 0, 200), 0.45, label="keep-out zone")
+    pic.title("augmented map, occupied cells coloured by the source that decided them")
     pic.save(out / "merged.png")
-    MapPicture(spec, provenance_rgb(prov)).save(out / "provenance.png")
-    MapPicture(spec, costmap_rgb(cost)).save(out / "costmap_view.png")
+    pic = MapPicture(spec, provenance_rgb(prov), legend=source_legend())
+    pic.title("provenance: the source that decided each cell")
+    pic.save(out / "provenance.png")
+    pic = MapPicture.of_costmap(spec, cost)
+    pic.title("nav2 costmap (inflated; keep-out lethal)")
+    pic.save(out / "costmap_view.png")
     counts = np.bincount(prov.ravel(), minlength=len(Source))
     stats = {
         "robot": str(robot),

@@ -40,6 +40,7 @@ import numpy.typing as npt
 from numba import njit
 
 from augmap.errors import InputError
+from augmap.grid.render import FREE_RGB, UNKNOWN_RGB, LegendItem
 from augmap.grid.spec import Window
 
 I8Array = npt.NDArray[np.int8]
@@ -538,13 +539,39 @@ def merge_layers(
 
 # colours of merged.png / provenance.png (RGB)
 SOURCE_COLOURS: dict[int, tuple[int, int, int]] = {
-    Source.NONE: (205, 205, 205),
+    Source.NONE: UNKNOWN_RGB,
     Source.ROBOT: (40, 40, 40),
     Source.HMD: (0, 140, 255),
     Source.HUMAN: (230, 120, 0),
     Source.OBJECTS: (0, 170, 80),
     Source.DYNAMIC: (220, 0, 60),
 }
+
+
+SOURCE_NAMES: dict[int, str] = {
+    Source.NONE: "no source",
+    Source.ROBOT: "robot (SLAM)",
+    Source.HMD: "headset",
+    Source.HUMAN: "human edit",
+    Source.OBJECTS: "semantic objects",
+    Source.DYNAMIC: "dynamic (people)",
+}
+
+
+def source_legend() -> list[LegendItem]:
+    """Legend of :func:`provenance_rgb`: one colour per source."""
+    return [LegendItem(SOURCE_NAMES[k], c) for k, c in SOURCE_COLOURS.items()]
+
+
+def merged_legend() -> list[LegendItem]:
+    """Legend of :func:`merged_rgb`: free and unknown, and occupied cells by source."""
+    items = [LegendItem("free", FREE_RGB), LegendItem("unknown", UNKNOWN_RGB)]
+    items += [
+        LegendItem(f"occupied: {SOURCE_NAMES[k]}", c)
+        for k, c in SOURCE_COLOURS.items()
+        if k != Source.NONE
+    ]
+    return items
 
 
 def provenance_rgb(prov: npt.ArrayLike) -> npt.NDArray[np.uint8]:
@@ -568,7 +595,7 @@ def merged_rgb(aug: npt.ArrayLike, prov: npt.ArrayLike) -> npt.NDArray[np.uint8]
     colour = provenance_rgb(p).astype(np.float32)
     rgb = np.empty_like(colour)
     white = np.array([255, 255, 255], dtype=np.float32)
-    grey = np.array([205, 205, 205], dtype=np.float32)
+    grey = np.array(UNKNOWN_RGB, dtype=np.float32)
     free = (a >= 0) & (a < 50)
     occupied = (a >= 50) & (a <= 100)
     unknown = ~(free | occupied)

@@ -57,7 +57,7 @@ def plan_command(
     import numpy as np
 
     from augmap.grid.mapio import read_map
-    from augmap.grid.render import MapPicture, costmap_rgb
+    from augmap.grid.render import MapPicture
     from augmap.merge.costmap import build_costmap
     from augmap.nav.astar import AStarConfig, AStarPlanner, smooth_path
 
@@ -103,12 +103,12 @@ def plan_command(
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1))
-    pic = MapPicture(m.spec, costmap_rgb(cost))
+    pic = MapPicture.of_costmap(m.spec, cost)
     if not no_smooth:
-        pic.path(raw.points, colour=(150, 190, 255), width=1)
-    pic.path(path.points, colour=(0, 110, 255), width=2)
-    pic.point(np.asarray(s), colour=(0, 170, 0), radius=4)
-    pic.point(np.asarray(g), colour=(220, 0, 0), radius=4)
+        pic.path(raw.points, colour=(150, 190, 255), width=1, label="A* cells (before smoothing)")
+    pic.path(path.points, colour=(0, 110, 255), width=2, label="path")
+    pic.point(np.asarray(s), colour=(0, 170, 0), radius=4, label="start")
+    pic.point(np.asarray(g), colour=(220, 0, 0), radius=4, label="goal")
     pic.title(
         f"A* {path.length_m:.2f} m, cost {path.cost:.2f}, {path.expanded} expanded, "
         f"{elapsed * 1000:.1f} ms"

@@ -591,19 +591,19 @@ def replan_picture(
 
     Save it with ``.save("tick.png")``; the title carries the decision when given.
     """
-    from augmap.grid.render import MapPicture, costmap_rgb
+    from augmap.grid.render import MapPicture
 
-    pic = MapPicture(replanner.spec, costmap_rgb(replanner._static()))
-    pic.tint(replanner.dynamic.blocked(now), (255, 140, 0), alpha=0.55)
+    pic = MapPicture.of_costmap(replanner.spec, replanner._static())
+    pic.tint(replanner.dynamic.blocked(now), (255, 140, 0), alpha=0.55, label="blocked by people")
     for ob in obstacles:
-        pic.path(ob.points, colour=(200, 0, 200), width=2)
+        pic.path(ob.points, colour=(200, 0, 200), width=2, label="predicted person track")
         pic.point(ob.points[0], colour=(200, 0, 200), radius=4)
     if replanner.path is not None:
-        pic.path(replanner.path.points, colour=(0, 110, 255), width=2)
+        pic.path(replanner.path.points, colour=(0, 110, 255), width=2, label="path")
     xy = np.asarray(robot, dtype=np.float64).reshape(-1)
-    pic.point(xy[:2], colour=(0, 170, 0), radius=5)
+    pic.point(xy[:2], colour=(0, 170, 0), radius=5, label="robot")
     if replanner.goal is not None:
-        pic.point(replanner.goal, colour=(220, 0, 0), radius=5)
+        pic.point(replanner.goal, colour=(220, 0, 0), radius=5, label="goal")
     if decision is not None:
         extra = f", replan {decision.latency_s * 1000:.1f} ms" if decision.latency_s else ""
         pic.title(f"t={now:.1f} s {decision.action} x{decision.speed_scale:.1f}{extra}")

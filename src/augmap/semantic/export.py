@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.errors import InputError
-from augmap.grid.render import MapPicture, layer_rgb
+from augmap.grid.render import OCCUPANCY_LEGEND, MapPicture, layer_rgb
 from augmap.grid.spec import GridSpec
 from augmap.merge.objects import ObjectAction, ObjectFootprint, action_for
 from augmap.semantic.objects import SemanticObject
@@ -312,7 +312,7 @@ def semantic_picture(
     """A map picture: the base layer (int8), fused class cells tinted, footprints outlined with
     ``class #id`` labels and a legend."""
     data = np.full(spec.shape, -1, dtype=np.int8) if base is None else np.asarray(base)
-    pic = MapPicture(spec, layer_rgb(data), scale)
+    pic = MapPicture(spec, layer_rgb(data), scale, legend=OCCUPANCY_LEGEND)
     names = sorted({o.class_name for o in objects} | set(class_names))
     cols = class_colours(names)
     if labels is not None:
@@ -325,11 +325,8 @@ def semantic_picture(
         col = cols[o.class_name]
         pic.polygon(np.asarray(o.polygon.exterior.coords), outline=col, width=2)
         pic.text(o.centroid, f"{o.class_name} #{o.id}", colour=col)
-    y = 22 if title else 4
     for name in names:
-        pic.draw.rectangle([4, y, 14, y + 10], fill=cols[name])
-        pic.draw.text((18, y - 2), name, fill=(0, 0, 0))
-        y += 14
+        pic.add_legend(name, cols[name])
     if title:
         pic.title(title)
     return pic

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from augmap.grid.render import MapPicture, costmap_rgb, layer_rgb
+from augmap.grid.render import OCCUPANCY_LEGEND, MapPicture, layer_rgb
 from augmap.grid.spec import GridSpec
 
 if TYPE_CHECKING:
@@ -46,7 +46,7 @@ def _fmt(v: Any, digits: int = 3) -> str:
 
 
 def _picture(spec: GridSpec, data: npt.NDArray[np.int8], title: str) -> MapPicture:
-    pic = MapPicture(spec, layer_rgb(data), scale=4)
+    pic = MapPicture(spec, layer_rgb(data), scale=4, legend=OCCUPANCY_LEGEND)
     pic.title(title)
     return pic
 
@@ -58,8 +58,10 @@ def _world_outline(pic: MapPicture, world: World, t: float | None = None) -> Non
             continue
         geoms = list(fp.geoms) if hasattr(fp, "geoms") else [fp]
         for g in geoms:
-            colour = (0, 160, 255) if o.material == "glass" else (255, 140, 0)
-            pic.polygon(np.asarray(g.exterior.coords), outline=colour, width=1)
+            glass = o.material == "glass"
+            colour = (0, 160, 255) if glass else (255, 140, 0)
+            label = "glass (ground truth)" if glass else "object (ground truth)"
+            pic.polygon(np.asarray(g.exterior.coords), outline=colour, width=1, label=label)
 
 
 def _ablation_png(
@@ -196,7 +198,7 @@ def write_outputs(
     """Write maps, pictures, GeoJSON, events and the HTML report; returns the paths."""
     from augmap.grid.mapio import write_map
     from augmap.merge.costmap import costmap_to_occupancy_grid, write_keepout_mask
-    from augmap.merge.policy import merged_rgb
+    from augmap.merge.policy import merged_legend, merged_rgb
     from augmap.semantic.export import save_semantic_png, write_geojson
 
     files: dict[str, Path] = {}
@@ -232,12 +234,14 @@ def write_outputs(
     for name, title in titles.items():
         pic = _picture(spec, layers[name], title)
         if name == "edits":
-            pic.tint(mres.keepout, (220, 0, 0), 0.35)
+            pic.tint(mres.keepout, (220, 0, 0), 0.35, label="keep-out zone")
         pngs[name] = pic.save(out / f"{name}.png")
-    pic = MapPicture(spec, merged_rgb(layers["augmented"], s.provenance()), scale=4)
-    pic.title("augmented map, coloured by source")
+    pic = MapPicture(
+        spec, merged_rgb(layers["augmented"], s.provenance()), scale=4, legend=merged_legend()
+    )
+    pic.title("augmented map, occupied cells coloured by the source that decided them")
     pngs["merged"] = pic.save(out / "merged.png")
-    pic = MapPicture(spec, costmap_rgb(cost), scale=4)
+    pic = MapPicture.of_costmap(spec, cost, scale=4)
     pic.title("costmap (inflated, keep-out lethal)")
     pngs["costmap"] = pic.save(out / "costmap.png")
     from augmap.sim.mapping import resample
@@ -255,15 +259,29 @@ def write_outputs(
     pic = _picture(spec, layers["augmented"], "paths: mapping and patrol")
     _world_outline(pic, world)
     if mres.wearer_path:
-        pic.path(np.array([[x, y] for _, x, y in mres.wearer_path]), colour=(0, 170, 80))
-    pic.path(np.array([[x, y] for _, x, y in mres.est_path]), colour=(120, 120, 255), width=1)
+        pic.path(
+            np.array([[x, y] for _, x, y in mres.wearer_path]),
+            colour=(0, 170, 80),
+            label="headset wearer (mapping)",
+        )
+    pic.path(
+        np.array([[x, y] for _, x, y in mres.est_path]),
+        colour=(120, 120, 255),
+        width=1,
+        label="robot, SLAM estimate (mapping)",
+    )
     for pts in pres.people_paths.values():
         if pts:
-            pic.path(np.asarray(pts[::5]), colour=(230, 0, 60), width=1)
+            pic.path(np.asarray(pts[::5]), colour=(230, 0, 60), width=1, label="pedestrians")
     if pres.true_path:
-        pic.path(np.array([[x, y] for _, x, y in pres.true_path]), colour=(0, 60, 200), width=2)
+        pic.path(
+            np.array([[x, y] for _, x, y in pres.true_path]),
+            colour=(0, 60, 200),
+            width=2,
+            label="robot, true path (patrol)",
+        )
     for x, y in world.robot.patrol:
-        pic.point((x, y), (0, 0, 0), 4)
+        pic.point((x, y), (0, 0, 0), 4, label="patrol waypoint")
     for e in pres.events:
         colour = {
             "person": (230, 0, 60),
@@ -272,12 +290,12 @@ def write_outputs(
             "moved": (255, 120, 0),
         }.get(e["kind"], (0, 0, 0))
         if e["kind"] != "person":
-            pic.point((e["x"], e["y"]), colour, 5)
+            pic.point((e["x"], e["y"]), colour, 5, label=f"event: {e['kind']}")
             pic.text((e["x"], e["y"]), f"{e['kind']} {e['class']}", colour)
     pngs["paths"] = pic.save(out / "paths.png")
     if (pres.dynamic >= 0).any():
         pic = _picture(spec, layers["augmented"], "dynamic layer: predicted people")
-        pic.tint(pres.dynamic == 100, (230, 0, 60), 0.7)
+        pic.tint(pres.dynamic == 100, (230, 0, 60), 0.7, label="predicted person cells")
         pngs["dynamic"] = pic.save(out / "dynamic.png")
     pngs["ablation"] = _ablation_png(
         out / "ablation.png", spec, extra["variants"], extra["ious"], mres.truth.occupancy

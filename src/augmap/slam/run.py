@@ -110,7 +110,7 @@ def write_outputs(
 ) -> dict[str, Path]:
     """Write map, picture, trajectory, pose graph, stats and config into ``out``."""
     from augmap.grid.mapio import write_map
-    from augmap.grid.render import MapPicture, layer_rgb
+    from augmap.grid.render import MapPicture
     from augmap.slam.evaluate import write_tum
 
     d = Path(out)
@@ -119,10 +119,10 @@ def write_outputs(
     paths: dict[str, Path] = {}
     paths["map"] = write_map(d / "map.yaml", data, spec, mode="trinary")
     traj = mapper.trajectory(frame)
-    pic = MapPicture(spec, layer_rgb(data))
+    pic = MapPicture.of_layer(spec, data)
     if traj:
         pts = np.array([[p.x, p.y] for _, p in traj])
-        pic.path(pts, colour=(0, 110, 255), width=1)
+        pic.path(pts, colour=(0, 110, 255), width=1, label="trajectory")
     pic.title(
         f"augmap slam: {stats.get('scans', 0)} scans, {stats.get('loop_closures', 0)} loop closures"
     )
