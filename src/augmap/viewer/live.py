@@ -41,6 +41,7 @@ from foxglove.websocket import Client, ClientChannel, ServerListener, StatusLeve
 
 from augmap.errors import AugmapError, InputError
 from augmap.geometry import Pose2, quat_to_yaw
+from augmap.jsonio import loads_bounded
 from augmap.viewer.channels import Channels, SessionPublisher
 
 log = logging.getLogger("augmap.foxglove")
@@ -48,7 +49,6 @@ log = logging.getLogger("augmap.foxglove")
 EDIT_ACTIONS = ("occupy", "free", "unknown", "keepout", "clear")
 MAX_MESSAGE_BYTES = 1 << 20
 MAX_POLYGON_POINTS = 1000
-MAX_JSON_DEPTH = 32
 UNDO_SCHEMA = b'{"type": "object", "properties": {"author": {"type": "string"}}}'
 PLAN_SCHEMA = (
     b'{"type": "object", "properties": {"start": {"type": "array", "items": {"type": "number"}}, '
@@ -67,34 +67,6 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
-
-
-def load_json(raw: bytes, where: str) -> Any:
-    """A client's JSON (UTF-8, finite numbers, bounded size and nesting) or InputError."""
-    if len(raw) > MAX_MESSAGE_BYTES:
-        raise InputError(f"{where}: {len(raw)} bytes is over the limit of {MAX_MESSAGE_BYTES}")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise InputError(f"{where}: not UTF-8 (byte {e.start})") from None
-    depth = 0
-    for ch in text:  # nesting bound before the recursive parser sees it
-        if ch in "[{":
-            depth += 1
-            if depth > MAX_JSON_DEPTH:
-                raise InputError(f"{where}: nested deeper than {MAX_JSON_DEPTH} levels")
-        elif ch in "]}":
-            depth -= 1
-
-    def constant(name: str) -> float:
-        raise InputError(f"{where}: {name} is not a number JSON allows")
-
-    try:
-        return json.loads(text, parse_constant=constant)
-    except json.JSONDecodeError as e:
-        raise InputError(
-            f"{where}: invalid JSON at line {e.lineno} column {e.colno}: {e.msg}"
-        ) from None
 
 
 def _xy(obj: Any, where: str) -> tuple[float, float]:
@@ -287,7 +259,7 @@ class FoxgloveLive:
             raise InputError("this server is read-only (start it with writing enabled)")
         if len(data) > MAX_MESSAGE_BYTES:
             raise InputError(f"message of {len(data)} bytes is over {MAX_MESSAGE_BYTES}")
-        msg = load_json(bytes(data), f"{topic} message")
+        msg = loads_bounded(bytes(data), f"{topic} message", max_bytes=MAX_MESSAGE_BYTES)
         if not isinstance(msg, dict):
             raise InputError(f"{topic}: expected a JSON object")
         author = f"foxglove/{client_id}"
@@ -410,7 +382,8 @@ class FoxgloveLive:
         self, name: str, fn: Callable[[dict[str, Any]], dict[str, Any]], payload: bytes, client: int
     ) -> dict[str, Any]:
         try:
-            args = load_json(payload, f"{name} request") if payload.strip() else {}
+            where = f"{name} request"
+            args = loads_bounded(payload, where, MAX_MESSAGE_BYTES) if payload.strip() else {}
             if not isinstance(args, dict):
                 raise InputError(f"{name}: expected a JSON object")
             return {"ok": True, **fn(args)}
