@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
+import numpy as np
+import numpy.typing as npt
 import typer
 
 from augmap.errors import InputError
@@ -26,8 +28,58 @@ def parse_xy(text: str, option: str) -> tuple[float, float]:
     return x, y
 
 
+KEEPOUT_NAMES = ("keepout.yaml",)
+
+
+def resolve_map(map_arg: Path, keepout: str | None) -> tuple[Path, Path | None, str | None]:
+    """(map YAML, keep-out mask YAML or None, a notice for the user or None).
+
+    ``map_arg`` is a map YAML or an ``augmap merge`` output folder (its ``augmented.yaml`` and
+    ``keepout.yaml``). A keep-out mask written beside the map is used unless ``keepout`` is
+    ``"none"``: planning on the augmented map alone would drive through forbidden zones.
+    """
+    if map_arg.is_dir():
+        yaml_path = map_arg / "augmented.yaml"
+        if not yaml_path.is_file():
+            raise InputError(
+                f"{map_arg}: a folder given as the map must be an augmap merge output "
+                f"(augmented.yaml is missing)"
+            )
+    else:
+        yaml_path = map_arg
+    if keepout is not None and keepout.lower() == "none":
+        return yaml_path, None, f"keep-out zones ignored (--keepout none) for {yaml_path}"
+    if keepout is not None:
+        mask = Path(keepout)
+        if not mask.is_file():
+            raise InputError(f"--keepout: {mask}: no such file")
+        return yaml_path, mask, None
+    for name in KEEPOUT_NAMES:
+        mask = yaml_path.parent / name
+        if mask.is_file() and mask.resolve() != yaml_path.resolve():
+            return yaml_path, mask, f"using the keep-out mask {mask} beside the map"
+    return yaml_path, None, None
+
+
+def apply_keepout(cost: npt.NDArray[np.uint8], mask: npt.NDArray[np.int8]) -> int:
+    """nav2's KeepoutFilter on a costmap, in place: mask 100 lethal, 1..99 graded; cells changed."""
+    m = np.asarray(mask).astype(np.int16)
+    lethal = m >= 100
+    graded = (m > 0) & ~lethal
+    before = cost.copy()
+    cost[lethal] = 254
+    g = np.rint(m[graded] * 252.0 / 100.0).astype(np.uint8)
+    cost[graded] = np.maximum(cost[graded], g)
+    return int(np.count_nonzero(before != cost))
+
+
 def plan_command(
-    map_yaml: Annotated[Path, typer.Argument(help="map_server YAML file")],
+    map_yaml: Annotated[
+        Path,
+        typer.Argument(
+            help="map_server YAML, or an augmap merge output folder (augmented map + keep-out)"
+        ),
+    ],
     start: Annotated[str, typer.Option("--start", help="start X,Y in the map frame (m)")],
     goal: Annotated[str, typer.Option("--goal", help="goal X,Y in the map frame (m)")],
     out: Annotated[Path, typer.Option("--out", help="PATH.json to write (a PNG goes beside it)")],
@@ -50,11 +102,16 @@ def plan_command(
     no_smooth: Annotated[
         bool, typer.Option("--no-smooth", help="keep the raw cell path (no shortcuts)")
     ] = False,
+    keepout: Annotated[
+        Optional[str],  # noqa: UP045
+        typer.Option(
+            "--keepout",
+            help="keep-out filter mask YAML (default: keepout.yaml beside the map; 'none' ignores)",
+        ),
+    ] = None,
 ) -> None:
     """Plan with A*; write PATH.json (length_m, cost, cells, points, expanded, time_s) + PNG."""
     import time
-
-    import numpy as np
 
     from augmap.grid.mapio import read_map
     from augmap.grid.render import MapPicture
@@ -63,6 +120,9 @@ def plan_command(
 
     s = parse_xy(start, "--start")
     g = parse_xy(goal, "--goal")
+    map_yaml, mask_yaml, notice = resolve_map(map_yaml, keepout)
+    if notice:
+        typer.echo(notice, err=True)
     m = read_map(map_yaml)
     cost = build_costmap(
         m.data,
@@ -72,6 +132,22 @@ def plan_command(
         cost_scaling_factor=cost_scaling_factor,
         unknown="unknown",
     )
+    kept = 0
+    if mask_yaml is not None:
+        mask = read_map(mask_yaml)
+        if mask.spec != m.spec:
+            raise InputError(
+                f"{mask_yaml}: the keep-out mask's grid ({mask.spec.width} x {mask.spec.height} "
+                f"at {mask.spec.resolution:g} m, origin {list(mask.spec.origin)}) is not the map's "
+                f"({m.spec.width} x {m.spec.height} at {m.spec.resolution:g} m, origin "
+                f"{list(m.spec.origin)})"
+            )
+        kept = apply_keepout(cost, mask.data)
+        for name, (x, y) in (("--start", s), ("--goal", g)):
+            ix, iy = m.spec.world_to_cell(np.array([[x, y]]))[0]
+            inside = 0 <= ix < m.spec.width and 0 <= iy < m.spec.height
+            if inside and mask.data[iy, ix] >= 100:
+                raise InputError(f"{name} ({x:g}, {y:g}) is inside a keep-out zone ({mask_yaml})")
     cfg = AStarConfig(
         connectivity=connectivity, cost_weight=cost_weight, allow_unknown=allow_unknown
     )
@@ -85,6 +161,8 @@ def plan_command(
     elapsed = time.perf_counter() - t0
     doc = {
         "map": str(map_yaml),
+        "keepout": str(mask_yaml) if mask_yaml is not None else None,
+        "keepout_cells": kept,
         "start": list(s),
         "goal": list(g),
         **path.to_dict(),
@@ -104,6 +182,8 @@ def plan_command(
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1))
     pic = MapPicture.of_costmap(m.spec, cost)
+    if mask_yaml is not None:
+        pic.tint(mask.data >= 100, (200, 0, 200), 0.35, label="keep-out zone")
     if not no_smooth:
         pic.path(raw.points, colour=(150, 190, 255), width=1, label="A* cells (before smoothing)")
     pic.path(path.points, colour=(0, 110, 255), width=2, label="path")
