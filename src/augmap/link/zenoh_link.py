@@ -240,6 +240,15 @@ class Publisher:
         st.published[self.topic] = st.published.get(self.topic, 0) + 1
         st.bytes_out += len(payload)
 
+    def matching(self) -> bool:
+        """Whether a subscriber matches (latched publishers: always, their cache waits)."""
+        if self.latched:
+            return True
+        try:
+            return bool(self._pub.matching_status.matching)
+        except Exception:
+            return True
+
     @property
     def last(self) -> bytes | None:
         return self._last

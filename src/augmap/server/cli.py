@@ -77,6 +77,39 @@ def register(app: typer.Typer) -> None:
         max_map_pixels: Annotated[
             int, typer.Option(help="largest robot map accepted from clients (pixels)")
         ] = 16_000_000,
+        # -- the robot link (augmap.link) --
+        zenoh: Annotated[
+            bool, typer.Option("--zenoh", help="join the robot's Zenoh network")
+        ] = False,
+        zenoh_mode: Annotated[str, typer.Option(help="Zenoh mode: peer or client")] = "peer",
+        zenoh_connect: Annotated[
+            Optional[list[str]],  # noqa: UP045
+            typer.Option(help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeat)"),
+        ] = None,
+        zenoh_listen: Annotated[
+            Optional[list[str]],  # noqa: UP045
+            typer.Option(help="Zenoh endpoint to listen on (repeat)"),
+        ] = None,
+        ros_keys: Annotated[str, typer.Option(help="Zenoh keys: bridge or rmw_zenoh")] = "bridge",
+        domain_id: Annotated[int, typer.Option(help="ROS_DOMAIN_ID (rmw_zenoh keys)")] = 0,
+        rosbridge_client: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(help="join the robot's rosbridge_server, ws://ROBOT:9090"),
+        ] = None,
+        scan_topic: Annotated[str, typer.Option(help="robot LaserScan topic")] = "/scan",
+        odom_topic: Annotated[str, typer.Option(help="robot Odometry topic")] = "/odom",
+        robot_map_topic: Annotated[
+            Optional[str],  # noqa: UP045
+            typer.Option(help="the robot's own SLAM map topic (with TF map->odom)"),
+        ] = None,
+        slam: Annotated[bool, typer.Option("--slam", help="run SLAM on the robot's scans")] = False,
+        odom_frame: Annotated[str, typer.Option(help="robot odometry frame")] = "odom",
+        base_frame: Annotated[str, typer.Option(help="robot base frame")] = "base_link",
+        map_period: Annotated[float, typer.Option(help="live SLAM map period (s)")] = 1.0,
+        link_stats: Annotated[
+            Optional[Path],  # noqa: UP045
+            typer.Option(help="write the link's counters and trajectory here on exit (JSON)"),
+        ] = None,
     ) -> None:
         """Serve a live session: web editor at http://HOST:PORT/, rosbridge at ws://HOST:PORT/."""
         import uvicorn
@@ -115,6 +148,15 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--fragment-size must be >= 100, got {fragment_size}")
         if sync.lower() not in ("full", "normal"):
             raise InputError(f"--sync must be full or normal, got {sync!r}")
+        from augmap.link.ingest import Frames
+        from augmap.link.serve import ServeLinkOptions, attach
+
+        link = ServeLinkOptions(
+            zenoh, zenoh_mode, tuple(zenoh_connect or ()), tuple(zenoh_listen or ()), ros_keys,
+            domain_id, rosbridge_client, scan_topic, odom_topic, robot_map_topic, slam,
+            Frames(odom_frame, base_frame), map_period, str(link_stats) if link_stats else None,
+        )  # fmt: skip
+        link.check()
         session = open_session(
             map_yaml, db, size, resolution, policy, robot_radius, inflation_radius, sync.upper()
         )
@@ -127,7 +169,7 @@ def register(app: typer.Typer) -> None:
             check_host=is_loopback(host),
             max_map_pixels=max_map_pixels,
         )
-        app_ = create_app(session, cfg)
+        app_ = attach(create_app(session, cfg), session, link)
         url_host = f"[{host}]" if ":" in host else host
         where = f"http://{url_host}:{port}/"
         typer.echo(
