@@ -52,6 +52,13 @@ def bag(endpoint: str, keys: str, path: str, rate: float) -> None:
     with Reader(Path(path)) as reader:
         conns = list(reader.connections)
         pubs = {c.id: s.declare_publisher(topic_key(c.topic, c.msgtype, keys)) for c in conns}
+        end = time.monotonic() + 20.0  # until the session's subscribers are matched
+        while time.monotonic() < end and not all(
+            p.matching_status.matching
+            for c, p in zip(conns, pubs.values(), strict=True)
+            if c.topic != "/tf_static"
+        ):
+            time.sleep(0.05)
         t0_bag = None
         t0 = time.monotonic()
         n = 0
