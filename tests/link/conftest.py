@@ -111,3 +111,115 @@ def ros2_bag_prefix(src: Path, dst: Path, scans: int) -> int:
             writer.write(conns[c.id], t, store.serialize_cdr(msg, c.msgtype))
             n += 1
     return n
+
+
+class RecordingProxy:
+    """A websocket proxy (its own thread) in front of a rosbridge server: records every frame a
+    client sends, and can drop every connection and refuse new ones for a while."""
+
+    def __init__(self, upstream: str) -> None:
+        import asyncio
+        import threading
+
+        self.upstream = upstream
+        self.port = free_port()
+        self.url = f"ws://127.0.0.1:{self.port}"
+        self.frames: list[dict] = []
+        self.refuse_until = 0.0
+        self.connections = 0
+        self._conns: set = set()
+        self._loop = asyncio.new_event_loop()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._main, daemon=True)
+        self._thread.start()
+        self._ready.wait(10)
+
+    def _main(self) -> None:
+        import asyncio
+
+        asyncio.set_event_loop(self._loop)
+        self._loop.run_until_complete(self._serve())
+
+    async def _serve(self) -> None:
+        import asyncio
+        import json
+        import time
+
+        import websockets
+
+        def gate(connection, request):  # noqa: ANN001, ANN202
+            if time.monotonic() < self.refuse_until:  # the robot is unreachable
+                from http import HTTPStatus
+
+                return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE, "down\n")
+            return None
+
+        async def handler(ws) -> None:  # noqa: ANN001
+            self.connections += 1
+            self._conns.add(ws)
+            try:
+                async with websockets.connect(self.upstream, max_size=None) as up:
+
+                    async def c2u() -> None:
+                        async for m in ws:
+                            self.frames.append(json.loads(m))
+                            await up.send(m)
+
+                    async def u2c() -> None:
+                        async for m in up:
+                            await ws.send(m)
+
+                    done, pending = await asyncio.wait(
+                        [asyncio.ensure_future(c2u()), asyncio.ensure_future(u2c())],
+                        return_when=asyncio.FIRST_COMPLETED,
+                    )
+                    for p in pending:
+                        p.cancel()
+            except Exception:
+                pass
+            finally:
+                self._conns.discard(ws)
+
+        self._stop = asyncio.Event()
+        async with websockets.serve(
+            handler, "127.0.0.1", self.port, max_size=None, process_request=gate
+        ):
+            self._ready.set()
+            await self._stop.wait()
+
+    def drop(self, down_s: float) -> None:
+        """Close every client connection now and refuse reconnects for ``down_s`` seconds."""
+        import asyncio
+        import time
+
+        self.refuse_until = time.monotonic() + down_s
+
+        async def close_all() -> None:
+            for ws in list(self._conns):
+                await ws.close(1001, "dropped")
+
+        asyncio.run_coroutine_threadsafe(close_all(), self._loop).result(10)
+
+    def close(self) -> None:
+        self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(10)
+
+
+def spawn_robot_hub(port: int) -> subprocess.Popen[str]:
+    import time
+
+    p = subprocess.Popen(
+        [sys.executable, str(HERE / "rosbridge_robot.py"), str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 60:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return p
+        if p.poll() is not None:
+            raise RuntimeError(p.stderr.read() if p.stderr else "robot hub exited")
+        time.sleep(0.1)
+    raise RuntimeError("robot hub did not start")

@@ -15,8 +15,10 @@ Reconnection: when the socket drops, the client retries with exponential back-of
 doubling to ``max_backoff``, with jitter), then re-sends every advertise and subscribe and the
 last message of each latched topic. Messages accepted while the socket is down wait in an outbox
 (latched topics keep their newest message, others up to ``queue`` messages each; overflow is
-counted) and go out after the reconnect; a frame whose send failed stays at the head of the outbox,
-so nothing accepted is lost to a drop.
+counted) and go out after the reconnect; a frame whose send failed stays at the head of the outbox.
+A send that succeeded only means the bytes reached the local socket: data frames sent within
+``confirm`` seconds before a drop are sent again after the reconnect (at-least-once), so nothing
+accepted is lost to a drop.
 """
 
 from __future__ import annotations
@@ -248,6 +250,7 @@ class ClientStats:
     drops: int = 0
     overflow: int = 0
     bad_frames: int = 0
+    resent: int = 0
 
 
 class _Pub:
@@ -279,6 +282,7 @@ class RosbridgeClient:
         max_backoff: float = 8.0,
         queue: int = 1000,
         record: list[dict[str, Any]] | None = None,
+        confirm: float = 1.0,
     ) -> None:
         if not url.startswith(("ws://", "wss://")):
             raise InputError(f"rosbridge URL must be ws://HOST:PORT, got {url!r}")
@@ -286,7 +290,9 @@ class RosbridgeClient:
         self.backoff = float(backoff)
         self.max_backoff = float(max_backoff)
         self.queue = int(queue)
+        self.confirm = float(confirm)
         self.record = record
+        self._unconfirmed: deque[tuple[float, tuple[str, dict[str, Any]]]] = deque()
         self.stats = ClientStats()
         self._adverts: dict[str, _Advert] = {}
         self._subs: dict[str, _Sub] = {}
@@ -499,6 +505,12 @@ class RosbridgeClient:
             was = self.connected
             self.connected = False
             self._ws = None
+            with self._lock:  # frames the peer may not have read: at the head, in order
+                recent = [it for t, it in self._unconfirmed if t >= time.monotonic() - self.confirm]
+                self._unconfirmed.clear()
+                for it in reversed(recent):
+                    self._outbox.appendleft(it)
+                    self.stats.resent += 1
             if self._closed:
                 break
             if was:
@@ -557,6 +569,10 @@ class RosbridgeClient:
                 if self._outbox and self._outbox[0] is item:
                     self._outbox.popleft()
                 if kind == "data":
+                    now = time.monotonic()
+                    self._unconfirmed.append((now, item))
+                    while self._unconfirmed and self._unconfirmed[0][0] < now - self.confirm:
+                        self._unconfirmed.popleft()
                     t = frame["topic"]
                     self._per_topic[t] = max(0, self._per_topic.get(t, 1) - 1)
                     self.stats.published[t] = self.stats.published.get(t, 0) + 1
