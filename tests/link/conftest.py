@@ -147,14 +147,14 @@ class RecordingProxy:
 
         import websockets
 
-        def gate(connection, request):  # noqa: ANN001, ANN202
+        def gate(connection, request):
             if time.monotonic() < self.refuse_until:  # the robot is unreachable
                 from http import HTTPStatus
 
                 return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE, "down\n")
             return None
 
-        async def handler(ws) -> None:  # noqa: ANN001
+        async def handler(ws) -> None:
             self.connections += 1
             self._conns.add(ws)
             try:
@@ -169,7 +169,7 @@ class RecordingProxy:
                         async for m in up:
                             await ws.send(m)
 
-                    done, pending = await asyncio.wait(
+                    _, pending = await asyncio.wait(
                         [asyncio.ensure_future(c2u()), asyncio.ensure_future(u2c())],
                         return_when=asyncio.FIRST_COMPLETED,
                     )

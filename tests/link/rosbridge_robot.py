@@ -15,7 +15,7 @@ from augmap.server.rosbridge import RosbridgeHub, serve_websocket
 hub = RosbridgeHub(default_dialect="ros2", max_backlog=100_000)
 
 
-async def endpoint(websocket):  # noqa: ANN001, ANN201
+async def endpoint(websocket):
     await serve_websocket(hub, websocket, None, True)
 
 

@@ -121,6 +121,7 @@ def test_frames_reconnect_nothing_lost(tmp_path: Path, procs: list) -> None:
             capture_output=True,
             text=True,
             timeout=120,
+            check=False,
         )
         assert out.returncode == 0, out.stderr[-2000:]
         theirs = list(proxy.frames)
@@ -260,7 +261,7 @@ def test_replay_rosbridge_to_serve_slam(
         rep = subprocess.run(
             [sys.executable, "-m", "augmap.cli", "replay", str(bag), "--rosbridge", robot,
              "--rate", "10", "--quiet"],
-            capture_output=True, text=True, timeout=300,
+            capture_output=True, text=True, timeout=300, check=False,
         )  # fmt: skip
         assert rep.returncode == 0, rep.stderr[-2000:]
         assert json.loads(rep.stdout.strip().splitlines()[-1])["per_topic"]["/scan"] == scans

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.geometry import Pose2, wrap_angle
+from augmap.grid.occupancy import LogOddsParams, logit
 from augmap.grid.spec import GridSpec
 from augmap.link.ingest import Released, ScanIngest
 from augmap.slam.config import SlamConfig
@@ -59,8 +60,14 @@ def _warp_add(
     ix1: int,
     iy1: int,
     sign: int,
+    pos_scale: float,
+    neg_scale: float,
 ) -> None:
-    """Add (sign +1) or remove (-1) a submap's log-odds, sampled at each output cell centre."""
+    """Add (sign +1) or remove (-1) a submap's evidence, sampled at each output cell centre.
+
+    A submap cell's log-odds is re-weighted to the map's sensor model: ``pos_scale`` (hits) and
+    ``neg_scale`` (misses) are the ratios of the map's per-observation log-odds to the submap's.
+    """
     gh, gw = grid.shape
     for iy in range(iy0, iy1):
         wy = oy + (iy + 0.5) * ores - ty
@@ -75,7 +82,8 @@ def _warp_add(
             p = grid[v, u]
             if p <= 0.0:
                 continue
-            acc[iy, ix] += sign * math.log(p / (1.0 - p))
+            lo = math.log(p / (1.0 - p))
+            acc[iy, ix] += sign * lo * (pos_scale if lo > 0.0 else neg_scale)
             cnt[iy, ix] += sign
 
 
@@ -94,9 +102,13 @@ class RobotMapRenderer:
 
     As Cartographer assembles its map: each submap's probability grid is resampled at its
     current global pose and the log-odds of all submaps are summed per cell (-1 where no
-    submap observed the cell). A submap is drawn again only when its pose moved by more than
-    ``move_tolerance`` cells at its far corner (an optimisation or loop closure) or, while it
-    is active, when it received scans: its old contribution is subtracted exactly (float64
+    submap observed the cell). Submap grids use a weak per-scan model (``p_hit`` 0.55,
+    ``p_miss`` 0.49, good for matching); each cell's log-odds is turned into the equivalent
+    number of observations and re-weighted with the map model (``map_p_hit``/``map_p_miss``,
+    the offline map's), then clamped like the offline map, so a wall or a free cell seen a few
+    times reads as occupied or free, as in ``augmap slam``'s map. A submap is drawn again
+    only when its pose moved by more than ``move_tolerance`` cells at its far corner (an
+    optimisation or loop closure) or, while it is active, when it received scans: its old contribution is subtracted exactly (float64
     sums, integer observation counts) and the new one added. The grid grows in steps of
     ``grow_margin`` metres on a fixed cell lattice, so the session re-homes its layers rarely
     and by whole cells.
@@ -119,6 +131,11 @@ class RobotMapRenderer:
         self.acc = np.zeros((0, 0))
         self.cnt = np.zeros((0, 0), dtype=np.int32)
         self._drawn: dict[int, _Drawn] = {}
+        c = config
+        self._pos = float(logit(c.map_p_hit) / logit(c.p_hit))
+        self._neg = float(logit(c.map_p_miss) / logit(c.p_miss))
+        mp = LogOddsParams(p_hit=c.map_p_hit, p_miss=c.map_p_miss)
+        self._lmin, self._lmax = mp.l_min, mp.l_max
         self.redrawn = 0  # submap draws after the first (moved or grown submaps)
         self.full_renders = 0  # renders that redrew every submap
         self.incremental_renders = 0
@@ -188,6 +205,8 @@ class RobotMapRenderer:
             ix1,
             iy1,
             sign,
+            self._pos,
+            self._neg,
         )
 
     def render(self, mapper: Mapper) -> tuple[GridSpec, I8Array, bool] | None:
@@ -230,8 +249,7 @@ class RobotMapRenderer:
         else:
             self.incremental_renders += 1
         assert self.spec is not None
-        with np.errstate(over="ignore"):
-            p = 1.0 / (1.0 + np.exp(-self.acc))
+        p = 1.0 / (1.0 + np.exp(-np.clip(self.acc, self._lmin, self._lmax)))
         out = np.rint(p * 100.0).astype(np.int8)
         out[self.cnt <= 0] = -1
         return self.spec, out, full

@@ -449,7 +449,8 @@ class RosbridgeClient:
             "topic": sub.topic,
             "compression": "none",
             "throttle_rate": 0,
-            "queue_length": 0,
+            # sensor streams: every message, none dropped for a momentarily busy reader
+            "queue_length": self.queue,
         }
 
     def _enqueue_control(self, frame: dict[str, Any]) -> None:

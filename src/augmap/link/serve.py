@@ -164,8 +164,8 @@ class _LinkApp:
             return
         loop = asyncio.get_running_loop()
         link, self.link = self.link, None
-        await loop.run_in_executor(None, self._write_stats, link)
         await loop.run_in_executor(None, link.stop)
+        await loop.run_in_executor(None, self._write_stats, link)
 
     def _write_stats(self, link: RobotLink) -> None:
         if not self.opts.stats_file:

@@ -207,7 +207,11 @@ class RobotLink:
         self._thread = threading.Thread(target=self._run, name="augmap-link", daemon=True)
         self._thread.start()
 
-    def stop(self) -> None:
+    def stop(self, drain: float = 10.0) -> None:
+        """Stop; scans still buffered are released and mapped first (up to ``drain`` s)."""
+        self.ingest.flush()
+        if self.slam is not None and drain > 0:
+            self.slam.wait_idle(drain)
         self._stop.set()
         if self.slam is not None:
             self.slam.stop()
