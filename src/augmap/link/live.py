@@ -108,8 +108,9 @@ class RobotMapRenderer:
     the offline map's), then clamped like the offline map, so a wall or a free cell seen a few
     times reads as occupied or free, as in ``augmap slam``'s map. A submap is drawn again
     only when its pose moved by more than ``move_tolerance`` cells at its far corner (an
-    optimisation or loop closure) or, while it is active, when it received scans: its old contribution is subtracted exactly (float64
-    sums, integer observation counts) and the new one added. The grid grows in steps of
+    optimisation or loop closure) or, while it is active, when it received scans: its old
+    contribution is subtracted exactly (float64 sums, integer observation counts) and the new
+    one added. The grid grows in steps of
     ``grow_margin`` metres on a fixed cell lattice, so the session re-homes its layers rarely
     and by whole cells.
     """
