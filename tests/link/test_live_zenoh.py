@@ -115,6 +115,7 @@ def test_bag_to_serve_slam_to_subscriber(
         "/costmap_filter_info": "nav2_msgs/msg/CostmapFilterInfo",
         "/map": "nav_msgs/msg/OccupancyGrid",
         "/keepout_filter_mask": "nav_msgs/msg/OccupancyGrid",
+        "/augmap/link_status": "std_msgs/msg/String",
     }
     lis = Listener(endpoint, keys, topics)
     try:
@@ -124,14 +125,17 @@ def test_bag_to_serve_slam_to_subscriber(
         procs.append(peer)
         out, err = peer.communicate(timeout=240)
         assert f"sent {n_msgs}" in out, err[-2000:]
-        # the last map: wait until /map stops changing
-        last, stable = -1, 0
-        while stable < 6:
-            time.sleep(0.5)
-            with lis.lock:
-                k = len(lis.got["/map"])
-            stable = stable + 1 if k == last else 0
-            last = k
+
+        # the session tells on /augmap/link_status when every scan is mapped
+        def mapped() -> bool:
+            st = lis.got["/augmap/link_status"]
+            if not st:
+                return False
+            s = store.deserialize_cdr(st[-1], "std_msgs/msg/String")
+            return bool(json.loads(s.data).get("scans_mapped", 0) >= SCANS)
+
+        assert lis.wait(mapped, 240), "the session never mapped every scan"
+        time.sleep(3.0)  # the map including the last scans
     finally:
         stats = serve.stop()
         lis.close()

@@ -254,6 +254,7 @@ def test_replay_rosbridge_to_serve_slam(
             "/augmented_map": "nav_msgs/msg/OccupancyGrid",
             "/costmap_filter_info": "nav2_msgs/msg/CostmapFilterInfo",
             "/map": "nav_msgs/msg/OccupancyGrid",
+            "/augmap/link_status": "std_msgs/msg/String",
         },
     )
     try:
@@ -265,17 +266,21 @@ def test_replay_rosbridge_to_serve_slam(
         )  # fmt: skip
         assert rep.returncode == 0, rep.stderr[-2000:]
         assert json.loads(rep.stdout.strip().splitlines()[-1])["per_topic"]["/scan"] == scans
-        last, stable = -1, 0
-        while stable < 6:
-            time.sleep(0.5)
-            with lis.lock:
-                k = len(lis.got["/map"])
-            stable = stable + 1 if k == last else 0
-            last = k
+
+        # the session tells on /augmap/link_status when every scan is mapped
+        def mapped() -> bool:
+            st = lis.got["/augmap/link_status"]
+            return bool(st) and json.loads(st[-1]["data"]).get("scans_mapped", 0) >= scans
+
+        assert lis.wait(mapped, 240), lis.got["/augmap/link_status"][-1:]
+        time.sleep(3.0)  # the map including the last scans
     finally:
         stats = serve.stop()
         lis.close()
-    assert stats["ingest"]["received"] == scans and stats["slam"]["processed"] == scans, stats
+    assert stats["ingest"]["received"] == scans and stats["slam"]["processed"] == scans, (
+        json.dumps(stats.get("transport")),
+        stats["ingest"],
+    )
     info = lis.got["/costmap_filter_info"][-1]
     assert info["type"] == 0 and info["filter_mask_topic"] == "/keepout_filter_mask"
     aug = lis.got["/augmented_map"][-1]

@@ -87,6 +87,8 @@ class LinkConfig:
     filter_info_topic: str = "/costmap_filter_info"
     objects_topic: str = "/augmap/objects"
     pose_topic: str = "/robot/pose"
+    status_topic: str = "/augmap/link_status"
+    status_period: float = 1.0
     map_period: float = 1.0
     output_period: float = 0.2
     full_period: float = 1.0
@@ -185,6 +187,8 @@ class RobotLink:
         self._pubs["info"] = t.advertise(c.filter_info_topic, msgs.COSTMAP_FILTER_INFO, True)
         self._pubs["objects"] = t.advertise(c.objects_topic, msgs.STRING, latched=True)
         self._pubs["pose"] = t.advertise(c.pose_topic, msgs.POSE_STAMPED)
+        self._pubs["status"] = t.advertise(c.status_topic, msgs.STRING, latched=True)
+        self._last_status = 0.0
         ing = self.ingest
         if c.slam or c.robot_map_topic:
             t.subscribe(c.odom_topic, msgs.ODOMETRY, lambda tp, d: ing.add_odometry_cdr(d, tp))
@@ -341,12 +345,34 @@ class RobotLink:
             if pose is not None:
                 self._pubs["pose"].put(msgs.pose_stamped(pose, spec.frame_id, now))
                 self.counts["poses"] += 1
+        if now - self._last_status >= self.config.status_period:
+            self._last_status = now
+            self._pubs["status"].put(msgs.string(json.dumps(self.status())))
         if self.slam is not None and "tf" in self._pubs:
             with self._lock:
                 m2o = self._map_to_odom
             if m2o is not None:  # keep map -> odom fresh for TF listeners between renders
                 f = self.config.frames
                 self._pubs["tf"].put(msgs.tf_message([(f.map, f.odom, m2o, now)]))
+
+    def status(self) -> dict[str, Any]:
+        """The small live summary published on ``status_topic`` (JSON)."""
+        ing = self.ingest.counts
+        out: dict[str, Any] = {
+            "scans_received": ing["received"],
+            "scans_released": ing["released"] + ing["no_odometry"] + ing["tf_gap"],
+            "scans_dropped": ing["late"] + ing["duplicate"] + ing["malformed"],
+            "pending": self.ingest.pending,
+        }
+        if self.slam is not None:
+            out.update(
+                {
+                    "scans_mapped": self.slam.processed,
+                    "renders": self.slam.renders,
+                    "loop_closures": self.slam.mapper.loop_closures,
+                }
+            )
+        return out
 
     def stats(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -364,5 +390,10 @@ class RobotLink:
                 "bytes_out": stats.bytes_out,
                 "bytes_in": stats.bytes_in,
                 "callback_errors": stats.callback_errors,
+                **{
+                    k: getattr(stats, k)
+                    for k in ("connects", "drops", "overflow", "resent", "bad_frames")
+                    if hasattr(stats, k)
+                },
             }
         return out

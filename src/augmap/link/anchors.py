@@ -1,0 +1,184 @@
+"""Edits and headset observations that ride the pose graph.
+
+A human draws an edit on the map as it looks *now*; a later loop closure may move the wall under
+it. An :class:`AnchorSet` ties each edit to the trajectory nodes whose scans observed the place it
+was drawn on (the ``k`` nodes with a laser return closest to the edit, within ``radius``) and
+stores the edit's points in each node's frame, with weights falling off with that distance. When
+the graph is optimised, each point is carried by its nodes (``G_i_new (+) G_i_old^-1 (+) p``,
+weighted mean over the anchors) and the edit is re-drawn where the wall now is. The map-frame
+geometry the human drew stays in the edit log as it was accepted; the anchored geometry is what
+the session paints. An edit made where no node saw anything (open space far from every scan) is
+pinned in the map frame, as before.
+
+Edits are moved as wholes of their own kind: point lists (cells, strokes, polygons) point by point,
+lines by their ends, circles by their centre, axis-aligned rectangles become polygons of their
+moved corners.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from augmap.edits.ops import (
+    CellsEdit,
+    CircleEdit,
+    Edit,
+    LineEdit,
+    PolygonEdit,
+    RectangleEdit,
+    StrokeEdit,
+)
+from augmap.geometry import Pose2
+
+F64Array = npt.NDArray[np.float64]
+
+
+class NodeSource(Protocol):
+    """What anchoring needs of a SLAM back end (``augmap.slam.Mapper`` has it)."""
+
+    nodes: Sequence[Any]  # each with .points: (N, 2) returns in the robot frame
+
+    def node_poses(self) -> list[Pose2]: ...
+
+
+def edit_points(edit: Edit) -> F64Array:
+    """The points that define an edit's geometry (map frame), (N, 2)."""
+    if isinstance(edit, CellsEdit | StrokeEdit | PolygonEdit):
+        return np.asarray(edit.points, dtype=np.float64).reshape(-1, 2)
+    if isinstance(edit, LineEdit):
+        return np.array([edit.start, edit.end], dtype=np.float64)
+    if isinstance(edit, RectangleEdit):
+        return np.array(edit.corners(), dtype=np.float64)
+    if isinstance(edit, CircleEdit):
+        return np.array([edit.center], dtype=np.float64)
+    raise TypeError(f"no geometry for edit {type(edit).__name__}")
+
+
+def with_points(edit: Edit, pts: F64Array) -> Edit:
+    """The same edit (action, widths) with its defining points replaced."""
+    tup = tuple((float(x), float(y)) for x, y in pts)
+    if isinstance(edit, CellsEdit | StrokeEdit | PolygonEdit):
+        return dataclasses.replace(edit, points=tup)
+    if isinstance(edit, LineEdit):
+        return dataclasses.replace(edit, start=tup[0], end=tup[1])
+    if isinstance(edit, RectangleEdit):
+        return PolygonEdit(action=edit.action, points=tup)
+    if isinstance(edit, CircleEdit):
+        return dataclasses.replace(edit, center=tup[0])
+    raise TypeError(f"no geometry for edit {type(edit).__name__}")
+
+
+@dataclass
+class Anchor:
+    """One edit's anchoring: nodes, weights, and its points in each node's frame."""
+
+    edit_id: int
+    edit: Edit  # as accepted (map frame at the time)
+    nodes: list[int]
+    weights: F64Array
+    local: list[F64Array]  # per anchor node: the points in that node's frame
+    current: F64Array  # the points where the edit is painted now (map frame)
+
+
+class AnchorSet:
+    """See the module doc.
+
+    Args:
+        k: anchor nodes per edit.
+        radius: only nodes with a return within this distance of the edit anchor it (m).
+        tolerance: an edit is re-drawn when a point moved more than this (m).
+    """
+
+    def __init__(self, k: int = 4, radius: float = 2.0, tolerance: float = 0.025) -> None:
+        self.k = int(k)
+        self.radius = float(radius)
+        self.tolerance = float(tolerance)
+        self.anchors: dict[int, Anchor] = {}
+        self.pinned: set[int] = set()
+
+    def anchor(self, edit_id: int, edit: Edit, source: NodeSource) -> Anchor | None:
+        """Tie an accepted edit to the nodes that saw where it lies; None = map-pinned."""
+        pts = edit_points(edit)
+        poses = source.node_poses()
+        if not poses:
+            self.pinned.add(edit_id)
+            return None
+        best: list[tuple[float, int]] = []
+        for i, (n, g) in enumerate(zip(source.nodes, poses, strict=False)):
+            if not len(n.points):
+                continue
+            w = g.apply(n.points)
+            # distance from the edit to this node's nearest return, point-wise over the edit
+            d = np.hypot(
+                w[:, 0][None, :] - pts[:, 0][:, None], w[:, 1][None, :] - pts[:, 1][:, None]
+            )
+            dist = float(d.min(axis=1).mean())
+            if dist <= self.radius:
+                best.append((dist, i))
+        if not best:
+            self.pinned.add(edit_id)
+            return None
+        best.sort()
+        chosen = best[: self.k]
+        ids = [i for _, i in chosen]
+        dists = np.array([d for d, _ in chosen])
+        weights = 1.0 / np.maximum(dists, 0.05) ** 2
+        weights /= weights.sum()
+        local = [poses[i].inverse().apply(pts) for i in ids]
+        a = Anchor(edit_id, edit, ids, weights, local, pts.copy())
+        self.anchors[edit_id] = a
+        return a
+
+    def forget(self, edit_id: int) -> None:
+        self.anchors.pop(edit_id, None)
+        self.pinned.discard(edit_id)
+
+    def placed(self, a: Anchor, poses: Sequence[Pose2]) -> F64Array:
+        """Where the anchored points are under node poses ``poses``."""
+        out = np.zeros_like(a.current)
+        for w, i, loc in zip(a.weights, a.nodes, a.local, strict=True):
+            out += w * poses[i].apply(loc)
+        return out
+
+    def moved(self, source: NodeSource) -> dict[int, Edit]:
+        """Edits whose anchored geometry moved beyond the tolerance: id -> edit to paint."""
+        poses = source.node_poses()
+        out: dict[int, Edit] = {}
+        for a in self.anchors.values():
+            if max(a.nodes) >= len(poses):
+                continue
+            new = self.placed(a, poses)
+            if float(np.max(np.hypot(*(new - a.current).T))) > self.tolerance:
+                a.current = new
+                out[a.edit_id] = with_points(a.edit, new)
+        return out
+
+
+def max_shift(a: F64Array, b: F64Array) -> float:
+    return float(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])))
+
+
+def point_segment_distance(p: F64Array, a: tuple[float, float], b: tuple[float, float]) -> F64Array:
+    """Distance of points ``p`` (N, 2) to the segment a-b."""
+    ax, ay = a
+    bx, by = b
+    dx, dy = bx - ax, by - ay
+    L2 = dx * dx + dy * dy
+    t = np.clip(((p[:, 0] - ax) * dx + (p[:, 1] - ay) * dy) / max(L2, 1e-12), 0.0, 1.0)
+    return np.asarray(np.hypot(p[:, 0] - (ax + t * dx), p[:, 1] - (ay + t * dy)))
+
+
+__all__ = [
+    "Anchor",
+    "AnchorSet",
+    "edit_points",
+    "max_shift",
+    "point_segment_distance",
+    "with_points",
+]
