@@ -77,6 +77,24 @@ def register(app: typer.Typer) -> None:
         max_map_pixels: Annotated[
             int, typer.Option(help="largest robot map accepted from clients (pixels)")
         ] = 16_000_000,
+        # -- Foxglove (augmap.viewer) --
+        foxglove: Annotated[
+            bool,
+            typer.Option("--foxglove", help="start a Foxglove WebSocket server next to HTTP"),
+        ] = False,
+        foxglove_port: Annotated[int, typer.Option(help="Foxglove WebSocket port")] = 8766,
+        foxglove_write: Annotated[
+            bool,
+            typer.Option(
+                "--foxglove-write",
+                help="accept edits, poses and the undo/redo/plan services from Foxglove "
+                "clients (loopback only: the Foxglove protocol carries no credentials)",
+            ),
+        ] = False,
+        record: Annotated[
+            Optional[Path],  # noqa: UP045
+            typer.Option(help="record the session as MCAP (opens in Foxglove)"),
+        ] = None,
         # -- the robot link (augmap.link) --
         zenoh: Annotated[
             bool, typer.Option("--zenoh", help="join the robot's Zenoh network")
@@ -157,6 +175,14 @@ def register(app: typer.Typer) -> None:
             Frames(odom_frame, base_frame), map_period, str(link_stats) if link_stats else None,
         )  # fmt: skip
         link.check()
+        if foxglove_write and not foxglove:
+            raise InputError("--foxglove-write needs --foxglove")
+        if foxglove and not 0 < foxglove_port < 65536:
+            raise InputError(f"--foxglove-port must be in 1..65535, got {foxglove_port}")
+        if foxglove and foxglove_port == port:
+            raise InputError(f"--foxglove-port {foxglove_port} is the HTTP --port too")
+        if record is not None and record.suffix.lower() != ".mcap":
+            raise InputError(f"--record {record}: the recording must be an .mcap file")
         session = open_session(
             map_yaml, db, size, resolution, policy, robot_radius, inflation_radius, sync.upper()
         )
@@ -170,6 +196,15 @@ def register(app: typer.Typer) -> None:
             max_map_pixels=max_map_pixels,
         )
         app_ = attach(create_app(session, cfg), session, link)
+        if foxglove or record is not None:
+            from augmap.viewer.live import WithViewers, start_viewers
+
+            app_ = WithViewers(
+                app_,
+                lambda: start_viewers(
+                    session, foxglove, host, foxglove_port, foxglove_write, record
+                ),
+            )
         url_host = f"[{host}]" if ":" in host else host
         where = f"http://{url_host}:{port}/"
         typer.echo(
@@ -177,6 +212,8 @@ def register(app: typer.Typer) -> None:
             f"version {session.version})",
             err=True,
         )
+        if foxglove:
+            typer.echo(f"augmap serve: Foxglove ws://{url_host}:{foxglove_port}", err=True)
         uvicorn.run(
             app_,
             host=host,

@@ -410,3 +410,97 @@ def wait_for(predicate: Callable[[], bool], timeout: float = 5.0, step: float = 
             return True
         time.sleep(step)
     return bool(predicate())
+
+
+class SessionRecorder:
+    """An MCAP recording of a live session without a Foxglove server (``serve --record``)."""
+
+    def __init__(self, session: Any, path: str | Path, rate_hz: float = 10.0) -> None:
+        from augmap.viewer.record import Recording
+
+        self.recording = Recording(path, session)
+        self._stop = threading.Event()
+        self._period = 1.0 / rate_hz
+        self._thread = threading.Thread(target=self._run, name="augmap-record", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        pub = self.recording.publisher
+        while pub is not None and not self._stop.wait(self._period):
+            try:
+                pub.flush()
+            except Exception:
+                log.exception("mcap record")
+
+    def close(self) -> None:
+        """Finish the file (idempotent)."""
+        if not self._stop.is_set():
+            self._stop.set()
+            self._thread.join(timeout=5.0)
+            self.recording.close()
+
+
+def start_viewers(
+    session: Any,
+    foxglove: bool,
+    host: str,
+    port: int,
+    write: bool,
+    record: str | Path | None,
+) -> Callable[[], None]:
+    """What ``augmap serve --foxglove / --record`` starts; returns the function that stops it."""
+    if not foxglove and record is None:
+        return lambda: None
+    if record is not None:
+        suffix = Path(record).suffix.lower()
+        if suffix != ".mcap":
+            raise InputError(f"--record {record}: the recording must be an .mcap file")
+    if foxglove:
+        live = FoxgloveLive(session, host=host, port=port, write=write, record=record)
+        log.info("Foxglove: ws://%s:%d (write %s)", host, live.port, "on" if write else "off")
+        return live.close
+    rec = SessionRecorder(session, record)  # type: ignore[arg-type]
+    return rec.close
+
+
+class WithViewers:
+    """ASGI wrapper: start the viewers after the app's start-up, stop them before its shutdown.
+
+    (uvicorn re-raises SIGTERM once it has shut down, so anything stopped after ``uvicorn.run``
+    returns would never be stopped: an MCAP file would be left without its summary.)
+    """
+
+    def __init__(self, app: Any, start: Callable[[], Callable[[], None]]) -> None:
+        self.app = app
+        self._start = start
+        self._stop: Callable[[], None] | None = None
+        self.state = getattr(app, "state", None)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.app, name)
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "lifespan":
+            await self.app(scope, receive, send)
+            return
+        import asyncio
+
+        loop = asyncio.get_running_loop()
+
+        async def send2(msg: dict[str, Any]) -> None:
+            if msg["type"] == "lifespan.startup.complete":
+                try:
+                    self._stop = await loop.run_in_executor(None, self._start)
+                except AugmapError as e:
+                    await send({"type": "lifespan.startup.failed", "message": str(e)})
+                    return
+            await send(msg)
+
+        async def receive2() -> Any:
+            msg = await receive()
+            if msg["type"] == "lifespan.shutdown" and self._stop is not None:
+                stop, self._stop = self._stop, None
+                await loop.run_in_executor(None, stop)
+            return msg
+
+        await self.app(scope, receive2, send2)

@@ -1,0 +1,83 @@
+"""``augmap serve --foxglove --record``: a real server process, a Foxglove client and HTTP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from augmap.grid.mapio import read_map, write_map
+from augmap.grid.spec import GridSpec
+from augmap.viewer import messages as m
+from augmap.viewer.live import wait_for
+
+from ..server.conftest import ServerProcess, free_port
+from .fgclient import FoxgloveClient
+from .test_record import read_mcap
+
+
+def test_serve_with_foxglove_and_recording(tmp_path: Path) -> None:
+    spec = GridSpec(0.05, 100, 60, (0.0, 0.0, 0.0))
+    room = np.zeros(spec.shape, np.int8)
+    room[0, :] = room[-1, :] = room[:, 0] = room[:, -1] = 100
+    write_map(tmp_path / "room.yaml", room, spec, mode="trinary")
+    fport = free_port()
+    rec = tmp_path / "live.mcap"
+    sp = ServerProcess(
+        [
+            "--map", str(tmp_path / "room.yaml"), "--foxglove", "--foxglove-port", str(fport),
+            "--foxglove-write", "--record", str(rec),
+        ],
+        tmp_path,
+    )  # fmt: skip
+    try:
+        c = FoxgloveClient(f"ws://127.0.0.1:{fport}", timeout=30)
+        try:
+            gsub = c.subscribe("/augmap/map")
+            ssub = c.subscribe("/augmap/scene")
+            grid = c.wait_message(gsub)
+            assert grid.column_count == spec.width
+            assert len(grid.data) // (grid.cell_stride * grid.column_count) == spec.height
+            # an edit over HTTP appears in Foxglove's scene with its id and author
+            r = httpx.post(
+                sp.url + "/api/edits",
+                json={
+                    "author": "ann",
+                    "edits": [{"op": "rectangle", "action": "keepout", "points": [[1, 1], [2, 2]]}],
+                },
+                timeout=10,
+            )
+            assert r.status_code == 200, r.text
+            (eid,) = r.json()["ids"]
+
+            def has_edit(scene: object) -> bool:
+                return any(e.id == f"edit/{eid}" for e in scene.entities)  # type: ignore[attr-defined]
+
+            scene = c.wait_message(ssub, has_edit, timeout=30)
+            ent = next(e for e in scene.entities if e.id == f"edit/{eid}")
+            assert {kv.key: kv.value for kv in ent.metadata}["author"] == "ann"
+            # a polygon published from Foxglove lands in the server's edit log
+            cid = c.advertise("/augmap/edit/occupy", schema_name="geometry_msgs/PolygonStamped")
+            pts = [{"x": 3.0, "y": 1.0}, {"x": 4.0, "y": 1.0}, {"x": 3.5, "y": 2.0}]
+            c.publish(cid, {"polygon": {"points": pts}})
+
+            def server_has_polygon() -> bool:
+                edits = httpx.get(sp.url + "/api/edits", timeout=5).json()["edits"]
+                return any(e.get("op") == "polygon" for e in edits)
+
+            assert wait_for(server_has_polygon, timeout=30)
+        finally:
+            c.close()
+    finally:
+        sp.stop()
+    topics = read_mcap(rec)
+    _, last = topics["/augmap/map"][-1]
+    assert last.column_count == spec.width
+    offs = {f.name: f.offset for f in last.fields}
+    keep = m.decode_grid(last.data, last.column_count, last.cell_stride, offs["keepout"])
+    assert keep.max() == 100  # the keep-out zone is in the recorded map
+    _, scene = topics["/augmap/scene"][-1]
+    ops = {kv.value for e in scene.entities for kv in e.metadata if kv.key == "op"}
+    assert {"rectangle", "polygon"} <= ops
+    assert read_map(tmp_path / "room.yaml").spec == spec
