@@ -29,6 +29,10 @@ def slam(
     scan_topic: Annotated[Optional[str], typer.Option(help="bag: LaserScan topic")] = None,  # noqa: UP045
     odom_topic: Annotated[Optional[str], typer.Option(help="bag: Odometry topic")] = None,  # noqa: UP045
     quiet: Annotated[bool, typer.Option("--quiet", help="no progress bar")] = False,
+    mcap: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(help="record scans, trajectory and the growing map as MCAP (Foxglove)"),
+    ] = None,
 ) -> None:
     """Build a map and a trajectory from a laser log: map.yaml/pgm/png, trajectory.txt (TUM),
     posegraph.json, stats.json."""
@@ -55,8 +59,16 @@ def slam(
         typer.echo(
             f"skipped {len(loaded.bad_lines)} bad lines (first: {loaded.bad_lines[0][1]})", err=True
         )
+    rec = None
+    if mcap is not None:
+        if mcap.suffix.lower() != ".mcap":
+            raise InputError(f"--mcap {mcap}: the recording must be an .mcap file")
+        from augmap.viewer.slamrec import SlamRecording
+
+        rec = SlamRecording(mcap)
+    on_scan = rec.on_scan if rec is not None else None
     if quiet:
-        mapper, stats = run_mapper(scans, cfg)
+        mapper, stats = run_mapper(scans, cfg, on_scan=on_scan)
     else:
         from rich.progress import (
             BarColumn,
@@ -84,7 +96,9 @@ def slam(
                     dt = max(time.perf_counter() - t0, 1e-9)
                     prog.update(task, completed=i, rate=f"{i / dt:7.0f} scans/s")
 
-            mapper, stats = run_mapper(scans, cfg, progress=tick)
+            mapper, stats = run_mapper(scans, cfg, progress=tick, on_scan=on_scan)
+    if rec is not None:
+        typer.echo(f"wrote {rec.finish(mapper)}", err=True)
     stats["input"] = str(log)
     stats["bad_lines"] = len(loaded.bad_lines)
     paths = write_outputs(mapper, out, stats, frame=frame, resolution=resolution)

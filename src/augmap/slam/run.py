@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from augmap.errors import InputError
+from augmap.geometry import Pose2
 from augmap.slam.config import SlamConfig
 from augmap.slam.logs import ScanRecord
 from augmap.slam.mapper import Mapper
@@ -73,14 +74,21 @@ def run_mapper(
     config: SlamConfig | None = None,
     progress: Callable[[int], None] | None = None,
     measure_memory: bool = False,
+    on_scan: Callable[[Mapper, ScanRecord, Pose2], None] | None = None,
 ) -> tuple[Mapper, dict[str, Any]]:
-    """Feed every scan, finish, and return the mapper with run statistics."""
+    """Feed every scan, finish, and return the mapper with run statistics.
+
+    ``on_scan(mapper, scan, pose)`` sees each scan with the pose the mapper returned (for a
+    recording, :class:`augmap.viewer.slamrec.SlamRecording`).
+    """
     if measure_memory:
         tracemalloc.start()
     mapper = Mapper(config)
     t0 = time.perf_counter()
     for i, s in enumerate(scans):
-        mapper.add_scan(s)
+        pose = mapper.add_scan(s)
+        if on_scan is not None:
+            on_scan(mapper, s, pose)
         if progress is not None:
             progress(i + 1)
     mapper.finish()
