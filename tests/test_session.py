@@ -237,9 +237,9 @@ def test_growing_map_rehomes_layers_and_rerasterises_edits() -> None:
 
 
 def test_persistence_restores_bit_for_bit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import augmap.session
+    import augmap.session.core
 
-    monkeypatch.setattr(augmap.session, "HMD_COMPACT_MIN", 0)  # exercise snapshot compaction
+    monkeypatch.setattr(augmap.session.core, "HMD_COMPACT_MIN", 0)  # exercise snapshot compaction
     db = tmp_path / "s.sqlite"
     s = Session(SPEC, db=db, policy="human>hmd>robot", **KW)
     s.set_robot_map(robot_map())

@@ -28,7 +28,7 @@ app = typer.Typer(
 map_app = typer.Typer(help="Inspect, convert and draw nav2 map_server maps.", no_args_is_help=True)
 app.add_typer(map_app, name="map")
 
-AREAS = ("slam", "hmd", "merge", "semantic", "nav", "eval", "sim", "server", "link")
+AREAS = ("slam", "hmd", "merge", "semantic", "nav", "eval", "sim", "server", "link", "session")
 
 
 def _version(value: bool) -> None:

@@ -60,6 +60,7 @@ from augmap.server.rosbridge import Connection, RosbridgeHub, TopicMessage, serv
 from augmap.server.rosmsg import Dialect
 from augmap.server.security import OriginGuard, OriginPolicy, is_json_content_type
 from augmap.server.ws import DeltaClient, DeltaHub
+from augmap.session.store import StorageError
 
 log = logging.getLogger("augmap.server")
 T = TypeVar("T")
@@ -560,7 +561,7 @@ def parse_json(raw: bytes | str, where: str = "request body", max_depth: int = 6
 
 def error_answer(e: BaseException) -> tuple[int, str]:
     """(HTTP status, message) of an exception, the same for REST, ``/ws`` and rosbridge."""
-    if isinstance(e, ApiError):
+    if isinstance(e, ApiError | StorageError):
         return e.status, str(e)
     if isinstance(e, InputError):
         return 422, str(e)
@@ -808,6 +809,11 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     async def _aug_error(request: Request, e: AugmapError) -> JSONResponse:
         return JSONResponse({"error": str(e)}, status_code=400)
 
+    @app.exception_handler(StorageError)
+    async def _storage_error(request: Request, e: StorageError) -> JSONResponse:
+        # logged once per episode by the store, not per request
+        return JSONResponse({"error": str(e), "storage": e.kind}, status_code=e.status)
+
     async def _value_error(request: Request, e: Exception) -> JSONResponse:
         status, why = error_answer(e)
         log.info("%s %s: %s", request.method, request.url.path, why)
@@ -854,11 +860,14 @@ def create_app(session: Any, config: ServerConfig | None = None) -> FastAPI:
     # -- reads --
     @app.get("/healthz", tags=["meta"])
     async def healthz() -> dict[str, Any]:
-        """Liveness: the session answers, with its version and the connected clients."""
-        v = await runner.call(lambda: int(session.version))
+        """Liveness: the session answers, with its version, whether updates can be stored
+        (``storage.state``: ok, full, read-only, io, busy; memory without a database) and the
+        connected clients."""
+        v, storage = await runner.call(lambda: (int(session.version), session.storage_status()))
         return {
             "status": "ok",
             "version": v,
+            "storage": storage,
             "ws_clients": len(deltas.clients),
             "rosbridge_clients": len(bridge.connections),
             "dropped_slow_clients": deltas.dropped_slow + bridge.dropped_slow,

@@ -76,9 +76,8 @@ import math
 import threading
 import time
 import uuid
-from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -87,6 +86,7 @@ import numpy.typing as npt
 
 from augmap.edits.log import EditLog, EditRaster, EditRecord
 from augmap.edits.ops import (
+    MAX_POINTS,
     Edit,
     ParsedEdit,
     check_inside,
@@ -95,7 +95,6 @@ from augmap.edits.ops import (
     parse_edit,
     parse_edits,
 )
-from augmap.edits.store import Store
 from augmap.errors import InputError, StateError
 from augmap.geometry import Pose2, pose3_to_pose2
 from augmap.grid.occupancy import (
@@ -106,43 +105,25 @@ from augmap.grid.occupancy import (
 )
 from augmap.grid.spec import GridSpec, Window
 from augmap.merge.costmap import (
-    UNKNOWN_OPTIONS,
     costmap_window,
     inflation_cells,
     merge_costmap,
 )
 from augmap.merge.objects import ObjectFootprint
 from augmap.merge.policy import MergeThresholds, Policy, merge_into
+from augmap.session.events import LAYERS, ChangeEvent, EventStream
+from augmap.session.rehome import lattice_offset, resample_layer, shift_layer
+from augmap.session.settings import SessionSettings, check_spec
+from augmap.session.store import Store
 
 I8Array = npt.NDArray[np.int8]
 U8Array = npt.NDArray[np.uint8]
 BoolArray = npt.NDArray[np.bool_]
 
-LAYERS = (
-    "robot",
-    "hmd",
-    "edits",
-    "objects",
-    "dynamic",
-    "augmented",
-    "costmap",
-    "keepout",
-    "provenance",
-)
-EVENT_HISTORY = 4096
 HMD_COMPACT_MIN = 1 << 20  # HMD patches (bytes) kept before they are folded into a snapshot
 HMD_P_MIN = 0.001  # int8 0 / 100 -> log-odds that convert back to exactly 0 / 100
 EMPTY = Window(0, 0, 0, 0)
 
-#: Bounds of a session's grid (checked before anything is stored): resolution (m/cell), cells,
-#: and the origin's distance from the frame's origin (m).
-MIN_RESOLUTION = 1e-3
-MAX_RESOLUTION = 1e3
-MAX_CELLS = 64_000_000
-MAX_ORIGIN_M = 1e7
-#: Largest robot or inflation radius (m).
-MAX_RADIUS_M = 100.0
-#: The attributes that hold the map state (replaced, never mutated, by a re-homing).
 _STATE = (
     "_spec",
     "_settings",
@@ -162,108 +143,11 @@ _STATE = (
 )
 
 
-def check_spec(spec: GridSpec, what: str = "map") -> GridSpec:
-    """Refuse a grid a session cannot hold: resolution, size and origin within the bounds above.
-
-    Raises:
-        InputError: naming the field and the bound.
-    """
-    if not (MIN_RESOLUTION <= spec.resolution <= MAX_RESOLUTION):
-        raise InputError(
-            f"{what}: resolution {spec.resolution:.6g} m/cell is outside "
-            f"{MIN_RESOLUTION:g}..{MAX_RESOLUTION:g} m/cell"
-        )
-    cells = spec.width * spec.height
-    if cells == 0 or cells > MAX_CELLS:
-        raise InputError(
-            f"{what}: a grid of {spec.width} x {spec.height} cells is outside 1..{MAX_CELLS} cells"
-        )
-    x, y, _ = spec.origin
-    if abs(x) > MAX_ORIGIN_M or abs(y) > MAX_ORIGIN_M:
-        raise InputError(
-            f"{what}: origin ({x:.6g}, {y:.6g}) m is farther than {MAX_ORIGIN_M:g} m from the "
-            "frame's origin"
-        )
-    return spec
-
-
-@dataclass(frozen=True, slots=True)
-class ChangeEvent:
-    """``layer`` changed inside ``window`` (cells) at ``version`` (UNIX ``time``)."""
-
-    version: int
-    layer: str
-    window: Window
-    time: float
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "version": self.version,
-            "layer": self.layer,
-            "window": self.window.as_list(),
-            "time": self.time,
-        }
-
-
 @dataclass
 class _Dynamic:
     cells: npt.NDArray[np.int64]  # (N, 2) ix, iy on the current spec
     expires: float
     window: Window
-
-
-@dataclass
-class _Settings:
-    policy: Policy = Policy.DEFAULT
-    robot_radius: float = 0.0
-    inflation_radius: float = 0.0
-    cost_scaling_factor: float = 3.0
-    unknown: str = "unknown"
-    inflate_keepout: bool = False
-    thresholds: MergeThresholds = field(default_factory=MergeThresholds)
-    hmd_params: LogOddsParams = field(default_factory=LogOddsParams)
-
-    def to_json(self) -> dict[str, Any]:
-        p = self.hmd_params
-        return {
-            "policy": self.policy.value,
-            "robot_radius": self.robot_radius,
-            "inflation_radius": self.inflation_radius,
-            "cost_scaling_factor": self.cost_scaling_factor,
-            "unknown": self.unknown,
-            "inflate_keepout": self.inflate_keepout,
-            "merge_thresholds": [self.thresholds.occupied, self.thresholds.free],
-            "hmd_params": [p.p_hit, p.p_miss, p.p_min, p.p_max, p.occupied_thresh, p.free_thresh],
-        }
-
-    @staticmethod
-    def from_json(d: dict[str, Any]) -> _Settings:
-        th = d.get("merge_thresholds", [65, 25])
-        hp = d.get("hmd_params")
-        return _Settings(
-            Policy.parse(d.get("policy", "default")),
-            float(d.get("robot_radius", 0.0)),
-            float(d.get("inflation_radius", 0.0)),
-            float(d.get("cost_scaling_factor", 3.0)),
-            str(d.get("unknown", "unknown")),
-            bool(d.get("inflate_keepout", False)),
-            MergeThresholds(int(th[0]), int(th[1])),
-            LogOddsParams(*hp) if hp else LogOddsParams(),
-        )
-
-    def check(self) -> None:
-        for name in ("robot_radius", "inflation_radius", "cost_scaling_factor"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name in ("robot_radius", "inflation_radius"):
-            v = getattr(self, name)
-            if v > MAX_RADIUS_M:
-                raise InputError(f"{name} must be at most {MAX_RADIUS_M:g} m, got {v!r}")
-        if self.unknown not in UNKNOWN_OPTIONS:
-            raise InputError(
-                f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {self.unknown!r}"
-            )
 
 
 def _check_layer(data: npt.ArrayLike, spec: GridSpec, what: str) -> I8Array:
@@ -317,7 +201,7 @@ class Session:
         hmd_params: LogOddsParams | None = None,
         synchronous: str = "FULL",
     ) -> None:
-        settings = _Settings(
+        settings = SessionSettings(
             Policy.parse(policy),
             float(robot_radius),
             float(inflation_radius),
@@ -333,7 +217,7 @@ class Session:
         self._init(spec, settings, store)
         self._full_recompute()
 
-    def _init(self, spec: GridSpec, settings: _Settings, store: Store | None) -> None:
+    def _init(self, spec: GridSpec, settings: SessionSettings, store: Store | None) -> None:
         self._lock = threading.RLock()
         self._spec = spec
         self._settings = settings
@@ -353,10 +237,8 @@ class Session:
         self._aug: I8Array = np.full(spec.shape, -1, dtype=np.int8)
         self._prov: U8Array = np.zeros(spec.shape, dtype=np.uint8)
         self._cost: U8Array = np.zeros(spec.shape, dtype=np.uint8)
-        self._version = 0
+        self._stream = EventStream()
         self.instance = uuid.uuid4().hex
-        self._events: deque[ChangeEvent] = deque(maxlen=EVENT_HISTORY)
-        self._subs: list[Callable[[ChangeEvent], None]] = []
         self.robot_pose: Pose2 | None = None
         self.hmd_pose: Pose2 | None = None
         self.hmd_pose3: npt.NDArray[np.float64] | None = None
@@ -380,30 +262,37 @@ class Session:
     def open(cls, db_path: str | Path, synchronous: str = "FULL") -> Session:
         """Restore a session from its database (the same augmented map, bit for bit)."""
         store = Store.open(db_path, synchronous)
+        c, store.contents = store.contents, None
         try:
-            spec = GridSpec.from_dict(store.meta("spec"))
-            settings = _Settings.from_json(store.meta("settings", {}))
+            assert c is not None and c.spec is not None and c.settings is not None
+            spec = c.spec
             self = cls.__new__(cls)
-            self._init(spec, settings, store)
-            robot = store.layer("robot")
-            if robot is not None:
-                self._robot = robot[1].astype(np.int8)
-            hmd = store.layer("hmd")
-            if hmd is not None:
-                self._hmd.logodds = hmd[1].astype(np.float32)
-            for win, patch in store.hmd_patches():
+            self._init(spec, c.settings, store)
+            if c.robot is not None:
+                self._robot = c.robot
+            if c.hmd is not None:
+                self._hmd.logodds = c.hmd
+            for win, patch in c.patches:
                 self._hmd.logodds[win.slices] = patch
             self._hmd_i8 = logodds_to_int8(self._hmd.logodds)
-            self._log = EditLog(store.edits())
+            self._log = EditLog(c.edits)
             self._raster = EditRaster.build(spec, self._log.records)
-            self._objects = [ObjectFootprint.from_json(o) for o in store.objects()]
+            self._objects = list(c.objects)
             self._paint_objects(spec.full_window())
-            self._version = int(store.meta("version", 0))
+            self._stream.version = c.version
             self._full_recompute()
         except BaseException:
             store.close()
             raise
         return self
+
+    def storage_status(self) -> dict[str, Any]:
+        """Whether updates can be stored: ``{"state": "ok" | "full" | "read-only" | ...}``
+        (see :meth:`augmap.session.store.Store.status`); "memory" without a database."""
+        with self._lock:
+            if self._store is None:
+                return {"state": "memory"}
+            return self._store.status()
 
     @classmethod
     def open_or_create(cls, db_path: str | Path, spec: GridSpec, **kwargs: Any) -> Session:
@@ -434,7 +323,7 @@ class Session:
 
     @property
     def version(self) -> int:
-        return self._version
+        return self._stream.version
 
     @property
     def db_path(self) -> Path | None:
@@ -508,43 +397,19 @@ class Session:
     # ------------------------------------------------------------------------------------------
     def subscribe(self, callback: Callable[[ChangeEvent], None]) -> Callable[[], None]:
         """Call ``callback(event)`` for every future event; returns the unsubscribe function."""
-        with self._lock:
-            self._subs.append(callback)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if callback in self._subs:
-                    self._subs.remove(callback)
-
-        return unsubscribe
+        return self._stream.subscribe(callback)
 
     def changes_since(self, version: int) -> list[ChangeEvent]:
         """Events after ``version`` (or a full refresh when they are no longer retained)."""
         with self._lock:
-            if version == self._version:
-                return []
-            oldest = self._events[0].version if self._events else self._version + 1
-            if version + 1 < oldest or version > self._version:
-                now = time.time()
-                full = self._spec.full_window()
-                return [ChangeEvent(self._version, name, full, now) for name in ("spec", *LAYERS)]
-            return [e for e in self._events if e.version > version]
+            return self._stream.changes_since(version, self._spec.full_window())
 
     def _emit(self, changes: Iterable[tuple[str, Window]]) -> list[ChangeEvent]:
         """Record one version's events (under the lock); notify later with _notify."""
-        now = time.time()
-        self._version += 1
-        events = [ChangeEvent(self._version, name, win, now) for name, win in changes]
-        self._events.extend(events)
-        return events
+        return self._stream.emit(changes)
 
     def _notify(self, events: list[ChangeEvent]) -> list[ChangeEvent]:
-        with self._lock:
-            subs = list(self._subs)
-        for e in events:
-            for cb in subs:
-                cb(e)
-        return events
+        return self._stream.notify(events)
 
     # ------------------------------------------------------------------------------------------
     # recomputation
@@ -620,7 +485,7 @@ class Session:
         )
 
     def _save_version(self, cur: Any) -> None:
-        Store.put_meta(cur, "version", self._version + 1)
+        Store.put_meta(cur, "version", self._stream.version + 1)
 
     # ------------------------------------------------------------------------------------------
     # robot map
@@ -648,11 +513,11 @@ class Session:
 
     def _rehome(self, spec: GridSpec, robot: I8Array) -> list[ChangeEvent]:
         old = self._spec
-        offset = _lattice_offset(old, spec)
+        offset = lattice_offset(old, spec)
         if offset is not None:
-            hmd = _shift(self._hmd.logodds, offset, spec.shape, 0.0)
+            hmd = shift_layer(self._hmd.logodds, offset, spec.shape, 0.0)
         else:
-            hmd = _resample(self._hmd.logodds, old, spec, 0.0)
+            hmd = resample_layer(self._hmd.logodds, old, spec, 0.0)
         hmd = hmd.astype(np.float32)
         # the whole new state is computed first; it is committed only once nothing can fail,
         # and put back as it was when anything does (all or nothing)
@@ -883,7 +748,7 @@ class Session:
         self._obj[sl] = -1
         self._obj_keep[sl] = False
         for o in self._objects:
-            if o.action == "ignore":
+            if o.action == "ignore" or not self._in_bound(o):
                 continue
             ow = self._spec.window(o.bbox())
             clip = Window(
@@ -901,6 +766,12 @@ class Session:
             else:
                 self._obj[clip.slices][mask] = 100 if o.action == "occupy" else 0
 
+    def _in_bound(self, o: ObjectFootprint) -> bool:
+        """Whether a footprint lies within the edit bound of the grid (else it draws nothing)."""
+        x0, y0, x1, y1 = o.bbox()
+        bx0, by0, bx1, by1 = edit_bound(self._spec)
+        return x0 >= bx0 and y0 >= by0 and x1 <= bx1 and y1 <= by1
+
     def set_objects(self, objects: Sequence[ObjectFootprint | dict[str, Any]]) -> list[ChangeEvent]:
         """Replace the object list (footprints in map-frame metres)."""
         self._expire_and_notify()
@@ -908,11 +779,23 @@ class Session:
             o if isinstance(o, ObjectFootprint) else ObjectFootprint.from_json(o) for o in objects
         ]
         with self._lock:
+            for i, o in enumerate(objs):
+                if len(o.polygon) > MAX_POINTS:
+                    raise InputError(
+                        f"objects[{i}] {o.id!r}: {len(o.polygon)} vertices, more than {MAX_POINTS}"
+                    )
+                if not self._in_bound(o):
+                    bx0, by0, bx1, by1 = edit_bound(self._spec)
+                    raise InputError(
+                        f"objects[{i}] {o.id!r}: the footprint reaches beyond the map's bound "
+                        f"(x {bx0:.6g}..{bx1:.6g}, y {by0:.6g}..{by1:.6g} m)"
+                    )
             old = set(self._objects)
             new = set(objs)
             win = EMPTY
             for o in old ^ new:
-                win = _union(win, self._spec.window(o.bbox()))
+                if self._in_bound(o):
+                    win = _union(win, self._spec.window(o.bbox()))
             if self._store is not None:
                 with self._store.tx() as cur:
                     Store.put_objects(cur, [o.to_json() for o in objs])
@@ -1042,7 +925,7 @@ class Session:
                 {k: (Policy.parse(v).value if k == "policy" else v) for k, v in kwargs.items()}
             )
             try:
-                new = _Settings.from_json(d)
+                new = SessionSettings.from_json(d)
             except (TypeError, ValueError, IndexError) as e:
                 raise InputError(f"settings: {e}") from None
             new.check()
@@ -1086,74 +969,3 @@ def _cells_window(cells: npt.NDArray[np.int64]) -> Window:
         int(cells[:, 0].max()) + 1,
         int(cells[:, 1].max()) + 1,
     )
-
-
-def _lattice_offset(old: GridSpec, new: GridSpec) -> tuple[int, int] | None:
-    """(dx, dy) with old cell (ix, iy) = new cell (ix + dx, iy + dy), when the lattices agree."""
-    if not math.isclose(old.resolution, new.resolution, rel_tol=1e-9) or not math.isclose(
-        old.origin[2], new.origin[2], abs_tol=1e-9
-    ):
-        return None
-    g = new.world_to_grid([old.origin[:2]])[0]
-    rx, ry = round(g[0]), round(g[1])
-    if abs(g[0] - rx) > 1e-6 or abs(g[1] - ry) > 1e-6:
-        return None
-    return int(rx), int(ry)
-
-
-def _shift(
-    src: npt.NDArray[Any], offset: tuple[int, int], shape: tuple[int, int], fill: float
-) -> npt.NDArray[Any]:
-    """Place ``src`` at cell offset (dx, dy) in a new array of ``shape`` (cropping as needed)."""
-    out = np.full(shape, fill, dtype=src.dtype)
-    dx, dy = offset
-    h, w = src.shape
-    x0, y0 = max(0, dx), max(0, dy)
-    x1, y1 = min(shape[1], dx + w), min(shape[0], dy + h)
-    if x1 > x0 and y1 > y0:
-        out[y0:y1, x0:x1] = src[y0 - dy : y1 - dy, x0 - dx : x1 - dx]
-    return out
-
-
-def rehome_layer(
-    src: npt.NDArray[Any], old: GridSpec, new: GridSpec, fill: float
-) -> npt.NDArray[Any]:
-    """A layer on spec ``old`` placed on spec ``new``: shifted exactly when both share a cell
-    lattice (same resolution and yaw, origins a whole number of cells apart), else resampled
-    to the nearest cell; cells outside the old grid get ``fill``."""
-    if old == new:
-        return src.copy()
-    offset = _lattice_offset(old, new)
-    if offset is not None:
-        return _shift(src, offset, new.shape, fill)
-    return _resample(src, old, new, fill)
-
-
-def _resample(src: npt.NDArray[Any], old: GridSpec, new: GridSpec, fill: float) -> npt.NDArray[Any]:
-    """Resample a layer onto another spec, keeping every observation.
-
-    Each new cell takes the old cell under its centre; then every observed old cell (value !=
-    ``fill``) is also folded, by maximum, into the new cell under its own centre, so a coarser
-    grid keeps small obstacles (conservative for occupancy: larger values are more occupied) and
-    a cell left unknown by the centre sample takes the observations inside it.
-    """
-    iy, ix = np.mgrid[0 : new.height, 0 : new.width]
-    centres = new.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
-    oc = old.world_to_cell(centres)
-    ok = old.contains(oc)
-    out = np.full(new.width * new.height, fill, dtype=src.dtype)
-    out[ok] = src[oc[ok, 1], oc[ok, 0]]
-    sy, sx = np.nonzero(src != fill)
-    if len(sx):
-        cells = new.world_to_cell(old.cell_to_world(np.stack([sx, sy], axis=1)))
-        inside = new.contains(cells)
-        flat = cells[inside, 1] * new.width + cells[inside, 0]
-        best = np.full(out.shape, -np.inf)
-        np.maximum.at(best, flat, src[sy[inside], sx[inside]].astype(np.float64))
-        has = np.isfinite(best)
-        take = has & ((out == fill) | (best > out))
-        out[take] = best[take].astype(src.dtype)
-    return out.reshape(new.shape)
-
-
-__all__ = ["LAYERS", "ChangeEvent", "ObjectFootprint", "Session", "rehome_layer"]

@@ -1,0 +1,16 @@
+"""The live session: every map layer on one grid, the merge, the costmap, events and storage.
+
+- :mod:`augmap.session.core`: :class:`Session` (layers, updates, incremental recompute);
+- :mod:`augmap.session.events`: :class:`ChangeEvent` and the version/event stream;
+- :mod:`augmap.session.store`: the SQLite database of a session, its checks and repair;
+- :mod:`augmap.session.settings`: what a session accepts (grid bounds, stored settings);
+- :mod:`augmap.session.rehome`: layers moved onto another grid.
+"""
+
+from augmap.merge.objects import ObjectFootprint
+from augmap.session.core import Session
+from augmap.session.events import LAYERS, ChangeEvent
+from augmap.session.rehome import rehome_layer
+from augmap.session.settings import check_spec
+
+__all__ = ["LAYERS", "ChangeEvent", "ObjectFootprint", "Session", "check_spec", "rehome_layer"]
