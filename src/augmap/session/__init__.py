@@ -13,4 +13,8 @@ from augmap.session.events import LAYERS, ChangeEvent
 from augmap.session.rehome import rehome_layer
 from augmap.session.settings import check_spec
 
+# the public names are documented (and pickled) under the package, as before it was split
+Session.__module__ = __name__
+ChangeEvent.__module__ = __name__
+
 __all__ = ["LAYERS", "ChangeEvent", "ObjectFootprint", "Session", "check_spec", "rehome_layer"]
