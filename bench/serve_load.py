@@ -369,26 +369,58 @@ def peer_app() -> Any:
     )
 
 
+def foxglove_follower(port: int, stop: threading.Event, counts: dict[str, int]) -> None:
+    """A Foxglove client that subscribes to the map, its updates and the scene until ``stop``."""
+    sys.path.insert(0, str(ROOT))
+    from tests.viewer.fgclient import FoxgloveClient
+
+    c = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout=60)
+    try:
+        for topic in ("/augmap/map", "/augmap/map_update", "/augmap/scene"):
+            c.subscribe(topic)
+        while not stop.is_set():
+            c.pump(lambda: False, timeout=0.5)
+            counts["messages"] = counts.get("messages", 0) + len(c.messages)
+            counts["bytes"] = counts.get("bytes", 0) + sum(len(p) for _, _, p in c.messages)
+            c.messages.clear()
+    finally:
+        c.close()
+
+
 def run_server(
     cmd: list[str],
     port: int,
     args: argparse.Namespace,
     bbox: tuple[float, float, float, float],
     label: str,
+    foxglove_port: int | None = None,
 ) -> dict[str, float]:
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryFile() as logf:
         proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT)
+        stop = threading.Event()
+        counts: dict[str, int] = {}
+        follower = None
         try:
             wait_ready(base, proc)
+            if foxglove_port is not None:
+                follower = threading.Thread(
+                    target=foxglove_follower, args=(foxglove_port, stop, counts), daemon=True
+                )
+                follower.start()
             run = asyncio.run(load(base, args, bbox, proc.pid, label, "augmented"))
         finally:
+            stop.set()
+            if follower is not None:
+                follower.join(10)
             proc.terminate()
             try:
                 proc.wait(15)
             except subprocess.TimeoutExpired:
                 proc.kill()
-    return summarise(run)
+    out = summarise(run)
+    out.update({f"foxglove_{k}": float(v) for k, v in counts.items()})
+    return out
 
 
 def main() -> None:
@@ -415,6 +447,12 @@ def main() -> None:
         default=None,
         help="where the session database lives (default: a temporary folder; "
         "/dev/shm takes the disk out of the measurement)",
+    )
+    ap.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="also run the load with `serve --foxglove` and a Foxglove client following the "
+        "map, and print the CPU the Foxglove server adds (target <= 10%%)",
     )
     ap.add_argument("--peer-server", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -443,6 +481,12 @@ def main() -> None:
         env_py = os.environ.get("PYTHONPATH", "")
         os.environ["PYTHONPATH"] = str(ROOT / "src") + (os.pathsep + env_py if env_py else "")
         ours = run_server(cmd, port, args, bbox, "augmap serve")
+        fox = None
+        if args.foxglove:
+            fport = free_port()
+            fcmd = [*cmd, "--foxglove", "--foxglove-port", str(fport)]
+            fcmd[fcmd.index("--db") + 1] = str(Path(tmp) / "bench-foxglove.sqlite")
+            fox = run_server(fcmd, port, args, bbox, "augmap serve --foxglove", fport)
         peer = None
         if not args.no_peer:
             pport = free_port()
@@ -484,6 +528,24 @@ def main() -> None:
     line(f"serve_load.disk_fsync_max.{cfg}", ours["fsync_max"], "ms", None)
     line(f"serve_load.http_errors.{cfg}", ours["errors"], "requests", None)
     line(f"serve_load.dropped_clients.{cfg}", ours["dropped"], "clients", None)
+    if fox is not None:
+        overhead = (fox["cpu"] - ours["cpu"]) / ours["cpu"] if ours["cpu"] > 0 else float("nan")
+        print(
+            json.dumps(
+                {
+                    "bench": f"serve_load.foxglove_cpu_overhead.{cfg}",
+                    "value": round(100.0 * overhead, 1),
+                    "unit": "%",
+                    "peer": "the same load without --foxglove",
+                    "peer_value": round(ours["cpu"], 3),
+                    "with_foxglove_cpu_ms_per_edit": round(fox["cpu"], 3),
+                    "foxglove_messages": int(fox.get("foxglove_messages", 0)),
+                    "foxglove_mb": round(fox.get("foxglove_bytes", 0) / 1e6, 2),
+                    "latency_p99_ms_with_foxglove": round(fox["p99"], 2),
+                    "target_pct": 10,
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

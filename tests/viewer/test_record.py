@@ -107,3 +107,26 @@ def test_map_without_session_and_trajectory(tmp_path: Path) -> None:
     assert list(scan.ranges)[:2] == [1.0, 2.0] and np.isinf(scan.ranges[2])
     _, scene = topics["/augmap/scene"][0]
     assert {e.id for e in scene.entities} == {"plan/trajectory", "loop/0"}
+
+
+def test_scene_messages_carry_only_what_changed(session, tmp_path: Path) -> None:
+    clock = {"t": 0}
+    path = tmp_path / "scene.mcap"
+    with Recording(path, session, clock=lambda: clock["t"], full_interval=100.0) as rec:
+        assert rec.publisher is not None
+        clock["t"] = 1_000_000
+        session.apply_edits([{"op": "circle", "action": "free", "center": [2, 3], "radius": 0.2}])
+        rec.publisher.flush()
+        clock["t"] = 2_000_000
+        session.undo()
+        rec.publisher.flush()
+    scenes = [s for _, s in read_mcap(path)["/augmap/scene"]]
+    first, add, undo, final = scenes[0], scenes[1], scenes[2], scenes[-1]
+    assert first.deletions[0].type == first.deletions[0].ALL  # the opening snapshot
+    assert [e.id for e in add.entities] == ["edit/3"] and not add.deletions
+    assert not undo.entities and [(d.type, d.id) for d in undo.deletions] == [
+        (undo.deletions[0].MATCHING_ID, "edit/3")
+    ]
+    # the closing snapshot holds everything that is left
+    assert final.deletions[0].type == final.deletions[0].ALL
+    assert {e.id for e in final.entities} == {"edit/1", "edit/2", "object/t1", "object/c1"}

@@ -26,6 +26,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -126,6 +127,7 @@ class SessionPublisher:
         self._class_table: dict[str, int] = {}
         self._class_layer: npt.NDArray[np.uint8] | None = None
         self._odom: Pose2 | None = None
+        self._scene_sig: dict[str, object] = {}
         self._unsubscribe: Callable[[], None] | None = None
         self.published = {"map": 0, "map_update": 0, "scene": 0, "tf": 0}
 
@@ -267,7 +269,9 @@ class SessionPublisher:
             self.ch.map_update.log(self._grid(dirty, t), log_time=t)
             self.published["map_update"] += 1
             full_due = True
+        sent_full = False
         if full_due and (force or self._full_allowed(t)):
+            sent_full = True
             w0 = time.perf_counter()
             self.ch.map.log(self._grid(None, t), log_time=t)
             self._full_cost_s = time.perf_counter() - w0
@@ -281,27 +285,55 @@ class SessionPublisher:
         else:
             with self._lock:
                 self._full_due = False
-        if scene_due:
-            self._publish_scene(t, path, people)
+        if scene_due or sent_full:
+            self._publish_scene(t, path, people, full=sent_full)
         if poses_due:
             self._publish_poses(t, odom)
 
     def _publish_scene(
-        self, t: int, path: list[tuple[float, float]], people: list[m.PersonState]
+        self, t: int, path: list[tuple[float, float]], people: list[m.PersonState], full: bool
     ) -> None:
+        """Entities that changed since the last scene message (deletions for those gone), or,
+        with ``full``, every entity after deleting all (a snapshot a seeking player can use)."""
         s = self.session
         frame = s.spec.frame_id
         objects = s.objects()
-        rgb = {
-            k: (r / 255.0, g / 255.0, b / 255.0)
-            for k, (r, g, b) in class_colours(o.class_name for o in objects).items()
-        }
-        entities = [m.object_entity(o, frame, t, rgb[o.class_name]) for o in objects]
-        entities += [m.edit_entity(e, frame, t, s.spec.resolution) for e in s.edits()]
+        current: dict[str, tuple[object, Callable[[], Any]]] = {}
+        if objects:
+            rgb = {
+                k: (r / 255.0, g / 255.0, b / 255.0)
+                for k, (r, g, b) in class_colours(o.class_name for o in objects).items()
+            }
+            for o in objects:
+                sig = (
+                    o.class_name,
+                    tuple(o.polygon),
+                    getattr(o, "action", None),
+                    rgb[o.class_name],
+                )
+                current[f"object/{o.id}"] = (
+                    sig,
+                    partial(m.object_entity, o, frame, t, rgb[o.class_name]),
+                )
+        res = s.spec.resolution
+        for e in s.edits():
+            current[f"edit/{e['id']}"] = (e["id"], partial(m.edit_entity, e, frame, t, res))
         if len(path) >= 2:
-            entities.append(m.path_entity("robot", path, frame, t))
-        entities += [m.person_entity(p, frame, t) for p in people]
-        self.ch.scene.log(m.scene_update(entities, t), log_time=t)
+            current["plan/robot"] = (tuple(path), partial(m.path_entity, "robot", path, frame, t))
+        for p in people:
+            current[f"person/{p.id}"] = (p, partial(m.person_entity, p, frame, t))
+        if full:
+            entities = [make() for _, make in current.values()]
+            update = m.scene_update(entities, t, replace=True)
+        else:
+            old = self._scene_sig
+            entities = [make() for k, (sig, make) in current.items() if old.get(k) != sig]
+            gone = [k for k in old if k not in current]
+            if not entities and not gone:
+                return
+            update = m.scene_update(entities, t, replace=False, delete_ids=gone)
+        self._scene_sig = {k: sig for k, (sig, _) in current.items()}
+        self.ch.scene.log(update, log_time=t)
         self.published["scene"] += 1
 
     def _publish_poses(self, t: int, odom: Pose2 | None) -> None:

@@ -493,13 +493,22 @@ def person_entity(p: PersonState, frame_id: str, t_ns: int) -> SceneEntity:
     )
 
 
-def scene_update(entities: Sequence[SceneEntity], t_ns: int, replace: bool = True) -> SceneUpdate:
-    """A scene update; ``replace`` first deletes every earlier entity (a full snapshot)."""
-    deletions = (
-        [SceneEntityDeletion(timestamp=timestamp(t_ns), type=SceneEntityDeletionType.All, id="")]
-        if replace
-        else []
-    )
+def scene_update(
+    entities: Sequence[SceneEntity],
+    t_ns: int,
+    replace: bool = True,
+    delete_ids: Sequence[str] = (),
+) -> SceneUpdate:
+    """A scene update; ``replace`` first deletes every earlier entity (a full snapshot), else
+    the entities named in ``delete_ids`` are deleted and the given ones added or replaced."""
+    ts = timestamp(t_ns)
+    if replace:
+        deletions = [SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.All, id="")]
+    else:
+        deletions = [
+            SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.MatchingId, id=i)
+            for i in delete_ids
+        ]
     return SceneUpdate(deletions=deletions, entities=list(entities))
 
 
