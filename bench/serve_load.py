@@ -484,9 +484,15 @@ def main() -> None:
         fox = None
         if args.foxglove:
             fport = free_port()
-            fcmd = [*cmd, "--foxglove", "--foxglove-port", str(fport)]
+            mcap = Path(tmp) / "session.mcap"
+            fcmd = [*cmd, "--foxglove", "--foxglove-port", str(fport), "--record", str(mcap)]
             fcmd[fcmd.index("--db") + 1] = str(Path(tmp) / "bench-foxglove.sqlite")
             fox = run_server(fcmd, port, args, bbox, "augmap serve --foxglove", fport)
+            fox["mcap_mb_per_min"] = (
+                mcap.stat().st_size / 1e6 / (args.duration + args.warmup) * 60.0
+                if mcap.is_file()
+                else float("nan")
+            )
         peer = None
         if not args.no_peer:
             pport = free_port()
@@ -542,6 +548,7 @@ def main() -> None:
                     "foxglove_messages": int(fox.get("foxglove_messages", 0)),
                     "foxglove_mb": round(fox.get("foxglove_bytes", 0) / 1e6, 2),
                     "latency_p99_ms_with_foxglove": round(fox["p99"], 2),
+                    "record_mcap_mb_per_min": round(fox["mcap_mb_per_min"], 1),
                     "target_pct": 10,
                 }
             )
