@@ -210,6 +210,10 @@ class EditRaster:
             self._paint(rec.edit, window)
         return window
 
+    def forget(self, edit_id: int) -> None:
+        """Drop a record's cached window (its geometry was replaced)."""
+        self._windows.pop(edit_id, None)
+
     def window_of(self, rec: EditRecord) -> Window:
         """The (clipped) window of a record's edit on this raster's spec."""
         return self._window_of(rec)

@@ -42,7 +42,9 @@ F64Array = npt.NDArray[np.float64]
 class NodeSource(Protocol):
     """What anchoring needs of a SLAM back end (``augmap.slam.Mapper`` has it)."""
 
-    nodes: Sequence[Any]  # each with .points: (N, 2) returns in the robot frame
+    @property
+    def nodes(self) -> Sequence[Any]:  # each with .points: (N, 2) returns in the robot frame
+        ...
 
     def node_poses(self) -> list[Pose2]: ...
 

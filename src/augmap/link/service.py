@@ -37,6 +37,7 @@ import numpy.typing as npt
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec, Window
 from augmap.link import msgs
+from augmap.link.anchors import AnchorSet
 from augmap.link.ingest import Frames, ScanIngest
 from augmap.link.live import LiveSlam, MapUpdate
 from augmap.slam.config import SlamConfig
@@ -153,6 +154,10 @@ class RobotLink:
                 frame_id=c.frames.map,
             )
         self._lock = threading.Lock()
+        self.anchors = AnchorSet()
+        self._seen_edits: set[int] = set()
+        if self.slam is not None:
+            self.slam.on_render.append(self._place_anchored)
         self._grids: list[_Grid] = []
         self._objects_dirty = True
         self._pose_dirty = False
@@ -254,6 +259,30 @@ class RobotLink:
                 msgs.tf_message([(c.frames.map, c.frames.odom, u.map_to_odom, u.stamp)])
             )
 
+    # -- edits riding the pose graph (with --slam) --
+    def _anchor_new_edits(self) -> None:
+        """Anchor edits accepted since the last look to the nodes that saw where they lie."""
+        assert self.slam is not None
+        recs = self.call(self.session.edit_records)
+        new = [r for r in recs if r.id not in self._seen_edits and r.active]
+        if not new:
+            return
+        with self.slam.lock:
+            for r in new:
+                self._seen_edits.add(r.id)
+                try:
+                    self.anchors.anchor(r.id, r.edit, self.slam.mapper)
+                except TypeError:  # an edit kind without geometry: stays where it is
+                    self.anchors.pinned.add(r.id)
+
+    def _place_anchored(self, slam: LiveSlam) -> None:
+        """After a render (SLAM thread): move anchored edits with their optimised nodes."""
+        with slam.lock:
+            moved = self.anchors.moved(slam.mapper)
+        if moved:
+            self.call(self.session.place_edits, moved)
+            self.counts["edits_moved"] = self.counts.get("edits_moved", 0) + len(moved)
+
     def _robot_pose_from_tf(self) -> None:
         """Robot's own SLAM: map -> base_link from TF at the newest common stamp."""
         f = self.config.frames
@@ -289,6 +318,8 @@ class RobotLink:
                 self.ingest.poll()
                 if self.config.robot_map_topic and not self.config.slam:
                     self._robot_pose_from_tf()
+                if self.slam is not None:
+                    self._anchor_new_edits()
                 self.flush()
             except Exception as e:  # never let a publish error end the link
                 self._error(f"output: {e}")

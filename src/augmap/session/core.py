@@ -72,6 +72,7 @@ merge inside it, costmap inside it grown by the inflation radius.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -227,6 +228,7 @@ class Session:
         self._hmd_i8: I8Array = np.full(spec.shape, -1, dtype=np.int8)
         self._log = EditLog()
         self._raster = EditRaster(spec)
+        self._placed: dict[int, Edit] = {}  # edit id -> geometry painted instead (pose graph)
         self._objects: list[ObjectFootprint] = []
         self._obj: I8Array = np.full(spec.shape, -1, dtype=np.int8)
         self._obj_keep: BoolArray = np.zeros(spec.shape, dtype=np.bool_)
@@ -555,7 +557,7 @@ class Session:
         self._robot = robot.copy()
         self._hmd = OccupancyLayer(spec, self._settings.hmd_params, hmd)
         self._hmd_i8 = logodds_to_int8(self._hmd.logodds)
-        self._raster = EditRaster.build(spec, self._log.records)
+        self._raster = EditRaster.build(spec, self._painted_records())
         self._obj = np.full(spec.shape, -1, dtype=np.int8)
         self._obj_keep = np.zeros(spec.shape, dtype=np.bool_)
         self._paint_objects(spec.full_window())
@@ -725,10 +727,45 @@ class Session:
                 except BaseException:
                     self._log = EditLog(saved)
                     raise
-            win = self._raster.window_of(rec)
-            self._raster.repaint(win, self._log.records)
+            win = self._raster.window_of(self._painted(rec))
+            self._raster.repaint(win, self._painted_records())
             events = self._emit([("edits", win), ("keepout", win), *self._recompute(win)])
         return self._notify(events)
+
+    def _painted(self, rec: EditRecord) -> EditRecord:
+        e = self._placed.get(rec.id)
+        return rec if e is None else dataclasses.replace(rec, edit=e)
+
+    def _painted_records(self) -> list[EditRecord]:
+        return [self._painted(r) for r in self._log.records]
+
+    def place_edits(self, placed: dict[int, Edit]) -> list[ChangeEvent]:
+        """Paint edits at new geometry (edits riding the pose graph, see augmap.link.anchors).
+
+        The edit log keeps each edit as accepted (map frame at the time); only what is painted
+        changes. Placements are live state: not stored, gone when the session is reopened.
+        """
+        with self._lock:
+            win = EMPTY
+            for eid, e in placed.items():
+                try:
+                    rec = self._log.get(int(eid))
+                except KeyError:
+                    raise InputError(f"place_edits: no edit with id {eid}") from None
+                win = _union(win, self._raster.window_of(self._painted(rec)))
+                self._placed[rec.id] = e
+                self._raster.forget(rec.id)
+                win = _union(win, self._raster.window_of(self._painted(rec)))
+            if win.empty:
+                return []
+            self._raster.repaint(win, self._painted_records())
+            events = self._emit([("edits", win), ("keepout", win), *self._recompute(win)])
+        return self._notify(events)
+
+    def placed_edits(self) -> dict[int, Edit]:
+        """The edits painted elsewhere than accepted (id -> geometry)."""
+        with self._lock:
+            return dict(self._placed)
 
     def undo(self, author: str | None = None) -> list[ChangeEvent]:
         """Undo the latest active edit (of ``author``); [] when there is nothing to undo."""
