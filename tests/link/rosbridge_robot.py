@@ -12,7 +12,8 @@ from starlette.routing import WebSocketRoute
 
 from augmap.server.rosbridge import RosbridgeHub, serve_websocket
 
-hub = RosbridgeHub(default_dialect="ros2", max_backlog=100_000)
+# a rosbridge_server keeps a busy subscriber rather than dropping it within seconds
+hub = RosbridgeHub(default_dialect="ros2", max_backlog=100_000, send_timeout=300.0)
 
 
 async def endpoint(websocket):

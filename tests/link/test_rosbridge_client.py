@@ -272,7 +272,7 @@ def test_replay_rosbridge_to_serve_slam(
             st = lis.got["/augmap/link_status"]
             return bool(st) and json.loads(st[-1]["data"]).get("scans_mapped", 0) >= scans
 
-        assert lis.wait(mapped, 240), lis.got["/augmap/link_status"][-1:]
+        assert lis.wait(mapped, 240), (lis.got["/augmap/link_status"][-1:], serve.log.read_text())
         time.sleep(3.0)  # the map including the last scans
     finally:
         stats = serve.stop()
