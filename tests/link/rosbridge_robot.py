@@ -23,6 +23,12 @@ async def endpoint(websocket):
 app = Starlette(routes=[WebSocketRoute("/", endpoint)])
 
 if __name__ == "__main__":
+    # as rosbridge_server (websocket_ping_interval 0): no pings that could drop a busy client
     uvicorn.run(
-        app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning", ws_max_size=256 << 20
+        app,
+        host="127.0.0.1",
+        port=int(sys.argv[1]),
+        log_level="warning",
+        ws_max_size=256 << 20,
+        ws_ping_interval=None,
     )

@@ -273,10 +273,12 @@ def test_replay_rosbridge_to_serve_slam(
             return bool(st) and json.loads(st[-1]["data"]).get("scans_mapped", 0) >= scans
 
         assert lis.wait(mapped, 240), (lis.got["/augmap/link_status"][-1:], serve.log.read_text())
+        # (the session's client counters, drops included, are in the stats file after stop)
         time.sleep(3.0)  # the map including the last scans
     finally:
         stats = serve.stop()
         lis.close()
+    assert stats["transport"]["drops"] == 0, stats["transport"]
     assert stats["ingest"]["received"] == scans and stats["slam"]["processed"] == scans, (
         json.dumps(stats.get("transport")),
         stats["ingest"],

@@ -484,7 +484,11 @@ class RosbridgeClient:
         while not self._closed:
             try:
                 async with websockets.connect(
-                    self.url, max_size=256 * 1024 * 1024, open_timeout=5.0, ping_interval=10.0
+                    self.url,
+                    max_size=256 * 1024 * 1024,
+                    open_timeout=5.0,
+                    ping_interval=10.0,
+                    ping_timeout=60.0,  # a robot busy for a while is not a dead robot
                 ) as ws:
                     self._ws = ws
                     with self._lock:
