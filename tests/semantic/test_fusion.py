@@ -64,12 +64,16 @@ def test_more_views_complete_the_footprint() -> None:
     assert c3 > 0.9
     (obj,) = many.objects()
     assert obj.class_name == "chair" and obj.action == "occupy"
-    assert object_iou(obj, TRUTH) > 0.7
+    # the footprint is fitted to the points, not the union of the 5 cm cells they touch
+    assert object_iou(obj, TRUTH) > 0.85
     assert position_error(obj.centroid, (CX, CY)) < 0.03
-    assert obj.views == 3 and obj.first_seen == 0.0 and obj.last_seen == 2.0
-    assert obj.area == pytest.approx(obj.cells * SPEC.resolution**2)
+    assert obj.views == obj.times_seen == 3 and obj.first_seen == 0.0 and obj.last_seen == 2.0
     assert obj.polygon.area == pytest.approx(obj.area)
+    assert obj.area < obj.cells * SPEC.resolution**2
+    assert obj.class_probabilities == {"chair": 1.0}
     assert 0.6 < obj.confidence <= 0.98
+    (round_trip,) = fuse(CHAIR, around(CX, CY, 1.7, 8)).objects()
+    assert object_iou(round_trip, TRUTH) > 0.95
 
 
 def test_ids_stay_stable_while_views_accumulate_and_objects_stay_apart() -> None:
@@ -149,7 +153,9 @@ def test_people_are_dynamic_and_stay_out_of_the_footprints() -> None:
     assert [fp.class_name for fp in fps] == ["chair"]
     dyn = f.dynamic_mask()
     pid = next(o.id for o in f.objects() if o.action == "dynamic")
-    np.testing.assert_array_equal(dyn, f.ids == pid)
+    np.testing.assert_array_equal(dyn, f.object_mask(pid))
+    (px, py), (cx, cy) = SPEC.world_to_cell([[CX - 0.19, CY + 1.15], [CX, CY]])
+    assert dyn[py, px] and not dyn[cy, cx]  # the person's seen face, not the chair
     assert action_for("door") == "free" and action_for("sofa") == "occupy"
     assert action_for("chair", {"chair": "ignore"}) == "ignore"
 
@@ -173,8 +179,12 @@ def test_numpy_point_path_equals_the_fused_kernel() -> None:
         pts = project(d, SMALL, p, MOUNT)
         b.integrate_points(pts, dets, SMALL.shape, float(b.frames))
     assert a.frames == b.frames == 3
-    np.testing.assert_allclose(a.evidence, b.evidence, atol=1e-6)
+    np.testing.assert_array_equal(a.hits, b.hits)
+    np.testing.assert_allclose(a.obstacle, b.obstacle, atol=1e-6)
     np.testing.assert_array_equal(a.ids, b.ids)
+    assert [(o.id, o.cells, o.views, o.polygon.wkt) for o in a.objects()] == [
+        (o.id, o.cells, o.views, o.polygon.wkt) for o in b.objects()
+    ]
 
 
 def test_angle_model_fuses_with_a_larger_position_error() -> None:
@@ -247,7 +257,7 @@ def test_integrate_rgbd_equals_align_then_integrate() -> None:
         ub = b.integrate_rgbd(d, dets, kd, SMALL, p, MOUNT, c_from_d)
         assert ua == ub
         assert b._scratch is not None and not any(s.any() for s in b._scratch)
-    for name in ("evidence", "obstacle", "hits", "labels", "ids"):
+    for name in ("obstacle", "hits", "labels", "ids"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     oa, ob = a.objects(include_small=True), b.objects(include_small=True)
     assert len(oa) >= 2

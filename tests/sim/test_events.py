@@ -1,4 +1,4 @@
-"""The patrol's change monitor: appeared, missing, moved and people, against a semantic map."""
+"""The patrol's change monitor: added, removed, moved (one story per object) and people."""
 
 from __future__ import annotations
 
@@ -19,7 +19,17 @@ class _Obj:
     class_name: str
     centroid: tuple[float, float]
     polygon: Any
-    action: str = "occupied"
+    action: str = "occupied"  # the older word, still read
+
+    def history(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "class": self.class_name,
+            "first_seen": 0.0,
+            "last_seen": 9.0,
+            "times_seen": 4,
+            "class_probabilities": {self.class_name: 1.0},
+        }
 
 
 def monitor() -> ChangeMonitor:
@@ -61,10 +71,13 @@ def test_a_new_object_is_reported_once_after_confirmation() -> None:
     assert m.observe(0.0, [("bag", bag)], never) == []
     assert m.observe(0.5, [("bag", bag + 0.05)], never) == []
     ev = m.observe(1.0, [("bag", bag - 0.05)], never)
-    assert [e["kind"] for e in ev] == ["appeared"] and ev[0]["class"] == "bag"
+    # no bag in the map could have moved here: added at once, with a new id
+    assert [e["kind"] for e in ev] == ["added"] and ev[0]["class"] == "bag"
     assert abs(ev[0]["x"] - 2.0) < 0.05 and abs(ev[0]["y"] - 3.0) < 0.05
+    assert ev[0]["object"] not in (1, 2)
     assert m.observe(1.5, [("bag", bag)], never) == []  # now part of the known objects
-    assert m.counts() == {"appeared": 1}
+    assert m.finish(2.0) == []
+    assert m.counts() == {"added": 1}
 
 
 def test_scattered_false_detections_do_not_cluster() -> None:
@@ -72,36 +85,78 @@ def test_scattered_false_detections_do_not_cluster() -> None:
     rng = np.random.default_rng(0)
     for k in range(20):
         m.observe(0.5 * k, [("bag", rng.uniform(0, 9, 2))], never)
+    m.finish(10.0)
     assert m.events == []
 
 
-def test_missing_only_when_visible_and_not_detected() -> None:
+def test_removed_only_when_visible_and_not_detected_and_reported_once() -> None:
     m = monitor()
-    for k in range(10):  # out of view: never missing
+    for k in range(10):  # out of view: never gone
         m.observe(0.5 * k, [], never)
     assert m.events == []
     out = m.observe(5.0, [], always)
     out += m.observe(5.5, [], always)
     # the chair is seen again before its third miss: its count restarts
     out += m.observe(6.0, [("chair", np.array([1.0, 1.0]))], always)
-    assert [(e["kind"], e["class"]) for e in out] == [("missing", "table")]
     for k in range(5):
         out += m.observe(6.5 + 0.5 * k, [("chair", np.array([1.0, 1.0]))], always)
-    assert [(e["kind"], e["class"]) for e in out] == [("missing", "table")]
+    # the table is gone, but it could still turn up elsewhere: nothing is said yet ...
+    assert out == []
+    # ... until the pairing window has passed
+    out += m.observe(6.0 + m.pair_window, [("chair", np.array([1.0, 1.0]))], always)
+    assert [(e["kind"], e["class"], e["object"]) for e in out] == [("removed", "table", 2)]
+    assert out[0]["history"]["times_seen"] == 4
+    for k in range(5):
+        out += m.observe(70.0 + k, [], always)
+    m.finish(80.0)
+    assert m.counts() == {"removed": 2}  # the table once, and the chair once it went too
 
 
-def test_missing_and_appeared_of_one_class_pair_into_moved() -> None:
+def test_a_moved_chair_is_one_moved_event_with_its_id_and_history() -> None:
     m = monitor()
     new = np.array([5.0, 2.0])
     kinds = []
     for k in range(6):
         ev = m.observe(0.5 * k, [("chair", new)], lambda xy: bool(np.hypot(*(xy - 1.0)) < 0.1))
         kinds += [e["kind"] for e in ev]
-    assert kinds.count("missing") == 1 and kinds.count("appeared") == 1
-    assert kinds[-1] == "moved"
-    moved = next(e for e in m.events if e["kind"] == "moved")
+    kinds += [e["kind"] for e in m.finish(10.0)]
+    assert kinds == ["moved"]
+    (moved,) = m.events
+    assert moved["object"] == 1 and moved["class"] == "chair"
     assert (moved["from_x"], moved["from_y"]) == (1.0, 1.0)
     assert (moved["x"], moved["y"]) == (5.0, 2.0)
+    assert moved["history"] == {
+        "id": 1,
+        "class": "chair",
+        "first_seen": 0.0,
+        "last_seen": 9.0,
+        "times_seen": 4,
+        "class_probabilities": {"chair": 1.0},
+    }
+
+
+def test_a_new_chair_waits_for_the_old_place_to_be_checked() -> None:
+    """The chair shows up elsewhere before the robot looks where it stood: the monitor waits
+    (another chair of the map may have moved), and the later miss makes one "moved"."""
+    m = monitor()
+    new = np.array([5.0, 2.0])
+    out = []
+    for k in range(4):
+        out += m.observe(100.0 + 0.5 * k, [("chair", new)], never)
+    assert out == []  # confirmed, but the mapped chair has not been checked lately
+    for k in range(4):
+        out += m.observe(103.0 + 0.5 * k, [("chair", new)], lambda xy: bool(xy[0] < 1.5))
+    assert [e["kind"] for e in out] == ["moved"]
+
+
+def test_a_new_chair_is_added_when_every_mapped_chair_is_in_place() -> None:
+    m = monitor()
+    out = []
+    for k in range(4):
+        out += m.observe(
+            0.5 * k, [("chair", np.array([1.0, 1.0])), ("chair", np.array([6.0, 3.0]))], always
+        )
+    assert [(e["kind"], e["class"]) for e in out] == [("added", "chair")]
 
 
 def test_people_reported_once_per_track() -> None:
@@ -132,8 +187,14 @@ def test_scripted_changes_matched_by_kind_class_and_place() -> None:
             "from_x": 1.0,
             "from_y": 1.0,
         },
-        {"t": 40.0, "kind": "appeared", "class": "bag", "x": 4.0, "y": 0.3},  # before the change
-        {"t": 70.0, "kind": "missing", "class": "bin", "x": 0.35, "y": 2.6},
+        {"t": 40.0, "kind": "added", "class": "bag", "x": 4.0, "y": 0.3},  # before the change
+        {"t": 70.0, "kind": "removed", "class": "bin", "x": 0.35, "y": 2.6},
     ]
     rep = scripted_reported(changes, objs, events)
     assert [r["reported"] for r in rep] == [True, False, True]
+    # a move told as "added" + "removed" is not a reported move
+    split = [
+        {"t": 35.0, "kind": "added", "class": "chair", "x": 5.1, "y": 2.0},
+        {"t": 36.0, "kind": "removed", "class": "chair", "x": 1.0, "y": 1.0},
+    ]
+    assert not scripted_reported(changes[:1], objs, split)[0]["reported"]

@@ -168,6 +168,12 @@ class Intrinsics:
             height,
         )
 
+    def from_one_based(self) -> Intrinsics:
+        """The same camera for 0-based pixel indices, from a 1-based calibration (MATLAB's
+        Camera Calibrator and toolboxes, as in SUN RGB-D and NYU Depth v2): ``cx - 1``,
+        ``cy - 1``. augmap indexes pixels from 0 with the centre of pixel (0, 0) at (0, 0)."""
+        return Intrinsics(self.fx, self.fy, self.cx - 1.0, self.cy - 1.0, self.width, self.height)
+
     def to_dict(self) -> dict[str, float | int]:
         return {
             "fx": self.fx,

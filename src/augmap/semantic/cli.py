@@ -64,15 +64,83 @@ def project_cmd(
         Optional[Path],  # noqa: UP045
         typer.Option("--onnx", help="YOLO-seg ONNX model to label the colour images"),
     ] = None,
+    masks: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            "--masks",
+            help="object masks: a folder of per-frame 16-bit instance PNGs with id -> class "
+            "JSON, or a COCO JSON file (polygons or RLE)",
+        ),
+    ] = None,
+    min_score: Annotated[
+        float, typer.Option("--min-score", help="drop COCO annotations scored lower")
+    ] = 0.0,
+    depth_scale: Annotated[
+        float,
+        typer.Option(
+            "--depth-scale",
+            help="metres per depth unit: 0.001 mm (Kinect, 7-Scenes), 0.0002 TUM, 0.00025 L515",
+        ),
+    ] = 0.001,
+    depth_invalid: Annotated[
+        int, typer.Option("--depth-invalid", help="raw depth value meaning no reading (and 0)")
+    ] = 65535,
+    max_depth: Annotated[
+        float, typer.Option("--max-depth", help="ignore depth beyond this (m)")
+    ] = 8.0,
+    poses: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            "--poses",
+            help="camera-to-world poses, one line per frame: TUM (t tx ty tz qx qy qz qw), "
+            "3x4 or 4x4 rows (instead of frame-XXXXXX.pose.txt)",
+        ),
+    ] = None,
+    camera_height: Annotated[
+        Optional[float],  # noqa: UP045
+        typer.Option(
+            "--camera-height",
+            help="camera height above the floor (m): a fixed camera without poses, or the "
+            "first camera with poses (sets the map frame)",
+        ),
+    ] = None,
+    camera_pitch: Annotated[
+        float, typer.Option("--camera-pitch", help="camera tilt down (degrees)")
+    ] = 0.0,
+    one_based: Annotated[
+        bool,
+        typer.Option(
+            "--one-based", help="the intrinsics are 1-based (MATLAB calibration: SUN RGB-D, NYU)"
+        ),
+    ] = False,
+    fusion_opts: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option(
+            "--fusion",
+            help="fusion setting KEY=VALUE (repeatable), e.g. --fusion min_views=2; "
+            "see augmap.semantic.fusion.FusionParams",
+        ),
+    ] = None,
+    action_opts: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option(
+            "--action",
+            help="CLASS=ACTION (occupy, free, keepout, ignore, dynamic), repeatable",
+        ),
+    ] = None,
 ) -> None:
     """Project a 7-Scenes style frame folder into a map: obstacle evidence in the band (and,
-    with --onnx, fused objects). Writes semantic.yaml/.pgm, objects.geojson, semantic.png and
-    stats.json in OUT."""
+    with --masks or --onnx, fused objects). Writes semantic.yaml/.pgm, objects.geojson,
+    semantic.png and stats.json in OUT."""
+    import math
+
     from augmap.errors import InputError
     from augmap.grid.mapio import read_map, write_map
+    from augmap.merge.objects import ObjectAction
     from augmap.semantic.camera import Intrinsics
     from augmap.semantic.export import save_semantic_png, write_geojson
-    from augmap.semantic.frames import project_folder, read_matrix
+    from augmap.semantic.frames import CameraSetup, project_folder, read_matrix, read_trajectory
+    from augmap.semantic.fusion import parse_fusion_options
     from augmap.semantic.projection import MODELS
 
     if model not in MODELS:
@@ -84,13 +152,38 @@ def project_cmd(
     if map_yaml is not None:
         m = read_map(map_yaml)
         spec, base = m.spec, m.data
+    if onnx is not None and masks is not None:
+        raise InputError("give --masks or --onnx, not both")
     intr = Intrinsics.from_file(intrinsics) if intrinsics is not None else None
+    if one_based:
+        if intr is None:
+            raise InputError("--one-based needs --intrinsics (the file it applies to)")
+        intr = intr.from_one_based()
     t = read_matrix(transform, what="transform") if transform is not None else None
     det = None
     if onnx is not None:
         from augmap.semantic.detectors import OnnxSegmentationDetector
 
         det = OnnxSegmentationDetector(onnx)
+    mask_src = None
+    if masks is not None:
+        from augmap.semantic.masks import open_masks
+
+        mask_src = open_masks(masks, min_score)
+    actions: dict[str, str] = {}
+    for a in action_opts or []:
+        cls, sep, act = a.partition("=")
+        if not sep or not cls.strip():
+            raise InputError(f"--action must be CLASS=ACTION, got {a!r}")
+        actions[cls.strip()] = ObjectAction.parse(act, f"--action {cls.strip()}").value
+    camera = CameraSetup(
+        depth_scale=depth_scale,
+        depth_invalid=depth_invalid,
+        poses=read_trajectory(poses) if poses is not None else None,
+        camera_height=camera_height,
+        camera_pitch=math.radians(camera_pitch),
+        max_depth=max_depth,
+    )
     res = project_folder(
         frames,
         spec,
@@ -109,6 +202,10 @@ def project_cmd(
         color_from_depth=(
             read_matrix(color_from_depth, what="extrinsics") if color_from_depth else None
         ),
+        masks=mask_src,
+        camera=camera,
+        params=parse_fusion_options(fusion_opts or []),
+        actions=actions,
     )
     fusion = res.fusion
     out.mkdir(parents=True, exist_ok=True)

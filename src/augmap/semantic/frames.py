@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from augmap.errors import InputError
 from augmap.grid.spec import GridSpec
 from augmap.semantic.camera import Intrinsics, depth_from_millimetres
 from augmap.semantic.fusion import FusionParams, SemanticFusion
+from augmap.semantic.masks import MaskSource
 from augmap.semantic.projection import MapPoints, Model, project
 
 FloatArray = npt.NDArray[np.float64]
@@ -33,11 +35,11 @@ _NAME = re.compile(r"^(frame-\d+)\.depth\.png$")
 
 @dataclass(frozen=True)
 class FrameFiles:
-    """The files of one frame."""
+    """The files of one frame (``pose`` is None when the poses come from elsewhere)."""
 
     name: str
     depth: Path
-    pose: Path
+    pose: Path | None
     color: Path | None
 
 
@@ -72,13 +74,17 @@ def read_pose(path: str | Path) -> FloatArray:
     The rotation must be orthonormal to 1e-3 (7-Scenes poses are, to about 1e-4); it is
     replaced by the nearest rotation matrix (SVD) so transforms stay rigid.
     """
-    m = read_matrix(path, what="pose")
+    return _rigid(read_matrix(path, what="pose"), str(path))
+
+
+def _rigid(m: FloatArray, where: str) -> FloatArray:
     r = m[:3, :3]
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
-        raise InputError(f"{path}: pose rotation is not a proper rotation matrix")
+        raise InputError(f"{where}: pose rotation is not a proper rotation matrix")
     if not np.allclose(m[3], (0, 0, 0, 1), atol=1e-6):
-        raise InputError(f"{path}: pose last row must be 0 0 0 1, got {m[3].tolist()}")
+        raise InputError(f"{where}: pose last row must be 0 0 0 1, got {m[3].tolist()}")
     u, _, vt = np.linalg.svd(r)
+    m = m.copy()
     m[:3, :3] = u @ vt
     m[3] = (0.0, 0.0, 0.0, 1.0)
     return m
@@ -101,8 +107,14 @@ def read_gravity(path: str | Path) -> FloatArray:
     return np.asarray(g / n, dtype=np.float64)
 
 
-def list_frames(folder: str | Path) -> list[FrameFiles]:
-    """The frames of a 7-Scenes style folder, by name."""
+def list_frames(folder: str | Path, need_poses: bool = True) -> list[FrameFiles]:
+    """The frames of a 7-Scenes style folder, by name.
+
+    Args:
+        folder: the frames folder.
+        need_poses: every frame must have its ``.pose.txt`` (else poses come from a trajectory
+            file or a fixed camera, and pose files are not looked for).
+    """
     d = Path(folder)
     if not d.is_dir():
         raise InputError(f"{d}: frames folder does not exist")
@@ -112,9 +124,14 @@ def list_frames(folder: str | Path) -> list[FrameFiles]:
         if not m:
             continue
         name = m.group(1)
-        pose = d / f"{name}.pose.txt"
-        if not pose.is_file():
-            raise InputError(f"{f}: no pose file {pose.name} beside it")
+        pose: Path | None = d / f"{name}.pose.txt"
+        if not need_poses:
+            pose = None
+        elif pose is not None and not pose.is_file():
+            raise InputError(
+                f"{f}: no pose file {pose.name} beside it (give --poses FILE, or "
+                "--camera-height/--camera-pitch for a fixed camera)"
+            )
         color = next(
             (
                 d / f"{name}.color.{e}"
@@ -129,10 +146,64 @@ def list_frames(folder: str | Path) -> list[FrameFiles]:
     return out
 
 
+def read_trajectory(path: str | Path) -> list[FloatArray]:
+    """Camera-to-world poses, one per line, in frame order.
+
+    A line is one of: ``t tx ty tz qx qy qz qw`` (TUM RGB-D), ``tx ty tz qx qy qz qw``,
+    12 numbers (a 3x4 matrix row by row, KITTI) or 16 (a 4x4 matrix row by row). Blank lines and
+    ``#`` comments are skipped; commas may separate the numbers. Rotations are checked and
+    made exactly orthonormal (see :func:`read_pose`).
+    """
+    from augmap.geometry import pose3_matrix
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: poses file does not exist")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from e
+    out: list[FloatArray] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        try:
+            v = [float(x) for x in s.replace(",", " ").split()]
+        except ValueError:
+            raise InputError(f"{p}:{lineno}: not a number in pose line {s[:60]!r}") from None
+        if not all(math.isfinite(x) for x in v):
+            raise InputError(f"{p}:{lineno}: pose line has a non-finite number")
+        if len(v) in (7, 8):
+            t, q = v[-7:-4], v[-4:]
+            if math.fsum(x * x for x in q) < 1e-12:
+                raise InputError(f"{p}:{lineno}: the quaternion qx qy qz qw is zero")
+            m = pose3_matrix(t, q)
+        elif len(v) in (12, 16):
+            m = np.eye(4)
+            m[: len(v) // 4] = np.asarray(v).reshape(-1, 4)
+        else:
+            raise InputError(
+                f"{p}:{lineno}: a pose line has 7 or 8 (TUM: [t] tx ty tz qx qy qz qw), 12 (3x4) "
+                f"or 16 (4x4) numbers, got {len(v)}"
+            )
+        out.append(_rigid(m, f"{p}:{lineno}"))
+    if not out:
+        raise InputError(f"{p}: no poses")
+    return out
+
+
 def read_depth(
     path: str | Path, scale: float = 0.001, invalid: int = 65535
 ) -> npt.NDArray[np.float32]:
-    """A 16-bit depth PNG (millimetres by default) -> float32 metres, 0 invalid."""
+    """A 16-bit depth PNG -> float32 metres, 0 invalid.
+
+    Args:
+        path: the PNG.
+        scale: metres per depth unit: 0.001 for millimetres (Kinect, 7-Scenes, most
+            RealSense), 0.0002 for TUM RGB-D (1/5000), 0.00025 for a RealSense L515.
+        invalid: the raw value that means no reading (besides 0).
+    """
     import cv2
 
     p = Path(path)
@@ -276,6 +347,60 @@ def frame_consistency(
     }
 
 
+@dataclass(frozen=True)
+class CameraSetup:
+    """How a frame folder's depth and poses are to be read.
+
+    Attributes:
+        depth_scale: metres per depth unit (see :func:`read_depth`).
+        depth_invalid: raw depth value meaning no reading (besides 0).
+        poses: camera-to-world poses in frame order (from :func:`read_trajectory`) instead of
+            the per-frame ``.pose.txt`` files.
+        camera_height, camera_pitch: a camera mount (m above the floor, radians down). Without
+            poses every frame is taken from this fixed camera; with poses it is the first
+            frame's camera, which fixes the map frame (the floor at z = 0 below the first
+            camera, x along its view).
+        max_depth: depth beyond this is ignored (m).
+    """
+
+    depth_scale: float = 0.001
+    depth_invalid: int = 65535
+    poses: list[FloatArray] | None = None
+    camera_height: float | None = None
+    camera_pitch: float = 0.0
+    max_depth: float = 8.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
+            raise InputError(f"depth scale must be > 0 metres per unit, got {self.depth_scale}")
+        if not 0 <= int(self.depth_invalid) <= 65535:
+            raise InputError(f"depth invalid value must be in 0..65535, got {self.depth_invalid}")
+        if self.camera_height is not None and not (
+            math.isfinite(self.camera_height) and self.camera_height > 0
+        ):
+            raise InputError(f"camera height must be > 0 m, got {self.camera_height}")
+        if not (math.isfinite(self.camera_pitch) and abs(self.camera_pitch) < math.pi / 2):
+            raise InputError(
+                f"camera pitch must be within +-90 degrees, got {math.degrees(self.camera_pitch)}"
+            )
+        if not (math.isfinite(self.max_depth) and self.max_depth > 0):
+            raise InputError(f"max depth must be > 0 m, got {self.max_depth}")
+
+    @property
+    def fixed_mount(self) -> FloatArray | None:
+        """4x4 map <- camera optical of the fixed (or first) camera, or None."""
+        if self.camera_height is None:
+            return None
+        from augmap.semantic.projection import camera_mount
+
+        return camera_mount(0.0, 0.0, float(self.camera_height), pitch=float(self.camera_pitch))
+
+
+def _first_shape(files: list[FrameFiles], cam: CameraSetup) -> tuple[int, int]:
+    d = read_depth(files[0].depth, cam.depth_scale, cam.depth_invalid)
+    return (int(d.shape[0]), int(d.shape[1]))
+
+
 def project_folder(
     folder: str | Path,
     spec: GridSpec | None = None,
@@ -292,127 +417,185 @@ def project_folder(
     progress: bool = False,
     color_intrinsics: Intrinsics | None = None,
     color_from_depth: FloatArray | None = None,
+    *,
+    masks: MaskSource | None = None,
+    camera: CameraSetup | None = None,
+    params: FusionParams | None = None,
+    actions: Mapping[str, str] | None = None,
 ) -> ProjectionResult:
-    """Project a folder of real frames into a map, as obstacle (and with a detector, object)
-    evidence.
+    """Project a folder of real frames into a map, as obstacle (and with masks or a detector,
+    object) evidence.
 
     Args:
-        folder: the frames (7-Scenes layout).
+        folder: the frames (7-Scenes layout; see the module docstring).
         spec: the map grid; when None one is made covering the points at ``resolution``.
         intrinsics: the camera; read from ``camera-intrinsics.txt`` beside the frames if None.
-        map_from_world: 4x4 map <- world; built from ``gravity-direction.txt`` if None (error if
-            neither is there).
+        map_from_world: 4x4 map <- world; else from the camera mount of ``camera``, else from
+            ``gravity-direction.txt`` (error if none of them is there).
         band: obstacle height band above the floor (m).
         floor: floor height in the gravity-aligned world (m); estimated when None and the
-            transform was built from gravity (a given transform is taken to put z = 0 on the
-            floor already).
+            transform was built from gravity (a given transform or camera mount puts z = 0 on
+            the floor already).
         model: projection model.
         stride: project every stride-th pixel row/column.
         every, max_frames: take every n-th frame, at most this many.
-        detector: an optional :class:`~augmap.semantic.detectors.Detector`; without one every
-            valid depth point in the band is obstacle evidence only.
-        progress: show a rich progress bar.
+        detector: an optional :class:`~augmap.semantic.detectors.Detector` run on each frame
+            (with ``masks``, the frame carries the instance image, so
+            :class:`~augmap.semantic.detectors.GroundTruthDetector` works on labelled data).
+        progress: show a rich progress bar (stderr).
         color_intrinsics, color_from_depth: when the colour camera differs from the depth
             camera (its intrinsics, and the 4x4 colour <- depth extrinsics), each depth image
             is aligned to colour (:func:`~augmap.semantic.camera.align_depth_to_color`) before
-            fusion, so detection masks and depth share pixels. The poses stay those of the
-            depth camera.
+            fusion, so masks and depth share pixels. The poses stay those of the depth camera.
+        masks: per-frame masks (:mod:`augmap.semantic.masks`); without a detector their
+            detections are fused as they are.
+        camera: depth units, poses from a trajectory or a fixed mount, max depth.
+        params: fusion parameters (``band``, ``model``, ``stride`` and ``max_range`` are taken
+            from the arguments above and ``camera``).
+        actions: class -> action overrides for the fusion.
     """
+    from dataclasses import replace as dc_replace
+
     from augmap.geometry import pose3_inverse
     from augmap.semantic.camera import align_depth_to_color
     from augmap.semantic.detectors import RGBDFrame
 
+    cam = camera or CameraSetup()
     d = Path(folder)
-    files = list_frames(d)[:: max(1, int(every))]
+    mount = cam.fixed_mount
+    static = cam.poses is None and mount is not None
+    all_files = list_frames(d, need_poses=cam.poses is None and not static)
+    if cam.poses is not None and len(cam.poses) != len(all_files):
+        raise InputError(
+            f"{d}: {len(all_files)} frames but {len(cam.poses)} poses in the poses file "
+            "(one pose per frame, in frame order)"
+        )
+    take = list(range(len(all_files)))[:: max(1, int(every))]
     if max_frames is not None:
-        files = files[: max(1, int(max_frames))]
+        take = take[: max(1, int(max_frames))]
+    files = [all_files[i] for i in take]
     if intrinsics is None:
         ip = find_beside(d, "camera-intrinsics.txt")
         if ip is None:
             raise InputError(f"{d}: no camera-intrinsics.txt beside the frames; pass --intrinsics")
-        first = read_depth(files[0].depth)
-        intrinsics = Intrinsics.from_file(ip, first.shape[1], first.shape[0])
-    poses = [read_pose(f.pose) for f in files]
-    if map_from_world is None:
+        h0, w0 = _first_shape(files, cam)
+        intrinsics = Intrinsics.from_file(ip, w0, h0)
+    if static:
+        assert mount is not None
+        poses = [np.eye(4) for _ in files]
+    elif cam.poses is not None:
+        poses = [np.asarray(cam.poses[i], dtype=np.float64) for i in take]
+    else:
+        poses = [read_pose(f.pose) for f in files if f.pose is not None]
+    auto_floor = False
+    if map_from_world is not None:
+        t = np.asarray(map_from_world, dtype=np.float64)
+    elif mount is not None:
+        t = mount if static else mount @ pose3_inverse(poses[0])
+    else:
         gp = find_beside(d, "gravity-direction.txt")
         if gp is None:
-            raise InputError(f"{d}: no gravity-direction.txt beside the frames; pass --transform")
+            raise InputError(
+                f"{d}: no gravity-direction.txt beside the frames; pass --transform, or "
+                "--camera-height (and --camera-pitch) for the first camera"
+            )
         t = gravity_transform(read_gravity(gp), poses[0][:3, 2])
         auto_floor = floor is None
-    else:
-        t = np.asarray(map_from_world, dtype=np.float64)
-        auto_floor = False
-    depths: list[npt.NDArray[np.float32]] = []
-    heights = []
-    lo: list[float] = [math.inf, math.inf]
-    hi: list[float] = [-math.inf, -math.inf]
-    for f, pose in zip(files, poses, strict=True):
-        dep = read_depth(f.depth)
+
+    def depth_of(f: FrameFiles) -> npt.NDArray[np.float32]:
+        dep = read_depth(f.depth, cam.depth_scale, cam.depth_invalid)
         if dep.shape != intrinsics.shape:
             raise InputError(
-                f"{f.depth}: depth size {dep.shape[::-1]} != intrinsics size "
-                f"{intrinsics.shape[::-1]}"
+                f"{f.depth}: depth size {dep.shape[1]}x{dep.shape[0]} != intrinsics size "
+                f"{intrinsics.width}x{intrinsics.height}"
             )
-        depths.append(dep)
-        pts = _frame_points(dep, intrinsics, t @ pose, model, 8)
-        if len(pts):
-            heights.append(pts.z)
-            lo = [min(lo[0], float(pts.xy[:, 0].min())), min(lo[1], float(pts.xy[:, 1].min()))]
-            hi = [max(hi[0], float(pts.xy[:, 0].max())), max(hi[1], float(pts.xy[:, 1].max()))]
-    if not heights:
-        raise InputError(f"{d}: no valid depth in any frame")
-    fl = estimate_floor(np.concatenate(heights)) if auto_floor else float(floor or 0.0)
+        dep[dep > cam.max_depth] = 0.0
+        return dep
+
+    fl = float(floor or 0.0)
+    if auto_floor or spec is None:  # first pass: the floor height and the extent
+        heights = []
+        lo: list[float] = [math.inf, math.inf]
+        hi: list[float] = [-math.inf, -math.inf]
+        for f, pose in zip(files, poses, strict=True):
+            pts = _frame_points(depth_of(f), intrinsics, t @ pose, model, 8)
+            if len(pts):
+                heights.append(pts.z)
+                lo = [min(lo[0], float(pts.xy[:, 0].min())), min(lo[1], float(pts.xy[:, 1].min()))]
+                hi = [max(hi[0], float(pts.xy[:, 0].max())), max(hi[1], float(pts.xy[:, 1].max()))]
+        if not heights:
+            raise InputError(f"{d}: no valid depth in any frame")
+        if auto_floor:
+            fl = estimate_floor(np.concatenate(heights))
+        if spec is None:
+            spec = GridSpec.covering((lo[0], lo[1], hi[0], hi[1]), resolution, margin=0.25)
     shift = np.eye(4)
     shift[2, 3] = -fl
     t = shift @ t
-    if spec is None:
-        spec = GridSpec.covering((lo[0], lo[1], hi[0], hi[1]), resolution, margin=0.25)
-    fusion = SemanticFusion(spec, FusionParams(band=band, model=model, stride=stride))
+    base = params or FusionParams()
+    fparams = dc_replace(
+        base, band=band, model=model, stride=stride, max_range=min(base.max_range, cam.max_depth)
+    )
+    fusion = SemanticFusion(spec, fparams, actions=actions)
     total = 0
-    iterator: Any = range(len(files))
     prog = None
     if progress:
+        from rich.console import Console
         from rich.progress import Progress
 
-        prog = Progress(transient=True)
+        prog = Progress(transient=True, console=Console(stderr=True))
         prog.start()
         task = prog.add_task("projecting frames", total=len(files))
     align = color_intrinsics is not None or color_from_depth is not None
     ck = color_intrinsics or intrinsics
     cfd = np.eye(4) if color_from_depth is None else np.asarray(color_from_depth, dtype=np.float64)
     depth_from_color = pose3_inverse(cfd)
+    cons = []
+    n_masks = 0
+    prev: tuple[npt.NDArray[np.float32], FloatArray] | None = None
     try:
-        for i in iterator:
-            dep = depths[i]
-            cam = t @ poses[i]
+        for i, f in enumerate(files):
+            raw = depth_of(f)
+            cam_t = t @ poses[i]
+            if prev is not None:
+                c = frame_consistency(
+                    prev[0], prev[1], raw, cam_t, intrinsics, band, model, stride=4
+                )
+                if c["shared"] > 0:
+                    cons.append(c)
+            prev = (raw, cam_t)
+            dep = raw
+            pose_c = cam_t
             if align:
-                dep = align_depth_to_color(dep, intrinsics, ck, cfd)
-                cam = cam @ depth_from_color
+                dep = align_depth_to_color(raw, intrinsics, ck, cfd)
+                pose_c = cam_t @ depth_from_color
+            fm = masks.for_frame(f.name, ck.shape) if masks is not None else None
+            n_masks += fm is not None
             dets = []
             if detector is not None:
-                color = read_color(files[i].color) if files[i].color is not None else None
-                dets = detector.detect(RGBDFrame(color=color, depth=dep))
-            upd = fusion.integrate(dep, dets, ck, cam, None, stamp=float(i))
+                color = read_color(f.color) if f.color is not None else None
+                frame = RGBDFrame(
+                    color=color,
+                    depth=dep,
+                    instance=fm.instance if fm is not None else None,
+                    classes=fm.classes if fm is not None else {},
+                    stamp=float(i),
+                )
+                dets = detector.detect(frame)
+            elif fm is not None:
+                dets = fm.detections
+            upd = fusion.integrate(dep, dets, ck, pose_c, None, stamp=float(take[i]))
             total += upd.points
             if prog is not None:
                 prog.advance(task)
     finally:
         if prog is not None:
             prog.stop()
-    cons = []
-    for i in range(len(files) - 1):
-        c = frame_consistency(
-            depths[i],
-            t @ poses[i],
-            depths[i + 1],
-            t @ poses[i + 1],
-            intrinsics,
-            band,
-            model,
-            stride=4,
+    if masks is not None and n_masks == 0:
+        raise InputError(
+            f"{d}: the masks match none of the {len(files)} frames (names like "
+            f"{files[0].name}.png, or COCO file_name {files[0].name}.color.jpg)"
         )
-        if c["shared"] > 0:
-            cons.append(c)
     stats: dict[str, Any] = {
         "frames": len(files),
         "points": total,
@@ -422,8 +605,11 @@ def project_folder(
         "aligned_to_color": align,
         "band": list(band),
         "model": model,
+        "depth_scale": cam.depth_scale,
         "observed_cells": int(np.count_nonzero(fusion.hits)),
     }
+    if masks is not None:
+        stats["frames_with_masks"] = n_masks
     if cons:
         stats["consecutive_consistency"] = {
             "pairs": len(cons),

@@ -1,24 +1,43 @@
-"""Multi-view semantic fusion: per-cell class evidence over frames, objects as fused instances.
+"""Multi-view semantic fusion: each detected instance becomes one map object, fused over frames.
 
 Each frame's depth is projected into the map (:mod:`augmap.semantic.projection`) and the
-detections' masks label the points. Per cell and frame:
+detections' masks label the points. Per frame:
 
-- a cell with at least ``min_points`` points inside the obstacle band is *observed*; if a share
-  ``label_fraction`` of them carries class k, the cell gets positive evidence for k (measurement
-  probability ``p_hit``), every other class gets negative evidence (``p_miss``);
-- a cell where only floor points (below the band) land is *seen empty*: negative evidence
-  (``p_empty``) for every class, so objects that left fade away;
-- log-odds are clamped to [logit(p_min), logit(p_max)], so a cell can always change its mind.
+1. **Hypotheses.** A detection's band points make one object hypothesis: the cells where its
+   points are at least a share ``label_fraction`` of the cell's band points (and the cell has
+   ``min_points``), reduced to its main 8-connected group (gaps of ``merge_gap`` cells bridged),
+   so a pixel of mask bleeding onto a wall metres behind does not stretch it.
+2. **Association** (the Hungarian assignment, :func:`scipy.optimize.linear_sum_assignment`): a
+   hypothesis is compared with each nearby object's *visible part* — the object's cells that
+   this frame observes — by IoU, weighted by how probable the detection's class is for the
+   object (``0.5 + 0.5 P(class)``). Pairs scoring at least ``associate_iou`` are matched one to
+   one, maximising the total score. Hungarian rather than a greedy match because a frame often
+   holds several same-class detections next to several same-class objects (a row of chairs),
+   where taking the best pair first can leave the next detection with the wrong chair; the
+   matrices are a few detections by a few objects, so it costs nothing. Comparing with the
+   visible part, not the whole object, lets a partial view (one side of a chair) match fully,
+   keeps a lamp on a night stand apart from the night stand (the lamp covers a small share of
+   the stand's visible top), and keeps two touching chairs two objects (each detection covers
+   its own chair). A detection of another class that covers an object's visible part (a table
+   called a chair once) joins it and moves its class probabilities. An unmatched hypothesis lying
+   inside a matched object of its class joins it (a detector that split one object); an object
+   whose visible part a matched hypothesis covers is merged into the match (views that first
+   saw two ends of one bed).
+3. **Evidence.** Each object keeps its own per-cell log-odds of occupying the cell (binary Bayes
+   with clamping, Kimera-style but per instance): ``p_hit`` where its hypothesis lands,
+   ``p_miss`` where the frame observes the object's cells holding unlabelled points,
+   ``p_empty`` where only floor is seen. Cells claimed by another detection give no evidence
+   either way (a lamp standing on a night stand does not erode the stand). So false detections
+   fade when later views see the place without them, and an object that left fades once the
+   floor is seen where it stood; an object whose cells all drop below ``threshold`` is removed.
+4. **Footprint.** The object's points (on a lattice of a fifth of a cell, with counts) inside
+   its cells above ``threshold`` give its polygon in metres by its class's shape
+   (:mod:`augmap.semantic.footprint`: trimmed oriented rectangle for furniture, trimmed convex
+   hull otherwise), so the footprint fits the object rather than the cells it touches.
 
-This is the binary-Bayes form of Kimera's per-voxel semantic update, on 2D cells; the negative
-evidence makes false detections fade when later views see the same place without them.
-
-A cell holds class k when P_k >= ``threshold`` and k is its best class. Objects are the
-8-connected same-class cell groups. After each frame, new groups are associated with the
-existing objects by cell overlap (then by centroid distance), so an object keeps its id while
-views complete its footprint; groups that merge keep the oldest id, a split keeps the id on the
-larger part. Each object carries id, class, footprint polygon (shapely, exact union of its
-cells), centroid, area, confidence (mean P of its cells), number of views and first/last seen.
+Objects keep their history: first and last seen, times seen, and class probabilities (detection
+scores summed per class). Objects may overlap; the per-cell maps :attr:`SemanticFusion.labels`
+and :attr:`SemanticFusion.ids` are renderings of the objects' polygons, not the store.
 
 The class -> action table (:mod:`augmap.merge.objects`) decides how objects enter the merge:
 "occupy" (tables, chairs: an obstacle footprint the LiDAR may miss), "free" (doors, rugs),
@@ -46,11 +65,16 @@ from augmap.grid.spec import GridSpec, Window, embed
 from augmap.merge.objects import ObjectAction, ObjectFootprint, action_for
 from augmap.semantic.camera import Intrinsics, Splat, align_depth_to_color
 from augmap.semantic.detectors import Detection
+from augmap.semantic.footprint import Shape, fit_polygon, parse_shape, shape_for
 from augmap.semantic.objects import SemanticObject
 from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera, ray_terms
 
 F32Array = npt.NDArray[np.float32]
+BoolArray = npt.NDArray[np.bool_]
+IntCounts = npt.NDArray[np.integer[Any]]
 
+SUB = 5
+"""Point lattice: this many steps per cell (1 cm on 5 cm cells)."""
 _EIGHT = np.ones((3, 3), dtype=bool)
 
 
@@ -72,6 +96,8 @@ def _frame_counts(
     s_band: npt.NDArray[np.int32],
     s_floor: npt.NDArray[np.int32],
     s_lab: npt.NDArray[np.int32],
+    pbuf: npt.NDArray[np.float64],
+    plab: npt.NDArray[np.int32],
 ) -> tuple[
     npt.NDArray[np.int32],
     npt.NDArray[np.int32],
@@ -84,7 +110,8 @@ def _frame_counts(
     int,
 ]:
     """Project a frame and count, per cell of its bounding window, band points, floor points and
-    band points of each class (see :func:`augmap.semantic.projection.project` for the models).
+    band points of each label (a detection's index; see
+    :func:`augmap.semantic.projection.project` for the models).
 
     The per-pixel ray terms are precomputed per column and per row (the same arithmetic as the
     per-pixel form, so the same points), each row's points are computed in branch-free passes
@@ -93,8 +120,11 @@ def _frame_counts(
     which must be zero on entry and are zero again on return (only the window is copied out
     and cleared).
 
+    Labelled band points are also written out, as continuous grid coordinates into ``pbuf``
+    (P, 2) and their label into ``plab`` (P,), P at least the number of labelled pixels taken.
+
     ``g`` = (origin x, origin y, cos yaw, sin yaw, 1 / resolution). Returns (n_band (h, w),
-    n_floor (h, w), n_lab (K, h, w), ix0, iy0, ix1, iy1, points, labelled points).
+    n_floor (h, w), n_lab (K, h, w), ix0, iy0, ix1, iy1, points, labelled points written).
     """
     h, w = depth.shape
     ox, oy, gc, gs, ires = g[0], g[1], g[2], g[3], g[4]
@@ -163,6 +193,9 @@ def _frame_counts(
                     k = lab[v, j * stride]
                     if k >= 0:
                         s_lab[k, iy, ix] += 1
+                        pbuf[nl, 0] = gx
+                        pbuf[nl, 1] = gy
+                        plab[nl] = k
                         nl += 1
             else:
                 s_floor[iy, ix] += 1
@@ -194,104 +227,28 @@ def _frame_counts(
     return n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, n, nl
 
 
-@njit(cache=True)
-def _component_stats(
-    comp: npt.NDArray[np.int32],
-    n: int,
-    raw: npt.NDArray[np.bool_],
-    prob: npt.NDArray[np.float32],
-    old: npt.NDArray[np.int32],
-    gx0: float,
-    gy0: float,
-    ox: float,
-    oy: float,
-    res: float,
-    c: float,
-    s: float,
-) -> tuple[
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-    npt.NDArray[np.int64],
-]:
-    """Per component of one class's labelled sub-window: cells, sums of the cell-centre map x
-    and y, raw (not gap-closed) cells and the sum of their probability; and the overlaps with
-    the previous object ids (component, id, cells), sorted by (component, id).
-
-    Sums run over the cells in row-major order (as ``np.bincount`` does), so they are the same
-    numbers. ``gx0, gy0``: grid index of the sub-window's first cell.
-    """
-    h, w = comp.shape
-    cnt = np.zeros(n + 1, dtype=np.int64)
-    cx = np.zeros(n + 1)
-    cy = np.zeros(n + 1)
-    nraw = np.zeros(n + 1, dtype=np.int64)
-    psum = np.zeros(n + 1)
-    base = 1
-    npair = 0
-    for y in range(h):
-        for x in range(w):
-            if comp[y, x] > 0 and old[y, x] > 0:
-                npair += 1
-                base = max(base, old[y, x] + 1)
-    keys = np.empty(npair, dtype=np.int64)
-    j = 0
-    for y in range(h):
-        gy = gy0 + y + 0.5
-        for x in range(w):
-            ci = comp[y, x]
-            gx = gx0 + x + 0.5
-            cnt[ci] += 1
-            cx[ci] += ox + res * (c * gx - s * gy)
-            cy[ci] += oy + res * (s * gx + c * gy)
-            if raw[y, x]:
-                nraw[ci] += 1
-                psum[ci] += prob[y, x]
-            if ci > 0 and old[y, x] > 0:
-                keys[j] = np.int64(ci) * base + old[y, x]
-                j += 1
-    keys.sort()
-    nu = 0
-    for i in range(npair):
-        if i == 0 or keys[i] != keys[i - 1]:
-            nu += 1
-    p_comp = np.empty(nu, dtype=np.int64)
-    p_old = np.empty(nu, dtype=np.int64)
-    p_cnt = np.zeros(nu, dtype=np.int64)
-    q = -1
-    for i in range(npair):
-        if i == 0 or keys[i] != keys[i - 1]:
-            q += 1
-            p_comp[q] = keys[i] // base
-            p_old[q] = keys[i] % base
-        p_cnt[q] += 1
-    return cnt, cx, cy, nraw, psum, p_comp, p_old, p_cnt
-
-
 @dataclass(frozen=True, slots=True)
 class FusionParams:
     """Parameters of :class:`SemanticFusion` (probabilities, metres, counts).
 
     Attributes:
-        p_hit: P(class | labelled points in the cell) of one observation.
-        p_miss: P(class | cell observed holding something else).
-        p_empty: P(class | only floor seen in the cell).
-        p_min, p_max: clamps of the per-class probability.
-        threshold: a cell holds its best class when its probability reaches this.
+        p_hit: P(object in the cell | its detection's points land there), one observation.
+        p_miss: P(object in the cell | the cell is observed holding unlabelled points).
+        p_empty: P(object in the cell | only floor seen in the cell).
+        p_min, p_max: clamps of the per-cell probability.
+        threshold: a cell belongs to an object while its probability is at least this.
         band: (zmin, zmax) obstacle height band, map z (m); points below zmin are floor.
         min_points: points a cell needs in one frame to count as observed (or seen empty).
-        label_fraction: share of a cell's band points that must carry a class for positive
-            evidence.
-        min_cells: smaller groups are tracked but not reported as objects.
+        label_fraction: share of a cell's band points that must carry a detection for the cell
+            to be part of the detection's hypothesis.
+        min_cells: objects with fewer cells are tracked but not reported.
         min_views: objects seen in fewer frames are not reported.
-        associate_distance: a new group with no overlap takes the id of a lost object of the same
-            class whose centroid is within this distance (m).
-        merge_gap: unobserved gaps up to this many cells inside a class region are closed
-            (morphological closing), so a surface sampled in sparse rows is one object.
+        associate_iou: least association score (IoU with the object's visible part, times the
+            class weight) for a detection to join an object.
+        merge_gap: gaps up to this many cells inside a detection's cells are bridged when its
+            main group is taken (a surface sampled in sparse rows stays one group).
+        footprint_trim: share of an object's point weight left outside each side of its
+            footprint (see :mod:`augmap.semantic.footprint`).
         model: projection model, "pinhole" or "angle".
         stride: project every stride-th pixel row and column.
         max_range: ignore depth beyond this (m).
@@ -308,8 +265,9 @@ class FusionParams:
     label_fraction: float = 0.3
     min_cells: int = 2
     min_views: int = 1
-    associate_distance: float = 0.3
+    associate_iou: float = 0.25
     merge_gap: int = 1
+    footprint_trim: float = 0.02
     model: Model = "pinhole"
     stride: int = 1
     max_range: float = 8.0
@@ -321,22 +279,143 @@ class FusionParams:
                 raise InputError(f"fusion parameter {name} must be in (0, 1), got {v!r}")
         if self.p_hit <= 0.5 or self.p_miss >= 0.5 or self.p_empty >= 0.5:
             raise InputError("fusion needs p_hit > 0.5 and p_miss, p_empty < 0.5")
+        if not self.p_min < self.threshold < self.p_max:
+            raise InputError(
+                f"fusion needs p_min < threshold < p_max, got {self.p_min}, {self.threshold}, "
+                f"{self.p_max}"
+            )
         if self.band[0] > self.band[1]:
             raise InputError(f"fusion band must have zmin <= zmax, got {self.band!r}")
+        if not 0.0 < self.associate_iou <= 1.0:
+            raise InputError(f"fusion associate_iou must be in (0, 1], got {self.associate_iou}")
+        if not 0.0 <= self.footprint_trim < 0.25:
+            raise InputError(
+                f"fusion footprint_trim must be in [0, 0.25), got {self.footprint_trim}"
+            )
+        if not 0.0 < self.label_fraction <= 1.0:
+            raise InputError(f"fusion label_fraction must be in (0, 1], got {self.label_fraction}")
+        for name in ("min_points", "min_cells", "min_views", "stride"):
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"fusion {name} must be >= 1, got {getattr(self, name)}")
+        if int(self.merge_gap) < 0:
+            raise InputError(f"fusion merge_gap must be >= 0, got {self.merge_gap}")
+        if self.model not in ("pinhole", "angle"):
+            raise InputError(f"fusion model must be pinhole or angle, got {self.model!r}")
+        if not self.max_range > 0:
+            raise InputError(f"fusion max_range must be > 0 m, got {self.max_range}")
 
 
-@dataclass
-class _Record:
+def parse_fusion_options(items: Sequence[str], base: FusionParams | None = None) -> FusionParams:
+    """:class:`FusionParams` from ``KEY=VALUE`` strings (the CLI's ``--fusion``), on ``base``.
+
+    Numbers, booleans and ``band=ZMIN,ZMAX`` are parsed to the field's type; errors name the
+    key, the value and the accepted keys.
+    """
+    import dataclasses
+
+    p = base or FusionParams()
+    fields = {f.name: f for f in dataclasses.fields(FusionParams)}
+    changes: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep:
+            raise InputError(f"--fusion must be KEY=VALUE, got {item!r}")
+        if key not in fields:
+            raise InputError(
+                f"--fusion: unknown setting {key!r}; known: {', '.join(sorted(fields))}"
+            )
+        cur = getattr(p, key)
+        raw = raw.strip()
+        try:
+            if isinstance(cur, bool):
+                if raw.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError(raw)
+                val: Any = raw.lower() in ("true", "1", "yes")
+            elif isinstance(cur, int):
+                val = int(raw)
+            elif isinstance(cur, float):
+                val = float(raw)
+                if not math.isfinite(val):
+                    raise ValueError(raw)
+            elif isinstance(cur, tuple):
+                val = tuple(float(v) for v in raw.replace(",", " ").split())
+                if len(val) != len(cur):
+                    raise ValueError(raw)
+            else:
+                val = raw
+        except ValueError:
+            raise InputError(
+                f"--fusion {key}: cannot read {raw!r} as {type(cur).__name__}"
+                + (f" of {len(cur)} numbers" if isinstance(cur, tuple) else "")
+            ) from None
+        changes[key] = val
+    return replace(p, **changes) if changes else p
+
+
+@dataclass(eq=False)
+class _Object:
+    """One fused instance: its cell evidence on its own window, its points and its history."""
+
     id: int
-    cls: int
+    window: Window
+    ev: F32Array
+    """(h, w) log-odds that the object occupies each cell of ``window``."""
+    fine: F32Array
+    """(h * SUB, w * SUB) its points per lattice step over ``window``."""
+    class_scores: dict[str, float]
     first_seen: float
     last_seen: float
-    views: int
-    cells: int
-    centroid: tuple[float, float]
-    confidence: float
-    window: Window
+    views: int = 0
     version: int = 0
+
+    def class_probabilities(self) -> dict[str, float]:
+        total = sum(self.class_scores.values())
+        if total <= 0:
+            return {k: 1.0 / len(self.class_scores) for k in self.class_scores}
+        return {k: v / total for k, v in self.class_scores.items()}
+
+    def best_class(self) -> str:
+        return max(sorted(self.class_scores), key=lambda k: self.class_scores[k])
+
+    def grow(self, win: Window) -> None:
+        """Make the window cover ``win`` too (new cells at log-odds 0, no points)."""
+        u = self.window.union(win)
+        if u == self.window:
+            return
+        w = self.window
+        ev = np.zeros((u.height, u.width), dtype=np.float32)
+        ev[_local(w, u)] = self.ev
+        fine = np.zeros((u.height * SUB, u.width * SUB), dtype=np.float32)
+        fy, fx = _local(w, u)
+        fine[fy.start * SUB : fy.stop * SUB, fx.start * SUB : fx.stop * SUB] = self.fine
+        self.ev, self.fine, self.window = ev, fine, u
+
+    def add_points(self, g: npt.NDArray[np.float64]) -> None:
+        """Count points given in continuous grid coordinates (inside the window)."""
+        if len(g) == 0:
+            return
+        w = self.window
+        fx = np.floor((g[:, 0] - w.ix0) * SUB).astype(np.int64)
+        fy = np.floor((g[:, 1] - w.iy0) * SUB).astype(np.int64)
+        fh, fw = self.fine.shape
+        ok = (fx >= 0) & (fy >= 0) & (fx < fw) & (fy < fh)
+        flat = np.bincount(fy[ok] * fw + fx[ok], minlength=fh * fw)
+        self.fine += flat.reshape(fh, fw).astype(np.float32)
+
+    def absorb(self, other: _Object) -> None:
+        """Take another object's evidence (cell by cell, the larger), points and history."""
+        self.grow(other.window)
+        o = other.window
+        ly, lx = _local(o, self.window)
+        np.maximum(self.ev[ly, lx], other.ev, out=self.ev[ly, lx])
+        self.fine[ly.start * SUB : ly.stop * SUB, lx.start * SUB : lx.stop * SUB] += other.fine
+        for k, v in other.class_scores.items():
+            self.class_scores[k] = self.class_scores.get(k, 0.0) + v
+        self.first_seen = min(self.first_seen, other.first_seen)
+        self.last_seen = max(self.last_seen, other.last_seen)
+        self.views = max(self.views, other.views)
+        self.version += 1
 
 
 @dataclass
@@ -349,9 +428,43 @@ class FrameUpdate:
     empty_cells: int
     window: Window | None
     objects_seen: list[int] = field(default_factory=list)
+    objects_new: list[int] = field(default_factory=list)
 
 
-def _cell_polygon_grid(mask: npt.NDArray[np.bool_]) -> Any:
+def _intersect(a: Window, b: Window) -> Window:
+    ix0, iy0 = max(a.ix0, b.ix0), max(a.iy0, b.iy0)
+    return Window(ix0, iy0, max(ix0, min(a.ix1, b.ix1)), max(iy0, min(a.iy1, b.iy1)))
+
+
+def _local(win: Window, inside: Window) -> tuple[slice, slice]:
+    """Slices of ``win`` (inside ``inside``) in ``inside``'s array coordinates."""
+    return (
+        slice(win.iy0 - inside.iy0, win.iy1 - inside.iy0),
+        slice(win.ix0 - inside.ix0, win.ix1 - inside.ix0),
+    )
+
+
+def _main_group(mask: BoolArray, weight: IntCounts, gap: int) -> BoolArray:
+    """The 8-connected group of ``mask`` (gaps of ``gap`` cells bridged) holding the most
+    weight, as a mask of its own cells."""
+    if not mask.any():
+        return mask
+    bridged = mask
+    if gap > 0:
+        bridged = (
+            ndimage.binary_closing(np.pad(mask, gap), structure=_EIGHT, iterations=gap)[
+                gap:-gap, gap:-gap
+            ]
+            | mask
+        )
+    lab, n = ndimage.label(bridged, structure=_EIGHT)
+    if n <= 1:
+        return mask
+    sums = ndimage.sum_labels(np.where(mask, weight, 0), lab, index=np.arange(1, n + 1))
+    return np.asarray(mask & (lab == int(np.argmax(sums)) + 1))
+
+
+def _cell_union(mask: BoolArray) -> Any:
     """Exact union of the true cells of ``mask`` as a shapely geometry in cell coordinates."""
     import shapely
 
@@ -361,10 +474,8 @@ def _cell_polygon_grid(mask: npt.NDArray[np.bool_]) -> Any:
     d = np.diff(pad, axis=1)
     ry, rx0 = np.nonzero(d == 1)
     _, rx1 = np.nonzero(d == -1)
-    boxes = shapely.box(rx0, ry, rx1, ry + 1)
-    geom = shapely.union_all(boxes)
+    geom = shapely.union_all(shapely.box(rx0, ry, rx1, ry + 1))
     if geom.geom_type != "Polygon":
-        # 8-connected through corners: join at the touching corners
         geom = geom.buffer(1e-3, join_style="mitre").buffer(-1e-3 * 0.5, join_style="mitre")
         if geom.geom_type != "Polygon":
             geom = max(geom.geoms, key=lambda g: g.area)
@@ -372,7 +483,7 @@ def _cell_polygon_grid(mask: npt.NDArray[np.bool_]) -> Any:
 
 
 class SemanticFusion:
-    """Per-cell class evidence over many RGB-D views, and the objects it defines.
+    """Object instances fused over many RGB-D views (see the module docstring).
 
     Args:
         spec: the map grid (shared with the other layers).
@@ -380,6 +491,8 @@ class SemanticFusion:
         actions: class -> action overrides (see :data:`augmap.merge.objects.DEFAULT_ACTIONS`;
             the older words "occupied" and "passable" are accepted).
         classes: classes to register up front (more are added as detections name them).
+        shapes: class -> footprint shape overrides (see
+            :data:`augmap.semantic.footprint.DEFAULT_SHAPES`).
 
     Example::
 
@@ -395,31 +508,28 @@ class SemanticFusion:
         params: FusionParams | None = None,
         actions: Mapping[str, str] | None = None,
         classes: Sequence[str] = (),
+        shapes: Mapping[str, str] | None = None,
     ) -> None:
         self.spec = spec
         self.params = params or FusionParams()
         self.actions: dict[str, ObjectAction] = {
             k: ObjectAction.parse(v, f"action of class {k!r}") for k, v in (actions or {}).items()
         }
+        self.shapes: dict[str, Shape] = {
+            k: parse_shape(v, f"shape of class {k!r}") for k, v in (shapes or {}).items()
+        }
         self.class_names: list[str] = []
         self._class_index: dict[str, int] = {}
-        self.evidence: F32Array = np.zeros((0, *spec.shape), dtype=np.float32)
-        """(K, H, W) float32 log-odds of each class per cell."""
         self.obstacle: F32Array = np.zeros(spec.shape, dtype=np.float32)
         """(H, W) float32 log-odds that a cell holds something in the band (any class or none)."""
         self.hits: npt.NDArray[np.int32] = np.zeros(spec.shape, dtype=np.int32)
         """(H, W) int32 number of band points that ever landed in each cell."""
-        self.labels: npt.NDArray[np.int16] = np.full(spec.shape, -1, dtype=np.int16)
-        """(H, W) class index held by each cell (-1 none)."""
-        self.ids: npt.NDArray[np.int32] = np.zeros(spec.shape, dtype=np.int32)
-        """(H, W) object id of each cell (0 none)."""
-        self._raw_labels: npt.NDArray[np.int16] = np.full(spec.shape, -1, dtype=np.int16)
-        self._best_p: F32Array = np.full(spec.shape, 0.5, dtype=np.float32)
-        self._records: dict[int, _Record] = {}
+        self._objects: dict[int, _Object] = {}
         self._next_id = 1
-        self._touched: Window | None = None
         self._frames = 0
         self._poly_cache: dict[int, tuple[int, Any]] = {}
+        self._render: tuple[int, npt.NDArray[np.int16], npt.NDArray[np.int32]] | None = None
+        self._state = 0
         self._scratch: (
             tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32]] | None
         ) = None
@@ -437,22 +547,19 @@ class SemanticFusion:
 
     # -- classes --------------------------------------------------------------------------------
     def class_id(self, name: str) -> int:
-        """The index of a class, registering it (a new evidence plane at p = 0.5) if new."""
+        """The index of a class in :attr:`class_names` (and :attr:`labels`), registering it."""
         k = self._class_index.get(name)
         if k is None:
             k = len(self.class_names)
             self.class_names.append(name)
             self._class_index[name] = k
-            self.evidence = np.concatenate(
-                [self.evidence, np.zeros((1, *self.spec.shape), dtype=np.float32)], axis=0
-            )
         return k
 
     def _count_scratch(
         self, k_all: int
     ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32]]:
         """Grid-sized zeroed count planes for :func:`_frame_counts` (kept between frames; the
-        kernel leaves them zero), re-made when the grid or the number of classes changes."""
+        kernel leaves them zero), re-made when the grid or the number of labels grows."""
         sc = self._scratch
         shape = self.spec.shape
         if sc is None or sc[0].shape != shape or sc[2].shape[0] < max(k_all, 1):
@@ -495,13 +602,16 @@ class SemanticFusion:
         d = np.asarray(depth)
         if d.ndim != 2 or d.shape != intr.shape:
             raise InputError(f"depth image shape {d.shape} != intrinsics image shape {intr.shape}")
-        det_cls = np.array([self.class_id(x.class_name) for x in detections], dtype=np.int32)
-        k_all = len(self.class_names)
-        if len(detections):
-            lab = _class_image(detections, det_cls, intr.shape, self._lab_buf)
+        n_det = len(detections)
+        for det in detections:
+            self.class_id(det.class_name)
+        if n_det:
+            lab = _detection_image(detections, intr.shape, self._lab_buf)
             self._lab_buf = lab
+            n_lab_px = int(np.count_nonzero(lab[:: p.stride, :: p.stride] >= 0))
         else:
             lab = np.full((1, 1), -1, dtype=np.int32)
+            n_lab_px = 0
         tm = map_from_camera(pose, mount)
         if p.model == "pinhole":
             params = np.array([intr.fx, intr.fy, intr.cx, intr.cy])
@@ -509,6 +619,8 @@ class SemanticFusion:
             params = np.array([intr.hfov / intr.width, intr.vfov / intr.height, intr.cx, intr.cy])
         ox, oy, oyaw = self.spec.origin
         g = np.array([ox, oy, math.cos(oyaw), math.sin(oyaw), 1.0 / self.spec.resolution])
+        pbuf = np.empty((max(n_lab_px, 1), 2), dtype=np.float64)
+        plab = np.empty(max(n_lab_px, 1), dtype=np.int32)
         n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, npts, nlab = _frame_counts(
             np.ascontiguousarray(d, dtype=np.float32),
             lab,
@@ -522,14 +634,25 @@ class SemanticFusion:
             g,
             self.spec.width,
             self.spec.height,
-            k_all,
-            *self._count_scratch(k_all),
+            n_det,
+            *self._count_scratch(n_det),
+            pbuf,
+            plab,
         )
         if npts == 0:
-            self._refresh_objects(None, None, t)
             return FrameUpdate(0, 0, 0, 0, None)
         win = Window(int(ix0), int(iy0), int(ix1), int(iy1))
-        return self._apply_counts(win, n_band, n_floor, n_lab[:k_all], int(npts), int(nlab), t)
+        return self._apply_frame(
+            win,
+            n_band,
+            n_floor,
+            n_lab[:n_det],
+            pbuf[:nlab],
+            plab[:nlab],
+            detections,
+            int(npts),
+            t,
+        )
 
     def integrate_rgbd(
         self,
@@ -547,7 +670,7 @@ class SemanticFusion:
 
         The same as ``integrate(align_depth_to_color(depth, depth_intr, color_intr,
         color_from_depth, splat), detections, color_intr, pose, mount, stamp)`` (same result),
-        but the aligned image and the class image are buffers kept between frames, so a
+        but the aligned image and the label image are buffers kept between frames, so a
         per-frame loop allocates no full-size image.
 
         Args:
@@ -576,20 +699,21 @@ class SemanticFusion:
         above the band are ignored, those below it are floor)."""
         p = self.params
         self._frames += 1
-        det_cls = np.array([self.class_id(d.class_name) for d in detections], dtype=np.int32)
-        k_all = len(self.class_names)
+        for det in detections:
+            self.class_id(det.class_name)
+        n_det = len(detections)
         keep = pts.z <= p.band[1]
-        cells = self.spec.world_to_cell(pts.xy[keep])
+        gxy = self.spec.world_to_grid(pts.xy[keep])
+        cells = np.floor(gxy).astype(np.int64)
         inside = self.spec.contains(cells)
         if not inside.any():
-            self._refresh_objects(None, None, stamp)
             return FrameUpdate(0, 0, 0, 0, None)
-        if detections:
-            lab = _class_image(detections, det_cls, image_shape)
-            pcls = lab.reshape(-1)[pts.pixel[keep][inside]]
+        if n_det:
+            lab = _detection_image(detections, image_shape)
+            plab = lab.reshape(-1)[pts.pixel[keep][inside]]
         else:
-            pcls = np.full(int(inside.sum()), -1, dtype=np.int32)
-        cells, z = cells[inside], pts.z[keep][inside]
+            plab = np.full(int(inside.sum()), -1, dtype=np.int32)
+        cells, gxy, z = cells[inside], gxy[inside], pts.z[keep][inside]
         ix0, iy0 = cells.min(axis=0)
         ix1, iy1 = cells.max(axis=0) + 1
         win = Window(int(ix0), int(iy0), int(ix1), int(iy1))
@@ -598,279 +722,366 @@ class SemanticFusion:
         band = z >= p.band[0]
         n_band = np.bincount(local[band], minlength=w * h).reshape(h, w)
         n_floor = np.bincount(local[~band], minlength=w * h).reshape(h, w)
-        lab_sel = band & (pcls >= 0)
-        n_lab = np.bincount(local[lab_sel] * k_all + pcls[lab_sel], minlength=w * h * k_all)
-        n_lab = n_lab.reshape(h, w, k_all).transpose(2, 0, 1)
-        return self._apply_counts(
-            win, n_band, n_floor, n_lab, len(cells), int(np.count_nonzero(lab_sel)), stamp
+        sel = band & (plab >= 0)
+        k = max(n_det, 1)
+        n_lab = np.bincount(local[sel] * k + plab[sel], minlength=w * h * k)
+        n_lab = n_lab.reshape(h, w, k).transpose(2, 0, 1)[:n_det]
+        return self._apply_frame(
+            win,
+            n_band,
+            n_floor,
+            n_lab,
+            gxy[sel],
+            plab[sel].astype(np.int32),
+            detections,
+            len(cells),
+            float(stamp),
         )
 
-    def _apply_counts(
+    def _apply_frame(
         self,
         win: Window,
-        n_band: npt.NDArray[np.integer[Any]],
-        n_floor: npt.NDArray[np.integer[Any]],
-        n_lab: npt.NDArray[np.integer[Any]],
+        n_band: IntCounts,
+        n_floor: IntCounts,
+        n_lab: IntCounts,
+        pts: npt.NDArray[np.float64],
+        pts_lab: npt.NDArray[np.int32],
+        detections: Sequence[Detection],
         npts: int,
-        nlab: int,
         stamp: float,
     ) -> FrameUpdate:
-        """The per-cell Bayes update from one frame's counts inside ``win``."""
+        """Obstacle evidence, hypotheses, association and object evidence from one frame's
+        counts inside ``win`` (see the module docstring)."""
         p = self.params
-        k_all = len(self.class_names)
         sl = win.slices
-        positive = np.zeros((k_all, win.height, win.width), dtype=np.bool_)
-        n_obs, n_empty = _apply_kernel(
-            self.evidence[(slice(None), *sl)],
-            self.obstacle[sl],
-            self.hits[sl],
-            self._raw_labels[sl],
-            self._best_p[sl],
-            np.ascontiguousarray(n_band, dtype=np.int32),
-            np.ascontiguousarray(n_floor, dtype=np.int32),
-            np.ascontiguousarray(n_lab[:k_all], dtype=np.int32),
-            positive,
-            int(p.min_points),
-            float(p.label_fraction),
-            self._l_hit,
-            self._l_miss,
-            self._l_empty,
-            self._l_min,
-            self._l_max,
-            self._l_thr,
-        )
-        self._touched = win.union(self._touched)
-        seen = self._refresh_objects(win, positive, stamp, relabelled=True)
-        return FrameUpdate(npts, nlab, int(n_obs), int(n_empty), win, seen)
-
-    def _relabel(self, win: Window) -> None:
-        """Best class and its probability per cell inside ``win`` (evidence changed only there)."""
-        ev = self.evidence[(slice(None), *win.slices)]
-        best = ev.argmax(axis=0)
-        bestl = np.take_along_axis(ev, best[None], axis=0)[0]
-        self._raw_labels[win.slices] = np.where(bestl >= self._l_thr, best, -1)
-        self._best_p[win.slices] = 1.0 / (1.0 + np.exp(-bestl))
-
-    def _refresh_objects(
-        self,
-        win: Window | None,
-        positive: npt.NDArray[np.bool_] | None,
-        stamp: float,
-        relabelled: bool = False,
-    ) -> list[int]:
-        """Re-group labelled cells and associate the groups with the existing objects.
-
-        Evidence changed only inside ``win``, but a group there may reach out, so groups are
-        rebuilt over the whole touched region, class by class inside each class's bounding box.
-        """
-        if self._touched is None or not self.class_names:
-            return []
-        import cv2
-
-        if win is not None and not relabelled:
-            self._relabel(win)
-        crop = self._touched
-        sl = crop.slices
-        lab = self._raw_labels[sl]
-        prob = self._best_p[sl]
-        old_ids = self.ids[sl]
-        new_ids = np.zeros_like(old_ids)
-        lab_out = lab.copy()
-        res = self.spec.resolution
-        ox, oy, oyaw = self.spec.origin
-        c, s = math.cos(oyaw), math.sin(oyaw)
-        old_records = self._records
-        records: dict[int, _Record] = {}
+        observed = n_band >= p.min_points
+        empty = (~observed) & (n_band == 0) & (n_floor >= p.min_points)
+        self.hits[sl] += n_band.astype(np.int32)
+        ob = self.obstacle[sl]
+        ob[observed] += self._l_hit
+        ob[empty] += self._l_empty
+        np.clip(ob, self._l_min, self._l_max, out=ob)
+        need = np.maximum(1.0, p.label_fraction * n_band)
+        labelled = n_lab.sum(axis=0) >= need if len(n_lab) else np.zeros(n_band.shape, bool)
+        unlabelled = observed & ~labelled
+        # 1. hypotheses
+        hyp: dict[int, BoolArray] = {}
+        for i in range(len(detections)):
+            cells = observed & (n_lab[i] >= need)
+            cells = _main_group(cells, n_lab[i], int(p.merge_gap))
+            if cells.any():
+                hyp[i] = cells
+        # 2. association
+        near = [o for o in self._objects.values() if not _intersect(o.window, win).empty]
+        visible = {o.id: self._visible(o, win, observed) for o in near}
+        match = self._associate(hyp, detections, near, visible)
+        objs = {o.id: o for o in near}
         seen: list[int] = []
-        for old_id, r in old_records.items():  # records outside the region stay as they are
-            if not _overlaps(r.window, crop):
-                records[old_id] = r
-        gap = int(self.params.merge_gap)
-        kernel = np.ones((3, 3), np.uint8)
-        present = np.flatnonzero(
-            np.bincount(lab[lab >= 0].ravel(), minlength=len(self.class_names))
-        )
-        for k in present.tolist():
-            raw_full = lab == k
-            rows = np.flatnonzero(raw_full.any(axis=1))
-            cols = np.flatnonzero(raw_full.any(axis=0))
-            m = gap + 1
-            y0, y1 = max(0, rows[0] - m), min(crop.height, rows[-1] + 1 + m)
-            x0, x1 = max(0, cols[0] - m), min(crop.width, cols[-1] + 1 + m)
-            sub = (slice(y0, y1), slice(x0, x1))
-            raw = raw_full[sub]
-            closed = raw
-            if gap > 0:
-                # close gaps of unobserved cells (sparse rows of a surface seen at a grazing
-                # angle) so one surface is one object; never over another class's cells
-                cl = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_CLOSE, kernel, iterations=gap)
-                closed = (cl.astype(bool) & (lab[sub] == -1)) | raw
-                lab_out[sub][closed] = k
-            comp, n = ndimage.label(closed, structure=_EIGHT)
-            if n == 0:
-                continue
-            cnt, cx, cy, nraw, psum, p_comp, p_old, p_cnt = _component_stats(
-                comp,
-                n,
-                raw,
-                prob[sub],
-                old_ids[sub],
-                float(crop.ix0 + x0),
-                float(crop.iy0 + y0),
-                ox,
-                oy,
-                res,
-                c,
-                s,
-            )
-            conf = psum / np.maximum(nraw, 1)
-            viewed = np.zeros(n + 1, dtype=bool)
-            if win is not None and positive is not None and k < positive.shape[0]:
-                # this frame's positive cells of class k, in sub-window coordinates
-                wy0, wy1 = win.iy0 - crop.iy0 - y0, win.iy1 - crop.iy0 - y0
-                wx0, wx1 = win.ix0 - crop.ix0 - x0, win.ix1 - crop.ix0 - x0
-                py0, py1 = max(0, wy0), min(y1 - y0, wy1)
-                px0, px1 = max(0, wx0), min(x1 - x0, wx1)
-                if py1 > py0 and px1 > px0:
-                    pk = positive[k, py0 - wy0 : py1 - wy0, px0 - wx0 : px1 - wx0]
-                    cc = comp[py0:py1, px0:px1][pk]
-                    viewed[cc] = True
-                    viewed[0] = False
-            match = self._match(k, p_comp, p_old, p_cnt, old_records)
-            slices = ndimage.find_objects(comp)
-            for ci in range(1, n + 1):
-                sl_c = slices[ci - 1]
-                if sl_c is None:
+        new: list[int] = []
+        merged: set[int] = set()
+        matched_ids = set(match.values())
+        for i, cells in hyp.items():
+            det = detections[i]
+            # objects of the class whose visible part this hypothesis covers are the same object
+            # (unless another detection of this frame is theirs)
+            same = {match[i]} if i in match else set()
+            for k, (vis, _) in visible.items():
+                if k in merged or k in same or k in matched_ids or not vis.any():
                     continue
-                centroid = (float(cx[ci] / cnt[ci]), float(cy[ci] / cnt[ci]))
-                rid: int | None = match.get(ci)
-                if rid is None:
-                    rid = self._nearest_lost(k, centroid, old_records, records, match)
-                wnd = Window(
-                    crop.ix0 + x0 + sl_c[1].start,
-                    crop.iy0 + y0 + sl_c[0].start,
-                    crop.ix0 + x0 + sl_c[1].stop,
-                    crop.iy0 + y0 + sl_c[0].stop,
-                )
-                prev = old_records.get(rid) if rid is not None else None
-                if prev is None or rid in records:
-                    rid = self._next_id
-                    self._next_id += 1
-                    rec = _Record(rid, k, stamp, stamp, 0, 0, centroid, 0.0, wnd)
-                else:
-                    rec = replace(prev)
-                rec.cells = int(cnt[ci])
-                rec.centroid = centroid
-                rec.confidence = float(conf[ci])
-                rec.window = wnd
-                rec.version += 1
-                if viewed[ci]:
-                    rec.views += 1
-                    rec.last_seen = stamp
-                    seen.append(rec.id)
-                records[rec.id] = rec
-                ys = slice(y0 + sl_c[0].start, y0 + sl_c[0].stop)
-                xs = slice(x0 + sl_c[1].start, x0 + sl_c[1].stop)
-                new_ids[ys, xs][comp[sl_c] == ci] = rec.id
-        self.ids[sl] = new_ids
-        self.labels[sl] = lab_out
-        self._records = records
-        for rid in list(self._poly_cache):
-            if rid not in records:
-                del self._poly_cache[rid]
-        return seen
-
-    @staticmethod
-    def _match(
-        k: int,
-        p_comp: npt.NDArray[np.int64],
-        p_old: npt.NDArray[np.int64],
-        p_cnt: npt.NDArray[np.int64],
-        old_records: dict[int, _Record],
-    ) -> dict[int, int]:
-        """Component -> previous object id of class k by largest cell overlap (one-to-one).
-
-        ``p_comp``, ``p_old``, ``p_cnt``: the (component, previous id) overlaps and their cell
-        counts, sorted by (component, id) (from :func:`_component_stats`)."""
-        match: dict[int, int] = {}
-        if p_comp.size == 0:
-            return match
-        olds = p_old.tolist()
-        ok_ids = {i for i in set(olds) if i in old_records and old_records[i].cls == k}
-        if not ok_ids:
-            return match
-        keep = np.array([i in ok_ids for i in olds], dtype=bool)
-        comps_k, olds_k, uc = p_comp[keep], p_old[keep], p_cnt[keep]
-        used: set[int] = set()
-        for j in np.lexsort((olds_k, -uc)).tolist():  # largest overlap first, ties: oldest id
-            ci, oi = int(comps_k[j]), int(olds_k[j])
-            if ci in match or oi in used:
+                if objs[k].best_class() != det.class_name:
+                    continue
+                if np.count_nonzero(vis & cells) >= 0.8 * np.count_nonzero(vis):
+                    same.add(k)
+            if not same:
+                o = self._new_object(win, stamp)
+                objs[o.id] = o
+                new.append(o.id)
+                match[i] = o.id
                 continue
-            match[ci] = oi
-            used.add(oi)
+            keep = min(same)
+            for k in sorted(same - {keep}):
+                objs[keep].absorb(objs[k])
+                merged.add(k)
+                self._objects.pop(k, None)
+                self._poly_cache.pop(k, None)
+                for j, m in match.items():
+                    if m == k:
+                        match[j] = keep
+            match[i] = keep
+        for i, cells in hyp.items():
+            o = objs[match[i]]
+            if o.id in merged:
+                continue
+            det = detections[i]
+            o.grow(win)
+            hit = np.zeros(n_band.shape, dtype=bool)
+            hit |= cells
+            self._update(o, win, hit, unlabelled, empty)
+            g = pts[pts_lab == i]
+            if len(g):
+                kc = np.floor(g).astype(np.int64)
+                o.add_points(g[cells[kc[:, 1] - win.iy0, kc[:, 0] - win.ix0]])
+            o.class_scores[det.class_name] = o.class_scores.get(det.class_name, 0.0) + max(
+                float(det.score), 1e-3
+            )
+            if o.last_seen != stamp or o.views == 0:
+                o.views += 1
+            o.last_seen = stamp
+            if o.id not in seen:
+                seen.append(o.id)
+        for o in near:
+            if o.id in merged or o.id in seen:
+                continue
+            self._update(o, win, None, unlabelled, empty)
+        for o in list(objs.values()):
+            if o.id in merged:
+                continue
+            if not (o.ev >= self._l_thr).any():
+                self._objects.pop(o.id, None)
+                self._poly_cache.pop(o.id, None)
+        self._state += 1
+        return FrameUpdate(
+            npts,
+            len(pts),
+            int(np.count_nonzero(observed)),
+            int(np.count_nonzero(empty)),
+            win,
+            [i for i in seen if i in self._objects],
+            [i for i in new if i in self._objects],
+        )
+
+    def _new_object(self, win: Window, stamp: float) -> _Object:
+        o = _Object(
+            self._next_id,
+            win,
+            np.zeros((win.height, win.width), dtype=np.float32),
+            np.zeros((win.height * SUB, win.width * SUB), dtype=np.float32),
+            {},
+            stamp,
+            stamp,
+        )
+        self._next_id += 1
+        self._objects[o.id] = o
+        return o
+
+    def _visible(self, o: _Object, win: Window, observed: BoolArray) -> tuple[BoolArray, BoolArray]:
+        """(the object's cells this frame observes, its cells), both in frame window coords."""
+        sup = np.zeros(observed.shape, dtype=bool)
+        cut = _intersect(o.window, win)
+        if not cut.empty:
+            sup[_local(cut, win)] = o.ev[_local(cut, o.window)] >= self._l_thr
+        return sup & observed, sup
+
+    def _associate(
+        self,
+        hyp: Mapping[int, BoolArray],
+        detections: Sequence[Detection],
+        near: Sequence[_Object],
+        visible: Mapping[int, tuple[BoolArray, BoolArray]],
+    ) -> dict[int, int]:
+        """Detection index -> object id: Hungarian on IoU with the visible part, class-weighted,
+        gated; then unmatched detections lying inside a matched object of their class."""
+        from scipy.optimize import linear_sum_assignment
+
+        match: dict[int, int] = {}
+        if not hyp or not near:
+            return match
+        di = list(hyp)
+        score = np.zeros((len(di), len(near)))
+        for a, i in enumerate(di):
+            h = hyp[i]
+            nh = np.count_nonzero(h)
+            cls = detections[i].class_name
+            for b, o in enumerate(near):
+                vis = visible[o.id][0]
+                inter = np.count_nonzero(h & vis)
+                if inter == 0:
+                    continue
+                iou = inter / (nh + np.count_nonzero(vis) - inter)
+                score[a, b] = iou * (0.5 + 0.5 * o.class_probabilities().get(cls, 0.0))
+        rows, cols = linear_sum_assignment(-score)
+        for a, b in zip(rows.tolist(), cols.tolist(), strict=True):
+            if score[a, b] >= self.params.associate_iou:
+                match[di[a]] = near[b].id
+        taken = set(match.values())
+        for i in di:
+            if i in match:
+                continue
+            h = hyp[i]
+            nh = np.count_nonzero(h)
+            cls = detections[i].class_name
+            for o in near:
+                if o.id not in taken or o.best_class() != cls:
+                    continue
+                if np.count_nonzero(h & visible[o.id][1]) >= 0.8 * nh:
+                    match[i] = o.id
+                    break
         return match
 
-    def _nearest_lost(
+    def _update(
         self,
-        k: int,
-        centroid: tuple[float, float],
-        old: dict[int, _Record],
-        taken: dict[int, _Record],
-        match: dict[int, int],
-    ) -> int | None:
-        used = set(match.values())
-        best, best_d = None, self.params.associate_distance
-        for rid, r in old.items():
-            if r.cls != k or rid in taken or rid in used:
-                continue
-            d = math.hypot(r.centroid[0] - centroid[0], r.centroid[1] - centroid[1])
-            if d <= best_d:
-                best, best_d = rid, d
-        return best
+        o: _Object,
+        win: Window,
+        hit: BoolArray | None,
+        unlabelled: BoolArray,
+        empty: BoolArray,
+    ) -> None:
+        """One frame's evidence for object ``o``: hit cells, observed unlabelled cells, floor."""
+        cut = _intersect(o.window, win)
+        if cut.empty:
+            return
+        fl = _local(cut, win)
+        ev = o.ev[_local(cut, o.window)]
+        before = ev >= self._l_thr
+        if hit is not None:
+            h = hit[fl]
+            ev[h] += self._l_hit
+            ev[unlabelled[fl] & ~h] += self._l_miss
+            ev[empty[fl] & ~h] += self._l_empty
+        else:
+            ev[unlabelled[fl]] += self._l_miss
+            ev[empty[fl]] += self._l_empty
+        np.clip(ev, self._l_min, self._l_max, out=ev)
+        if hit is not None or not np.array_equal(before, ev >= self._l_thr):
+            o.version += 1
 
     # -- growth ---------------------------------------------------------------------------------
     def grow_to(self, spec: GridSpec, offset: tuple[int, int]) -> None:
         """Re-home every layer on a larger spec (from :meth:`GridSpec.grow`)."""
         dx, dy = offset
-        self.evidence = (
-            np.stack([embed(e, offset, spec.shape, 0.0) for e in self.evidence])
-            if len(self.evidence)
-            else np.zeros((0, *spec.shape), dtype=np.float32)
-        )  # type: ignore[assignment]
         self.obstacle = embed(self.obstacle, offset, spec.shape, 0.0)  # type: ignore[assignment]
         self.hits = embed(self.hits, offset, spec.shape, 0)  # type: ignore[assignment]
-        self.labels = embed(self.labels, offset, spec.shape, -1)  # type: ignore[assignment]
-        self._raw_labels = embed(self._raw_labels, offset, spec.shape, -1)  # type: ignore[assignment]
-        self._best_p = embed(self._best_p, offset, spec.shape, 0.5)  # type: ignore[assignment]
-        self.ids = embed(self.ids, offset, spec.shape, 0)  # type: ignore[assignment]
-
-        def shift(w: Window) -> Window:
-            return Window(w.ix0 + dx, w.iy0 + dy, w.ix1 + dx, w.iy1 + dy)
-
-        for r in self._records.values():
-            r.window = shift(r.window)
-            r.version += 1
-        if self._touched is not None:
-            self._touched = shift(self._touched)
+        for o in self._objects.values():
+            w = o.window
+            o.window = Window(w.ix0 + dx, w.iy0 + dy, w.ix1 + dx, w.iy1 + dy)
+            o.version += 1
         self._poly_cache.clear()
+        self._render = None
+        self._state += 1
         self.spec = spec
 
     # -- outputs --------------------------------------------------------------------------------
-    def probability(self, class_name: str) -> npt.NDArray[np.float32]:
-        """(H, W) probability of one class per cell (0.5 where never observed)."""
-        k = self._class_index.get(class_name)
-        if k is None:
+    def _reported(self) -> list[_Object]:
+        p = self.params
+        out = []
+        for oid in sorted(self._objects):
+            o = self._objects[oid]
+            if o.views >= p.min_views and np.count_nonzero(o.ev >= self._l_thr) >= p.min_cells:
+                out.append(o)
+        return out
+
+    def _polygon(self, o: _Object) -> Any:
+        """The object's footprint (map metres) by its class's shape; cached per version."""
+        from shapely import affinity
+
+        cached = self._poly_cache.get(o.id)
+        if cached is not None and cached[0] == o.version:
+            return cached[1]
+        sup = o.ev >= self._l_thr
+        w = o.window
+        geom = None
+        cls = o.best_class()
+        shape = shape_for(cls, self.shapes)
+        if shape != "cells":
+            fine = np.where(np.repeat(np.repeat(sup, SUB, axis=0), SUB, axis=1), o.fine, 0.0)
+            fy, fx = np.nonzero(fine)
+            if len(fy) >= 8:
+                g = np.column_stack([w.ix0 + (fx + 0.5) / SUB, w.iy0 + (fy + 0.5) / SUB])
+                geom = fit_polygon(g, fine[fy, fx], shape, self.params.footprint_trim)
+        if geom is None:
+            geom = affinity.translate(_cell_union(sup), w.ix0, w.iy0)
+        ox, oy, oyaw = self.spec.origin
+        res = self.spec.resolution
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        geom = affinity.affine_transform(geom, [res * c, -res * s, res * s, res * c, ox, oy])
+        self._poly_cache[o.id] = (o.version, geom)
+        return geom
+
+    def _semantic(self, o: _Object) -> SemanticObject:
+        poly = self._polygon(o)
+        cls = o.best_class()
+        probs = o.class_probabilities()
+        sup = o.ev >= self._l_thr
+        n = int(np.count_nonzero(sup))
+        exist = float(np.mean(1.0 / (1.0 + np.exp(-o.ev[sup])))) if n else 0.0
+        c = poly.centroid
+        return SemanticObject(
+            id=o.id,
+            class_name=cls,
+            polygon=poly,
+            centroid=(float(c.x), float(c.y)),
+            area=float(poly.area),
+            confidence=float(exist * probs.get(cls, 0.0)),
+            views=o.views,
+            first_seen=o.first_seen,
+            last_seen=o.last_seen,
+            action=action_for(cls, self.actions),
+            cells=n,
+            class_probabilities=probs,
+        )
+
+    def objects(self, include_small: bool = False) -> list[SemanticObject]:
+        """The fused objects, by id (those below ``min_cells``/``min_views`` only when asked)."""
+        objs = list(self._objects.values()) if include_small else self._reported()
+        return [self._semantic(o) for o in sorted(objs, key=lambda o: o.id)]
+
+    def _rendering(self) -> tuple[npt.NDArray[np.int16], npt.NDArray[np.int32]]:
+        """(class index, object id) per cell from the reported objects' polygons; where they
+        overlap the more confident object is drawn on top."""
+        if self._render is not None and self._render[0] == self._state:
+            return self._render[1], self._render[2]
+        labels = np.full(self.spec.shape, -1, dtype=np.int16)
+        ids = np.zeros(self.spec.shape, dtype=np.int32)
+        for so in sorted(self.objects(), key=lambda o: (o.confidence, -o.id)):
+            m = self.footprint_cells(so.polygon)
+            labels[m] = self.class_id(so.class_name)
+            ids[m] = so.id
+        self._render = (self._state, labels, ids)
+        return labels, ids
+
+    @property
+    def labels(self) -> npt.NDArray[np.int16]:
+        """(H, W) class index (into :attr:`class_names`) drawn in each cell, -1 none: a
+        rendering of the objects' footprints (the most confident on top)."""
+        return self._rendering()[0]
+
+    @property
+    def ids(self) -> npt.NDArray[np.int32]:
+        """(H, W) object id drawn in each cell (0 none), rendered like :attr:`labels`."""
+        return self._rendering()[1]
+
+    def probability(self, class_name: str) -> F32Array:
+        """(H, W) the highest cell probability of the objects of ``class_name`` (0.5 where none
+        of them has evidence)."""
+        if class_name not in self._class_index:
             raise InputError(
                 f"unknown class {class_name!r}; known: {', '.join(self.class_names) or 'none'}"
             )
-        return (1.0 / (1.0 + np.exp(-self.evidence[k]))).astype(np.float32)
+        out = np.zeros(self.spec.shape, dtype=np.float32)
+        for o in self._objects.values():
+            if o.best_class() != class_name:
+                continue
+            sl = o.window.slices
+            np.maximum(out[sl], o.ev, out=out[sl])
+        return (1.0 / (1.0 + np.exp(-out))).astype(np.float32)
 
-    def class_mask(self, class_name: str) -> npt.NDArray[np.bool_]:
-        """(H, W) cells labelled with ``class_name``."""
-        k = self._class_index.get(class_name)
-        if k is None:
-            return np.zeros(self.spec.shape, dtype=bool)
-        return np.asarray(self.labels == k)
+    def class_mask(self, class_name: str) -> BoolArray:
+        """(H, W) cells inside the footprint of any reported object of ``class_name`` (objects
+        may overlap, so one cell can be in the masks of several classes)."""
+        out = np.zeros(self.spec.shape, dtype=bool)
+        for so in self.objects():
+            if so.class_name == class_name:
+                out |= self.footprint_cells(so.polygon)
+        return out
+
+    def footprint_cells(self, polygon: Any) -> BoolArray:
+        """(H, W) the cells a footprint meets: centres within half a cell of the polygon
+        (mitred), the rule the ground truth and the costmap use for obstacles."""
+        from augmap.eval.metrics import rasterize_polygon
+
+        return rasterize_polygon(
+            self.spec, polygon.buffer(0.5 * self.spec.resolution, join_style="mitre")
+        )
 
     def obstacle_int8(self) -> npt.NDArray[np.int8]:
         """The band obstacle evidence as ROS int8 (-1 never observed, 0..100)."""
@@ -878,63 +1089,12 @@ class SemanticFusion:
 
         return logodds_to_int8(self.obstacle)
 
-    def object_mask(self, object_id: int) -> npt.NDArray[np.bool_]:
-        """(H, W) cells of one object."""
-        return np.asarray(self.ids == int(object_id))
-
-    def _polygon(self, r: _Record) -> Any:
-        import shapely
-        from shapely import affinity
-
-        cached = self._poly_cache.get(r.id)
-        if cached is not None and cached[0] == r.version:
-            return cached[1]
-        w = r.window
-        sub = self.ids[w.slices] == r.id
-        g = _cell_polygon_grid(sub)
-        ox, oy, oyaw = self.spec.origin
-        res = self.spec.resolution
-        c, s = math.cos(oyaw), math.sin(oyaw)
-        g = affinity.affine_transform(
-            g,
-            [
-                res * c,
-                -res * s,
-                res * s,
-                res * c,
-                ox + res * (c * w.ix0 - s * w.iy0),
-                oy + res * (s * w.ix0 + c * w.iy0),
-            ],
-        )
-        g = shapely.normalize(shapely.simplify(g, 1e-6 * res))
-        self._poly_cache[r.id] = (r.version, g)
-        return g
-
-    def objects(self, include_small: bool = False) -> list[SemanticObject]:
-        """The fused objects, by id (groups below ``min_cells``/``min_views`` only when asked)."""
-        p = self.params
-        out = []
-        area_cell = self.spec.resolution**2
-        for rid in sorted(self._records):
-            r = self._records[rid]
-            if not include_small and (r.cells < p.min_cells or r.views < p.min_views):
-                continue
-            name = self.class_names[r.cls]
-            out.append(
-                SemanticObject(
-                    id=r.id,
-                    class_name=name,
-                    polygon=self._polygon(r),
-                    centroid=r.centroid,
-                    area=r.cells * area_cell,
-                    confidence=r.confidence,
-                    views=r.views,
-                    first_seen=r.first_seen,
-                    last_seen=r.last_seen,
-                    action=action_for(name, self.actions),
-                    cells=r.cells,
-                )
-            )
+    def object_mask(self, object_id: int) -> BoolArray:
+        """(H, W) the cells of one object's evidence at or above ``threshold``."""
+        out = np.zeros(self.spec.shape, dtype=bool)
+        o = self._objects.get(int(object_id))
+        if o is not None:
+            out[o.window.slices] = o.ev >= self._l_thr
         return out
 
     def footprints(self, include_ignored: bool = False) -> list[ObjectFootprint]:
@@ -952,80 +1112,22 @@ class SemanticFusion:
                 out.append(fp)
         return out
 
-    def dynamic_mask(self) -> npt.NDArray[np.bool_]:
+    def dynamic_mask(self) -> BoolArray:
         """(H, W) cells of the objects whose action is "dynamic" (people), for
         ``Session.set_dynamic``."""
-        ids = [o.id for o in self.objects() if o.action == ObjectAction.DYNAMIC]
-        if not ids:
-            return np.zeros(self.spec.shape, dtype=bool)
-        return np.isin(self.ids, ids)
+        out = np.zeros(self.spec.shape, dtype=bool)
+        for so in self.objects():
+            if so.action == ObjectAction.DYNAMIC:
+                out |= self.object_mask(so.id)
+        return out
 
 
-@njit(cache=True)
-def _apply_kernel(
-    ev: npt.NDArray[np.float32],
-    ob: npt.NDArray[np.float32],
-    hits: npt.NDArray[np.int32],
-    raw_labels: npt.NDArray[np.int16],
-    best_p: npt.NDArray[np.float32],
-    n_band: npt.NDArray[np.int32],
-    n_floor: npt.NDArray[np.int32],
-    n_lab: npt.NDArray[np.int32],
-    positive: npt.NDArray[np.bool_],
-    min_points: int,
-    label_fraction: float,
-    l_hit: float,
-    l_miss: float,
-    l_empty: float,
-    l_min: float,
-    l_max: float,
-    l_thr: float,
-) -> tuple[int, int]:
-    """Per-cell binary Bayes update of every class plane and the obstacle plane inside one
-    window, then the best class and its probability per cell. Returns (observed, empty)."""
-    k_all, h, w = ev.shape
-    n_obs = 0
-    n_empty = 0
-    for y in range(h):
-        for x in range(w):
-            nb = n_band[y, x]
-            observed = nb >= min_points
-            empty = (not observed) and nb == 0 and n_floor[y, x] >= min_points
-            hits[y, x] += nb
-            if observed:
-                n_obs += 1
-                need = max(1.0, label_fraction * nb)
-                for k in range(k_all):
-                    if n_lab[k, y, x] >= need:
-                        positive[k, y, x] = True
-                        e = ev[k, y, x] + l_hit
-                    else:
-                        e = ev[k, y, x] + l_miss
-                    ev[k, y, x] = min(max(e, l_min), l_max)
-                ob[y, x] = min(max(ob[y, x] + l_hit, l_min), l_max)
-            elif empty:
-                n_empty += 1
-                for k in range(k_all):
-                    ev[k, y, x] = min(max(ev[k, y, x] + l_empty, l_min), l_max)
-                ob[y, x] = min(max(ob[y, x] + l_empty, l_min), l_max)
-            best = -1
-            bl = -np.inf
-            for k in range(k_all):
-                if ev[k, y, x] > bl:
-                    bl = ev[k, y, x]
-                    best = k
-            raw_labels[y, x] = best if (best >= 0 and bl >= l_thr) else -1
-            best_p[y, x] = 1.0 / (1.0 + math.exp(-bl)) if best >= 0 else 0.5
-    return n_obs, n_empty
-
-
-def _class_image(
+def _detection_image(
     detections: Sequence[Detection],
-    det_cls: npt.NDArray[np.int32],
     shape: tuple[int, int],
     out: npt.NDArray[np.int32] | None = None,
 ) -> npt.NDArray[np.int32]:
-    """(H, W) class index per pixel (-1 none); overlapping masks go to the higher score. Only
+    """(H, W) detection index per pixel (-1 none); overlapping masks go to the higher score. Only
     each mask's box is touched. ``out``: an (H, W) int32 buffer to reuse (it is reset)."""
     if out is not None and out.shape == shape:
         lab = out
@@ -1043,9 +1145,5 @@ def _class_image(
         sy = slice(max(0, int(math.floor(y0))), min(shape[0], int(math.ceil(y1))))
         sx = slice(max(0, int(math.floor(x0))), min(shape[1], int(math.ceil(x1))))
         sub = lab[sy, sx]
-        sub[det.mask[sy, sx]] = det_cls[i]
+        sub[det.mask[sy, sx]] = i
     return lab
-
-
-def _overlaps(a: Window, b: Window) -> bool:
-    return a.ix0 < b.ix1 and b.ix0 < a.ix1 and a.iy0 < b.iy1 and b.iy0 < a.iy1

@@ -415,6 +415,7 @@ def run_patrol(
                 )
         trial.end_t = t
     avoided += sum(1 for enc in encounter.values() if not enc["collided"])
+    monitor.finish(t)
     objs = {o.id: o for o in world.all_objects()}
     scripted = scripted_reported(list(world.changes), objs, monitor.events)
     lat = [ev.latency_s for ev in replanner.events if ev.reason != "new goal"]

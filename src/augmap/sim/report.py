@@ -186,6 +186,17 @@ def _mesh_png(path: Path, mesh: Any, world: World) -> Path:
     return path
 
 
+def _history_text(h: Any) -> str:
+    """An object's mapping history as a short phrase (empty without one)."""
+    if not isinstance(h, dict) or "times_seen" not in h:
+        return ""
+    probs = ", ".join(f"{k} {v:.2f}" for k, v in h.get("class_probabilities", {}).items())
+    return (
+        f"; mapped: seen {h['times_seen']} times, {h['first_seen']:.0f}-{h['last_seen']:.0f} s"
+        + (f" ({probs})" if probs else "")
+    )
+
+
 def write_outputs(
     out: Path,
     world: World,
@@ -285,8 +296,8 @@ def write_outputs(
     for e in pres.events:
         colour = {
             "person": (230, 0, 60),
-            "appeared": (0, 150, 0),
-            "missing": (200, 0, 200),
+            "added": (0, 150, 0),
+            "removed": (200, 0, 200),
             "moved": (255, 120, 0),
         }.get(e["kind"], (0, 0, 0))
         if e["kind"] != "person":
@@ -482,8 +493,9 @@ def _write_html(
                 ", ".join(
                     f"{k}={v}"
                     for k, v in e.items()
-                    if k not in ("t", "kind", "class", "x", "y", "paired")
+                    if k not in ("t", "kind", "class", "x", "y", "paired", "history")
                 )
+                + _history_text(e.get("history"))
             ),
         ]
         for e in pres.events
