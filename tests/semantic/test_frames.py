@@ -265,3 +265,212 @@ def test_alignment_to_an_identical_colour_camera_changes_nothing(
     occ_a = a.fusion.obstacle_int8() >= 65
     occ_c = c.fusion.obstacle_int8() >= 65
     assert np.count_nonzero(occ_a & occ_c) / np.count_nonzero(occ_a | occ_c) > 0.8
+
+
+def _copy_frames(scene: Path, d: Path, names: list[str], poses: bool = True) -> None:
+    d.mkdir(parents=True)
+    for n in names:
+        exts = ["depth.png", "color.jpg"] + (["pose.txt"] if poses else [])
+        for ext in exts:
+            shutil.copy(scene / "frames" / f"{n}.{ext}", d / f"{n}.{ext}")
+
+
+NAMES = ["frame-000000", "frame-000010", "frame-000020"]
+
+
+def test_depth_scale_poses_file_and_one_based_intrinsics_give_the_same_map(
+    scene: Path, tmp_path: Path
+) -> None:
+    """TUM-scaled depth (1/5000 m) with --depth-scale, a TUM trajectory instead of pose files,
+    and the same camera written 1-based with --one-based: the same map as the plain folder."""
+    import cv2
+
+    from augmap.geometry import matrix_to_quat
+
+    ref_dir = tmp_path / "ref" / "frames"
+    _copy_frames(scene, ref_dir, NAMES)
+    shutil.copy(scene / "gravity-direction.txt", ref_dir.parent)
+    k = Intrinsics.from_file(scene / "camera-intrinsics.txt")
+    (ref_dir.parent / "camera-intrinsics.txt").write_text(
+        f"{k.fx} 0 {k.cx}\n0 {k.fy} {k.cy}\n0 0 1\n"
+    )
+    alt_dir = tmp_path / "alt" / "frames"
+    _copy_frames(scene, alt_dir, NAMES, poses=False)
+    shutil.copy(scene / "gravity-direction.txt", alt_dir.parent)
+    one_based = tmp_path / "K1.txt"
+    one_based.write_text(f"{k.fx} 0 {k.cx + 1}\n0 {k.fy} {k.cy + 1}\n0 0 1\n")
+    lines = ["# timestamp tx ty tz qx qy qz qw"]
+    for i, n in enumerate(NAMES):
+        raw = cv2.imread(str(scene / "frames" / f"{n}.depth.png"), cv2.IMREAD_UNCHANGED)
+        tum = np.where((raw == 0) | (raw == 65535), 0, np.minimum(raw.astype(np.int64) * 5, 65000))
+        cv2.imwrite(str(alt_dir / f"{n}.depth.png"), tum.astype(np.uint16))
+        p = read_pose(scene / "frames" / f"{n}.pose.txt")
+        q = matrix_to_quat(p[:3, :3])
+        lines.append(f"{i * 0.033:.3f} " + " ".join(f"{v:.9f}" for v in (*p[:3, 3], *q)))
+    traj = tmp_path / "traj.txt"
+    traj.write_text("\n".join(lines) + "\n")
+    runner = CliRunner()
+    ra = runner.invoke(
+        app, ["semantic", "project", "--frames", str(ref_dir), "--out", str(tmp_path / "a")]
+    )
+    assert ra.exit_code == 0, ra.output
+    rb = runner.invoke(
+        app,
+        [
+            "semantic",
+            "project",
+            "--frames",
+            str(alt_dir),
+            "--out",
+            str(tmp_path / "b"),
+            "--depth-scale",
+            "0.0002",
+            "--poses",
+            str(traj),
+            "--intrinsics",
+            str(one_based),
+            "--one-based",
+        ],
+    )
+    assert rb.exit_code == 0, rb.output
+    a, b = read_map(tmp_path / "a" / "semantic.yaml"), read_map(tmp_path / "b" / "semantic.yaml")
+    assert a.spec.shape == b.spec.shape
+    np.testing.assert_allclose(a.spec.origin, b.spec.origin, atol=1e-5)
+    occ_a, occ_b = a.data >= 65, b.data >= 65
+    assert np.count_nonzero(occ_a) > 300
+    assert np.count_nonzero(occ_a & occ_b) / np.count_nonzero(occ_a | occ_b) > 0.97
+    # without --one-based the principal point is a pixel off: a visibly different map
+    rc = runner.invoke(
+        app,
+        [
+            "semantic",
+            "project",
+            "--frames",
+            str(alt_dir),
+            "--out",
+            str(tmp_path / "c"),
+            "--depth-scale",
+            "0.0002",
+            "--poses",
+            str(traj),
+            "--intrinsics",
+            str(one_based),
+        ],
+    )
+    assert rc.exit_code == 0, rc.output
+    sa = json.loads((tmp_path / "a" / "stats.json").read_text())
+    sc = json.loads((tmp_path / "c" / "stats.json").read_text())
+    assert sc["intrinsics"]["cx"] == pytest.approx(sa["intrinsics"]["cx"] + 1)
+    # --max-depth drops the far points
+    rd = runner.invoke(
+        app,
+        [
+            "semantic",
+            "project",
+            "--frames",
+            str(ref_dir),
+            "--out",
+            str(tmp_path / "d"),
+            "--max-depth",
+            "1.5",
+        ],
+    )
+    assert rd.exit_code == 0, rd.output
+    sd = json.loads((tmp_path / "d" / "stats.json").read_text())
+    assert 0 < sd["points"] < 0.8 * sa["points"]
+
+
+def test_a_fixed_camera_without_poses(tmp_path: Path) -> None:
+    """--camera-height/--camera-pitch: a box rendered by a camera 1.0 m up, tilted 20 degrees,
+    lands where it stands (the map's x along the camera's view, the floor at z = 0)."""
+    import math
+
+    import cv2
+
+    from augmap.geometry import Pose2
+    from augmap.semantic.projection import camera_mount
+    from tests.semantic.scene import SMALL, Box, render
+
+    mount = camera_mount(0.0, 0.0, 1.0, pitch=math.radians(20))
+    box = Box(1, "box", (1.8, -0.25, 0.0), (2.3, 0.25, 0.6))
+    depth, inst = render([box], Pose2(), SMALL, mount)
+    d = tmp_path / "frames"
+    d.mkdir()
+    for i in range(2):
+        cv2.imwrite(str(d / f"frame-00000{i}.depth.png"), np.rint(depth * 1000).astype(np.uint16))
+        cv2.imwrite(str(d / f"frame-00000{i}.png"), inst.astype(np.uint16))
+    (d / "classes.json").write_text('{"1": "box"}')
+    (tmp_path / "K.txt").write_text(f"{SMALL.fx} 0 {SMALL.cx}\n0 {SMALL.fy} {SMALL.cy}\n0 0 1\n")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(
+        app,
+        [
+            "semantic",
+            "project",
+            "--frames",
+            str(d),
+            "--intrinsics",
+            str(tmp_path / "K.txt"),
+            "--camera-height",
+            "1.0",
+            "--camera-pitch",
+            "20",
+            "--masks",
+            str(d),
+            "--out",
+            str(out),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    (feat,) = json.loads((out / "objects.geojson").read_text())["features"]
+    cx, cy = feat["properties"]["centroid"]
+    # the camera sees the box's front and top: the footprint starts at its front face
+    assert 1.78 < min(x for x, _ in feat["geometry"]["coordinates"][0]) < 1.83
+    assert abs(cy) < 0.02 and 1.8 < cx < 2.3
+    assert feat["properties"]["times_seen"] == 2
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["floor_m"] == 0.0
+    # a pitch out of range is refused with the option named
+    r = CliRunner().invoke(
+        app,
+        [
+            "semantic",
+            "project",
+            "--frames",
+            str(d),
+            "--intrinsics",
+            str(tmp_path / "K.txt"),
+            "--camera-height",
+            "1.0",
+            "--camera-pitch",
+            "95",
+            "--out",
+            str(out),
+        ],
+    )
+    assert r.exit_code != 0 and "camera pitch" in str(r.exception)
+
+
+def test_bad_trajectory_files_are_named(tmp_path: Path) -> None:
+    from augmap.semantic.frames import read_trajectory
+
+    p = tmp_path / "traj.txt"
+    p.write_text("0 1 2 3 0 0 0 1\n0 1 2\n")
+    with pytest.raises(InputError, match=r"traj\.txt:2: a pose line has 7 or 8"):
+        read_trajectory(p)
+    p.write_text("0 1 2 3 0 0 0 0\n")
+    with pytest.raises(InputError, match=r"traj\.txt:1: the quaternion"):
+        read_trajectory(p)
+    p.write_text("1 0 0 0 0 2 0 0 0 0 1 0\n")
+    with pytest.raises(InputError, match="not a proper rotation"):
+        read_trajectory(p)
+    p.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(InputError, match="not a text file"):
+        read_trajectory(p)
+    poses = read_trajectory(_write(tmp_path / "k.txt", "1 0 0 1 0 1 0 2 0 0 1 3\n"))
+    np.testing.assert_allclose(poses[0][:3, 3], [1, 2, 3])
+
+
+def _write(p: Path, text: str) -> Path:
+    p.write_text(text)
+    return p

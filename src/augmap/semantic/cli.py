@@ -121,6 +121,13 @@ def project_cmd(
             "see augmap.semantic.fusion.FusionParams",
         ),
     ] = None,
+    shape_opts: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option(
+            "--shape",
+            help="CLASS=SHAPE footprint (rectangle, hull, cells), repeatable",
+        ),
+    ] = None,
     action_opts: Annotated[
         Optional[list[str]],  # noqa: UP045
         typer.Option(
@@ -139,8 +146,16 @@ def project_cmd(
     from augmap.merge.objects import ObjectAction
     from augmap.semantic.camera import Intrinsics
     from augmap.semantic.export import save_semantic_png, write_geojson
-    from augmap.semantic.frames import CameraSetup, project_folder, read_matrix, read_trajectory
-    from augmap.semantic.fusion import parse_fusion_options
+    from augmap.semantic.footprint import parse_shape
+    from augmap.semantic.frames import (
+        CameraSetup,
+        list_frames,
+        project_folder,
+        read_depth,
+        read_matrix,
+        read_trajectory,
+    )
+    from augmap.semantic.params import parse_fusion_options
     from augmap.semantic.projection import MODELS
 
     if model not in MODELS:
@@ -154,7 +169,11 @@ def project_cmd(
         spec, base = m.spec, m.data
     if onnx is not None and masks is not None:
         raise InputError("give --masks or --onnx, not both")
-    intr = Intrinsics.from_file(intrinsics) if intrinsics is not None else None
+    intr = None
+    if intrinsics is not None:
+        # a bare 3x3 matrix has no image size: take the depth images'
+        h0, w0 = read_depth(list_frames(frames, need_poses=False)[0].depth).shape
+        intr = Intrinsics.from_file(intrinsics, int(w0), int(h0))
     if one_based:
         if intr is None:
             raise InputError("--one-based needs --intrinsics (the file it applies to)")
@@ -176,6 +195,12 @@ def project_cmd(
         if not sep or not cls.strip():
             raise InputError(f"--action must be CLASS=ACTION, got {a!r}")
         actions[cls.strip()] = ObjectAction.parse(act, f"--action {cls.strip()}").value
+    shapes: dict[str, str] = {}
+    for a in shape_opts or []:
+        cls, sep, shp = a.partition("=")
+        if not sep or not cls.strip():
+            raise InputError(f"--shape must be CLASS=SHAPE, got {a!r}")
+        shapes[cls.strip()] = parse_shape(shp.strip(), f"--shape {cls.strip()}")
     camera = CameraSetup(
         depth_scale=depth_scale,
         depth_invalid=depth_invalid,
@@ -206,6 +231,7 @@ def project_cmd(
         camera=camera,
         params=parse_fusion_options(fusion_opts or []),
         actions=actions,
+        shapes=shapes,
     )
     fusion = res.fusion
     out.mkdir(parents=True, exist_ok=True)

@@ -157,8 +157,10 @@ def fit_polygon(
     p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
     if len(p) < 3:
         return None
-    ring = trimmed_rectangle(p, weights, trim) if shape == "rectangle" else trimmed_hull(
-        p, weights, trim
+    ring = (
+        trimmed_rectangle(p, weights, trim)
+        if shape == "rectangle"
+        else trimmed_hull(p, weights, trim)
     )
     if not np.isfinite(ring).all():
         return None

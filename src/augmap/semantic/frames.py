@@ -422,6 +422,7 @@ def project_folder(
     camera: CameraSetup | None = None,
     params: FusionParams | None = None,
     actions: Mapping[str, str] | None = None,
+    shapes: Mapping[str, str] | None = None,
 ) -> ProjectionResult:
     """Project a folder of real frames into a map, as obstacle (and with masks or a detector,
     object) evidence.
@@ -453,6 +454,7 @@ def project_folder(
         params: fusion parameters (``band``, ``model``, ``stride`` and ``max_range`` are taken
             from the arguments above and ``camera``).
         actions: class -> action overrides for the fusion.
+        shapes: class -> footprint shape overrides (rectangle, hull, cells).
     """
     from dataclasses import replace as dc_replace
 
@@ -536,7 +538,7 @@ def project_folder(
     fparams = dc_replace(
         base, band=band, model=model, stride=stride, max_range=min(base.max_range, cam.max_depth)
     )
-    fusion = SemanticFusion(spec, fparams, actions=actions)
+    fusion = SemanticFusion(spec, fparams, actions=actions, shapes=shapes)
     total = 0
     prog = None
     if progress:

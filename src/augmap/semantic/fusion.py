@@ -35,39 +35,43 @@ detections' masks label the points. Per frame:
    (:mod:`augmap.semantic.footprint`: trimmed oriented rectangle for furniture, trimmed convex
    hull otherwise), so the footprint fits the object rather than the cells it touches.
 
-Objects keep their history: first and last seen, times seen, and class probabilities (detection
-scores summed per class). Objects may overlap; the per-cell maps :attr:`SemanticFusion.labels`
-and :attr:`SemanticFusion.ids` are renderings of the objects' polygons, not the store.
+Objects keep their history (first and last seen, times seen, class probabilities: detection
+scores summed per class) and may overlap; :attr:`SemanticFusion.labels` and
+:attr:`SemanticFusion.ids` are renderings of their polygons, not the store.
 
-The class -> action table (:mod:`augmap.merge.objects`) decides how objects enter the merge:
-"occupy" (tables, chairs: an obstacle footprint the LiDAR may miss), "free" (doors, rugs),
-"keepout", "ignore" (a label only) and "dynamic" (people: not a footprint but live obstacle
-cells, :meth:`SemanticFusion.dynamic_mask`, for ``Session.set_dynamic``).
-:meth:`SemanticFusion.footprints` turns the others into
-:class:`~augmap.merge.objects.ObjectFootprint` values.
+The class -> action table (:mod:`augmap.merge.objects`) decides how objects enter the merge;
+:meth:`SemanticFusion.footprints` gives the merge inputs, :meth:`SemanticFusion.dynamic_mask`
+the live obstacle cells of "dynamic" ones (people) for ``Session.set_dynamic``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
-from scipy import ndimage
 
 from augmap.errors import InputError
 from augmap.grid.occupancy import logit
 from augmap.grid.spec import GridSpec, Window, embed
 from augmap.merge.objects import ObjectAction, ObjectFootprint, action_for
 from augmap.semantic.camera import Intrinsics, Splat, align_depth_to_color
+from augmap.semantic.counts import (
+    cell_union,
+    detection_image,
+    frame_counts,
+    intersect,
+    local_slices,
+    main_group,
+)
 from augmap.semantic.detectors import Detection
 from augmap.semantic.footprint import Shape, fit_polygon, parse_shape, shape_for
 from augmap.semantic.objects import SemanticObject
-from augmap.semantic.projection import MapPoints, Model, PoseLike, map_from_camera, ray_terms
+from augmap.semantic.params import FusionParams
+from augmap.semantic.projection import MapPoints, PoseLike, map_from_camera
 
 F32Array = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
@@ -75,282 +79,6 @@ IntCounts = npt.NDArray[np.integer[Any]]
 
 SUB = 5
 """Point lattice: this many steps per cell (1 cm on 5 cm cells)."""
-_EIGHT = np.ones((3, 3), dtype=bool)
-
-
-@njit(cache=True, error_model="numpy")
-def _frame_counts(
-    depth: npt.NDArray[np.float32],
-    lab: npt.NDArray[np.int32],
-    model: int,
-    p: npt.NDArray[np.float64],
-    t: npt.NDArray[np.float64],
-    stride: int,
-    zlo: float,
-    zhi: float,
-    max_range: float,
-    g: npt.NDArray[np.float64],
-    gw: int,
-    gh: int,
-    k_all: int,
-    s_band: npt.NDArray[np.int32],
-    s_floor: npt.NDArray[np.int32],
-    s_lab: npt.NDArray[np.int32],
-    pbuf: npt.NDArray[np.float64],
-    plab: npt.NDArray[np.int32],
-) -> tuple[
-    npt.NDArray[np.int32],
-    npt.NDArray[np.int32],
-    npt.NDArray[np.int32],
-    int,
-    int,
-    int,
-    int,
-    int,
-    int,
-]:
-    """Project a frame and count, per cell of its bounding window, band points, floor points and
-    band points of each label (a detection's index; see
-    :func:`augmap.semantic.projection.project` for the models).
-
-    The per-pixel ray terms are precomputed per column and per row (the same arithmetic as the
-    per-pixel form, so the same points), each row's points are computed in branch-free passes
-    (invalid pixels give garbage that the tests after them drop), and the counts go into the
-    grid-sized scratch planes ``s_band``, ``s_floor`` (gh, gw) and ``s_lab`` (>= K, gh, gw),
-    which must be zero on entry and are zero again on return (only the window is copied out
-    and cleared).
-
-    Labelled band points are also written out, as continuous grid coordinates into ``pbuf``
-    (P, 2) and their label into ``plab`` (P,), P at least the number of labelled pixels taken.
-
-    ``g`` = (origin x, origin y, cos yaw, sin yaw, 1 / resolution). Returns (n_band (h, w),
-    n_floor (h, w), n_lab (K, h, w), ix0, iy0, ix1, iy1, points, labelled points written).
-    """
-    h, w = depth.shape
-    ox, oy, gc, gs, ires = g[0], g[1], g[2], g[3], g[4]
-    t00, t01, t02, t03 = t[0, 0], t[0, 1], t[0, 2], t[0, 3]
-    t10, t11, t12, t13 = t[1, 0], t[1, 1], t[1, 2], t[1, 3]
-    t20, t21, t22, t23 = t[2, 0], t[2, 1], t[2, 2], t[2, 3]
-    nu = (w + stride - 1) // stride  # columns taken: u = j * stride
-    ca, cb, ra, rb = ray_terms(model, p, w, h, stride)
-    has_lab = lab.shape[0] > 1
-    dr = np.empty(nu)
-    xs = np.empty(nu)
-    ys = np.empty(nu)
-    zs = np.empty(nu)
-    a_gx = np.empty(nu)
-    a_gy = np.empty(nu)
-    a_mz = np.empty(nu)
-    # each row in passes: gather depth, ray points, map transform (branch-free, vectorised),
-    # then the tests and the counts
-    n = 0
-    nl = 0
-    ix0, iy0, ix1, iy1 = gw, gh, -1, -1
-    for v in range(0, h, stride):
-        rav = ra[v]
-        rbv = rb[v]
-        if stride == 1:
-            for j in range(nu):
-                dr[j] = depth[v, j]
-        else:
-            for j in range(nu):
-                dr[j] = depth[v, j * stride]
-        if model == 0:
-            for j in range(nu):
-                d = dr[j]
-                xs[j] = ca[j] * d
-                ys[j] = rav * d
-                zs[j] = d
-        else:
-            for j in range(nu):
-                d = dr[j]
-                r = d * rav
-                xs[j] = r * ca[j]
-                ys[j] = d * rbv
-                zs[j] = r * cb[j]
-        for j in range(nu):
-            x, y, z = xs[j], ys[j], zs[j]
-            a_mz[j] = t20 * x + t21 * y + t22 * z + t23
-            mx = t00 * x + t01 * y + t02 * z + t03 - ox
-            my = t10 * x + t11 * y + t12 * z + t13 - oy
-            a_gx[j] = (gc * mx + gs * my) * ires
-            a_gy[j] = (-gs * mx + gc * my) * ires
-        for j in range(nu):
-            d = dr[j]
-            if not (d > 0.0) or not (d <= max_range):
-                continue
-            mz = a_mz[j]
-            if mz > zhi:
-                continue
-            gx, gy = a_gx[j], a_gy[j]
-            if not (gx >= 0.0 and gy >= 0.0 and gx < gw and gy < gh):
-                continue
-            ix = int(gx)
-            iy = int(gy)
-            if mz >= zlo:
-                s_band[iy, ix] += 1
-                if has_lab:
-                    k = lab[v, j * stride]
-                    if k >= 0:
-                        s_lab[k, iy, ix] += 1
-                        pbuf[nl, 0] = gx
-                        pbuf[nl, 1] = gy
-                        plab[nl] = k
-                        nl += 1
-            else:
-                s_floor[iy, ix] += 1
-            ix0 = min(ix0, ix)
-            iy0 = min(iy0, iy)
-            ix1 = max(ix1, ix + 1)
-            iy1 = max(iy1, iy + 1)
-            n += 1
-    if n == 0:
-        z2 = np.zeros((0, 0), dtype=np.int32)
-        return z2, z2, np.zeros((0, 0, 0), dtype=np.int32), 0, 0, 0, 0, 0, 0
-    ww = ix1 - ix0
-    hh = iy1 - iy0
-    kk = max(k_all, 1)
-    n_band = np.empty((hh, ww), dtype=np.int32)
-    n_floor = np.empty((hh, ww), dtype=np.int32)
-    n_lab = np.empty((kk, hh, ww), dtype=np.int32)
-    for y in range(hh):
-        for x in range(ww):
-            n_band[y, x] = s_band[iy0 + y, ix0 + x]
-            s_band[iy0 + y, ix0 + x] = 0
-            n_floor[y, x] = s_floor[iy0 + y, ix0 + x]
-            s_floor[iy0 + y, ix0 + x] = 0
-    for k in range(kk):
-        for y in range(hh):
-            for x in range(ww):
-                n_lab[k, y, x] = s_lab[k, iy0 + y, ix0 + x]
-                s_lab[k, iy0 + y, ix0 + x] = 0
-    return n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, n, nl
-
-
-@dataclass(frozen=True, slots=True)
-class FusionParams:
-    """Parameters of :class:`SemanticFusion` (probabilities, metres, counts).
-
-    Attributes:
-        p_hit: P(object in the cell | its detection's points land there), one observation.
-        p_miss: P(object in the cell | the cell is observed holding unlabelled points).
-        p_empty: P(object in the cell | only floor seen in the cell).
-        p_min, p_max: clamps of the per-cell probability.
-        threshold: a cell belongs to an object while its probability is at least this.
-        band: (zmin, zmax) obstacle height band, map z (m); points below zmin are floor.
-        min_points: points a cell needs in one frame to count as observed (or seen empty).
-        label_fraction: share of a cell's band points that must carry a detection for the cell
-            to be part of the detection's hypothesis.
-        min_cells: objects with fewer cells are tracked but not reported.
-        min_views: objects seen in fewer frames are not reported.
-        associate_iou: least association score (IoU with the object's visible part, times the
-            class weight) for a detection to join an object.
-        merge_gap: gaps up to this many cells inside a detection's cells are bridged when its
-            main group is taken (a surface sampled in sparse rows stays one group).
-        footprint_trim: share of an object's point weight left outside each side of its
-            footprint (see :mod:`augmap.semantic.footprint`).
-        model: projection model, "pinhole" or "angle".
-        stride: project every stride-th pixel row and column.
-        max_range: ignore depth beyond this (m).
-    """
-
-    p_hit: float = 0.75
-    p_miss: float = 0.4
-    p_empty: float = 0.3
-    p_min: float = 0.05
-    p_max: float = 0.98
-    threshold: float = 0.6
-    band: tuple[float, float] = (0.05, 2.0)
-    min_points: int = 2
-    label_fraction: float = 0.3
-    min_cells: int = 2
-    min_views: int = 1
-    associate_iou: float = 0.25
-    merge_gap: int = 1
-    footprint_trim: float = 0.02
-    model: Model = "pinhole"
-    stride: int = 1
-    max_range: float = 8.0
-
-    def __post_init__(self) -> None:
-        for name in ("p_hit", "p_miss", "p_empty", "p_min", "p_max", "threshold"):
-            v = getattr(self, name)
-            if not 0.0 < v < 1.0:
-                raise InputError(f"fusion parameter {name} must be in (0, 1), got {v!r}")
-        if self.p_hit <= 0.5 or self.p_miss >= 0.5 or self.p_empty >= 0.5:
-            raise InputError("fusion needs p_hit > 0.5 and p_miss, p_empty < 0.5")
-        if not self.p_min < self.threshold < self.p_max:
-            raise InputError(
-                f"fusion needs p_min < threshold < p_max, got {self.p_min}, {self.threshold}, "
-                f"{self.p_max}"
-            )
-        if self.band[0] > self.band[1]:
-            raise InputError(f"fusion band must have zmin <= zmax, got {self.band!r}")
-        if not 0.0 < self.associate_iou <= 1.0:
-            raise InputError(f"fusion associate_iou must be in (0, 1], got {self.associate_iou}")
-        if not 0.0 <= self.footprint_trim < 0.25:
-            raise InputError(
-                f"fusion footprint_trim must be in [0, 0.25), got {self.footprint_trim}"
-            )
-        if not 0.0 < self.label_fraction <= 1.0:
-            raise InputError(f"fusion label_fraction must be in (0, 1], got {self.label_fraction}")
-        for name in ("min_points", "min_cells", "min_views", "stride"):
-            if int(getattr(self, name)) < 1:
-                raise InputError(f"fusion {name} must be >= 1, got {getattr(self, name)}")
-        if int(self.merge_gap) < 0:
-            raise InputError(f"fusion merge_gap must be >= 0, got {self.merge_gap}")
-        if self.model not in ("pinhole", "angle"):
-            raise InputError(f"fusion model must be pinhole or angle, got {self.model!r}")
-        if not self.max_range > 0:
-            raise InputError(f"fusion max_range must be > 0 m, got {self.max_range}")
-
-
-def parse_fusion_options(items: Sequence[str], base: FusionParams | None = None) -> FusionParams:
-    """:class:`FusionParams` from ``KEY=VALUE`` strings (the CLI's ``--fusion``), on ``base``.
-
-    Numbers, booleans and ``band=ZMIN,ZMAX`` are parsed to the field's type; errors name the
-    key, the value and the accepted keys.
-    """
-    import dataclasses
-
-    p = base or FusionParams()
-    fields = {f.name: f for f in dataclasses.fields(FusionParams)}
-    changes: dict[str, Any] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        key = key.strip().replace("-", "_")
-        if not sep:
-            raise InputError(f"--fusion must be KEY=VALUE, got {item!r}")
-        if key not in fields:
-            raise InputError(
-                f"--fusion: unknown setting {key!r}; known: {', '.join(sorted(fields))}"
-            )
-        cur = getattr(p, key)
-        raw = raw.strip()
-        try:
-            if isinstance(cur, bool):
-                if raw.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                    raise ValueError(raw)
-                val: Any = raw.lower() in ("true", "1", "yes")
-            elif isinstance(cur, int):
-                val = int(raw)
-            elif isinstance(cur, float):
-                val = float(raw)
-                if not math.isfinite(val):
-                    raise ValueError(raw)
-            elif isinstance(cur, tuple):
-                val = tuple(float(v) for v in raw.replace(",", " ").split())
-                if len(val) != len(cur):
-                    raise ValueError(raw)
-            else:
-                val = raw
-        except ValueError:
-            raise InputError(
-                f"--fusion {key}: cannot read {raw!r} as {type(cur).__name__}"
-                + (f" of {len(cur)} numbers" if isinstance(cur, tuple) else "")
-            ) from None
-        changes[key] = val
-    return replace(p, **changes) if changes else p
 
 
 @dataclass(eq=False)
@@ -366,8 +94,13 @@ class _Object:
     class_scores: dict[str, float]
     first_seen: float
     last_seen: float
-    views: int = 0
+    seen: set[float] = field(default_factory=set)
+    """Stamps of the frames a detection of it came from."""
     version: int = 0
+
+    @property
+    def views(self) -> int:
+        return len(self.seen)
 
     def class_probabilities(self) -> dict[str, float]:
         total = sum(self.class_scores.values())
@@ -385,9 +118,9 @@ class _Object:
             return
         w = self.window
         ev = np.zeros((u.height, u.width), dtype=np.float32)
-        ev[_local(w, u)] = self.ev
+        ev[local_slices(w, u)] = self.ev
         fine = np.zeros((u.height * SUB, u.width * SUB), dtype=np.float32)
-        fy, fx = _local(w, u)
+        fy, fx = local_slices(w, u)
         fine[fy.start * SUB : fy.stop * SUB, fx.start * SUB : fx.stop * SUB] = self.fine
         self.ev, self.fine, self.window = ev, fine, u
 
@@ -407,14 +140,14 @@ class _Object:
         """Take another object's evidence (cell by cell, the larger), points and history."""
         self.grow(other.window)
         o = other.window
-        ly, lx = _local(o, self.window)
+        ly, lx = local_slices(o, self.window)
         np.maximum(self.ev[ly, lx], other.ev, out=self.ev[ly, lx])
         self.fine[ly.start * SUB : ly.stop * SUB, lx.start * SUB : lx.stop * SUB] += other.fine
         for k, v in other.class_scores.items():
             self.class_scores[k] = self.class_scores.get(k, 0.0) + v
         self.first_seen = min(self.first_seen, other.first_seen)
         self.last_seen = max(self.last_seen, other.last_seen)
-        self.views = max(self.views, other.views)
+        self.seen |= other.seen
         self.version += 1
 
 
@@ -429,57 +162,6 @@ class FrameUpdate:
     window: Window | None
     objects_seen: list[int] = field(default_factory=list)
     objects_new: list[int] = field(default_factory=list)
-
-
-def _intersect(a: Window, b: Window) -> Window:
-    ix0, iy0 = max(a.ix0, b.ix0), max(a.iy0, b.iy0)
-    return Window(ix0, iy0, max(ix0, min(a.ix1, b.ix1)), max(iy0, min(a.iy1, b.iy1)))
-
-
-def _local(win: Window, inside: Window) -> tuple[slice, slice]:
-    """Slices of ``win`` (inside ``inside``) in ``inside``'s array coordinates."""
-    return (
-        slice(win.iy0 - inside.iy0, win.iy1 - inside.iy0),
-        slice(win.ix0 - inside.ix0, win.ix1 - inside.ix0),
-    )
-
-
-def _main_group(mask: BoolArray, weight: IntCounts, gap: int) -> BoolArray:
-    """The 8-connected group of ``mask`` (gaps of ``gap`` cells bridged) holding the most
-    weight, as a mask of its own cells."""
-    if not mask.any():
-        return mask
-    bridged = mask
-    if gap > 0:
-        bridged = (
-            ndimage.binary_closing(np.pad(mask, gap), structure=_EIGHT, iterations=gap)[
-                gap:-gap, gap:-gap
-            ]
-            | mask
-        )
-    lab, n = ndimage.label(bridged, structure=_EIGHT)
-    if n <= 1:
-        return mask
-    sums = ndimage.sum_labels(np.where(mask, weight, 0), lab, index=np.arange(1, n + 1))
-    return np.asarray(mask & (lab == int(np.argmax(sums)) + 1))
-
-
-def _cell_union(mask: BoolArray) -> Any:
-    """Exact union of the true cells of ``mask`` as a shapely geometry in cell coordinates."""
-    import shapely
-
-    m = np.asarray(mask, dtype=bool)
-    pad = np.zeros((m.shape[0], m.shape[1] + 2), dtype=np.int8)
-    pad[:, 1:-1] = m
-    d = np.diff(pad, axis=1)
-    ry, rx0 = np.nonzero(d == 1)
-    _, rx1 = np.nonzero(d == -1)
-    geom = shapely.union_all(shapely.box(rx0, ry, rx1, ry + 1))
-    if geom.geom_type != "Polygon":
-        geom = geom.buffer(1e-3, join_style="mitre").buffer(-1e-3 * 0.5, join_style="mitre")
-        if geom.geom_type != "Polygon":
-            geom = max(geom.geoms, key=lambda g: g.area)
-    return geom
 
 
 class SemanticFusion:
@@ -558,8 +240,8 @@ class SemanticFusion:
     def _count_scratch(
         self, k_all: int
     ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32]]:
-        """Grid-sized zeroed count planes for :func:`_frame_counts` (kept between frames; the
-        kernel leaves them zero), re-made when the grid or the number of labels grows."""
+        """Grid-sized zeroed count planes for :func:`~augmap.semantic.counts.frame_counts` (kept
+        between frames; the kernel leaves them zero), re-made when the grid or the labels grow."""
         sc = self._scratch
         shape = self.spec.shape
         if sc is None or sc[0].shape != shape or sc[2].shape[0] < max(k_all, 1):
@@ -606,7 +288,7 @@ class SemanticFusion:
         for det in detections:
             self.class_id(det.class_name)
         if n_det:
-            lab = _detection_image(detections, intr.shape, self._lab_buf)
+            lab = detection_image(detections, intr.shape, self._lab_buf)
             self._lab_buf = lab
             n_lab_px = int(np.count_nonzero(lab[:: p.stride, :: p.stride] >= 0))
         else:
@@ -621,7 +303,7 @@ class SemanticFusion:
         g = np.array([ox, oy, math.cos(oyaw), math.sin(oyaw), 1.0 / self.spec.resolution])
         pbuf = np.empty((max(n_lab_px, 1), 2), dtype=np.float64)
         plab = np.empty(max(n_lab_px, 1), dtype=np.int32)
-        n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, npts, nlab = _frame_counts(
+        n_band, n_floor, n_lab, ix0, iy0, ix1, iy1, npts, nlab = frame_counts(
             np.ascontiguousarray(d, dtype=np.float32),
             lab,
             0 if p.model == "pinhole" else 1,
@@ -709,7 +391,7 @@ class SemanticFusion:
         if not inside.any():
             return FrameUpdate(0, 0, 0, 0, None)
         if n_det:
-            lab = _detection_image(detections, image_shape)
+            lab = detection_image(detections, image_shape)
             plab = lab.reshape(-1)[pts.pixel[keep][inside]]
         else:
             plab = np.full(int(inside.sum()), -1, dtype=np.int32)
@@ -768,11 +450,11 @@ class SemanticFusion:
         hyp: dict[int, BoolArray] = {}
         for i in range(len(detections)):
             cells = observed & (n_lab[i] >= need)
-            cells = _main_group(cells, n_lab[i], int(p.merge_gap))
+            cells = main_group(cells, n_lab[i], int(p.merge_gap))
             if cells.any():
                 hyp[i] = cells
         # 2. association
-        near = [o for o in self._objects.values() if not _intersect(o.window, win).empty]
+        near = [o for o in self._objects.values() if not intersect(o.window, win).empty]
         visible = {o.id: self._visible(o, win, observed) for o in near}
         match = self._associate(hyp, detections, near, visible)
         objs = {o.id: o for o in near}
@@ -814,19 +496,15 @@ class SemanticFusion:
                 continue
             det = detections[i]
             o.grow(win)
-            hit = np.zeros(n_band.shape, dtype=bool)
-            hit |= cells
-            self._update(o, win, hit, unlabelled, empty)
+            self._update(o, win, cells, unlabelled, empty)
             g = pts[pts_lab == i]
             if len(g):
                 kc = np.floor(g).astype(np.int64)
                 o.add_points(g[cells[kc[:, 1] - win.iy0, kc[:, 0] - win.ix0]])
-            o.class_scores[det.class_name] = o.class_scores.get(det.class_name, 0.0) + max(
-                float(det.score), 1e-3
-            )
-            if o.last_seen != stamp or o.views == 0:
-                o.views += 1
-            o.last_seen = stamp
+            sc = o.class_scores
+            sc[det.class_name] = sc.get(det.class_name, 0.0) + max(float(det.score), 1e-3)
+            o.seen.add(stamp)
+            o.last_seen = max(o.last_seen, stamp)
             if o.id not in seen:
                 seen.append(o.id)
         for o in near:
@@ -834,9 +512,7 @@ class SemanticFusion:
                 continue
             self._update(o, win, None, unlabelled, empty)
         for o in list(objs.values()):
-            if o.id in merged:
-                continue
-            if not (o.ev >= self._l_thr).any():
+            if o.id not in merged and not (o.ev >= self._l_thr).any():
                 self._objects.pop(o.id, None)
                 self._poly_cache.pop(o.id, None)
         self._state += 1
@@ -867,9 +543,9 @@ class SemanticFusion:
     def _visible(self, o: _Object, win: Window, observed: BoolArray) -> tuple[BoolArray, BoolArray]:
         """(the object's cells this frame observes, its cells), both in frame window coords."""
         sup = np.zeros(observed.shape, dtype=bool)
-        cut = _intersect(o.window, win)
+        cut = intersect(o.window, win)
         if not cut.empty:
-            sup[_local(cut, win)] = o.ev[_local(cut, o.window)] >= self._l_thr
+            sup[local_slices(cut, win)] = o.ev[local_slices(cut, o.window)] >= self._l_thr
         return sup & observed, sup
 
     def _associate(
@@ -927,11 +603,11 @@ class SemanticFusion:
         empty: BoolArray,
     ) -> None:
         """One frame's evidence for object ``o``: hit cells, observed unlabelled cells, floor."""
-        cut = _intersect(o.window, win)
+        cut = intersect(o.window, win)
         if cut.empty:
             return
-        fl = _local(cut, win)
-        ev = o.ev[_local(cut, o.window)]
+        fl = local_slices(cut, win)
+        ev = o.ev[local_slices(cut, o.window)]
         before = ev >= self._l_thr
         if hit is not None:
             h = hit[fl]
@@ -989,7 +665,7 @@ class SemanticFusion:
                 g = np.column_stack([w.ix0 + (fx + 0.5) / SUB, w.iy0 + (fy + 0.5) / SUB])
                 geom = fit_polygon(g, fine[fy, fx], shape, self.params.footprint_trim)
         if geom is None:
-            geom = affinity.translate(_cell_union(sup), w.ix0, w.iy0)
+            geom = affinity.translate(cell_union(sup), w.ix0, w.iy0)
         ox, oy, oyaw = self.spec.origin
         res = self.spec.resolution
         c, s = math.cos(oyaw), math.sin(oyaw)
@@ -1120,30 +796,3 @@ class SemanticFusion:
             if so.action == ObjectAction.DYNAMIC:
                 out |= self.object_mask(so.id)
         return out
-
-
-def _detection_image(
-    detections: Sequence[Detection],
-    shape: tuple[int, int],
-    out: npt.NDArray[np.int32] | None = None,
-) -> npt.NDArray[np.int32]:
-    """(H, W) detection index per pixel (-1 none); overlapping masks go to the higher score. Only
-    each mask's box is touched. ``out``: an (H, W) int32 buffer to reuse (it is reset)."""
-    if out is not None and out.shape == shape:
-        lab = out
-        lab.fill(-1)
-    else:
-        lab = np.full(shape, -1, dtype=np.int32)
-    for i in sorted(range(len(detections)), key=lambda j: detections[j].score):
-        det = detections[i]
-        if det.mask.shape != shape:
-            raise InputError(
-                f"detection {i} ({det.class_name}) mask shape {det.mask.shape} != "
-                f"image shape {shape}"
-            )
-        x0, y0, x1, y1 = det.box
-        sy = slice(max(0, int(math.floor(y0))), min(shape[0], int(math.ceil(y1))))
-        sx = slice(max(0, int(math.floor(x0))), min(shape[1], int(math.ceil(x1))))
-        sub = lab[sy, sx]
-        sub[det.mask[sy, sx]] = i
-    return lab

@@ -244,13 +244,13 @@ class InstanceMaskFolder:
         p = self.image_path(name)
         if p is None:
             return None
+        table = self.classes_for(name)
         inst = read_instance_png(p)
         if inst.shape != shape:
             raise InputError(
                 f"{p}: instance image is {inst.shape[1]}x{inst.shape[0]}, the frame "
                 f"{shape[1]}x{shape[0]}"
             )
-        table = self.classes_for(name)
         dets = detections_from_instance_image(inst, table, self.min_pixels)
         return FrameMasks(dets, inst, {i: c.class_name for i, c in table.items()})
 
@@ -398,8 +398,12 @@ def decode_segmentation(seg: Any, height: int, width: int, where: str) -> npt.ND
                         "pairs of numbers"
                     )
                 polys.append([float(v) for v in poly])
-            rles = cocomask.frPyObjects(polys, height, width)
-            rle = cocomask.merge(rles)
+            rle = cocomask.merge(cocomask.frPyObjects(polys, height, width))
+            counts = rle["counts"]
+            runs = rle_string_counts(
+                counts.decode("ascii") if isinstance(counts, bytes) else str(counts), where
+            )
+            return runs_to_mask(runs, height, width)
         elif isinstance(seg, dict):
             counts, size = seg.get("counts"), seg.get("size")
             if (
@@ -422,7 +426,7 @@ def decode_segmentation(seg: Any, height: int, width: int, where: str) -> npt.ND
                         f"{where}.segmentation.counts: uncompressed RLE must be run lengths "
                         f"summing to {height * width}"
                     )
-                rle = cocomask.frPyObjects({"counts": counts, "size": size}, height, width)
+                return runs_to_mask([int(v) for v in counts], height, width)
             elif isinstance(counts, str):
                 runs = rle_string_counts(counts, where)
                 if sum(runs) != height * width:
@@ -438,17 +442,10 @@ def decode_segmentation(seg: Any, height: int, width: int, where: str) -> npt.ND
                 f"{where}.segmentation must be polygons (a list) or RLE (an object), got "
                 f"{type(seg).__name__}"
             )
-        m = cocomask.decode(rle)
     except InputError:
         raise
     except (ValueError, TypeError, UnicodeEncodeError, OverflowError) as e:
         raise InputError(f"{where}.segmentation: cannot decode ({e})") from e
-    m = np.asarray(m)
-    if m.ndim == 3:
-        m = m[..., 0]
-    if m.shape != (height, width):
-        raise InputError(f"{where}.segmentation: decodes to {m.shape}, not {(height, width)}")
-    return m.astype(bool)
 
 
 def rle_string_counts(s: str, where: str = "rle") -> list[int]:
