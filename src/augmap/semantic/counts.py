@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from numba import njit
-from scipy import ndimage
 
 from augmap.errors import InputError
 from augmap.grid.spec import Window
@@ -19,7 +18,6 @@ from augmap.semantic.projection import ray_terms
 
 BoolArray = npt.NDArray[np.bool_]
 IntCounts = npt.NDArray[np.integer[Any]]
-_EIGHT = np.ones((3, 3), dtype=bool)
 
 
 @njit(cache=True, error_model="numpy")
@@ -201,21 +199,23 @@ def detection_image(
 def main_group(mask: BoolArray, weight: IntCounts, gap: int) -> BoolArray:
     """The 8-connected group of ``mask`` (gaps of ``gap`` cells bridged) holding the most
     weight, as a mask of its own cells."""
-    if not mask.any():
+    import cv2
+
+    m8 = mask.astype(np.uint8)
+    n, lab = cv2.connectedComponents(m8, connectivity=8)
+    if n <= 2:  # background and at most one group
         return mask
-    bridged = mask
     if gap > 0:
-        bridged = (
-            ndimage.binary_closing(np.pad(mask, gap), structure=_EIGHT, iterations=gap)[
-                gap:-gap, gap:-gap
-            ]
-            | mask
-        )
-    lab, n = ndimage.label(bridged, structure=_EIGHT)
-    if n <= 1:
-        return mask
-    sums = ndimage.sum_labels(np.where(mask, weight, 0), lab, index=np.arange(1, n + 1))
-    return np.asarray(mask & (lab == int(np.argmax(sums)) + 1))
+        k = np.ones((2 * gap + 1, 2 * gap + 1), np.uint8)
+        padded = cv2.copyMakeBorder(m8, gap, gap, gap, gap, cv2.BORDER_CONSTANT, value=0)
+        closed = np.asarray(cv2.morphologyEx(padded, cv2.MORPH_CLOSE, k), dtype=np.uint8)
+        bridged = np.maximum(closed[gap:-gap, gap:-gap], m8)
+        n, lab = cv2.connectedComponents(bridged, connectivity=8)
+        if n <= 2:
+            return mask
+    sums = np.bincount(lab[mask], weights=weight[mask], minlength=n)
+    sums[0] = -1.0
+    return np.asarray(mask & (lab == int(np.argmax(sums))))
 
 
 def cell_union(mask: BoolArray) -> Any:

@@ -164,6 +164,41 @@ class FrameUpdate:
     objects_new: list[int] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class _Patch:
+    """A mask of cells on its own window of the grid."""
+
+    window: Window
+    mask: BoolArray
+
+    def count(self) -> int:
+        return int(np.count_nonzero(self.mask))
+
+    def on(self, w: Window) -> BoolArray:
+        """The mask on window ``w`` (False outside its own)."""
+        out = np.zeros((w.height, w.width), dtype=bool)
+        cut = intersect(self.window, w)
+        if not cut.empty:
+            out[local_slices(cut, w)] = self.mask[local_slices(cut, self.window)]
+        return out
+
+    def overlap(self, other: _Patch) -> int:
+        cut = intersect(self.window, other.window)
+        if cut.empty:
+            return 0
+        a = self.mask[local_slices(cut, self.window)]
+        b = other.mask[local_slices(cut, other.window)]
+        return int(np.count_nonzero(a & b))
+
+    def contains(self, cells: npt.NDArray[np.int64]) -> BoolArray:
+        """Which (N, 2) cells (ix, iy) are in the mask."""
+        w = self.window
+        x, y = cells[:, 0] - w.ix0, cells[:, 1] - w.iy0
+        ok = (x >= 0) & (y >= 0) & (x < w.width) & (y < w.height)
+        ok[ok] = self.mask[y[ok], x[ok]]
+        return ok
+
+
 class SemanticFusion:
     """Object instances fused over many RGB-D views (see the module docstring).
 
@@ -446,13 +481,25 @@ class SemanticFusion:
         need = np.maximum(1.0, p.label_fraction * n_band)
         labelled = n_lab.sum(axis=0) >= need if len(n_lab) else np.zeros(n_band.shape, bool)
         unlabelled = observed & ~labelled
-        # 1. hypotheses
-        hyp: dict[int, BoolArray] = {}
+        # 1. hypotheses (each on its own bounding window)
+        hyp: dict[int, _Patch] = {}
+        gap = int(p.merge_gap)
         for i in range(len(detections)):
-            cells = observed & (n_lab[i] >= need)
-            cells = main_group(cells, n_lab[i], int(p.merge_gap))
-            if cells.any():
-                hyp[i] = cells
+            li = n_lab[i]
+            rows = np.flatnonzero(li.any(axis=1))
+            if rows.size == 0:
+                continue
+            cols = np.flatnonzero(li.any(axis=0))
+            sub = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+            group = main_group(observed[sub] & (li[sub] >= need[sub]), li[sub], gap)
+            if group.any():
+                w = Window(
+                    win.ix0 + int(cols[0]),
+                    win.iy0 + int(rows[0]),
+                    win.ix0 + int(cols[-1]) + 1,
+                    win.iy0 + int(rows[-1]) + 1,
+                )
+                hyp[i] = _Patch(w, group)
         # 2. association
         near = [o for o in self._objects.values() if not intersect(o.window, win).empty]
         visible = {o.id: self._visible(o, win, observed) for o in near}
@@ -468,14 +515,15 @@ class SemanticFusion:
             # (unless another detection of this frame is theirs)
             same = {match[i]} if i in match else set()
             for k, (vis, _) in visible.items():
-                if k in merged or k in same or k in matched_ids or not vis.any():
+                nv = vis.count()
+                if k in merged or k in same or k in matched_ids or nv == 0:
                     continue
                 if objs[k].best_class() != det.class_name:
                     continue
-                if np.count_nonzero(vis & cells) >= 0.8 * np.count_nonzero(vis):
+                if vis.overlap(cells) >= 0.8 * nv:
                     same.add(k)
             if not same:
-                o = self._new_object(win, stamp)
+                o = self._new_object(cells.window, stamp)
                 objs[o.id] = o
                 new.append(o.id)
                 match[i] = o.id
@@ -495,12 +543,11 @@ class SemanticFusion:
             if o.id in merged:
                 continue
             det = detections[i]
-            o.grow(win)
+            o.grow(cells.window)
             self._update(o, win, cells, unlabelled, empty)
             g = pts[pts_lab == i]
             if len(g):
-                kc = np.floor(g).astype(np.int64)
-                o.add_points(g[cells[kc[:, 1] - win.iy0, kc[:, 0] - win.ix0]])
+                o.add_points(g[cells.contains(np.floor(g).astype(np.int64))])
             sc = o.class_scores
             sc[det.class_name] = sc.get(det.class_name, 0.0) + max(float(det.score), 1e-3)
             o.seen.add(stamp)
@@ -540,20 +587,21 @@ class SemanticFusion:
         self._objects[o.id] = o
         return o
 
-    def _visible(self, o: _Object, win: Window, observed: BoolArray) -> tuple[BoolArray, BoolArray]:
-        """(the object's cells this frame observes, its cells), both in frame window coords."""
-        sup = np.zeros(observed.shape, dtype=bool)
+    def _visible(self, o: _Object, win: Window, observed: BoolArray) -> tuple[_Patch, _Patch]:
+        """(the object's cells this frame observes, its cells) on their common window."""
         cut = intersect(o.window, win)
-        if not cut.empty:
-            sup[local_slices(cut, win)] = o.ev[local_slices(cut, o.window)] >= self._l_thr
-        return sup & observed, sup
+        if cut.empty:
+            e = np.zeros((0, 0), dtype=bool)
+            return _Patch(cut, e), _Patch(cut, e)
+        sup = o.ev[local_slices(cut, o.window)] >= self._l_thr
+        return _Patch(cut, sup & observed[local_slices(cut, win)]), _Patch(cut, sup)
 
     def _associate(
         self,
-        hyp: Mapping[int, BoolArray],
+        hyp: Mapping[int, _Patch],
         detections: Sequence[Detection],
         near: Sequence[_Object],
-        visible: Mapping[int, tuple[BoolArray, BoolArray]],
+        visible: Mapping[int, tuple[_Patch, _Patch]],
     ) -> dict[int, int]:
         """Detection index -> object id: Hungarian on IoU with the visible part, class-weighted,
         gated; then unmatched detections lying inside a matched object of their class."""
@@ -566,14 +614,14 @@ class SemanticFusion:
         score = np.zeros((len(di), len(near)))
         for a, i in enumerate(di):
             h = hyp[i]
-            nh = np.count_nonzero(h)
+            nh = h.count()
             cls = detections[i].class_name
             for b, o in enumerate(near):
                 vis = visible[o.id][0]
-                inter = np.count_nonzero(h & vis)
+                inter = vis.overlap(h)
                 if inter == 0:
                     continue
-                iou = inter / (nh + np.count_nonzero(vis) - inter)
+                iou = inter / (nh + vis.count() - inter)
                 score[a, b] = iou * (0.5 + 0.5 * o.class_probabilities().get(cls, 0.0))
         rows, cols = linear_sum_assignment(-score)
         for a, b in zip(rows.tolist(), cols.tolist(), strict=True):
@@ -584,12 +632,12 @@ class SemanticFusion:
             if i in match:
                 continue
             h = hyp[i]
-            nh = np.count_nonzero(h)
+            nh = h.count()
             cls = detections[i].class_name
             for o in near:
                 if o.id not in taken or o.best_class() != cls:
                     continue
-                if np.count_nonzero(h & visible[o.id][1]) >= 0.8 * nh:
+                if visible[o.id][1].overlap(h) >= 0.8 * nh:
                     match[i] = o.id
                     break
         return match
@@ -598,7 +646,7 @@ class SemanticFusion:
         self,
         o: _Object,
         win: Window,
-        hit: BoolArray | None,
+        hit: _Patch | None,
         unlabelled: BoolArray,
         empty: BoolArray,
     ) -> None:
@@ -610,7 +658,7 @@ class SemanticFusion:
         ev = o.ev[local_slices(cut, o.window)]
         before = ev >= self._l_thr
         if hit is not None:
-            h = hit[fl]
+            h = hit.on(cut)
             ev[h] += self._l_hit
             ev[unlabelled[fl] & ~h] += self._l_miss
             ev[empty[fl] & ~h] += self._l_empty

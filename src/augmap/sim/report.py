@@ -300,6 +300,10 @@ def write_outputs(
             "removed": (200, 0, 200),
             "moved": (255, 120, 0),
         }.get(e["kind"], (0, 0, 0))
+        if e["kind"] == "moved" and "from_x" in e:
+            pic.path(
+                np.array([[e["from_x"], e["from_y"]], [e["x"], e["y"]]]), colour=colour, width=2
+            )
         if e["kind"] != "person":
             pic.point((e["x"], e["y"]), colour, 5, label=f"event: {e['kind']}")
             pic.text((e["x"], e["y"]), f"{e['kind']} {e['class']}", colour)
