@@ -56,7 +56,9 @@ def test_openapi_and_health(client: TestClient) -> None:
     ):
         assert path in schema["paths"], path
     body = schema["paths"]["/api/edits"]["post"]["requestBody"]["content"]["application/json"]
-    assert "edits" in body["schema"]["properties"]
+    ref = body["schema"].get("$ref", "")  # the body model, documented once in components
+    model = schema["components"]["schemas"][ref.rsplit("/", 1)[-1]] if ref else body["schema"]
+    assert "edits" in model["properties"]
     h = client.get("/healthz").json()
     assert h["status"] == "ok" and h["version"] >= 1
     assert client.get("/docs").status_code == 200

@@ -26,7 +26,7 @@ FloatArray = npt.NDArray[np.float64]
 MAP_FRAMES = ("map", "")
 
 
-def _matrix(v: Any, field: str) -> FloatArray:
+def parse_matrix(v: Any, field: str) -> FloatArray:
     try:
         m = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError):
@@ -116,7 +116,7 @@ class HmdBridge:
             extra = keys - {"marker_in_hmd", "robot_pose", "stamp", "new_epoch"}
             if extra:
                 raise InputError(f"alignment: unknown fields {sorted(extra)}")
-            marker = _matrix(body["marker_in_hmd"], "marker_in_hmd")
+            marker = parse_matrix(body["marker_in_hmd"], "marker_in_hmd")
             rp = body.get("robot_pose")
             robot = parse_planar(rp, "alignment.robot_pose") if rp is not None else robot_pose
             if robot is None:

@@ -1,5 +1,9 @@
 """The rosbridge v2 protocol, server side, as roslib 2.x, roslibpy 2.x and ROS# use it unchanged.
 
+(One file of about 1000 lines on purpose: it is the protocol's state machine, messages,
+subscriptions, fragments, services and connections together, read as a whole against
+rosbridge_suite's ``protocol.py`` and the project's rosbridge notes.)
+
 One :class:`RosbridgeHub` holds the topics (with their latched last message), the services (the
 server's own and those advertised by clients) and the connections. A :class:`Connection` is one
 websocket; each (connection, topic) pair has one sender task that keeps to the subscription's

@@ -9,7 +9,7 @@
 
 from augmap.merge.objects import ObjectFootprint
 from augmap.session.core import Session
-from augmap.session.events import LAYERS, ChangeEvent
+from augmap.session.events import LAYERS, ChangeEvent, EditChanges
 from augmap.session.rehome import rehome_layer
 from augmap.session.settings import check_spec
 
@@ -17,4 +17,12 @@ from augmap.session.settings import check_spec
 Session.__module__ = __name__
 ChangeEvent.__module__ = __name__
 
-__all__ = ["LAYERS", "ChangeEvent", "ObjectFootprint", "Session", "check_spec", "rehome_layer"]
+__all__ = [
+    "LAYERS",
+    "ChangeEvent",
+    "EditChanges",
+    "ObjectFootprint",
+    "Session",
+    "check_spec",
+    "rehome_layer",
+]

@@ -1,5 +1,8 @@
 """Session: every map layer on one GridSpec, the merge, the costmap, the event stream, the store.
 
+(About 1000 lines on purpose: :class:`Session` is one object whose updates share one lock and
+one incremental state; what can stand alone lives beside it: events, store, settings, rehome.)
+
 The session is the only thing that mutates map state; the simulator and the server drive one.
 
 Construction::
@@ -39,7 +42,8 @@ returns the :class:`ChangeEvent` list it emitted, except ``apply_edits`` which r
   :class:`ParsedEdit`, JSON dicts or an EDITS.json document; validated all-or-nothing (an edit
   wholly outside the map is rejected naming its index); durable when the ids are returned;
 - ``undo(author=None)``, ``redo(author=None)`` (global or per author; see
-  :mod:`augmap.edits.log`); an empty list when there was nothing to undo/redo;
+  :mod:`augmap.edits.log`): an :class:`EditChanges`, the events plus in ``records`` the edit
+  record that changed; both empty when there was nothing to undo/redo;
 - ``set_objects(objects)``: the whole current list of :class:`ObjectFootprint`;
 - ``set_dynamic(cells_or_mask, ttl=1.0, source="default")``: replaces that source's live
   obstacles: a bool mask on the spec, (N, 2) int cells (ix, iy) or (N, 2) float map-frame metres;
@@ -112,7 +116,7 @@ from augmap.merge.costmap import (
 )
 from augmap.merge.objects import ObjectFootprint
 from augmap.merge.policy import MergeThresholds, Policy, merge_into
-from augmap.session.events import LAYERS, ChangeEvent, EventStream
+from augmap.session.events import LAYERS, ChangeEvent, EditChanges, EventStream
 from augmap.session.rehome import lattice_offset, resample_layer, shift_layer
 from augmap.session.settings import SessionSettings, check_spec
 from augmap.session.store import Store
@@ -712,13 +716,13 @@ class Session:
         self._notify(events)
         return [r.id for r in new]
 
-    def _undo_redo(self, redo: bool, author: str | None) -> list[ChangeEvent]:
+    def _undo_redo(self, redo: bool, author: str | None) -> EditChanges:
         self._expire_and_notify()
         with self._lock:
             saved = self._log.records
             rec = self._log.redo(author) if redo else self._log.undo(author)
             if rec is None:
-                return []
+                return EditChanges()
             if self._store is not None:
                 try:
                     with self._store.tx() as cur:
@@ -730,7 +734,7 @@ class Session:
             win = self._raster.window_of(self._painted(rec))
             self._raster.repaint(win, self._painted_records())
             events = self._emit([("edits", win), ("keepout", win), *self._recompute(win)])
-        return self._notify(events)
+        return EditChanges(self._notify(events), (rec,))
 
     def _painted(self, rec: EditRecord) -> EditRecord:
         e = self._placed.get(rec.id)
@@ -767,12 +771,14 @@ class Session:
         with self._lock:
             return dict(self._placed)
 
-    def undo(self, author: str | None = None) -> list[ChangeEvent]:
-        """Undo the latest active edit (of ``author``); [] when there is nothing to undo."""
+    def undo(self, author: str | None = None) -> EditChanges:
+        """Undo the latest active edit (of ``author``): the events, and in ``records`` the
+        undone edit's record (both empty when there is nothing to undo)."""
         return self._undo_redo(False, author)
 
-    def redo(self, author: str | None = None) -> list[ChangeEvent]:
-        """Redo the latest undone edit (of ``author``) still redoable; [] when there is none."""
+    def redo(self, author: str | None = None) -> EditChanges:
+        """Redo the latest undone edit (of ``author``) still redoable: the events, and in
+        ``records`` the redone edit's record (both empty when there is none)."""
         return self._undo_redo(True, author)
 
     # ------------------------------------------------------------------------------------------

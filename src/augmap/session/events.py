@@ -14,9 +14,12 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from augmap.grid.spec import Window
+
+if TYPE_CHECKING:
+    from augmap.edits.log import EditRecord
 
 #: The layers a session serves (see :mod:`augmap.session`), in the order of a full refresh.
 LAYERS = (
@@ -50,6 +53,17 @@ class ChangeEvent:
             "window": self.window.as_list(),
             "time": self.time,
         }
+
+
+class EditChanges(list[ChangeEvent]):
+    """What an undo or redo returns: its events (a list, like every update) and, in
+    ``records``, the edit records it changed (empty when there was nothing to undo or redo)."""
+
+    def __init__(
+        self, events: Iterable[ChangeEvent] = (), records: tuple[EditRecord, ...] = ()
+    ) -> None:
+        super().__init__(events)
+        self.records = records
 
 
 class EventStream:
