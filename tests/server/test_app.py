@@ -290,20 +290,28 @@ def test_poses_plan_objects_export(client: TestClient, session: Session) -> None
     client.post("/api/edits", json={"edits": [POLY]})
     z = zipfile.ZipFile(io.BytesIO(client.get("/api/export").content))
     names = set(z.namelist())
+    # the nav2 bundle `augmap merge` writes too, with the same names, and the session's inputs
     assert {
-        "robot_map.yaml",
-        "robot_map.pgm",
-        "augmented_map.yaml",
-        "augmented_map.pgm",
-        "keepout_mask.yaml",
+        "robot.yaml",
+        "robot.pgm",
+        "hmd.yaml",
+        "augmented.yaml",
+        "augmented.pgm",
+        "costmap.yaml",
+        "costmap.png",
+        "keepout.yaml",
         "keepout_filter_info.yaml",
+        "merged.png",
+        "provenance.png",
+        "costmap_view.png",
+        "stats.json",
         "objects.geojson",
         "edits.json",
-        "augmented_map.png",
     } <= names
     assert json.loads(z.read("objects.geojson"))["features"][0]["id"] == "t1"
     assert len(json.loads(z.read("edits.json"))["edits"]) == 1
-    assert "image: augmented_map.pgm" in z.read("augmented_map.yaml").decode()
+    assert "image: augmented.pgm" in z.read("augmented.yaml").decode()
+    assert json.loads(z.read("stats.json"))["keepout_cells"] == 0
 
 
 def test_token_protects_writes_only(session: Session) -> None:

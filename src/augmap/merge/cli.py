@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Optional
 
@@ -48,21 +47,12 @@ def merge(
     """Merge layers into augmented.yaml/.pgm, costmap.yaml/.png (nav2's published scaling, raw
     mode), keepout.yaml/.pgm + keepout_filter_info.yaml, merged.png (colours by source),
     provenance.png, costmap_view.png and stats.json."""
-    import numpy as np
 
     from augmap.edits.ops import load_edits_file
-    from augmap.grid.mapio import read_map, write_map
-    from augmap.grid.render import MapPicture
-    from augmap.merge.costmap import costmap_to_occupancy_grid, write_keepout_mask
-    from augmap.merge.policy import (
-        Policy,
-        Source,
-        merged_legend,
-        merged_rgb,
-        provenance_rgb,
-        source_legend,
-    )
+    from augmap.grid.mapio import read_map
+    from augmap.merge.policy import Policy
     from augmap.session import Session, rehome_layer
+    from augmap.session.bundle import write_nav2_bundle
 
     pol = Policy.parse(policy)
     robot_map = read_map(robot)
@@ -89,51 +79,16 @@ def merge(
     if objs:
         session.set_objects(objs)
 
-    out.mkdir(parents=True, exist_ok=True)
-    aug = session.layer("augmented")
-    prov = session.provenance()
-    cost = session.costmap()
-    keep = session.keepout_mask()
-    write_map(out / "augmented.yaml", aug, spec, mode="trinary")
-    write_map(
-        out / "costmap.yaml", costmap_to_occupancy_grid(cost), spec, mode="raw", image_format="png"
+    write_nav2_bundle(
+        session,
+        out,
+        stats={
+            "robot": str(robot),
+            "hmd": str(hmd) if hmd else None,
+            "edits": len(parsed),
+            "objects": len(objs),
+        },
     )
-    write_keepout_mask(out / "keepout.yaml", keep == 100, spec)
-    pic = MapPicture(spec, merged_rgb(aug, prov), legend=merged_legend())
-    pic.tint(keep == 100, (200, 0, 200), 0.45, label="keep-out zone")
-    pic.title("augmented map, occupied cells coloured by the source that decided them")
-    pic.save(out / "merged.png")
-    pic = MapPicture(spec, provenance_rgb(prov), legend=source_legend())
-    pic.title("provenance: the source that decided each cell")
-    pic.save(out / "provenance.png")
-    pic = MapPicture.of_costmap(spec, cost)
-    pic.title("nav2 costmap (inflated; keep-out lethal)")
-    pic.save(out / "costmap_view.png")
-    counts = np.bincount(prov.ravel(), minlength=len(Source))
-    stats = {
-        "robot": str(robot),
-        "hmd": str(hmd) if hmd else None,
-        "edits": len(parsed),
-        "objects": len(objs),
-        "policy": pol.value,
-        "width": spec.width,
-        "height": spec.height,
-        "resolution": spec.resolution,
-        "provenance": {s.name.lower(): int(counts[s]) for s in Source},
-        "augmented": {
-            "free": int((aug == 0).sum()),
-            "occupied": int((aug == 100).sum()),
-            "unknown": int((aug == -1).sum()),
-        },
-        "costmap": {
-            "lethal": int((cost == 254).sum()),
-            "inscribed": int((cost == 253).sum()),
-            "graded": int(((cost >= 1) & (cost <= 252)).sum()),
-            "unknown": int((cost == 255).sum()),
-        },
-        "keepout_cells": int((keep == 100).sum()),
-    }
-    (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
     typer.echo(
         f"wrote {out}/augmented.yaml, costmap.yaml, keepout.yaml, merged.png, provenance.png"
     )

@@ -13,7 +13,7 @@ Everything here runs on the session thread (see :class:`augmap.server.app.Sessio
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -21,6 +21,12 @@ import numpy.typing as npt
 from augmap.errors import InputError, StateError
 from augmap.geometry import Pose2, pose2_to_pose3, pose3_inverse, pose3_matrix
 from augmap.grid.spec import GridSpec
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from augmap.hmd.mesh import RayEngine
+    from augmap.hmd.sensor import HmdMapper, HmdSensorConfig
 
 FloatArray = npt.NDArray[np.float64]
 MAP_FRAMES = ("map", "")
@@ -68,14 +74,16 @@ class HmdBridge:
         marker_on_robot: 4x4 pose of the marker in the robot's base frame.
     """
 
-    def __init__(self, config: Any = None, marker_on_robot: npt.ArrayLike | None = None) -> None:
+    def __init__(
+        self, config: HmdSensorConfig | None = None, marker_on_robot: npt.ArrayLike | None = None
+    ) -> None:
         from augmap.hmd.alignment import HmdAlignment
         from augmap.hmd.sensor import HmdSensorConfig
 
         self.config = config or HmdSensorConfig(heading_cone=math.radians(90.0))
         self.alignment = HmdAlignment(marker_on_robot=marker_on_robot)
-        self.mapper: Any = None
-        self.engine: Any = None
+        self.mapper: HmdMapper | None = None
+        self.engine: RayEngine | None = None
         self.mesh_info: dict[str, Any] | None = None
 
     def status(self) -> dict[str, Any]:
@@ -89,7 +97,7 @@ class HmdBridge:
         }
 
     # -- mesh --
-    def set_mesh(self, mesh: Any, spec: GridSpec) -> dict[str, Any]:
+    def set_mesh(self, mesh: trimesh.Trimesh, spec: GridSpec) -> dict[str, Any]:
         from augmap.hmd.mesh import make_engine
         from augmap.hmd.sensor import HmdMapper
 

@@ -42,6 +42,8 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
 from augmap.errors import AugmapError, InputError
 from augmap.jsonio import loads_bounded
 from augmap.server.rosmsg import (
@@ -1033,11 +1035,9 @@ def _fill_header(type_norm: str, msg: dict[str, Any]) -> dict[str, Any]:
 
 
 async def serve_websocket(
-    hub: RosbridgeHub, websocket: Any, dialect: Dialect | None, can_write: bool
+    hub: RosbridgeHub, websocket: WebSocket, dialect: Dialect | None, can_write: bool
 ) -> None:
     """Run one Starlette websocket as a rosbridge connection until it closes."""
-    from starlette.websockets import WebSocketDisconnect
-
     await websocket.accept()
 
     async def close(code: int, reason: str) -> None:

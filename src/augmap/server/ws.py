@@ -38,6 +38,8 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
 from augmap.errors import InputError
 from augmap.jsonio import loads_bounded
 
@@ -157,7 +159,7 @@ class DeltaHub:
 
     async def serve(
         self,
-        websocket: Any,
+        websocket: WebSocket,
         catch_up: Callable[[], Awaitable[tuple[int, list[dict[str, Any]]]]],
         can_write: bool = True,
     ) -> None:
@@ -172,8 +174,6 @@ class DeltaHub:
                 skipped.
             can_write: whether the client's request frames may write (it had the token).
         """
-        from starlette.websockets import WebSocketDisconnect
-
         await websocket.accept()
         peer = f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
 

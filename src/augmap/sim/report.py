@@ -208,9 +208,8 @@ def write_outputs(
 ) -> dict[str, Path]:
     """Write maps, pictures, GeoJSON, events and the HTML report; returns the paths."""
     from augmap.grid.mapio import write_map
-    from augmap.merge.costmap import costmap_to_occupancy_grid, write_keepout_mask
-    from augmap.merge.policy import merged_legend, merged_rgb
     from augmap.semantic.export import save_semantic_png, write_geojson
+    from augmap.session.bundle import write_nav2_bundle
 
     files: dict[str, Path] = {}
     spec = mres.spec
@@ -223,13 +222,10 @@ def write_outputs(
         "augmented": s.layer("augmented"),
         "ground_truth": mres.truth.occupancy,
     }
-    for name, data in layers.items():
-        files[f"{name}.yaml"] = write_map(out / f"{name}.yaml", data, spec)
-    cost = s.costmap()
-    files["costmap.yaml"] = write_map(
-        out / "costmap.yaml", costmap_to_occupancy_grid(cost), spec, mode="raw"
-    )
-    files["keepout.yaml"], _ = write_keepout_mask(out / "keepout.yaml", s.keepout_mask(), spec)
+    # the nav2 bundle, as `augmap merge` and the server's export write it (same names)
+    bundle = write_nav2_bundle(s, out, layers=("robot", "hmd", "edits", "objects"))
+    files.update({k: v for k, v in bundle.items() if k.endswith(".yaml")})
+    files["ground_truth.yaml"] = write_map(out / "ground_truth.yaml", layers["ground_truth"], spec)
     files["objects.geojson"] = write_geojson(
         out / "objects.geojson", mres.fusion.objects(), spec, world=world.name
     )
@@ -247,14 +243,8 @@ def write_outputs(
         if name == "edits":
             pic.tint(mres.keepout, (220, 0, 0), 0.35, label="keep-out zone")
         pngs[name] = pic.save(out / f"{name}.png")
-    pic = MapPicture(
-        spec, merged_rgb(layers["augmented"], s.provenance()), scale=4, legend=merged_legend()
-    )
-    pic.title("augmented map, occupied cells coloured by the source that decided them")
-    pngs["merged"] = pic.save(out / "merged.png")
-    pic = MapPicture.of_costmap(spec, cost, scale=4)
-    pic.title("costmap (inflated, keep-out lethal)")
-    pngs["costmap"] = pic.save(out / "costmap.png")
+    pngs["merged"] = bundle["merged.png"]
+    pngs["costmap"] = bundle["costmap_view.png"]
     from augmap.sim.mapping import resample
 
     fspec = mres.fusion.spec

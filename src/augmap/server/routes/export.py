@@ -12,37 +12,26 @@ from pathlib import Path
 from fastapi import APIRouter, Request
 from starlette.responses import Response
 
-from augmap.merge.costmap import costmap_to_occupancy_grid
 from augmap.server import frames
 from augmap.server.bodies import BoundedRoute
 from augmap.server.state import server
 from augmap.session import Session
+from augmap.session.bundle import write_nav2_bundle
 
 router = APIRouter(route_class=BoundedRoute, tags=["map"])
 
 
 def export_zip(session: Session) -> bytes:
-    """The session's maps, keep-out mask, objects, edits and pictures, zipped (session
-    thread)."""
-    from augmap.grid.mapio import write_map
-    from augmap.grid.render import MapPicture, costmap_rgb
-    from augmap.merge.costmap import write_keepout_mask
-
+    """The session's nav2 bundle (:func:`augmap.session.bundle.write_nav2_bundle`, with the
+    robot and headset layers), its objects, edits and version, zipped (session thread)."""
     spec = session.spec
     with tempfile.TemporaryDirectory(prefix="augmap-export-") as tmp:
         d = Path(tmp)
-        write_map(d / "robot_map.yaml", session.layer("robot"), spec)
-        write_map(d / "augmented_map.yaml", session.layer("augmented"), spec)
-        write_map(d / "hmd_map.yaml", session.layer("hmd"), spec)
-        cost = session.costmap()
-        write_map(d / "costmap.yaml", costmap_to_occupancy_grid(cost), spec, mode="raw")
-        write_keepout_mask(d / "keepout_mask.yaml", session.layer("keepout"), spec)
+        write_nav2_bundle(session, d, layers=("robot", "hmd"))
         geo = frames.objects_geojson(session.objects(), spec)
         (d / "objects.geojson").write_text(json.dumps(geo, indent=1))
         edits = [dict(e) for e in session.edits(include_undone=False)]
         (d / "edits.json").write_text(json.dumps({"edits": edits}, indent=1))
-        MapPicture.of_layer(spec, session.layer("augmented")).save(d / "augmented_map.png")
-        MapPicture(spec, costmap_rgb(cost)).save(d / "costmap.png")
         (d / "session.json").write_text(
             json.dumps(
                 {"version": int(session.version), "spec": spec.to_dict(), "exported": time.time()},
@@ -58,8 +47,8 @@ def export_zip(session: Session) -> bytes:
 
 @router.get("/api/export", responses={200: {"content": {"application/zip": {}}}})
 async def get_export(request: Request) -> Response:
-    """A zip: nav2 maps (robot, augmented, costmap as YAML+PGM), keep-out mask + filter info,
-    objects GeoJSON, EDITS.json, PNG pictures."""
+    """A zip: the nav2 bundle (augmented.yaml, costmap.yaml, keepout.yaml + filter info,
+    pictures, stats.json), robot.yaml and hmd.yaml, objects.geojson, edits.json."""
     st = server(request)
     data = await st.runner.call(export_zip, st.session)
     return Response(
