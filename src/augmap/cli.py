@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -43,8 +44,21 @@ def _root(
         Optional[bool],  # noqa: UP045 - typer needs Optional here
         typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
     ] = None,
+    limit: Annotated[
+        Optional[list[str]],  # noqa: UP045
+        typer.Option(
+            "--limit",
+            metavar="NAME=VALUE",
+            help="Raise an input limit, e.g. max_image_pixels=4e8 (repeatable; see "
+            "augmap.limits for names and defaults, or set AUGMAP_<NAME>).",
+        ),
+    ] = None,
 ) -> None:
     """augmap: robot SLAM + AR headset + human edits + semantics -> one map to navigate on."""
+    if limit:
+        from augmap import limits
+
+        limits.set_limits(**dict(limits.parse_assignment(a) for a in limit))
 
 
 @map_app.command("info")
@@ -144,13 +158,39 @@ def _register_areas() -> None:
 _register_areas()
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main() -> None:
-    """Console entry point: library errors become one clear line and exit code 2."""
+    """Console entry point: library errors become one clear line and exit code 2.
+
+    Anything else that escapes is a bug in augmap: it is reported in one line with exit code 1
+    (``AUGMAP_TRACEBACK=1`` shows the traceback instead).
+    """
     try:
         app()
     except AugmapError as e:
-        typer.echo(f"error: {e}", err=True)
+        typer.echo(f"error: {_one_line(str(e))}", err=True)
         sys.exit(2)
+    except MemoryError:
+        if os.environ.get("AUGMAP_TRACEBACK"):
+            raise
+        typer.echo(
+            "error: out of memory: an input asked for more memory than this machine has; "
+            "this is a bug in augmap's input limits (AUGMAP_TRACEBACK=1 shows where)",
+            err=True,
+        )
+        sys.exit(1)
+    except Exception as e:
+        if os.environ.get("AUGMAP_TRACEBACK"):
+            raise
+        typer.echo(
+            f"error: internal error ({type(e).__name__}: {_one_line(str(e))[:300]}); this is a "
+            "bug in augmap (AUGMAP_TRACEBACK=1 shows the traceback)",
+            err=True,
+        )
+        sys.exit(1)
 
 
 if __name__ == "__main__":

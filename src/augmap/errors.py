@@ -18,6 +18,11 @@ class InputError(AugmapError, ValueError):
     """
 
 
+class LimitError(InputError):
+    """Input that is well formed but asks for more than a limit of :mod:`augmap.limits` allows
+    (pixels, cells, vertices, bytes); the message names the limit and how to raise it."""
+
+
 class NotAvailableError(AugmapError):
     """A feature that is not available (missing optional dependency or not built yet)."""
 

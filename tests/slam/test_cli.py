@@ -131,7 +131,7 @@ def test_bad_inputs_exit_2_with_message(tmp_path: Path) -> None:
     bad = tmp_path / "bad.clf"
     bad.write_text("FLASER 3 1.0 oops 1.0 0 0 0 0 0 0 1.000000 h 0\n")
     r = _cli("slam", str(bad), "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "bad.clf:1" in r.stderr and "range[1]" in r.stderr
+    assert r.returncode == 2 and "bad.clf:1" in r.stderr and "range reading 1" in r.stderr
     r = _cli("slam", str(bad), "--out", str(tmp_path / "o"), "--frame", "base")
     assert r.returncode == 2 and "--frame" in r.stderr
     cfg = tmp_path / "c.yaml"

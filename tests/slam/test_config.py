@@ -30,19 +30,19 @@ def test_partial_and_nested_yaml(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ("resolutoin: 0.05\n", "unknown field 'resolutoin'"),
-        ("resolution: fine\n", "field resolution = 'fine': expected a number"),
-        ("submap_scans: 9.5\n", "field submap_scans = 9.5: expected an integer"),
-        ("loop_enabled: 1\n", "field loop_enabled = 1: expected true/false"),
-        ("resolution: -1\n", "resolution = -1.0: must be > 0"),
-        ("p_hit: 1.5\n", "p_hit = 1.5: must be in"),
+        ("resolutoin: 0.05\n", "unknown SLAM setting 'resolutoin'"),
+        ("resolution: fine\n", "SLAM setting resolution = 'fine' must be a number"),
+        ("submap_scans: 9.5\n", "SLAM setting submap_scans = 9.5 must be a whole number"),
+        ("loop_enabled: 1\n", "SLAM setting loop_enabled = 1 must be true or false"),
+        ("resolution: -1\n", "SLAM setting resolution = -1.0 must be > 0"),
+        ("p_hit: 1.5\n", "p_hit = 1.5 must be in"),
         ("p_hit: 0.45\n", "need p_min < p_miss < 0.5 < p_hit"),
-        ("- a\n- b\n", "expected a mapping"),
+        ("- a\n- b\n", "a SLAM config is a YAML mapping"),
         ("a: [\n", "not valid YAML"),
         ("max_range: .nan\n", "must be finite"),
         ("local_rotation_prior: odometry\n", "must be search, prediction or auto"),
         ("loop_distance_to: centre\n", "must be trajectory or origin"),
-        ("odom_trust_rms: 0\n", "odom_trust_rms = 0.0: must be > 0"),
+        ("odom_trust_rms: 0\n", "odom_trust_rms = 0.0 must be > 0"),
     ],
 )
 def test_bad_config(tmp_path: Path, text: str, match: str) -> None:

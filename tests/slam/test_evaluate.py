@@ -120,17 +120,17 @@ def test_tum_roundtrip(tmp_path: Path) -> None:
 def test_bad_relations_and_tum_files(tmp_path: Path) -> None:
     p = tmp_path / "r.relations"
     p.write_text("# header\n1.0 2.0 0.1 0 0 0 0 0.1\n1.0 2.0 0.1 0 0 zero 0 0.1\n")
-    with pytest.raises(InputError, match=r"r\.relations:3: field roll = 'zero'"):
+    with pytest.raises(InputError, match=r"r\.relations:3: field roll is 'zero', not a number"):
         read_relations(p)
     p.write_text("1.0 2.0 0.1\n")
-    with pytest.raises(InputError, match=r":1: expected 8 fields"):
+    with pytest.raises(InputError, match=r":1: a relation has 8 fields .* this line has 3"):
         read_relations(p)
     p.write_text("# only a comment\n")
     with pytest.raises(InputError, match="no relations"):
         read_relations(p)
     t = tmp_path / "t.txt"
     t.write_text("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 0\n")
-    with pytest.raises(InputError, match=r"t\.txt:2: quaternion is all zeros"):
+    with pytest.raises(InputError, match=r"t\.txt:2: the quaternion qx qy qz qw is all zeros"):
         read_tum(t)
     t.write_text("1.0 0 0 0 0 0 nan 1\n")
     with pytest.raises(InputError, match=r":1: field qz"):

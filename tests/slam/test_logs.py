@@ -127,7 +127,7 @@ def test_bad_range_names_file_line_field(tmp_path: Path) -> None:
     with pytest.raises(InputError) as e:
         read_carmen(p)
     msg = str(e.value)
-    assert str(p) in msg and ":2:" in msg and "range[0]" in msg and "x1.0" in msg
+    assert str(p) in msg and ":2:" in msg and "range reading 0" in msg and "x1.0" in msg
     log = read_carmen(p, skip_bad_lines=True)
     assert len(log) == 2 and len(log.bad_lines) == 1 and log.bad_lines[0][0] == 2
 
@@ -136,7 +136,7 @@ def test_bad_range_names_file_line_field(tmp_path: Path) -> None:
     ("line", "field"),
     [
         ("FLASER abc 1 2 3", "num_readings"),
-        ("FLASER 3 1.0 2.0", "range_readings"),
+        ("FLASER 3 1.0 2.0", "range readings"),
         ("FLASER 2 1.0 2.0 0 0 0 0 0 0", "fields"),
         ("FLASER 2 1.0 2.0 0 0 0 0 0 0 nan h 0", "ipc_timestamp"),
         ("FLASER 2 1.0 2.0 0 0 zero 0 0 0 5.0 h 0", "theta"),

@@ -31,9 +31,12 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
+        from augmap.errors import InputError
         from augmap.sim.demo import DemoConfig, run_demo
         from augmap.sim.scenarios import resolve_world
 
+        if not 0 <= seed < 2**63:
+            raise InputError(f"--seed must be a whole number from 0 to 2^63 - 1, got {seed}")
         w = resolve_world(world)
         cfg = DemoConfig(world=world, seed=seed, trials=trials, out=out)
         console = Console(stderr=True)

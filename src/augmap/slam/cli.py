@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -43,6 +44,8 @@ def slam(
         raise InputError(f"--frame must be robot or laser, got {frame!r}")
     if max_scans is not None and max_scans <= 0:
         raise InputError(f"--max-scans must be > 0, got {max_scans}")
+    if resolution is not None and not (math.isfinite(resolution) and resolution > 0):
+        raise InputError(f"--resolution must be a positive cell size in metres, got {resolution}")
     cfg = SlamConfig.from_yaml(config) if config is not None else SlamConfig()
     changes: dict[str, object] = {}
     if resolution is not None:
@@ -56,9 +59,14 @@ def slam(
     )
     scans = loaded.scans[:max_scans] if max_scans else loaded.scans
     if loaded.bad_lines:
+        n = len(loaded.bad_lines)
         typer.echo(
-            f"skipped {len(loaded.bad_lines)} bad lines (first: {loaded.bad_lines[0][1]})", err=True
+            f"warning: skipped {n} malformed line{'s' if n != 1 else ''} "
+            f"(the first: {loaded.bad_lines[0][1]})",
+            err=True,
         )
+    if loaded.stopped:
+        typer.echo(f"warning: {loaded.stopped}", err=True)
     rec = None
     if mcap is not None:
         if mcap.suffix.lower() != ".mcap":
@@ -101,6 +109,8 @@ def slam(
         typer.echo(f"wrote {rec.finish(mapper)}", err=True)
     stats["input"] = str(log)
     stats["bad_lines"] = len(loaded.bad_lines)
+    if loaded.stopped:
+        stats["stopped"] = loaded.stopped
     paths = write_outputs(mapper, out, stats, frame=frame, resolution=resolution)
     typer.echo(
         f"{stats['scans']} scans, {stats['inserted']} inserted, {stats['loop_closures']} "

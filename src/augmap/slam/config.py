@@ -154,7 +154,7 @@ class SlamConfig:
             if isinstance(v, bool):
                 continue
             if isinstance(v, int | float) and not math.isfinite(float(v)):
-                raise InputError(f"config field {f.name} = {v!r}: must be finite")
+                raise InputError(f"SLAM setting {f.name} = {v!r} must be finite")
         positive = (
             "resolution",
             "max_range",
@@ -170,7 +170,7 @@ class SlamConfig:
         )
         for name in positive:
             if getattr(self, name) <= 0:
-                raise InputError(f"config field {name} = {getattr(self, name)!r}: must be > 0")
+                raise InputError(f"SLAM setting {name} = {getattr(self, name)!r} must be > 0")
         for name in (
             "p_hit",
             "p_miss",
@@ -182,29 +182,28 @@ class SlamConfig:
         ):
             v = getattr(self, name)
             if not 0.0 < v < 1.0:
-                raise InputError(f"config field {name} = {v!r}: must be in (0, 1)")
+                raise InputError(f"SLAM setting {name} = {v!r} must be in (0, 1)")
         if not self.p_min < self.p_miss < 0.5 < self.p_hit < self.p_max:
             raise InputError(
-                "config: need p_min < p_miss < 0.5 < p_hit < p_max, got "
+                "SLAM settings need p_min < p_miss < 0.5 < p_hit < p_max, got "
                 f"{self.p_min}, {self.p_miss}, {self.p_hit}, {self.p_max}"
             )
         if not 0.0 <= self.loop_sampling_ratio <= 1.0:
             raise InputError(
-                f"config field loop_sampling_ratio = {self.loop_sampling_ratio!r}: "
-                "must be in [0, 1]"
+                f"SLAM setting loop_sampling_ratio = {self.loop_sampling_ratio!r} must be in [0, 1]"
             )
         if self.local_rotation_prior not in ("search", "prediction", "auto"):
             raise InputError(
-                f"config field local_rotation_prior = {self.local_rotation_prior!r}: "
+                f"SLAM setting local_rotation_prior = {self.local_rotation_prior!r} "
                 "must be search, prediction or auto"
             )
         if self.loop_distance_to not in ("trajectory", "origin"):
             raise InputError(
-                f"config field loop_distance_to = {self.loop_distance_to!r}: "
+                f"SLAM setting loop_distance_to = {self.loop_distance_to!r} "
                 "must be trajectory or origin"
             )
         if self.loop_depth > 12:
-            raise InputError(f"config field loop_depth = {self.loop_depth}: must be <= 12")
+            raise InputError(f"SLAM setting loop_depth = {self.loop_depth} must be <= 12")
 
     # -- I/O -------------------------------------------------------------------------------------
     @staticmethod
@@ -213,18 +212,21 @@ class SlamConfig:
         kwargs: dict[str, Any] = {}
         for k, v in d.items():
             if k not in known:
-                raise InputError(f"{source}: unknown field {k!r}")
+                raise InputError(
+                    f"{source}: unknown SLAM setting {k!r} (augmap slam --help lists the "
+                    "options; SlamConfig().to_yaml() writes every setting)"
+                )
             default = known[k].default
             assert default is not MISSING
             if isinstance(default, bool):
                 if not isinstance(v, bool):
-                    raise InputError(f"{source}: field {k} = {v!r}: expected true/false")
+                    raise InputError(f"{source}: SLAM setting {k} = {v!r} must be true or false")
             elif isinstance(default, int):
                 if isinstance(v, bool) or not isinstance(v, int):
-                    raise InputError(f"{source}: field {k} = {v!r}: expected an integer")
+                    raise InputError(f"{source}: SLAM setting {k} = {v!r} must be a whole number")
             elif isinstance(default, float):
                 if isinstance(v, bool) or not isinstance(v, int | float):
-                    raise InputError(f"{source}: field {k} = {v!r}: expected a number")
+                    raise InputError(f"{source}: SLAM setting {k} = {v!r} must be a number")
                 v = float(v)
             kwargs[k] = v
         try:
@@ -239,12 +241,20 @@ class SlamConfig:
             raise InputError(f"{p}: no such config file")
         try:
             doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as e:
+            raise InputError(
+                f"{p}: not a text file (byte {e.start} is not UTF-8); a SLAM config is YAML"
+            ) from None
+        except OSError as e:
+            raise InputError(f"{p}: cannot read the config file ({e.strerror})") from None
         except yaml.YAMLError as e:
-            raise InputError(f"{p}: not valid YAML: {e}") from None
+            raise InputError(f"{p}: not valid YAML: {' '.join(str(e).split())}") from None
         if doc is None:
             doc = {}
         if not isinstance(doc, dict):
-            raise InputError(f"{p}: expected a mapping of config fields, got {type(doc).__name__}")
+            raise InputError(
+                f"{p}: a SLAM config is a YAML mapping of settings, got {type(doc).__name__}"
+            )
         if "slam" in doc and isinstance(doc["slam"], dict) and len(doc) == 1:
             doc = doc["slam"]
         return SlamConfig.from_dict(doc, str(p))
@@ -263,4 +273,4 @@ class SlamConfig:
     def replace(self, **changes: Any) -> SlamConfig:
         d = self.to_dict()
         d.update(changes)
-        return SlamConfig.from_dict(d, "config")
+        return SlamConfig.from_dict(d, "SLAM settings")

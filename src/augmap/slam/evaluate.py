@@ -21,27 +21,44 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2, quat_to_yaw, wrap_angles, yaw_to_quat
-from augmap.slam.logs import open_text
+from augmap.slam.logs import iter_lines
 
 F64Array = npt.NDArray[np.float64]
 
 
+MAX_ABS_STAMP_S = 1e12  # beyond 30,000 years from the epoch is not a clock reading
+
+
 def stamp_us(text: str) -> int:
-    """Integer microseconds of a decimal timestamp string (exact; rounds beyond 6 decimals)."""
+    """Integer microseconds of a decimal timestamp string (exact; rounds beyond 6 decimals).
+
+    Raises ValueError for text that is not a finite time within +-1e12 s (so the result always
+    fits an int64).
+    """
     t = text.strip()
     neg = t.startswith("-")
     if neg:
         t = t[1:]
-    if "e" in t.lower():
-        v = round(float(t) * 1e6)
+    if t.startswith(("+", "-")):
+        raise ValueError(f"not a timestamp: {text!r}")
+    if "e" in t.lower() or "inf" in t.lower() or "nan" in t.lower():
+        f = float(t)
+        if not (math.isfinite(f) and abs(f) <= MAX_ABS_STAMP_S):
+            raise ValueError(f"not a time within +-{MAX_ABS_STAMP_S:g} s: {text!r}")
+        v = round(f * 1e6)
         return -v if neg else v
     whole, _, frac = t.partition(".")
     if not whole:
         whole = "0"
-    if not (whole.isdigit() and (frac.isdigit() or frac == "")):
+    if not (
+        whole.isascii() and whole.isdigit() and (frac == "" or (frac.isascii() and frac.isdigit()))
+    ):
         raise ValueError(f"not a timestamp: {text!r}")
+    if len(whole.lstrip("0")) > 13 or int(whole) > MAX_ABS_STAMP_S:
+        raise ValueError(f"not a time within +-{MAX_ABS_STAMP_S:g} s: {text!r}")
     us = int(whole) * 1_000_000 + int((frac + "000000")[:6])
     if len(frac) > 6 and int(frac[6]) >= 5:
         us += 1
@@ -58,34 +75,55 @@ class Relation:
     line: int
 
 
+def _numbers(
+    p: Path, lineno: int, tok: list[str], names: tuple[str, ...], stamps: int, lim: float
+) -> list[float]:
+    """The first len(names) fields as finite numbers; the first ``stamps`` are timestamps and
+    the others within +-lim."""
+    vals = []
+    for k, name in enumerate(names):
+        try:
+            v = float(tok[k])
+        except ValueError:
+            raise InputError(f"{p}:{lineno}: field {name} is {tok[k]!r}, not a number") from None
+        if not math.isfinite(v):
+            raise InputError(f"{p}:{lineno}: field {name} is {tok[k]!r}, not a finite number")
+        if k < stamps:
+            try:
+                stamp_us(tok[k])
+            except ValueError:
+                raise InputError(
+                    f"{p}:{lineno}: field {name} is {tok[k]!r}, not a timestamp in seconds "
+                    f"(a decimal number within +-{MAX_ABS_STAMP_S:g})"
+                ) from None
+        elif abs(v) > lim:
+            raise InputError(
+                f"{p}:{lineno}: field {name} is {tok[k]}, beyond +-{lim:g} (max_coordinate_m; "
+                f"{limits.how_to_raise('max_coordinate_m')})"
+            )
+        vals.append(v)
+    return vals
+
+
 def read_relations(path: str | Path) -> list[Relation]:
     """Read a relations file (``t1 t2 x y z roll pitch yaw`` per line, ``#`` comments skipped)."""
     p = Path(path)
     out: list[Relation] = []
     names = ("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw")
-    with open_text(p) as f:
-        for lineno, line in enumerate(f, start=1):
-            tok = line.split()
-            if not tok or tok[0].startswith("#"):
-                continue
-            if len(tok) < 8:
-                raise InputError(
-                    f"{p}:{lineno}: expected 8 fields (t1 t2 x y z roll pitch yaw), got {len(tok)}"
-                )
-            vals = []
-            for k, name in enumerate(names):
-                try:
-                    v = float(tok[k])
-                    if k < 2:
-                        stamp_us(tok[k])
-                except ValueError:
-                    raise InputError(
-                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number"
-                    ) from None
-                if not math.isfinite(v):
-                    raise InputError(f"{p}:{lineno}: field {name} = {tok[k]!r} is not finite")
-                vals.append(v)
-            out.append(Relation(tok[0], tok[1], Pose2(vals[2], vals[3], vals[7]), lineno))
+    lim = limits.current().max_coordinate_m
+    for lineno, line in iter_lines(p):
+        if line is None:
+            raise InputError(f"{p}:{lineno}: line is too long to be a relation")
+        tok = line.split()
+        if not tok or tok[0].startswith("#"):
+            continue
+        if len(tok) < 8:
+            raise InputError(
+                f"{p}:{lineno}: a relation has 8 fields (t1 t2 x y z roll pitch yaw); this line "
+                f"has {len(tok)}"
+            )
+        vals = _numbers(p, lineno, tok, names, 2, lim)
+        out.append(Relation(tok[0], tok[1], Pose2(vals[2], vals[3], vals[7]), lineno))
     if not out:
         raise InputError(f"{p}: no relations found")
     return out
@@ -109,31 +147,22 @@ def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
     p = Path(path)
     out: list[tuple[str, Pose2]] = []
     names = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
-    with open_text(p) as f:
-        for lineno, line in enumerate(f, start=1):
-            tok = line.split()
-            if not tok or tok[0].startswith("#"):
-                continue
-            if len(tok) < 8:
-                raise InputError(
-                    f"{p}:{lineno}: expected 8 fields (t x y z qx qy qz qw), got {len(tok)}"
-                )
-            vals = []
-            for k, name in enumerate(names):
-                try:
-                    v = float(tok[k])
-                    if k == 0:
-                        stamp_us(tok[0])
-                except ValueError:
-                    raise InputError(
-                        f"{p}:{lineno}: field {name} = {tok[k]!r} is not a number"
-                    ) from None
-                if not math.isfinite(v):
-                    raise InputError(f"{p}:{lineno}: field {name} = {tok[k]!r} is not finite")
-                vals.append(v)
-            if vals[4] == vals[5] == vals[6] == vals[7] == 0.0:
-                raise InputError(f"{p}:{lineno}: quaternion is all zeros")
-            out.append((tok[0], Pose2(vals[1], vals[2], quat_to_yaw(vals[4:8]))))
+    lim = limits.current().max_coordinate_m
+    for lineno, line in iter_lines(p):
+        if line is None:
+            raise InputError(f"{p}:{lineno}: line is too long to be a TUM pose")
+        tok = line.split()
+        if not tok or tok[0].startswith("#"):
+            continue
+        if len(tok) < 8:
+            raise InputError(
+                f"{p}:{lineno}: a TUM pose has 8 fields (t x y z qx qy qz qw); this line has "
+                f"{len(tok)}"
+            )
+        vals = _numbers(p, lineno, tok, names, 1, lim)
+        if vals[4] == vals[5] == vals[6] == vals[7] == 0.0:
+            raise InputError(f"{p}:{lineno}: the quaternion qx qy qz qw is all zeros")
+        out.append((tok[0], Pose2(vals[1], vals[2], quat_to_yaw(vals[4:8]))))
     if not out:
         raise InputError(f"{p}: no poses found")
     return out

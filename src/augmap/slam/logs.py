@@ -28,14 +28,16 @@ import bz2
 import gzip
 import io
 import math
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, overload
+from typing import IO, Any, overload
 
 import numpy as np
 import numpy.typing as npt
 
+from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2
 
@@ -105,7 +107,11 @@ class OdomRecord:
 
 @dataclass
 class CarmenLog:
-    """The scans of a log (iterable, indexable) plus its odometry, parameters and bad lines."""
+    """The scans of a log (iterable, indexable) plus its odometry, parameters and bad lines.
+
+    ``stopped`` says where and why reading ended before the end of the file (a damaged or
+    truncated stream read with ``skip_bad_lines``); None when the whole file was read.
+    """
 
     path: Path
     scans: list[ScanRecord]
@@ -113,6 +119,7 @@ class CarmenLog:
     params: dict[str, str]
     bad_lines: list[tuple[int, str]]
     has_odometry: bool
+    stopped: str | None = None  # why reading ended early (skip_bad_lines on a damaged stream)
 
     def __len__(self) -> int:
         return len(self.scans)
@@ -136,59 +143,287 @@ class CarmenLog:
         return float(ts.max() - ts.min())
 
 
-def open_text(path: str | Path) -> IO[str]:
-    """Open a text file, decompressing gzip or bzip2 by their magic bytes."""
+COMPRESSED_CHUNK = 1 << 16  # compressed bytes fed to the decompressor at a time
+
+
+class CorruptStreamError(InputError):
+    """A compressed (or plain) log that cannot be read to its end.
+
+    Attributes:
+        path: the file.
+        offset: byte offset in the file where the damage was found (the end of the data read
+            when the decompressor failed; the file size for a truncated stream).
+        line: the number of complete lines read before it.
+        reason: what is wrong, as a sentence fragment.
+    """
+
+    def __init__(self, path: Path, kind: str, offset: int, line: int, reason: str) -> None:
+        self.path = path
+        self.kind = kind
+        self.offset = offset
+        self.line = line
+        self.reason = reason
+        what = f"corrupt or truncated {kind}" if kind else "unreadable file"
+        where = f"after {line:,} complete lines" if line else "before the first complete line"
+        super().__init__(f"{path}: {what} at byte {offset:,}: {reason} ({where})")
+
+
+def _magic_kind(path: Path) -> str:
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(3)
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    if magic[:2] == b"\x1f\x8b":
+        return ".gz"
+    if magic == b"BZh":
+        return ".bz2"
+    return ""
+
+
+def _raw_chunks(path: Path, kind: str) -> Iterator[tuple[bytes, int]]:
+    """Decompressed chunks of a plain, gzip or bzip2 file with the file offset reached.
+
+    Concatenated gzip members and bzip2 streams are read one after the other, as ``gzip`` and
+    ``bz2`` do. Raises ``_StreamBreakError`` at the offset where decompression failed.
+    """
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed in the finally below
+    except OSError as e:
+        raise _StreamBreakError(0, f"cannot read the file ({e.strerror})") from None
+    try:
+        offset = 0
+        if not kind:
+            while True:
+                try:
+                    data = f.read(COMPRESSED_CHUNK)
+                except OSError as e:
+                    raise _StreamBreakError(offset, f"read error: {e.strerror}") from None
+                if not data:
+                    return
+                offset += len(data)
+                yield data, offset
+        dec: Any = _decompressor(kind)
+        started = False  # the current member/stream has consumed input
+        while True:
+            try:
+                data = f.read(COMPRESSED_CHUNK)
+            except OSError as e:
+                raise _StreamBreakError(offset, f"read error: {e.strerror}") from None
+            if not data:
+                if started and not dec.eof:
+                    raise _StreamBreakError(offset, "the file ends before the end-of-stream marker")
+                return
+            offset += len(data)
+            while data:
+                try:
+                    out = dec.decompress(data)
+                except (OSError, EOFError, ValueError, zlib.error) as e:
+                    raise _StreamBreakError(offset, _why(e)) from None
+                started = True
+                if out:
+                    yield out, offset
+                if not dec.eof:
+                    break
+                rest = dec.unused_data
+                if not rest:
+                    started = False
+                    dec = _decompressor(kind)
+                    break
+                if kind == ".gz" and not rest.strip(b"\x00"):
+                    return  # zero padding after the last member, as gzip allows
+                if not rest.startswith(b"\x1f\x8b" if kind == ".gz" else b"BZh"):
+                    raise _StreamBreakError(
+                        offset - len(rest), "data after the end of the compressed stream"
+                    )
+                dec = _decompressor(kind)
+                data = rest
+    finally:
+        f.close()
+
+
+class _StreamBreakError(Exception):
+    def __init__(self, offset: int, reason: str) -> None:
+        super().__init__(offset, reason)
+        self.offset = offset
+        self.reason = reason
+
+
+def _decompressor(kind: str) -> Any:
+    if kind == ".gz":
+        return zlib.decompressobj(wbits=31)  # gzip header and trailer (CRC32, size) checked
+    return bz2.BZ2Decompressor()
+
+
+def _why(e: BaseException) -> str:
+    text = str(e)
+    if isinstance(e, zlib.error):
+        # "Error -3 while decompressing data: invalid code lengths set" -> the cause
+        text = text.split(":", 1)[-1].strip() or "invalid compressed data"
+        if "incorrect data check" in text:
+            return "the data does not match its CRC checksum"
+        if "incorrect length check" in text:
+            return "the data does not match its recorded length"
+        if "incorrect header check" in text or "unknown compression method" in text:
+            return f"not a valid gzip header: {text}"
+        return f"invalid compressed data: {text}"
+    if text == "Invalid data stream":
+        return "invalid compressed data"
+    return text or type(e).__name__
+
+
+def iter_lines(
+    path: str | Path, max_line_bytes: int | None = None
+) -> Iterator[tuple[int, str | None]]:
+    """``(line number, text)`` of a plain, .gz or .bz2 text file, streamed.
+
+    Text is UTF-8 with undecodable bytes replaced; ``\\n``, ``\\r\\n`` and ``\\r`` end lines. A line
+    longer than ``max_line_bytes`` (default: the ``max_line_bytes`` limit) is yielded as
+    ``None`` without its text, so a reader can count it as malformed instead of holding it.
+
+    Raises:
+        CorruptStreamError: the file cannot be read or decompressed to its end; the lines before
+            the damage have been yielded (a line cut by the damage is not).
+        LimitError: the decompressed text exceeds the ``max_log_bytes`` limit.
+    """
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such file")
-    with open(p, "rb") as f:
-        magic = f.read(3)
-    if magic[:2] == b"\x1f\x8b":
+    lim = limits.current()
+    max_line = lim.max_line_bytes if max_line_bytes is None else max_line_bytes
+    kind = _magic_kind(p)
+    lineno = 0
+    pending: list[bytes] = []
+    pending_len = 0
+    overlong = False
+    carry_cr = False
+    total = 0
+    try:
+        for chunk, _offset in _raw_chunks(p, kind):
+            total += len(chunk)
+            if total > lim.max_log_bytes:
+                raise limits.refuse(
+                    f"{p}: decompressed text", total, "max_log_bytes", "bytes"
+                ) from None
+            if carry_cr:
+                chunk = b"\r" + chunk
+                carry_cr = False
+            if b"\r" in chunk:
+                if chunk.endswith(b"\r"):
+                    chunk = chunk[:-1]
+                    carry_cr = True
+                chunk = chunk.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+            parts = chunk.split(b"\n")
+            for part in parts[:-1]:
+                lineno += 1
+                if overlong or pending_len + len(part) > max_line:
+                    yield lineno, None
+                elif pending:
+                    pending.append(part)
+                    yield lineno, b"".join(pending).decode("utf-8", errors="replace")
+                else:
+                    yield lineno, part.decode("utf-8", errors="replace")
+                pending, pending_len, overlong = [], 0, False
+            last = parts[-1]
+            if last and not overlong:
+                pending_len += len(last)
+                if pending_len > max_line:
+                    pending, overlong = [], True
+                else:
+                    pending.append(last)
+    except _StreamBreakError as e:
+        raise CorruptStreamError(p, kind, e.offset, lineno, e.reason) from None
+    if pending or overlong or carry_cr:
+        lineno += 1
+        yield lineno, None if overlong else b"".join(pending).decode("utf-8", errors="replace")
+
+
+def open_text(path: str | Path) -> IO[str]:
+    """Open a text file, decompressing gzip or bzip2 by their magic bytes (whole-file reads;
+    prefer :func:`iter_lines`, whose errors name the byte where a stream is damaged)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    kind = _magic_kind(p)
+    if kind == ".gz":
         return io.TextIOWrapper(gzip.open(p, "rb"), encoding="utf-8", errors="replace")
-    if magic == b"BZh":
+    if kind == ".bz2":
         return io.TextIOWrapper(bz2.open(p, "rb"), encoding="utf-8", errors="replace")
     return open(p, encoding="utf-8", errors="replace")
 
 
 class _BadLineError(Exception):
-    def __init__(self, field_name: str, value: str, why: str = "") -> None:
-        super().__init__(field_name, value, why)
-        self.field_name = field_name
-        self.value = value
-        self.why = why
+    """A malformed log line; the message is a sentence about the line (no file or number)."""
 
-    def describe(self) -> str:
-        extra = f" ({self.why})" if self.why else ""
-        return f"field {self.field_name} = {self.value!r}{extra}"
+
+MAX_BEAMS = 100_000  # readings of one scan line
+MAX_ABS_STAMP = 1e12  # seconds; beyond 30,000 years from the epoch is not a log's clock
+
+
+def _field(tok: list[str], i: int, name: str) -> str:
+    if i >= len(tok):
+        raise _BadLineError(
+            f"the {tok[0]} line ends after {len(tok)} fields, before its {name} field"
+        )
+    return tok[i]
 
 
 def _num(tok: list[str], i: int, name: str) -> float:
-    if i >= len(tok):
-        raise _BadLineError(name, "<missing>", f"line has only {len(tok)} fields")
+    t = _field(tok, i, name)
     try:
-        v = float(tok[i])
+        v = float(t)
     except ValueError:
-        raise _BadLineError(name, tok[i], "not a number") from None
+        raise _BadLineError(f"{tok[0]} field {name} is {t!r}, not a number") from None
     if not math.isfinite(v):
-        raise _BadLineError(name, tok[i], "not finite")
+        raise _BadLineError(f"{tok[0]} field {name} is {t!r}, not a finite number")
     return v
 
 
-def _count(tok: list[str], i: int, name: str, limit: int = 100_000) -> int:
-    if i >= len(tok):
-        raise _BadLineError(name, "<missing>", f"line has only {len(tok)} fields")
+def _coord(tok: list[str], i: int, name: str, lim: float) -> float:
+    v = _num(tok, i, name)
+    if abs(v) > lim:
+        raise _BadLineError(
+            f"{tok[0]} field {name} is {tok[i]} m, beyond +-{lim:g} m (max_coordinate_m; "
+            f"{limits.how_to_raise('max_coordinate_m')})"
+        )
+    return v
+
+
+def _angle(tok: list[str], i: int, name: str, bound: float = 2 * math.pi) -> float:
+    v = _num(tok, i, name)
+    if abs(v) > bound + 1e-9:
+        raise _BadLineError(
+            f"{tok[0]} field {name} is {tok[i]}, not an angle in radians within +-{bound:.4g}"
+        )
+    return v
+
+
+def _pose(tok: list[str], i: int, names: tuple[str, str, str], lim: float) -> Pose2:
+    """x, y (within +-lim metres) and a finite heading."""
+    return Pose2(
+        _coord(tok, i, names[0], lim), _coord(tok, i + 1, names[1], lim), _num(tok, i + 2, names[2])
+    )
+
+
+def _count(tok: list[str], i: int, name: str, limit: int = MAX_BEAMS) -> int:
+    t = _field(tok, i, name)
     try:
-        n = int(tok[i])
+        n = int(t)
     except ValueError:
-        raise _BadLineError(name, tok[i], "not an integer") from None
+        raise _BadLineError(f"{tok[0]} field {name} is {t!r}, not a whole number") from None
     if n < 0 or n > limit:
-        raise _BadLineError(name, tok[i], f"must be in [0, {limit}]")
+        raise _BadLineError(
+            f"{tok[0]} field {name} is {t}; it must be a whole number from 0 to {limit:,}"
+        )
     return n
 
 
 def _ranges(tok: list[str], start: int, n: int) -> F32Array:
     if start + n > len(tok):
-        raise _BadLineError("range_readings", f"{len(tok) - start} values", f"expected {n}")
+        raise _BadLineError(
+            f"the {tok[0]} line ends after {max(0, len(tok) - start)} range readings; its "
+            f"reading count says {n}"
+        )
     try:
         r = np.array(tok[start : start + n], dtype=np.float32)
     except ValueError:
@@ -196,13 +431,20 @@ def _ranges(tok: list[str], start: int, n: int) -> F32Array:
             try:
                 float(tok[k])
             except ValueError:
-                raise _BadLineError(f"range[{k - start}]", tok[k], "not a number") from None
+                raise _BadLineError(
+                    f"{tok[0]} range reading {k - start} is {tok[k]!r}, not a number"
+                ) from None
         raise
     return r
 
 
 def _stamp(tok: list[str], i: int) -> tuple[float, str]:
     v = _num(tok, i, "ipc_timestamp")
+    if abs(v) > MAX_ABS_STAMP:
+        raise _BadLineError(
+            f"{tok[0]} field ipc_timestamp is {tok[i]}, not a time in seconds (beyond "
+            f"+-{MAX_ABS_STAMP:g} s)"
+        )
     return v, tok[i]
 
 
@@ -228,25 +470,26 @@ class _RawScan:
     source: str
 
 
-def _parse_flaser(tok: list[str], lineno: int) -> _RawScan:
+def _parse_flaser(tok: list[str], lineno: int, lim: float) -> _RawScan:
     n = _count(tok, 1, "num_readings")
     r = _ranges(tok, 2, n)
     k = 2 + n
     if len(tok) < k + 7:
-        raise _BadLineError("fields", str(len(tok)), f"FLASER with {n} readings needs {k + 9}")
-    laser = Pose2(_num(tok, k, "x"), _num(tok, k + 1, "y"), _num(tok, k + 2, "theta"))
-    odom = Pose2(
-        _num(tok, k + 3, "odom_x"), _num(tok, k + 4, "odom_y"), _num(tok, k + 5, "odom_theta")
-    )
+        raise _BadLineError(
+            f"the {tok[0]} line has {len(tok)} fields; with {n} readings it needs {k + 9} "
+            "(readings, laser pose, odometry pose, timestamp, host, logger timestamp)"
+        )
+    laser = _pose(tok, k, ("x", "y", "theta"), lim)
+    odom = _pose(tok, k + 3, ("odom_x", "odom_y", "odom_theta"), lim)
     stamp, text = _stamp(tok, k + 6)
     amin, inc = _flaser_angles(n)
     return _RawScan(stamp, text, r, amin, inc, None, laser, odom, lineno, tok[0])
 
 
-def _parse_robotlaser(tok: list[str], lineno: int) -> _RawScan:
-    start = _num(tok, 2, "start_angle")
-    _num(tok, 3, "field_of_view")
-    res = _num(tok, 4, "angular_resolution")
+def _parse_robotlaser(tok: list[str], lineno: int, lim: float) -> _RawScan:
+    start = _angle(tok, 2, "start_angle")
+    _angle(tok, 3, "field_of_view", 4 * math.pi)
+    res = _angle(tok, 4, "angular_resolution")
     max_range = _num(tok, 5, "maximum_range")
     n = _count(tok, 8, "num_readings")
     r = _ranges(tok, 9, n)
@@ -254,21 +497,14 @@ def _parse_robotlaser(tok: list[str], lineno: int) -> _RawScan:
     k = 10 + n + m
     if len(tok) < k + 12:
         raise _BadLineError(
-            "fields", str(len(tok)), f"ROBOTLASER1 with {n} readings needs {k + 14}"
+            f"the {tok[0]} line has {len(tok)} fields; with {n} readings and {m} remissions "
+            f"it needs {k + 14}"
         )
-    laser = Pose2(
-        _num(tok, k, "laser_pose_x"),
-        _num(tok, k + 1, "laser_pose_y"),
-        _num(tok, k + 2, "laser_pose_theta"),
-    )
-    robot = Pose2(
-        _num(tok, k + 3, "robot_pose_x"),
-        _num(tok, k + 4, "robot_pose_y"),
-        _num(tok, k + 5, "robot_pose_theta"),
-    )
+    laser = _pose(tok, k, ("laser_pose_x", "laser_pose_y", "laser_pose_theta"), lim)
+    robot = _pose(tok, k + 3, ("robot_pose_x", "robot_pose_y", "robot_pose_theta"), lim)
     stamp, text = _stamp(tok, k + 11)
     if max_range <= 0:
-        raise _BadLineError("maximum_range", tok[5], "must be > 0")
+        raise _BadLineError(f"{tok[0]} field maximum_range is {tok[5]}; it must be > 0 m")
     return _RawScan(stamp, text, r, start, res, max_range, laser, robot, lineno, tok[0])
 
 
@@ -320,8 +556,21 @@ def read_carmen(
     odometry: list[OdomRecord] = []
     params: dict[str, str] = {}
     bad: list[tuple[int, str]] = []
-    with open_text(p) as f:
-        for lineno, line in enumerate(f, start=1):
+    stopped: str | None = None
+    lim = limits.current()
+    max_coord = lim.max_coordinate_m
+    lineno = 0
+    try:
+        for lineno, line in iter_lines(p):
+            if line is None:
+                msg = (
+                    f"{p}:{lineno}: line is longer than {lim.max_line_bytes:,} "
+                    "bytes (max_line_bytes), not a log record"
+                )
+                if not skip_bad_lines:
+                    raise InputError(msg)
+                bad.append((lineno, msg))
+                continue
             tok = line.split()
             if not tok or tok[0].startswith("#"):
                 continue
@@ -329,26 +578,32 @@ def read_carmen(
             try:
                 if kind in messages:
                     if kind in ("FLASER", "RLASER"):
-                        raws.append(_parse_flaser(tok, lineno))
+                        raws.append(_parse_flaser(tok, lineno, max_coord))
                     else:
-                        raws.append(_parse_robotlaser(tok, lineno))
+                        raws.append(_parse_robotlaser(tok, lineno, max_coord))
                 elif kind == "ODOM":
-                    pose = Pose2(_num(tok, 1, "x"), _num(tok, 2, "y"), _num(tok, 3, "theta"))
+                    pose = _pose(tok, 1, ("x", "y", "theta"), max_coord)
                     tv, rv = _num(tok, 4, "tv"), _num(tok, 5, "rv")
                     stamp, text = _stamp(tok, 7)
                     odometry.append(OdomRecord(stamp, text, pose, tv, rv, lineno))
                 elif kind == "PARAM":
                     if len(tok) < 3:
-                        raise _BadLineError("param_value", "<missing>")
+                        raise _BadLineError("the PARAM line needs a name and a value")
                     params[tok[1]] = tok[2]
             except _BadLineError as e:
-                msg = f"{p}:{lineno}: bad {kind} line: {e.describe()}"
+                msg = f"{p}:{lineno}: {e}"
                 if not skip_bad_lines:
                     raise InputError(msg) from None
                 bad.append((lineno, msg))
+    except CorruptStreamError as e:
+        if not skip_bad_lines or not raws:
+            raise
+        stopped = (
+            f"{e}; reading stopped there and the {len(raws):,} scans before it are used "
+            "(a line cut by the damage is dropped)"
+        )
     if not raws:
         raise InputError(f"{p}: no laser scans ({'/'.join(messages)}) found")
-
     if range_max is None:
         for key in (
             "laser_front_laser_max_range",
@@ -359,8 +614,10 @@ def read_carmen(
                 try:
                     range_max = float(params[key])
                 except ValueError:
+                    range_max = math.nan
+                if not (math.isfinite(range_max) and range_max > 0):
                     raise InputError(
-                        f"{p}: PARAM {key} = {params[key]!r} is not a number"
+                        f"{p}: PARAM {key} is {params[key]!r}, not a positive range in metres"
                     ) from None
                 break
     flaser_max = (
@@ -399,7 +656,7 @@ def read_carmen(
                 source=s.source,
             )
         )
-    return CarmenLog(p, scans, odometry, params, bad, has_odom)
+    return CarmenLog(p, scans, odometry, params, bad, has_odom, stopped)
 
 
 def valid_mask(scan: ScanRecord) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:

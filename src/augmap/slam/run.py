@@ -32,6 +32,7 @@ class LoadedLog:
     scans: list[ScanRecord]
     bad_lines: list[tuple[int, str]]
     kind: str
+    stopped: str | None = None  # why a damaged log was read only up to a point (skip_bad_lines)
 
 
 def is_bag(path: Path) -> bool:
@@ -59,7 +60,7 @@ def load_scans(
     from augmap.slam.logs import read_carmen
 
     log = read_carmen(p, skip_bad_lines=skip_bad_lines)
-    return LoadedLog(p, log.scans, log.bad_lines, "carmen")
+    return LoadedLog(p, log.scans, log.bad_lines, "carmen", log.stopped)
 
 
 def log_duration(scans: Sequence[ScanRecord]) -> float:
