@@ -31,6 +31,7 @@ max_log_bytes             8 GiB           decompressed size of one log (about 5 
 max_zip_entries           200,000         entries in a pose archive
 max_zip_member_bytes      16 MiB          uncompressed size of one entry read from a zip
 max_zip_total_bytes       1 GiB           uncompressed bytes read from one zip
+max_world_cells           4,000,000       a simulated world's grid at 5 cm (about 100 m x 100 m)
 max_world_objects         100,000         objects, people, changes, edits in a world file
 max_world_points          100,000         way points of one path in a world file
 ========================  ==============  ======================================================
@@ -68,6 +69,7 @@ class Limits:
     max_zip_entries: int = 200_000
     max_zip_member_bytes: int = 16 * MiB
     max_zip_total_bytes: int = 1 * GiB
+    max_world_cells: int = 4_000_000
     max_world_objects: int = 100_000
     max_world_points: int = 100_000
 
@@ -101,7 +103,7 @@ def _coerce(name: str, value: Any, where: str) -> float | int:
 
 def current() -> Limits:
     """The limits in force: defaults, then ``AUGMAP_*`` environment variables, then overrides."""
-    changes: dict[str, float | int] = {}
+    changes: dict[str, Any] = {}
     for name in NAMES:
         raw = os.environ.get(env_name(name))
         if raw is not None and raw.strip():

@@ -78,6 +78,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec
@@ -538,7 +539,10 @@ class _Map(dict):  # type: ignore[type-arg]
     line: int
 
 
-class _LineLoader(yaml.SafeLoader):
+_Loader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the C parser when built
+
+
+class _LineLoader(_Loader):  # type: ignore[misc,valid-type]
     pass
 
 
@@ -549,6 +553,16 @@ def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> _Map:
     out.line = node.start_mark.line + 1
     for key_node, value_node in node.value:
         key = loader.construct_object(key_node, deep=True)  # type: ignore[no-untyped-call]
+        try:
+            hash(key)
+        except TypeError:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"a key must be a name, not a {type(key).__name__} (a missing 'key:' before a "
+                "value?)",
+                key_node.start_mark,
+            ) from None
         out[key] = loader.construct_object(value_node, deep=True)  # type: ignore[no-untyped-call]
         out.lines[key] = key_node.start_mark.line + 1
     return out
@@ -568,7 +582,32 @@ class _Ctx:
         if isinstance(node, _Map):
             line = node.lines.get(key, node.line) if key is not None else node.line
         where = f"{self.file}: line {line}: " if line else f"{self.file}: "
-        return InputError(f"{where}{path}: {msg}, got {value!r}")
+        shown = repr(value)
+        if len(shown) > 120:
+            shown = shown[:100] + "..." + shown[-10:]
+        return InputError(f"{where}{path}: {msg}, got {shown}")
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _mapping(ctx: _Ctx, node: Any, path: str, known: Iterable[str] | None = None) -> _Map:
+    """``node`` as a mapping whose keys are all in ``known`` (None: any keys)."""
+    if not isinstance(node, dict):
+        raise ctx.fail(None, None, path or "the file", "expected a mapping of keys", node)
+    if known is not None:
+        names = set(known)
+        for k in node:
+            if k not in names:
+                raise ctx.fail(
+                    node,
+                    k,
+                    _join(path, str(k)),
+                    f"unknown key (known: {', '.join(sorted(names))})",
+                    k,
+                )
+    return node  # type: ignore[return-value]
 
 
 def _get(
@@ -579,12 +618,21 @@ def _get(
     default: Any = ...,
 ) -> Any:
     if not isinstance(node, dict):
-        raise ctx.fail(None, None, path, "expected a mapping", node)
+        raise ctx.fail(None, None, path or "the file", "expected a mapping of keys", node)
     if key not in node:
         if default is ...:
-            raise ctx.fail(node, None, f"{path}.{key}" if path else key, "missing key", None)
+            raise ctx.fail(node, None, _join(path, key), "missing key", None)
         return default
     return node[key]
+
+
+def _is_finite_number(v: Any) -> bool:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 def _number(
@@ -596,15 +644,20 @@ def _number(
     *,
     positive: bool = False,
     nonneg: bool = False,
+    maximum: float | None = None,
 ) -> float:
     v = _get(ctx, node, key, path, default)
-    p = f"{path}.{key}" if path else key
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+    p = _join(path, key)
+    if not _is_finite_number(v):
         raise ctx.fail(node, key, p, "expected a finite number", v)
     if positive and v <= 0:
         raise ctx.fail(node, key, p, "must be > 0", v)
     if nonneg and v < 0:
         raise ctx.fail(node, key, p, "must be >= 0", v)
+    lim = limits.current().max_coordinate_m if maximum is None else maximum
+    if abs(v) > lim:
+        bound = f"at most {lim:g}" if positive or nonneg else f"within +-{lim:g}"
+        raise ctx.fail(node, key, p, f"must be {bound}", v)
     return float(v)
 
 
@@ -612,18 +665,15 @@ def _vector(
     ctx: _Ctx, node: Any, key: str, path: str, n: int, default: Any = ..., *, positive: bool = False
 ) -> tuple[float, ...]:
     v = _get(ctx, node, key, path, default)
-    p = f"{path}.{key}" if path else key
-    ok = (
-        isinstance(v, list | tuple)
-        and len(v) == n
-        and all(
-            not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x) for x in v
-        )
-    )
+    p = _join(path, key)
+    ok = isinstance(v, list | tuple) and len(v) == n and all(_is_finite_number(x) for x in v)
     if not ok:
         raise ctx.fail(node, key, p, f"expected a list of {n} finite numbers", v)
     if positive and any(x <= 0 for x in v):
         raise ctx.fail(node, key, p, "every value must be > 0", v)
+    lim = limits.current().max_coordinate_m
+    if any(abs(x) > lim for x in v):
+        raise ctx.fail(node, key, p, f"every value must be within +-{lim:g}", v)
     return tuple(float(x) for x in v)
 
 
@@ -631,18 +681,21 @@ def _points(
     ctx: _Ctx, node: Any, key: str, path: str, min_len: int = 1, default: Any = ...
 ) -> tuple[Point, ...]:
     v = _get(ctx, node, key, path, default)
-    p = f"{path}.{key}" if path else key
+    p = _join(path, key)
     if not isinstance(v, list) or len(v) < min_len:
         raise ctx.fail(node, key, p, f"expected a list of at least {min_len} [x, y] points", v)
+    cap = limits.current().max_world_points
+    if len(v) > cap:
+        raise ctx.fail(
+            node, key, p, f"more than {cap:,} points (max_world_points)", f"{len(v):,} points"
+        )
+    lim = limits.current().max_coordinate_m
     out: list[Point] = []
     for i, q in enumerate(v):
         ok = (
             isinstance(q, list | tuple)
             and len(q) == 2
-            and all(
-                not isinstance(x, bool) and isinstance(x, int | float) and math.isfinite(x)
-                for x in q
-            )
+            and all(_is_finite_number(x) and abs(x) <= lim for x in q)
         )
         if not ok:
             raise ctx.fail(node, key, f"{p}[{i}]", "expected [x, y] finite numbers", q)
@@ -659,7 +712,7 @@ def _string(
     choices: Sequence[str] | None = None,
 ) -> str:
     v = _get(ctx, node, key, path, default)
-    p = f"{path}.{key}" if path else key
+    p = _join(path, key)
     if not isinstance(v, str) or not v:
         raise ctx.fail(node, key, p, "expected a non-empty string", v)
     if choices is not None and v not in choices:
@@ -667,34 +720,133 @@ def _string(
     return v
 
 
+def _items(ctx: _Ctx, doc: Any, key: str) -> list[Any]:
+    """A top-level list section (``objects``, ``people``...): absent or null is empty."""
+    v = _get(ctx, doc, key, "", None)
+    if v is None:
+        return []
+    if not isinstance(v, list):
+        raise ctx.fail(doc, key, key, "expected a list", v)
+    cap = limits.current().max_world_objects
+    if len(v) > cap:
+        raise ctx.fail(
+            doc, key, key, f"more than {cap:,} entries (max_world_objects)", f"{len(v):,}"
+        )
+    return v
+
+
+# -- one validator per section --------------------------------------------------------------------
+# Each section of a world file is read by one function below, which names its known keys; a new
+# key is one entry in its set and one read in its function, a new section one function and one
+# entry in TOP_KEYS (and a field of World).
+
+TOP_KEYS = ("format", "name", "room", "objects", "people", "changes", "robot", "hmd", "edits")
+ROOM_KEYS = ("size", "height", "wall_thickness", "doors")
+DOOR_KEYS = ("wall", "at", "width", "height")
+OBJECT_KEYS = ("id", "class", "shape", "pose", "size", "leg", "z", "material", "file", "scale")
+PERSON_KEYS = ("id", "path", "speed", "start", "mode", "radius", "height")
+CHANGE_KEYS = ("time", "action", "object", "pose")
+ROBOT_KEYS = ("start", "radius", "explore", "patrol")
+HMD_KEYS = ("path", "speed", "start")
+MIN_ROOM_SIDE_M = 0.5  # a smaller room holds no robot
+MAX_SIZE_M = 1000.0  # sizes, heights and thicknesses of anything in a world
+MAX_TIME_S = 1e7  # times in a world (s): about 116 days of simulation
+MAX_SPEED_M_S = 1000.0
+
+
+@dataclass(frozen=True, slots=True)
+class _Room:
+    size: tuple[float, float]
+    height: float
+    wall_thickness: float
+    doors: tuple[Door, ...]
+
+
+def _parse_room(ctx: _Ctx, doc: Any) -> _Room:
+    room = _mapping(ctx, _get(ctx, doc, "room", ""), "room", ROOM_KEYS)
+    sx, sy = _vector(ctx, room, "size", "room", 2, positive=True)
+    if min(sx, sy) < MIN_ROOM_SIDE_M:
+        raise ctx.fail(
+            room, "size", "room.size", f"each side must be >= {MIN_ROOM_SIDE_M} m", [sx, sy]
+        )
+    height = _number(ctx, room, "height", "room", 2.8, positive=True, maximum=MAX_SIZE_M)
+    wall_t = _number(ctx, room, "wall_thickness", "room", 0.15, positive=True, maximum=MAX_SIZE_M)
+    # the simulator rasterises the whole room (walls and margin included) at 5 cm and finer
+    _check_world_grid(ctx, room, sx, sy, wall_t)
+    doors: list[Door] = []
+    raw = _get(ctx, room, "doors", "room", None) or []
+    if not isinstance(raw, list):
+        raise ctx.fail(room, "doors", "room.doors", "expected a list of doors", raw)
+    for i, d in enumerate(raw):
+        p = f"room.doors[{i}]"
+        d = _mapping(ctx, d, p, DOOR_KEYS)
+        wall = _string(ctx, d, "wall", p, choices=WALLS)
+        at = _number(ctx, d, "at", p)
+        width = _number(ctx, d, "width", p, 0.9, positive=True, maximum=MAX_SIZE_M)
+        dh = _number(ctx, d, "height", p, min(2.1, height), positive=True, maximum=MAX_SIZE_M)
+        extent = sx if wall in ("south", "north") else sy
+        if at - width / 2 < 0 or at + width / 2 > extent:
+            raise ctx.fail(
+                d, "at", f"{p}.at", f"door does not fit in the {wall} wall (0..{extent})", at
+            )
+        doors.append(Door(wall, at, width, dh))
+    return _Room((sx, sy), height, wall_t, tuple(doors))
+
+
+WORLD_GRID_RESOLUTION = 0.05  # the finest grid the simulator lays over a world (m)
+
+
+def _check_world_grid(ctx: _Ctx, room: Any, sx: float, sy: float, wall_t: float) -> None:
+    pad = 2 * (wall_t + 0.5)
+    w = (sx + pad) / WORLD_GRID_RESOLUTION
+    h = (sy + pad) / WORLD_GRID_RESOLUTION
+    cap = limits.current().max_world_cells
+    if w * h > cap:
+        raise ctx.fail(
+            room,
+            "size",
+            "room",
+            f"a world of {sx:g} x {sy:g} m with {wall_t:g} m walls needs {w * h:,.0f} cells at "
+            f"{WORLD_GRID_RESOLUTION} m, more than the limit of {cap:,} (max_world_cells; "
+            f"{limits.how_to_raise('max_world_cells')})",
+            [sx, sy],
+        )
+
+
 def _parse_object(ctx: _Ctx, node: Any, path: str, base: Path | None) -> WorldObject:
-    if not isinstance(node, dict):
-        raise ctx.fail(None, None, path, "expected a mapping", node)
-    known = {"id", "class", "shape", "pose", "size", "leg", "z", "material", "file", "scale"}
-    for k in node:
-        if k not in known:
-            names = ", ".join(sorted(known))
-            raise ctx.fail(node, k, f"{path}.{k}", f"unknown key (known: {names})", k)
+    node = _mapping(ctx, node, path, OBJECT_KEYS)
     oid = _string(ctx, node, "id", path)
     cls = _string(ctx, node, "class", path)
     shape = _string(ctx, node, "shape", path, choices=SHAPES)
     x, y, yaw = _vector(ctx, node, "pose", path, 3)
     material = _string(ctx, node, "material", path, "opaque", MATERIALS)
-    z = _number(ctx, node, "z", path, 0.0, nonneg=True)
+    z = _number(ctx, node, "z", path, 0.0, nonneg=True, maximum=MAX_SIZE_M)
     leg_default = 0.03 if shape == "chair" else 0.05
-    leg = _number(ctx, node, "leg", path, leg_default, positive=True)
+    leg = _number(ctx, node, "leg", path, leg_default, positive=True, maximum=MAX_SIZE_M)
     verts = faces = None
     if shape == "mesh":
         fname = _string(ctx, node, "file", path)
-        scale = _number(ctx, node, "scale", path, 1.0, positive=True)
+        scale = _number(ctx, node, "scale", path, 1.0, positive=True, maximum=1e6)
         fpath = Path(fname) if base is None or Path(fname).is_absolute() else base / fname
         verts, faces = _load_mesh(ctx, node, f"{path}.file", fpath)
         verts = verts * scale
         verts[:, 2] -= verts[:, 2].min()
         ext = verts.max(axis=0) - verts.min(axis=0)
+        if not (np.isfinite(ext).all() and float(ext.max()) <= MAX_SIZE_M):
+            raise ctx.fail(
+                node,
+                "scale",
+                f"{path}.scale",
+                f"the scaled mesh is larger than {MAX_SIZE_M:g} m",
+                scale,
+            )
+        if float(ext[2]) <= 0.0:
+            raise ctx.fail(node, "file", f"{path}.file", "the mesh is flat (no height)", str(fpath))
         size = (float(ext[0]), float(ext[1]), float(ext[2]))
     else:
         size = _vector(ctx, node, "size", path, 3, positive=True)  # type: ignore[assignment]
+        if max(size) > MAX_SIZE_M:
+            raise ctx.fail(node, "size", f"{path}.size", f"must be within {MAX_SIZE_M:g} m", size)
         if shape in ("table", "chair") and 2 * leg >= min(size[0], size[1]):
             raise ctx.fail(node, "leg", f"{path}.leg", "legs wider than the object", leg)
     return WorldObject(oid, cls, shape, Pose2(x, y, yaw), size, material, z, leg, verts, faces)
@@ -703,22 +855,119 @@ def _parse_object(ctx: _Ctx, node: Any, path: str, base: Path | None) -> WorldOb
 def _load_mesh(
     ctx: _Ctx, node: Any, path: str, fpath: Path
 ) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    import trimesh
+    from augmap.hmd.mesh import load_mesh
 
     if not fpath.is_file():
         raise ctx.fail(node, "file", path, "mesh file not found", str(fpath))
     try:
-        m = trimesh.load(fpath, force="mesh")
-    except Exception as e:  # trimesh raises many kinds
-        raise ctx.fail(node, "file", path, f"cannot read mesh ({e})", str(fpath)) from e
-    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
-        raise ctx.fail(node, "file", path, "mesh has no faces", str(fpath))
+        m = load_mesh(fpath)  # the mesh reader's checks and limits; z is up
+    except InputError as e:
+        raise ctx.fail(node, "file", path, f"cannot use the mesh ({e})", str(fpath)) from None
     v = np.asarray(m.vertices, dtype=np.float64)
-    if not np.isfinite(v).all():
-        raise ctx.fail(node, "file", path, "mesh has non-finite vertices", str(fpath))
     v = v.copy()
     v[:, :2] -= (v[:, :2].min(axis=0) + v[:, :2].max(axis=0)) / 2
     return v, np.asarray(m.faces, dtype=np.int64)
+
+
+def _parse_objects(ctx: _Ctx, doc: Any, base: Path | None, ids: set[str]) -> list[WorldObject]:
+    objects: list[WorldObject] = []
+    for i, o in enumerate(_items(ctx, doc, "objects")):
+        obj = _parse_object(ctx, o, f"objects[{i}]", base)
+        if obj.id in ids:
+            raise ctx.fail(o, "id", f"objects[{i}].id", "duplicate object id", obj.id)
+        ids.add(obj.id)
+        objects.append(obj)
+    return objects
+
+
+def _parse_people(ctx: _Ctx, doc: Any) -> list[Person]:
+    people: list[Person] = []
+    for i, q in enumerate(_items(ctx, doc, "people")):
+        p = f"people[{i}]"
+        q = _mapping(ctx, q, p, PERSON_KEYS)
+        people.append(
+            Person(
+                _string(ctx, q, "id", p),
+                _points(ctx, q, "path", p, 2),
+                _number(ctx, q, "speed", p, 1.2, positive=True, maximum=MAX_SPEED_M_S),
+                _number(ctx, q, "start", p, 0.0, nonneg=True, maximum=MAX_TIME_S),
+                _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
+                _number(ctx, q, "radius", p, 0.22, positive=True, maximum=MAX_SIZE_M),
+                _number(ctx, q, "height", p, 1.7, positive=True, maximum=MAX_SIZE_M),
+            )
+        )
+    return people
+
+
+def _parse_changes(ctx: _Ctx, doc: Any, base: Path | None, ids: set[str]) -> list[Change]:
+    changes: list[Change] = []
+    for i, c in enumerate(_items(ctx, doc, "changes")):
+        p = f"changes[{i}]"
+        c = _mapping(ctx, c, p, CHANGE_KEYS)
+        t = _number(ctx, c, "time", p, nonneg=True, maximum=MAX_TIME_S)
+        action = _string(ctx, c, "action", p, choices=ACTIONS)
+        if action == "add":
+            obj = _parse_object(ctx, _get(ctx, c, "object", p), f"{p}.object", base)
+            if obj.id in ids:
+                raise ctx.fail(c, "object", f"{p}.object.id", "duplicate object id", obj.id)
+            ids.add(obj.id)
+            changes.append(Change(t, action, obj.id, obj=obj))
+        else:
+            oid = _get(ctx, c, "object", p)
+            if not isinstance(oid, str) or not oid:
+                raise ctx.fail(c, "object", f"{p}.object", "expected an object id", oid)
+            if oid not in ids:
+                raise ctx.fail(c, "object", f"{p}.object", "no object with this id", oid)
+            pose = None
+            if action == "move":
+                pose = Pose2(*_vector(ctx, c, "pose", p, 3))
+            changes.append(Change(t, action, oid, pose=pose))
+    return changes
+
+
+def _parse_robot(ctx: _Ctx, doc: Any) -> RobotSetup:
+    node = _get(ctx, doc, "robot", "", None)
+    if node is None:
+        return RobotSetup(Pose2(0.5, 0.5, 0.0), 0.2, (), ())
+    node = _mapping(ctx, node, "robot", ROBOT_KEYS)
+    return RobotSetup(
+        Pose2(*_vector(ctx, node, "start", "robot", 3)),
+        _number(ctx, node, "radius", "robot", 0.2, positive=True, maximum=MAX_SIZE_M),
+        _points(ctx, node, "explore", "robot", 1, []) if "explore" in node else (),
+        _points(ctx, node, "patrol", "robot", 2) if "patrol" in node else (),
+    )
+
+
+def _parse_hmd(ctx: _Ctx, doc: Any) -> WearerSetup:
+    node = _get(ctx, doc, "hmd", "", None)
+    if node is None:
+        return WearerSetup(())
+    node = _mapping(ctx, node, "hmd", HMD_KEYS)
+    return WearerSetup(
+        _points(ctx, node, "path", "hmd", 1),
+        _number(ctx, node, "speed", "hmd", 0.7, positive=True, maximum=MAX_SPEED_M_S),
+        _number(ctx, node, "start", "hmd", 0.0, nonneg=True, maximum=MAX_TIME_S),
+    )
+
+
+def _parse_edits(ctx: _Ctx, doc: Any) -> list[dict[str, Any]]:
+    """Scripted edits: ``time`` plus one edit in the ``augmap merge --edits`` form, validated by
+    the edit reader itself."""
+    from augmap.edits.ops import parse_edit
+
+    edits: list[dict[str, Any]] = []
+    for i, e in enumerate(_items(ctx, doc, "edits")):
+        p = f"edits[{i}]"
+        e = _mapping(ctx, e, p)
+        _number(ctx, e, "time", p, 0.0, nonneg=True, maximum=MAX_TIME_S)
+        plain = _plain(e)
+        body = {k: v for k, v in plain.items() if k != "time"}
+        try:
+            parse_edit(body, i)
+        except InputError as err:
+            raise ctx.fail(e, None, p, f"not a valid edit ({err})", body) from None
+        edits.append(plain)
+    return edits
 
 
 def parse_world(doc: Any, source: str | Path = "<world>") -> World:
@@ -728,113 +977,27 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
     base = src_path.parent if src_path is not None else None
     if not isinstance(doc, dict):
         raise InputError(f"{source}: expected a YAML mapping at the top, got {type(doc).__name__}")
-    known = {"format", "name", "room", "objects", "people", "changes", "robot", "hmd", "edits"}
-    for k in doc:
-        if k not in known:
-            raise ctx.fail(doc, k, str(k), f"unknown key (known: {', '.join(sorted(known))})", k)
+    _mapping(ctx, doc, "", TOP_KEYS)
     fmt = _get(ctx, doc, "format", "", 1)
-    if fmt != 1:
+    if fmt != 1 or isinstance(fmt, bool):
         raise ctx.fail(
             doc, "format", "format", "unsupported world format (this reader knows 1)", fmt
         )
     name = _string(ctx, doc, "name", "", src_path.stem if src_path else "world")
-    room = _get(ctx, doc, "room", "")
-    sx, sy = _vector(ctx, room, "size", "room", 2, positive=True)
-    height = _number(ctx, room, "height", "room", 2.8, positive=True)
-    wall_t = _number(ctx, room, "wall_thickness", "room", 0.15, positive=True)
-    doors: list[Door] = []
-    for i, d in enumerate(_get(ctx, room, "doors", "room", []) or []):
-        p = f"room.doors[{i}]"
-        wall = _string(ctx, d, "wall", p, choices=WALLS)
-        at = _number(ctx, d, "at", p)
-        width = _number(ctx, d, "width", p, 0.9, positive=True)
-        dh = _number(ctx, d, "height", p, min(2.1, height), positive=True)
-        extent = sx if wall in ("south", "north") else sy
-        if at - width / 2 < 0 or at + width / 2 > extent:
-            raise ctx.fail(
-                d, "at", f"{p}.at", f"door does not fit in the {wall} wall (0..{extent})", at
-            )
-        doors.append(Door(wall, at, width, dh))
-
-    objects: list[WorldObject] = []
+    room = _parse_room(ctx, doc)
     ids: set[str] = set()
-    raw_objects = _get(ctx, doc, "objects", "", [])
-    if not isinstance(raw_objects, list):
-        raise ctx.fail(doc, "objects", "objects", "expected a list", raw_objects)
-    for i, o in enumerate(raw_objects):
-        obj = _parse_object(ctx, o, f"objects[{i}]", base)
-        if obj.id in ids:
-            raise ctx.fail(o, "id", f"objects[{i}].id", "duplicate object id", obj.id)
-        ids.add(obj.id)
-        objects.append(obj)
-
-    people: list[Person] = []
-    for i, q in enumerate(_get(ctx, doc, "people", "", []) or []):
-        p = f"people[{i}]"
-        people.append(
-            Person(
-                _string(ctx, q, "id", p),
-                _points(ctx, q, "path", p, 2),
-                _number(ctx, q, "speed", p, 1.2, positive=True),
-                _number(ctx, q, "start", p, 0.0, nonneg=True),
-                _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
-                _number(ctx, q, "radius", p, 0.22, positive=True),
-                _number(ctx, q, "height", p, 1.7, positive=True),
-            )
-        )
-
-    changes: list[Change] = []
-    for i, c in enumerate(_get(ctx, doc, "changes", "", []) or []):
-        p = f"changes[{i}]"
-        t = _number(ctx, c, "time", p, nonneg=True)
-        action = _string(ctx, c, "action", p, choices=ACTIONS)
-        if action == "add":
-            obj = _parse_object(ctx, _get(ctx, c, "object", p), f"{p}.object", base)
-            if obj.id in ids:
-                raise ctx.fail(c, "object", f"{p}.object.id", "duplicate object id", obj.id)
-            ids.add(obj.id)
-            changes.append(Change(t, action, obj.id, obj=obj))
-        else:
-            oid = _string(ctx, c, "object", p)
-            if oid not in ids:
-                raise ctx.fail(c, "object", f"{p}.object", "no object with this id", oid)
-            pose = None
-            if action == "move":
-                pose = Pose2(*_vector(ctx, c, "pose", p, 3))
-            changes.append(Change(t, action, oid, pose=pose))
-
-    robot_node = _get(ctx, doc, "robot", "", None)
-    if robot_node is None:
-        robot = RobotSetup(Pose2(0.5, 0.5, 0.0), 0.2, (), ())
-    else:
-        robot = RobotSetup(
-            Pose2(*_vector(ctx, robot_node, "start", "robot", 3)),
-            _number(ctx, robot_node, "radius", "robot", 0.2, positive=True),
-            _points(ctx, robot_node, "explore", "robot", 1, []) if "explore" in robot_node else (),
-            _points(ctx, robot_node, "patrol", "robot", 2) if "patrol" in robot_node else (),
-        )
-    hmd_node = _get(ctx, doc, "hmd", "", None)
-    hmd = WearerSetup(())
-    if hmd_node is not None:
-        hmd = WearerSetup(
-            _points(ctx, hmd_node, "path", "hmd", 1),
-            _number(ctx, hmd_node, "speed", "hmd", 0.7, positive=True),
-            _number(ctx, hmd_node, "start", "hmd", 0.0, nonneg=True),
-        )
-    edits: list[dict[str, Any]] = []
-    for i, e in enumerate(_get(ctx, doc, "edits", "", []) or []):
-        p = f"edits[{i}]"
-        _string(ctx, e, "op", p)
-        _string(ctx, e, "action", p)
-        _number(ctx, e, "time", p, 0.0, nonneg=True)
-        edits.append(_plain(e))
-
+    objects = _parse_objects(ctx, doc, base, ids)
+    people = _parse_people(ctx, doc)
+    changes = _parse_changes(ctx, doc, base, ids)
+    robot = _parse_robot(ctx, doc)
+    hmd = _parse_hmd(ctx, doc)
+    edits = _parse_edits(ctx, doc)
     world = World(
         name,
-        (sx, sy),
-        height,
-        wall_t,
-        tuple(doors),
+        room.size,
+        room.height,
+        room.wall_thickness,
+        room.doors,
         tuple(objects),
         tuple(people),
         tuple(changes),
@@ -847,11 +1010,18 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
     return world
 
 
-def _plain(v: Any) -> Any:
+_PLAIN_BUDGET = 1_000_000  # values copied out of one section (YAML aliases can nest exponentially)
+
+
+def _plain(v: Any, budget: list[int] | None = None) -> Any:
+    budget = [_PLAIN_BUDGET] if budget is None else budget
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise InputError("a world file section expands to more than a million values")
     if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
+        return {k: _plain(x, budget) for k, x in v.items()}
     if isinstance(v, list):
-        return [_plain(x) for x in v]
+        return [_plain(x, budget) for x in v]
     return v
 
 
@@ -872,18 +1042,20 @@ def _check_inside(ctx: _Ctx, doc: Any, w: World) -> None:
                 f"outside the room [0, {sx}] x [0, {sy}]",
                 [o.pose.x, o.pose.y, o.pose.yaw],
             )
+    robot_node = doc.get("robot")
     if not inside(w.robot.start.x, w.robot.start.y):
+        default = " (the default start; give robot.start)" if robot_node is None else ""
         raise ctx.fail(
-            doc["robot"],
-            "start",
+            robot_node if robot_node is not None else doc,
+            "start" if robot_node is not None else None,
             "robot.start",
-            "outside the room",
+            f"outside the room [0, {sx}] x [0, {sy}]{default}",
             [w.robot.start.x, w.robot.start.y],
         )
     for key, pts in (("explore", w.robot.explore), ("patrol", w.robot.patrol)):
         for j, (x, y) in enumerate(pts):
             if not inside(x, y):
-                raise ctx.fail(doc["robot"], key, f"robot.{key}[{j}]", "outside the room", [x, y])
+                raise ctx.fail(robot_node, key, f"robot.{key}[{j}]", "outside the room", [x, y])
 
 
 def load_world(path: str | Path) -> World:
@@ -892,13 +1064,25 @@ def load_world(path: str | Path) -> World:
     if not p.is_file():
         raise InputError(f"{p}: world file not found")
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{p}: cannot read world file ({e})") from e
+        size = p.stat().st_size
+        if size > limits.current().max_yaml_bytes:
+            raise limits.refuse(f"{p}: world file", size, "max_yaml_bytes", "bytes")
+        raw = p.read_bytes()
+    except OSError as e:
+        raise InputError(f"{p}: cannot read world file ({e.strerror})") from e
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(
+            f"{p}: not a text file (byte {e.start} is not UTF-8); a world file is YAML"
+        ) from None
     try:
         doc = yaml.load(text, Loader=_LineLoader)  # a SafeLoader subclass
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
-        raise InputError(f"{p}: {where}invalid YAML ({getattr(e, 'problem', e)})") from e
+        problem = getattr(e, "problem", None) or str(e)
+        raise InputError(f"{p}: {where}invalid YAML ({' '.join(str(problem).split())})") from e
+    except RecursionError:
+        raise InputError(f"{p}: invalid YAML (nested too deeply)") from None
     return parse_world(doc, p)
