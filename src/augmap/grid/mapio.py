@@ -21,6 +21,9 @@ as 0/1 or a boolean and defaults to 0 when absent (nav2 requires it; maps withou
 from __future__ import annotations
 
 import math
+import os
+import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -30,6 +33,7 @@ import numpy.typing as npt
 import yaml
 from PIL import Image, UnidentifiedImageError
 
+from augmap import limits
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec
 
@@ -42,6 +46,8 @@ SAVE_FREE_THRESH = 0.25
 # A trinary file records free_thresh 0.196 (ROS 1's value): nav2's saver writes 0.25, which makes
 # its own unknown grey 205 (occ = 50/255 = 0.19608) reload as *free* (slam_toolbox #587).
 TRINARY_YAML_FREE_THRESH = 0.196
+DECODE_BLOCK_PIXELS = 1 << 20  # pixels decoded at a time (float temporaries of ~ 40 MB)
+PNM_HEADER_MAX = 1 << 16  # bytes of a PGM header (comments included) read to find its size
 
 
 @dataclass(frozen=True)
@@ -83,42 +89,103 @@ def _num(doc: dict[str, Any], key: str, path: Path) -> float:
         raise InputError(f"{path}: missing key '{key}'")
     v = doc[key]
     if isinstance(v, bool) or not isinstance(v, int | float):
-        raise InputError(f"{path}: field '{key}' must be a number, got {v!r}")
-    if not math.isfinite(float(v)):
-        raise InputError(f"{path}: field '{key}' must be finite, got {v!r}")
+        raise InputError(f"{path}: field '{key}' must be a number, got {_short(v)}")
+    if not _finite(v):
+        raise InputError(f"{path}: field '{key}' must be finite, got {_short(v)}")
     return float(v)
+
+
+def _finite(v: Any) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer too large for a float
+        return False
+
+
+def _short(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 80 else r[:60] + "..." + r[-10:]
+
+
+#: Leading bytes of image formats someone may pass where the map YAML is expected.
+_IMAGE_MAGIC: tuple[tuple[bytes, str], ...] = (
+    (b"\x89PNG", "a PNG image"),
+    (b"\xff\xd8\xff", "a JPEG image"),
+    (b"GIF8", "a GIF image"),
+    (b"BM", "a BMP image"),
+    (b"II*\x00", "a TIFF image"),
+    (b"MM\x00*", "a TIFF image"),
+)
+MAX_ABS_ORIGIN_M = 1e8  # beyond twice the Earth's circumference is not a map origin
+
+
+def _image_kind(head: bytes) -> str | None:
+    for magic, what in _IMAGE_MAGIC:
+        if head.startswith(magic):
+            return what
+    if len(head) >= 3 and head[:1] == b"P" and head[1:2] in b"123456" and head[2:3].isspace():
+        return "a PGM/PPM image"
+    return None
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
     """Read and validate a map YAML; returns the parameters with 'image' resolved."""
     p = Path(path)
     try:
-        text = p.read_text()
+        size = p.stat().st_size
+        if size > limits.current().max_yaml_bytes:
+            raise limits.refuse(f"{p}: map YAML", size, "max_yaml_bytes", "bytes")
+        raw = p.read_bytes()
     except OSError as e:
         raise InputError(f"{p}: cannot read map YAML ({e.strerror})") from e
+    what = _image_kind(raw[:8])
+    if what is not None:
+        raise InputError(
+            f"{p}: this is {what}, not a map YAML; give the .yaml file that names it "
+            "(image, resolution, origin, thresholds)"
+        )
     try:
-        doc = yaml.safe_load(text)
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise InputError(
+            f"{p}: not a text file (byte {e.start} is not UTF-8); a map YAML is text"
+        ) from None
+    try:
+        doc = yaml.load(text, Loader=_YamlLoader)
     except yaml.YAMLError as e:
-        raise InputError(f"{p}: not valid YAML: {e}") from e
+        raise InputError(f"{p}: not valid YAML: {' '.join(str(e).split())}") from e
+    except RecursionError:
+        raise InputError(f"{p}: not valid YAML (nested too deeply)") from None
     if not isinstance(doc, dict):
         raise InputError(f"{p}: a map YAML must be a mapping of keys, got {type(doc).__name__}")
     if "image" not in doc:
         raise InputError(f"{p}: missing key 'image'")
-    if not isinstance(doc["image"], str) or not doc["image"]:
-        raise InputError(f"{p}: field 'image' must be a file name, got {doc['image']!r}")
+    if not isinstance(doc["image"], str) or not doc["image"].strip() or "\x00" in doc["image"]:
+        raise InputError(f"{p}: field 'image' must be a file name, got {_short(doc['image'])}")
     res = _num(doc, "resolution", p)
     if res <= 0:
         raise InputError(f"{p}: field 'resolution' must be positive, got {doc['resolution']!r}")
+    if res < limits.current().min_resolution_m:
+        raise InputError(
+            f"{p}: field 'resolution' is {res!r} m, below {limits.current().min_resolution_m} m "
+            "(min_resolution_m; lower it with --limit min_resolution_m=R)"
+        )
     if "origin" not in doc:
         raise InputError(f"{p}: missing key 'origin'")
     origin = doc["origin"]
     if not isinstance(origin, list | tuple) or len(origin) != 3:
         raise InputError(
-            f"{p}: field 'origin' must be a list of 3 numbers [x, y, yaw], got {origin!r}"
+            f"{p}: field 'origin' must be a list of 3 numbers [x, y, yaw], got {_short(origin)}"
         )
     for v in origin:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-            raise InputError(f"{p}: field 'origin' must hold 3 finite numbers, got {origin!r}")
+        if isinstance(v, bool) or not isinstance(v, int | float) or not _finite(v):
+            raise InputError(
+                f"{p}: field 'origin' must hold 3 finite numbers, got {_short(origin)}"
+            )
+    if max(abs(float(origin[0])), abs(float(origin[1]))) > MAX_ABS_ORIGIN_M:
+        raise InputError(
+            f"{p}: field 'origin' {_short(origin)} lies beyond +-{MAX_ABS_ORIGIN_M:g} m"
+        )
     occ = _num(doc, "occupied_thresh", p)
     free = _num(doc, "free_thresh", p)
     for key, v in (("occupied_thresh", occ), ("free_thresh", free)):
@@ -129,15 +196,15 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
             f"{p}: field 'free_thresh' ({free}) must be below 'occupied_thresh' ({occ})"
         )
     mode = doc.get("mode", "trinary")
-    if mode not in MODES:
-        raise InputError(f"{p}: field 'mode' must be one of {', '.join(MODES)}, got {mode!r}")
+    if not isinstance(mode, str) or mode not in MODES:
+        raise InputError(f"{p}: field 'mode' must be one of {', '.join(MODES)}, got {_short(mode)}")
     negate = doc.get("negate", 0)
     if isinstance(negate, bool):
         neg = negate
     elif isinstance(negate, int) and negate in (0, 1):
         neg = bool(negate)
     else:
-        raise InputError(f"{p}: field 'negate' must be 0, 1, true or false, got {negate!r}")
+        raise InputError(f"{p}: field 'negate' must be 0, 1, true or false, got {_short(negate)}")
     image = Path(doc["image"])
     if not image.is_absolute():
         image = p.parent / image
@@ -152,44 +219,184 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     }
 
 
+_YamlLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # the C parser when built
+
+
+def _pnm_header(head: bytes, image: Path, where: str) -> tuple[int, int, int, int]:
+    """(width, height, maxval, header length) of a PBM/PGM/PPM file, checked token by token."""
+    magic = head[:2]
+    names = ("width", "height") if magic in (b"P1", b"P4") else ("width", "height", "maxval")
+    vals: list[int] = []
+    i = 2
+    n = len(head)
+    while len(vals) < len(names):
+        # whitespace and comments between tokens
+        while i < n and (head[i : i + 1].isspace() or head[i : i + 1] == b"#"):
+            if head[i : i + 1] == b"#":
+                while i < n and head[i : i + 1] not in (b"\n", b"\r"):
+                    i += 1
+            else:
+                i += 1
+        j = i
+        while j < n and head[j : j + 1].isdigit():
+            j += 1
+        name = names[len(vals)]
+        if j == i:
+            if i >= n:
+                raise InputError(
+                    f"{where}: {image} is a truncated {magic.decode()} image: its header ends "
+                    f"before the {name} field (the file has {n} bytes)"
+                )
+            raise InputError(
+                f"{where}: {image}: the {magic.decode()} header's {name} field is "
+                f"{head[i : i + 12]!r}, not a whole number"
+            )
+        if j - i > 10:
+            raise InputError(
+                f"{where}: {image}: the {magic.decode()} header's {name} field "
+                f"{head[i : min(j, i + 20)].decode()} is far too large"
+            )
+        vals.append(int(head[i:j]))
+        i = j
+    if i >= n or not head[i : i + 1].isspace():
+        if i >= n:
+            raise InputError(
+                f"{where}: {image} is a truncated {magic.decode()} image: it ends after its "
+                "header, before the pixel data"
+            )
+        raise InputError(
+            f"{where}: {image}: the {magic.decode()} header's {names[-1]} field runs into "
+            f"{head[i : i + 8]!r}"
+        )
+    w, h = vals[0], vals[1]
+    maxval = vals[2] if len(vals) > 2 else 1
+    if w < 1 or h < 1:
+        raise InputError(f"{where}: {image}: the {magic.decode()} image is {w} x {h} pixels")
+    if not 1 <= maxval <= 65535:
+        raise InputError(
+            f"{where}: {image}: the {magic.decode()} maxval is {maxval}; it must be 1..65535"
+        )
+    return w, h, maxval, i + 1
+
+
+def _png_size(head: bytes, image: Path, where: str) -> tuple[int, int]:
+    if len(head) < 24 or head[12:16] != b"IHDR":
+        raise InputError(
+            f"{where}: {image} is a truncated or broken PNG: no IHDR header chunk "
+            f"(the file has {len(head)} bytes)"
+        )
+    w, h = struct.unpack(">II", head[16:24])
+    if w < 1 or h < 1:
+        raise InputError(f"{where}: {image}: the PNG header says {w} x {h} pixels")
+    return w, h
+
+
+def _check_pixels(w: int, h: int, image: Path, where: str) -> None:
+    if w * h > limits.current().max_image_pixels:
+        raise limits.refuse(
+            f"{where}: image {image} is {w:,} x {h:,}", w * h, "max_image_pixels", "pixels"
+        )
+
+
+def _check_header(image: Path, where: str) -> None:
+    """Dimensions from the PNG / netpbm header checked against the pixel limit (and netpbm
+    binary data against the file size) before any pixel is decoded."""
+    try:
+        with open(image, "rb") as f:
+            head = f.read(PNM_HEADER_MAX)
+            size = os.fstat(f.fileno()).st_size
+    except OSError as e:
+        raise InputError(f"{where}: field 'image': cannot read {image} ({e.strerror})") from e
+    if not head:
+        raise InputError(f"{where}: field 'image': {image} is empty")
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        w, h = _png_size(head, image, where)
+        _check_pixels(w, h, image, where)
+    elif head[:1] == b"P" and head[1:2] in b"123456":
+        if len(head) < 3 or not (head[2:3].isspace() or head[2:3] == b"#"):
+            if len(head) < 3:
+                raise InputError(
+                    f"{where}: {image} is a truncated {head[:2].decode()} image: its header "
+                    "ends after the magic number"
+                )
+            return  # not netpbm after all; the image library decides
+        w, h, maxval, start = _pnm_header(head, image, where)
+        _check_pixels(w, h, image, where)
+        kind = head[1:2]
+        if kind in b"456":
+            per = {b"4": 0, b"5": 1, b"6": 3}[kind] * (2 if maxval > 255 else 1)
+            need = h * ((w + 7) // 8) if kind == b"4" else w * h * per
+            if size - start < need:
+                raise InputError(
+                    f"{where}: {image} is a truncated P{kind.decode()} image: {w} x {h} pixels "
+                    f"need {need:,} bytes of pixel data, the file has {max(0, size - start):,}"
+                )
+
+
 def _load_channels(
     image: Path, yaml_path: Path
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
-    """(H, W, C) colour channels in [0, 1] and the alpha channel in [0, 1] (None if opaque-only)."""
-    if not image.is_file():
-        raise InputError(f"{yaml_path}: field 'image': file {image} does not exist")
+) -> tuple[npt.NDArray[Any], float, npt.NDArray[Any] | None]:
+    """(H, W, C) colour channels and the alpha channel (None if opaque-only) as the image's own
+    integer samples, with the sample value that means 1.0."""
     try:
-        with Image.open(image) as opened:
-            opened.load()
-            im: Image.Image = opened
-            mode = im.mode
-            if mode == "P":
-                im = im.convert("RGBA" if "transparency" in im.info else "RGB")
+        exists = image.is_file()
+    except (OSError, ValueError):
+        exists = False
+    if not exists:
+        raise InputError(f"{yaml_path}: field 'image': file {image} does not exist")
+    _check_header(image, str(yaml_path))
+    lim = limits.current().max_image_pixels
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            if Image.MAX_IMAGE_PIXELS is not None and lim > Image.MAX_IMAGE_PIXELS:
+                Image.MAX_IMAGE_PIXELS = lim  # our own limit is checked below
+            with Image.open(image) as opened:
+                w, h = opened.size
+                _check_pixels(w, h, image, str(yaml_path))
+                opened.load()
+                im: Image.Image = opened
                 mode = im.mode
-            if mode in ("I;16", "I;16B", "I;16L", "I"):
-                arr = np.asarray(im, dtype=np.float64)
-                maxv = 65535.0 if arr.max(initial=0) > 255 or mode.startswith("I;16") else 255.0
-                return (arr / maxv)[:, :, None], None
-            if mode == "1":
-                im = im.convert("L")
-                mode = "L"
-            if mode == "F":
-                raise InputError(f"{yaml_path}: image {image}: floating-point images are not maps")
-            if mode not in ("L", "LA", "RGB", "RGBA"):
-                im = im.convert("RGBA")
-                mode = "RGBA"
-            arr = np.asarray(im, dtype=np.float64) / 255.0
+                if mode == "P":
+                    im = im.convert("RGBA" if "transparency" in im.info else "RGB")
+                    mode = im.mode
+                if mode in ("I;16", "I;16B", "I;16L", "I"):
+                    arr = np.asarray(im)
+                    big = mode.startswith("I;16") or int(arr.max(initial=0)) > 255
+                    return arr[:, :, None], (65535.0 if big else 255.0), None
+                if mode == "1":
+                    im = im.convert("L")
+                    mode = "L"
+                if mode == "F":
+                    raise InputError(
+                        f"{yaml_path}: image {image}: floating-point images are not maps"
+                    )
+                if mode not in ("L", "LA", "RGB", "RGBA"):
+                    im = im.convert("RGBA")
+                    mode = "RGBA"
+                arr = np.asarray(im)
+    except InputError:
+        raise
     except UnidentifiedImageError as e:
         raise InputError(f"{yaml_path}: field 'image': {image} is not a readable image") from e
-    except OSError as e:
-        raise InputError(f"{yaml_path}: field 'image': cannot read {image}: {e}") from e
+    except Image.DecompressionBombError:
+        raise limits.refuse(
+            f"{yaml_path}: image {image}", math.inf, "max_image_pixels", "pixels"
+        ) from None
+    except MemoryError:
+        raise InputError(f"{yaml_path}: image {image} does not fit in memory") from None
+    except Exception as e:  # the image library raises many kinds for damaged files
+        why = " ".join(str(e).split())[:160] or type(e).__name__
+        raise InputError(
+            f"{yaml_path}: field 'image': cannot decode {image}: it is damaged or truncated ({why})"
+        ) from None
     if arr.ndim == 2:
-        return arr[:, :, None], None
+        return arr[:, :, None], 255.0, None
     if mode == "LA":
-        return arr[:, :, :1], arr[:, :, 1]
+        return arr[:, :, :1], 255.0, arr[:, :, 1]
     if mode == "RGBA":
-        return arr[:, :, :3], arr[:, :, 3]
-    return arr, None
+        return arr[:, :, :3], 255.0, arr[:, :, 3]
+    return arr, 255.0, None
 
 
 def decode_image(
@@ -228,15 +435,22 @@ def read_map(path: str | Path) -> MapFile:
     """Read a map_server YAML and its image into a :class:`MapFile`."""
     p = Path(path)
     params = read_yaml(p)
-    channels, alpha = _load_channels(params["image"], p)
-    img = decode_image(
-        channels,
-        alpha,
-        params["mode"],
-        params["negate"],
-        params["occupied_thresh"],
-        params["free_thresh"],
-    )
+    raw, one, raw_alpha = _load_channels(params["image"], p)
+    h, w = raw.shape[:2]
+    img = np.empty((h, w), dtype=np.int8)
+    # decode in blocks of rows: float temporaries stay small whatever the image size
+    step = max(1, DECODE_BLOCK_PIXELS // max(1, w))
+    for r0 in range(0, h, step):
+        r1 = min(h, r0 + step)
+        img[r0:r1] = decode_image(
+            raw[r0:r1].astype(np.float64) / one,
+            None if raw_alpha is None else raw_alpha[r0:r1].astype(np.float64) / one,
+            params["mode"],
+            params["negate"],
+            params["occupied_thresh"],
+            params["free_thresh"],
+        )
+    del raw, raw_alpha
     data = np.ascontiguousarray(img[::-1])
     h, w = data.shape
     spec = GridSpec(params["resolution"], w, h, params["origin"])
