@@ -29,7 +29,6 @@ max_yaml_bytes            8 MiB           a map, world or config YAML (parsing i
 max_line_bytes            4 MiB           one line of a CARMEN log or relations file
 max_log_bytes             8 GiB           decompressed size of one log (about 5 million scans)
 max_zip_entries           200,000         entries in a pose archive
-max_zip_member_bytes      16 MiB          uncompressed size of one entry read from a zip
 max_zip_total_bytes       1 GiB           uncompressed bytes read from one zip
 max_world_cells           4,000,000       a simulated world's grid at 5 cm (about 100 m x 100 m)
 max_world_objects         100,000         objects, people, changes, edits in a world file
@@ -67,7 +66,6 @@ class Limits:
     max_line_bytes: int = 4 * MiB
     max_log_bytes: int = 8 * GiB
     max_zip_entries: int = 200_000
-    max_zip_member_bytes: int = 16 * MiB
     max_zip_total_bytes: int = 1 * GiB
     max_world_cells: int = 4_000_000
     max_world_objects: int = 100_000

@@ -167,7 +167,7 @@ def test_ply_out_of_range_is_dropped(tmp_path: Path) -> None:
 def test_bad_obj_line_is_named(tmp_path: Path) -> None:
     path = tmp_path / "bad.obj"
     path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 99\nf 1 two 3\n")
-    with pytest.raises(InputError, match=r"bad\.obj:6: bad face index 'two'"):
+    with pytest.raises(InputError, match=r"bad\.obj:6: face index 'two' is not a whole number"):
         load_mesh(path)
 
 
@@ -175,7 +175,7 @@ def test_bad_obj_line_is_named(tmp_path: Path) -> None:
     ("name", "text", "match"),
     [
         ("empty.obj", "", "no triangle mesh|empty"),
-        ("allbad.obj", "v 0 0 0\nv 1 0 0\nf 1 1 2\n", "no valid faces"),
+        ("allbad.obj", "v 0 0 0\nv 1 0 0\nf 1 1 2\n", "no usable face"),
         (
             "cloud.ply",
             "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"

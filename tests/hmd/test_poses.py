@@ -31,7 +31,7 @@ def test_pose_folder_sorted_and_bad_files_counted(tmp_path: Path) -> None:
     np.testing.assert_array_equal(s.stamps, [1.0, 2.0])
     assert s.poses[1, 0, 3] == 2.5
     reasons = dict(s.skipped)
-    assert "could not convert" in reasons["frame-000003.pose.txt"]
+    assert "'-1.#IND' is not a number" in reasons["frame-000003.pose.txt"]
     assert "8 numbers" in reasons["frame-000004.pose.txt"]
     assert "orthonormal" in reasons["frame-000005.pose.txt"]
 

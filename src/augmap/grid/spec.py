@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from augmap import limits
 from augmap.errors import InputError
 
 IntArray = npt.NDArray[np.int64]
@@ -106,8 +107,19 @@ class GridSpec:
         ymin -= margin
         xmax += margin
         ymax += margin
-        w = max(1, math.ceil((xmax - xmin) / resolution - 1e-9))
-        h = max(1, math.ceil((ymax - ymin) / resolution - 1e-9))
+        if not all(math.isfinite(v) for v in (xmin, ymin, xmax, ymax)):
+            raise InputError(f"cannot cover a box with non-finite corners {bbox!r}")
+        if not (math.isfinite(resolution) and resolution > 0):
+            raise InputError(f"resolution must be a positive number, got {resolution!r}")
+        fw = (xmax - xmin) / resolution - 1e-9
+        fh = (ymax - ymin) / resolution - 1e-9
+        what = (
+            f"a grid covering [{xmin:.6g}, {xmax:.6g}] x [{ymin:.6g}, {ymax:.6g}] m at "
+            f"{resolution:g} m"
+        )
+        limits.check_grid(what, max(1.0, math.ceil(fw)), max(1.0, math.ceil(fh)))
+        w = max(1, math.ceil(fw))
+        h = max(1, math.ceil(fh))
         return GridSpec(resolution, w, h, (xmin, ymin, 0.0), frame_id)
 
     @property
@@ -201,6 +213,13 @@ class GridSpec:
             (new_spec, (dx, dy)): old cell (ix, iy) is new cell (ix + dx, iy + dy).
         """
         gx0, gy0, gx1, gy1 = self._grid_bbox(bbox)
+        if not all(math.isfinite(v) for v in (gx0, gy0, gx1, gy1)):
+            raise InputError(f"cannot grow a grid to a box with non-finite corners {bbox!r}")
+        limits.check_grid(
+            f"growing the {self.width} x {self.height} grid to cover {bbox!r}",
+            max(gx1, self.width) - min(gx0, 0) + 1,
+            max(gy1, self.height) - min(gy0, 0) + 1,
+        )
         eps = 1e-6  # a bbox edge exactly on a cell edge must stay inside after rounding
         lo_x = min(0, math.floor(gx0 - eps))
         lo_y = min(0, math.floor(gy0 - eps))

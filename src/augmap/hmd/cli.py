@@ -109,10 +109,15 @@ def project(
         mesh_path, up=up, left_handed=left_handed, transform=transform
     )
     if report.dropped:
+        from augmap.hmd.mesh import drop_summary
+
         typer.echo(
-            f"warning: {mesh_path}: dropped {report.dropped} faces (out of range "
-            f"{report.dropped_out_of_range}, non-finite {report.dropped_nonfinite}, degenerate "
-            f"{report.dropped_degenerate})",
+            f"warning: {mesh_path}: dropped {report.dropped} of "
+            f"{report.faces + report.dropped} faces ("
+            + drop_summary(
+                report.dropped_out_of_range, report.dropped_nonfinite, report.dropped_degenerate
+            )
+            + ")",
             err=True,
         )
     if map_yaml is not None:
@@ -131,14 +136,17 @@ def project(
     if chosen == "rays" and poses is not None:
         series = read_poses(poses)
         skipped = len(series.skipped)
+        first = series.skipped[0] if skipped else ("", "")
         if skipped:
-            first = series.skipped[0]
             typer.echo(
-                f"warning: skipped {skipped} malformed poses ({first[0]}: {first[1]})", err=True
+                f"warning: {poses}: skipped {skipped} malformed pose{'s' if skipped != 1 else ''}"
+                f" (the first, {first[0]}: {first[1]})",
+                err=True,
             )
         series = series.every(every)
         if len(series) == 0:
-            raise InputError(f"{poses}: no usable poses")
+            why = f" (the first skipped, {first[0]}: {first[1]})" if skipped else ""
+            raise InputError(f"{poses}: no usable poses{why}")
         m = np.asarray(report.transform, dtype=np.float64)
         heads = transform_poses(m, series.poses)
         if pose_frame == "optical":

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
@@ -31,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 import trimesh
 
+from augmap import limits
 from augmap.errors import InputError, NotAvailableError
 
 FloatArray = npt.NDArray[np.float64]
@@ -154,33 +156,232 @@ class LoadReport:
 
 
 def _read_geometry(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    """Raw vertices and faces of a mesh file (scenes flattened with their node transforms)."""
+    """Raw vertices and faces of a mesh file (scenes flattened with their node transforms).
+
+    The counts the file declares (PLY/STL/glTF headers, OBJ records) are checked against the
+    mesh limits before the file is parsed, and the parsed arrays again after.
+    """
+    precheck_mesh_file(p)
     try:
-        loaded = trimesh.load(str(p), process=False, force=None)
+        loaded = trimesh.load(str(p), process=False, force=None, skip_materials=True)
+    except MemoryError:
+        raise InputError(f"{p}: the mesh does not fit in memory") from None
+    except RecursionError:
+        raise InputError(f"{p}: cannot read mesh: nested too deeply") from None
     except Exception as e:  # trimesh raises many types for broken files
         if p.suffix.lower() == ".obj":
             # trimesh's OBJ reader fails on out-of-range indices; read strictly to count them
             # (or to name the bad line).
             return _read_obj_strict(p)
-        raise InputError(f"{p}: cannot read mesh: {type(e).__name__}: {e}") from e
+        why = " ".join(str(e).split())[:200]
+        raise InputError(f"{p}: cannot read mesh: {type(e).__name__}: {why}") from e
     if isinstance(loaded, trimesh.Scene):
-        meshes = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
+        try:
+            meshes = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
+        except Exception as e:  # a scene graph that cannot be flattened
+            why = " ".join(str(e).split())[:200]
+            raise InputError(f"{p}: cannot read the mesh's scene: {why}") from e
         if not meshes:
             raise InputError(f"{p}: the scene holds no triangle mesh")
         verts: list[FloatArray] = []
         faces: list[npt.NDArray[np.int64]] = []
         base = 0
         for g in meshes:
-            v = np.asarray(g.vertices, dtype=np.float64)
+            v, f = _arrays(g, p)
             verts.append(v)
-            faces.append(np.asarray(g.faces, dtype=np.int64) + base)
+            faces.append(f + base)
             base += len(v)
+            _check_counts(p, base, sum(len(x) for x in faces))
         return np.concatenate(verts), np.concatenate(faces)
     if not isinstance(loaded, trimesh.Trimesh):
         raise InputError(f"{p}: holds {type(loaded).__name__}, not a triangle mesh (no faces)")
-    v = np.asarray(loaded.vertices, dtype=np.float64).reshape(-1, 3)
-    f = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
+    v, f = _arrays(loaded, p)
+    _check_counts(p, len(v), len(f))
     return v, f
+
+
+def _arrays(g: trimesh.Trimesh, p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    v = np.asarray(g.vertices)
+    f = np.asarray(g.faces)
+    if v.ndim != 2 or v.shape[1] != 3 or (f.size and (f.ndim != 2 or f.shape[1] != 3)):
+        raise InputError(f"{p}: not a 3D triangle mesh (vertices {v.shape}, faces {f.shape})")
+    if not (
+        np.issubdtype(v.dtype, np.number) and (f.size == 0 or np.issubdtype(f.dtype, np.integer))
+    ):
+        raise InputError(f"{p}: not a triangle mesh (vertex type {v.dtype}, face type {f.dtype})")
+    return v.astype(np.float64, copy=False), f.astype(np.int64, copy=False).reshape(-1, 3)
+
+
+def _check_counts(p: Path | str, vertices: int, faces: int, declared: str = "") -> None:
+    lim = limits.current()
+    what = f"{p}: {declared}" if declared else f"{p}: mesh"
+    if vertices > lim.max_mesh_vertices:
+        raise limits.refuse(f"{what} has {vertices:,} vertices", vertices, "max_mesh_vertices")
+    if faces > lim.max_mesh_faces:
+        raise limits.refuse(f"{what} has {faces:,} faces", faces, "max_mesh_faces")
+
+
+_PLY_SIZES = {
+    "char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
+    "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4,
+    "double": 8, "float64": 8,
+}  # fmt: skip
+HEADER_MAX = 1 << 16  # bytes of a PLY header read to find its element counts
+
+
+def precheck_mesh_file(p: Path) -> None:
+    """The element counts a mesh file declares, against the limits and the file's size.
+
+    PLY and binary STL headers, glTF/GLB accessors and OBJ ``v``/``f`` records are read
+    without parsing the geometry, so a few bytes declaring 4 * 10^9 faces are refused before
+    any array is allocated for them. Files that are not what their suffix says are left to
+    the parser (which fails with its own message).
+    """
+    try:
+        size = p.stat().st_size
+        with open(p, "rb") as fh:
+            head = fh.read(HEADER_MAX)
+    except OSError as e:
+        raise InputError(f"{p}: cannot read mesh ({e.strerror})") from e
+    if size == 0:
+        raise InputError(f"{p}: the mesh file is empty")
+    suffix = p.suffix.lower()
+    if head.startswith(b"ply"):
+        _precheck_ply(p, head, size)
+    elif head.startswith(b"glTF"):
+        _precheck_glb(p, size)
+    elif suffix == ".gltf":
+        if size > limits.current().max_text_bytes:
+            raise limits.refuse(f"{p}: glTF file", size, "max_text_bytes", "bytes")
+        _precheck_gltf_json(p, p.read_bytes(), size)
+    elif suffix == ".stl":
+        _precheck_stl(p, head, size)
+    elif suffix == ".obj":
+        _precheck_obj(p)
+
+
+def _precheck_ply(p: Path, head: bytes, size: int) -> None:
+    end = head.find(b"end_header")
+    if end < 0:
+        raise InputError(
+            f"{p}: the PLY header has no end_header line in its first {HEADER_MAX:,} bytes"
+        )
+    text = head[:end].decode("ascii", errors="replace")
+    binary = "binary" in text.split("\n", 2)[1] if "\n" in text else False
+    need = 0
+    elements: list[tuple[str, int, int]] = []  # name, count, min record bytes
+    for raw in text.splitlines():
+        tok = raw.split()
+        if not tok:
+            continue
+        if tok[0] == "element" and len(tok) >= 3:
+            try:
+                n = int(tok[2])
+            except ValueError:
+                raise InputError(
+                    f"{p}: PLY header: element {tok[1]} count {tok[2]!r} is not a whole number"
+                ) from None
+            if n < 0:
+                raise InputError(f"{p}: PLY header: element {tok[1]} count {n} is negative")
+            elements.append((tok[1], n, 0))
+        elif tok[0] == "property" and elements and len(tok) >= 3:
+            name, n, rec = elements[-1]
+            kind = tok[2] if tok[1] == "list" else tok[1]
+            elements[-1] = (name, n, rec + _PLY_SIZES.get(kind, 1))
+    counts = {name: n for name, n, _ in elements}
+    _check_counts(p, counts.get("vertex", 0), counts.get("face", 0), "the PLY header declares it")
+    for name, n, rec in elements:
+        if n > 4 * max(limits.current().max_mesh_vertices, limits.current().max_mesh_faces):
+            raise limits.refuse(f"{p}: PLY element {name}", n, "max_mesh_faces")
+        need += n * (rec if binary else 2)
+    if need > size:
+        raise InputError(
+            f"{p}: truncated PLY: its header declares "
+            f"{', '.join(f'{n:,} {k}' for k, n, _ in elements)} (at least {need:,} bytes), the "
+            f"file has {size:,}"
+        )
+
+
+def _precheck_stl(p: Path, head: bytes, size: int) -> None:
+    if head[:5].lower() == b"solid" and b"facet" in head[:HEADER_MAX]:
+        return _precheck_obj_like(p, (b"facet",), "STL facets")
+    if size < 84:
+        raise InputError(f"{p}: truncated binary STL: {size} bytes, the header alone is 84")
+    (n,) = struct.unpack("<I", head[80:84])
+    _check_counts(p, 3 * n, n, "the STL header declares it")
+    if 84 + 50 * n > size:
+        raise InputError(
+            f"{p}: truncated binary STL: its header declares {n:,} triangles "
+            f"({84 + 50 * n:,} bytes), the file has {size:,}"
+        )
+    return None
+
+
+def _precheck_glb(p: Path, size: int) -> None:
+    with open(p, "rb") as fh:
+        header = fh.read(20)
+        if len(header) < 20:
+            raise InputError(f"{p}: truncated GLB: {len(header)} bytes, the header alone is 20")
+        _magic, _version, _length, jlen, jtype = struct.unpack("<4sIIII", header)
+        if jtype != 0x4E4F534A:  # "JSON"
+            raise InputError(f"{p}: broken GLB: the first chunk is not the JSON chunk")
+        if jlen > size - 20:
+            raise InputError(
+                f"{p}: truncated GLB: its JSON chunk declares {jlen:,} bytes, the file has {size:,}"
+            )
+        if jlen > limits.current().max_text_bytes:
+            raise limits.refuse(f"{p}: GLB JSON chunk", jlen, "max_text_bytes", "bytes")
+        _precheck_gltf_json(p, fh.read(jlen), size)
+
+
+def _precheck_gltf_json(p: Path, data: bytes, size: int) -> None:
+    import json
+
+    try:
+        doc = json.loads(data.decode("utf-8", errors="replace"))
+    except (ValueError, RecursionError) as e:
+        raise InputError(
+            f"{p}: the glTF JSON is not valid: {' '.join(str(e).split())[:120]}"
+        ) from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{p}: the glTF JSON is not an object")
+    acc = doc.get("accessors", [])
+    if not isinstance(acc, list):
+        raise InputError(f"{p}: glTF 'accessors' is not a list")
+    lim = limits.current()
+    cap = 3 * max(lim.max_mesh_vertices, lim.max_mesh_faces)
+    total = 0
+    for i, a in enumerate(acc):
+        n = a.get("count", 0) if isinstance(a, dict) else 0
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise InputError(f"{p}: glTF accessors[{i}].count is {n!r}, not a count")
+        total += n
+        if n > cap or total > 4 * cap:
+            raise limits.refuse(
+                f"{p}: glTF accessors[{i}] ({n:,} elements)", n, "max_mesh_vertices"
+            )
+
+
+def _precheck_obj(p: Path) -> None:
+    _precheck_obj_like(p, (b"v", b"f"), "OBJ records")
+
+
+def _precheck_obj_like(p: Path, keys: tuple[bytes, ...], what: str) -> None:
+    """Count lines starting with each key (chunked, no parse) against the mesh limits."""
+    patterns = {k: (b"\n" + k + b" ", b"\n" + k + b"\t") for k in keys}
+    keep = max(len(k) for k in keys) + 1  # a pattern is one byte longer than what is kept
+    counts = dict.fromkeys(keys, 0)
+    overlap = b"\n"
+    with open(p, "rb") as fh:
+        while chunk := fh.read(1 << 22):
+            buf = overlap + chunk
+            for k, pats in patterns.items():
+                counts[k] += buf.count(pats[0]) + buf.count(pats[1])
+            overlap = buf[-keep:]
+    if what == "STL facets":
+        _check_counts(p, 3 * counts[b"facet"], counts[b"facet"], "it")
+    else:
+        _check_counts(p, counts[b"v"], counts[b"f"], "it")
 
 
 def _read_obj_strict(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
@@ -190,6 +391,10 @@ def _read_obj_strict(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     """
     verts: list[tuple[float, float, float]] = []
     faces: list[tuple[int, int, int]] = []
+    lim = limits.current()
+    size = p.stat().st_size
+    if size > lim.max_text_bytes:
+        raise limits.refuse(f"{p}: OBJ file", size, "max_text_bytes", "bytes")
     text = p.read_text(encoding="utf-8", errors="replace")
     for lineno, raw in enumerate(text.splitlines(), 1):
         parts = raw.split("#", 1)[0].split()
@@ -197,24 +402,36 @@ def _read_obj_strict(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
             continue
         if parts[0] == "v":
             if len(parts) < 4:
-                raise InputError(f"{p}:{lineno}: vertex needs 3 coordinates: {raw.strip()!r}")
+                raise InputError(
+                    f"{p}:{lineno}: a vertex needs 3 coordinates: {raw.strip()[:80]!r}"
+                )
             try:
                 verts.append((float(parts[1]), float(parts[2]), float(parts[3])))
             except ValueError:
-                raise InputError(f"{p}:{lineno}: bad vertex coordinate: {raw.strip()!r}") from None
+                raise InputError(
+                    f"{p}:{lineno}: a vertex coordinate is not a number: {raw.strip()[:80]!r}"
+                ) from None
         elif parts[0] == "f":
             if len(parts) < 4:
-                raise InputError(f"{p}:{lineno}: face needs >= 3 vertices: {raw.strip()!r}")
+                raise InputError(f"{p}:{lineno}: a face needs >= 3 vertices: {raw.strip()[:80]!r}")
             idx: list[int] = []
             for tok in parts[1:]:
                 try:
                     k = int(tok.split("/", 1)[0])
                 except ValueError:
-                    raise InputError(f"{p}:{lineno}: bad face index {tok!r}") from None
-                # OBJ is 1-based; negative indices count back from the latest vertex.
-                idx.append(k - 1 if k > 0 else (len(verts) + k if k < 0 else -1))
+                    raise InputError(
+                        f"{p}:{lineno}: face index {tok[:40]!r} is not a whole number"
+                    ) from None
+                # OBJ is 1-based; negative indices count back from the latest vertex; an index
+                # beyond any vertex count stays out of range (-1), to be counted and dropped.
+                if abs(k) > len(verts):
+                    idx.append(-1)
+                else:
+                    idx.append(k - 1 if k > 0 else (len(verts) + k if k < 0 else -1))
             for j in range(1, len(idx) - 1):
                 faces.append((idx[0], idx[j], idx[j + 1]))
+        if len(verts) > lim.max_mesh_vertices or len(faces) > lim.max_mesh_faces:
+            _check_counts(p, len(verts), len(faces))
     v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     return v, f
@@ -238,7 +455,13 @@ def clean_mesh(
     in_range = ((f >= 0) & (f < len(v))).all(axis=1)
     n_range = int((~in_range).sum())
     f = f[in_range]
-    finite_v: npt.NDArray[np.bool_] = np.asarray(np.isfinite(v).all(axis=1))
+    # a vertex beyond max_coordinate_m is as unusable as a NaN one (and would ask for a grid of
+    # astronomical size): its faces are dropped and counted as non-finite
+    lim = limits.current().max_coordinate_m
+    with np.errstate(invalid="ignore"):
+        finite_v: npt.NDArray[np.bool_] = np.asarray(
+            (np.isfinite(v) & (np.abs(v) <= lim)).all(axis=1)
+        )
     finite_f = np.asarray(finite_v[f].all(axis=1)) if len(f) else np.zeros(0, dtype=bool)
     n_nonfinite = int((~finite_f).sum())
     f = f[finite_f]
@@ -254,8 +477,8 @@ def clean_mesh(
     f = f[good]
     if len(f) == 0:
         raise InputError(
-            f"{where}: no valid faces remain (out of range {n_range}, non-finite {n_nonfinite}, "
-            f"degenerate {n_degen})"
+            f"{where}: no usable face among {n_range + n_nonfinite + n_degen}: "
+            f"{drop_summary(n_range, n_nonfinite, n_degen)}"
         )
     # Non-finite vertices no face uses would poison bounds: replace them by a used vertex.
     if not finite_v.all():
@@ -271,6 +494,21 @@ def clean_mesh(
         dropped_degenerate=n_degen,
     )
     return mesh, report
+
+
+def drop_summary(out_of_range: int, nonfinite: int, degenerate: int) -> str:
+    """What was wrong with dropped faces, as a phrase."""
+    parts = []
+    if out_of_range:
+        parts.append(f"{out_of_range} with a vertex index beyond the vertex list")
+    if nonfinite:
+        parts.append(
+            f"{nonfinite} with a vertex that is not finite or lies beyond "
+            f"+-{limits.current().max_coordinate_m:g} m (max_coordinate_m)"
+        )
+    if degenerate:
+        parts.append(f"{degenerate} without area (repeated or collinear vertices)")
+    return ", ".join(parts) or "none"
 
 
 def transform_mesh(mesh: trimesh.Trimesh, transform: npt.ArrayLike) -> trimesh.Trimesh:
@@ -598,18 +836,22 @@ def estimate_floor_z(
     height of that bin and its neighbours.
     """
     tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area2 = np.linalg.norm(n, axis=1)
-    nz = np.divide(n[:, 2], area2, out=np.zeros(len(n)), where=area2 > 0)
-    up = nz >= min_normal_z
+    with np.errstate(invalid="ignore", over="ignore"):
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area2 = np.linalg.norm(n, axis=1)
+        ok = np.isfinite(area2) & (area2 > 0)
+        nz = np.divide(n[:, 2], area2, out=np.zeros(len(n)), where=ok)
+    up = ok & (nz >= min_normal_z)
     if not up.any():
         raise InputError("cannot find a floor: the mesh has no up-facing surface")
     z = tri[up, :, 2].mean(axis=1)
     w = area2[up]
     lo = float(z.min())
     idx = np.floor((z - lo) / bin_m).astype(np.int64)
-    hist = np.bincount(idx, weights=w)
-    strong = np.flatnonzero(hist >= lowest_share * hist.max())
+    # occupied bins only (a mesh spanning kilometres must not allocate a bin per 2 cm)
+    bins, inverse = np.unique(idx, return_inverse=True)
+    hist = np.bincount(inverse.reshape(-1), weights=w)
+    strong = bins[hist >= lowest_share * hist.max()]
     b = int(strong[0])
     sel = np.abs(idx - b) <= 1
     return float(np.average(z[sel], weights=w[sel]))

@@ -9,19 +9,25 @@ failures are written as ``-1.#IND``).
 
 from __future__ import annotations
 
+import lzma
 import math
+import struct
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
+from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import pose3_matrix
+from augmap.streams import iter_lines
 
 FloatArray = npt.NDArray[np.float64]
 POSE_SUFFIX = ".pose.txt"
+MAX_POSES = 10_000_000  # poses of one TUM file (a day at 100 Hz)
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,11 +75,25 @@ def parse_matrix_text(text: str) -> FloatArray:
     toks = text.split()
     if len(toks) != 16:
         raise ValueError(f"{len(toks)} numbers, expected 16")
-    vals = np.array([float(t) for t in toks], dtype=np.float64).reshape(4, 4)
+    try:
+        vals = np.array([float(t) for t in toks], dtype=np.float64).reshape(4, 4)
+    except ValueError:
+        bad = next(t for t in toks if not _is_float(t))
+        raise ValueError(f"{bad[:40]!r} is not a number") from None
     why = check_rigid(vals)
     if why is not None:
         raise ValueError(why)
+    if np.abs(vals[:3, 3]).max() > limits.current().max_coordinate_m:
+        raise ValueError(f"the position lies beyond +-{limits.current().max_coordinate_m:g} m")
     return vals
+
+
+def _is_float(t: str) -> bool:
+    try:
+        float(t)
+    except ValueError:
+        return False
+    return True
 
 
 def _stem_index(name: str) -> float:
@@ -100,28 +120,130 @@ def _from_named_texts(items: list[tuple[str, str]]) -> PoseSeries:
     return PoseSeries(names, np.asarray(stamps, dtype=np.float64), arr, skipped)
 
 
+POSE_FILE_MAX_BYTES = 1 << 16  # a 4x4 matrix as text is < 1 KB; a larger "pose" is not one
+
+
+def _zip_entry_count(p: Path) -> int | None:
+    """Entries the end-of-central-directory record declares (zip64 too), read before
+    :mod:`zipfile` builds one object per entry; None when the record is not found."""
+    try:
+        with open(p, "rb") as f:
+            size = f.seek(0, 2)
+            f.seek(max(0, size - (1 << 16) - 22))
+            tail = f.read()
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror})") from e
+    k = tail.rfind(b"PK\x05\x06")
+    if k < 0 or len(tail) < k + 22:
+        return None
+    (n,) = struct.unpack("<H", tail[k + 10 : k + 12])
+    if n == 0xFFFF:
+        z = tail.rfind(b"PK\x06\x06", 0, k)
+        if z >= 0 and len(tail) >= z + 56:
+            (n,) = struct.unpack("<Q", tail[z + 32 : z + 40])
+    return int(n)
+
+
+def _zip_why(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    if isinstance(e, NotImplementedError):
+        return f"uses a zip feature that is not supported ({text})"
+    if isinstance(e, RuntimeError) and "encrypted" in text:
+        return "is encrypted (password protected)"
+    if isinstance(e, EOFError):
+        return "has compressed data that ends early (truncated archive)"
+    if isinstance(e, zipfile.BadZipFile) and "CRC" in text:
+        return "has data that does not match its CRC-32 checksum"
+    if isinstance(e, zipfile.BadZipFile):
+        return f"has a damaged local header ({text})"
+    if isinstance(e, OSError) and e.errno is not None:
+        return "points outside the file (damaged zip directory)"
+    if isinstance(e, zlib.error):
+        text = text.split(":", 1)[-1].strip()
+    return f"has damaged compressed data ({text or type(e).__name__})"
+
+
+def _read_zip(p: Path) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+    """(name, text) of the ``*.pose.txt`` entries of a zip, and (name, reason) of entries too
+    large to be a pose. An entry that cannot be read (encrypted, unsupported method, damaged
+    data) is an error naming it."""
+    lim = limits.current()
+    n = _zip_entry_count(p)
+    if n is not None and n > lim.max_zip_entries:
+        raise limits.refuse(f"{p}: zip with {n:,} entries", n, "max_zip_entries")
+    items: list[tuple[str, str]] = []
+    bad: list[tuple[str, str]] = []
+    total = 0
+    try:
+        z = zipfile.ZipFile(p)
+    except zipfile.BadZipFile as e:
+        raise InputError(f"{p}: not a readable zip ({e})") from None
+    except UnicodeDecodeError as e:
+        raise InputError(
+            f"{p}: not a readable zip: an entry name is not valid UTF-8 ({e.reason})"
+        ) from None
+    except NotImplementedError as e:
+        raise InputError(f"{p}: the zip uses a feature that is not supported ({e})") from None
+    except (OSError, EOFError, ValueError, struct.error, IndexError) as e:
+        raise InputError(
+            f"{p}: not a readable zip: its directory is damaged ({type(e).__name__}: {e})"
+        ) from None
+    with z:
+        infos = z.infolist()
+        if len(infos) > lim.max_zip_entries:
+            raise limits.refuse(
+                f"{p}: zip with {len(infos):,} entries", len(infos), "max_zip_entries"
+            )
+        for info in infos:
+            if not info.filename.endswith(POSE_SUFFIX) or info.is_dir():
+                continue
+            name = Path(info.filename).name
+            if info.file_size > POSE_FILE_MAX_BYTES:
+                bad.append((name, f"{info.file_size:,} bytes: too large to be a 4x4 pose"))
+                continue
+            try:
+                with z.open(info) as f:
+                    data = f.read(POSE_FILE_MAX_BYTES + 1)
+            except (zipfile.BadZipFile, NotImplementedError, RuntimeError, OSError, EOFError,
+                    ValueError, zlib.error, lzma.LZMAError, struct.error) as e:  # fmt: skip
+                # a damaged archive is an error (unlike a malformed matrix inside a good one)
+                raise InputError(f"{p}: entry {info.filename!r} {_zip_why(e)}") from None
+            if len(data) > POSE_FILE_MAX_BYTES:
+                bad.append((name, "more data than its header says: too large to be a 4x4 pose"))
+                continue
+            total += len(data)
+            if total > lim.max_zip_total_bytes:
+                raise limits.refuse(
+                    f"{p}: data read from the zip", total, "max_zip_total_bytes", "bytes"
+                )
+            items.append((name, data.decode("utf-8", errors="replace")))
+    return items, bad
+
+
 def read_pose_dir(path: str | Path) -> PoseSeries:
     """All ``*.pose.txt`` in a folder or a ``.zip``, sorted by name; bad files skipped."""
     p = Path(path)
     items: list[tuple[str, str]] = []
+    bad: list[tuple[str, str]] = []
     if p.is_dir():
         for f in p.iterdir():
             if f.name.endswith(POSE_SUFFIX) and f.is_file():
-                items.append((f.name, f.read_text(encoding="utf-8", errors="replace")))
+                try:
+                    size = f.stat().st_size
+                    if size > POSE_FILE_MAX_BYTES:
+                        bad.append((f.name, f"{size:,} bytes: too large to be a 4x4 pose"))
+                        continue
+                    items.append((f.name, f.read_bytes().decode("utf-8", errors="replace")))
+                except OSError as e:
+                    bad.append((f.name, f"cannot be read ({e.strerror})"))
     elif p.is_file() and p.suffix.lower() == ".zip":
-        try:
-            with zipfile.ZipFile(p) as z:
-                for info in z.infolist():
-                    if info.filename.endswith(POSE_SUFFIX) and not info.is_dir():
-                        text = z.read(info).decode("utf-8", errors="replace")
-                        items.append((Path(info.filename).name, text))
-        except zipfile.BadZipFile as e:
-            raise InputError(f"{p}: not a readable zip: {e}") from e
+        items, bad = _read_zip(p)
     else:
         raise InputError(f"{p}: not a folder or .zip of {POSE_SUFFIX} files")
-    if not items:
+    if not items and not bad:
         raise InputError(f"{p}: holds no {POSE_SUFFIX} files")
-    return _from_named_texts(items)
+    series = _from_named_texts(items)
+    return PoseSeries(series.names, series.stamps, series.poses, sorted(bad) + series.skipped)
 
 
 def read_tum(path: str | Path) -> PoseSeries:
@@ -133,11 +255,15 @@ def read_tum(path: str | Path) -> PoseSeries:
     stamps: list[float] = []
     poses: list[FloatArray] = []
     skipped: list[tuple[str, str]] = []
-    for lineno, raw in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+    lim = limits.current().max_coordinate_m
+    for lineno, raw in iter_lines(p):
+        label = f"{p.name}:{lineno}"
+        if raw is None:
+            skipped.append((label, "the line is too long to be a pose"))
+            continue
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
-        label = f"{p.name}:{lineno}"
         toks = line.replace(",", " ").split()
         if len(toks) != 8:
             skipped.append((label, f"{len(toks)} fields, expected 8 (t x y z qx qy qz qw)"))
@@ -145,10 +271,13 @@ def read_tum(path: str | Path) -> PoseSeries:
         try:
             vals = [float(t) for t in toks]
         except ValueError:
-            skipped.append((label, f"not a number in {line!r}"))
+            skipped.append((label, f"not a number in {line[:80]!r}"))
             continue
         if not all(math.isfinite(v) for v in vals):
-            skipped.append((label, "non-finite values"))
+            skipped.append((label, "a value is not finite"))
+            continue
+        if max(abs(v) for v in vals[1:4]) > lim:
+            skipped.append((label, f"the position lies beyond +-{lim:g} m (max_coordinate_m)"))
             continue
         q = np.asarray(vals[4:8])
         if abs(float(np.linalg.norm(q)) - 1.0) > 1e-2:
@@ -157,6 +286,8 @@ def read_tum(path: str | Path) -> PoseSeries:
         names.append(label)
         stamps.append(vals[0])
         poses.append(pose3_matrix(vals[1:4], q))
+        if len(names) + len(skipped) > MAX_POSES:
+            raise InputError(f"{p}: more than {MAX_POSES:,} poses")
     if not names and not skipped:
         raise InputError(f"{p}: holds no poses")
     arr = np.stack(poses) if poses else np.zeros((0, 4, 4))

@@ -7,6 +7,7 @@ robot map's spec (with ``--map``) or a spec covering the mesh.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -67,10 +68,14 @@ def grid_for_mesh(
     mesh: trimesh.Trimesh, resolution: float, margin: float | None = None
 ) -> GridSpec:
     """An axis-aligned spec covering the mesh's footprint (+ 2 cells unless ``margin``)."""
-    if not (resolution > 0):
-        raise InputError(f"resolution must be > 0, got {resolution!r}")
+    if not (math.isfinite(resolution) and resolution > 0):
+        raise InputError(f"resolution must be a positive number of metres, got {resolution!r}")
     m = 2 * resolution if margin is None else margin
-    return GridSpec.covering(mesh_bounds_xy(mesh), resolution, margin=m)
+    try:
+        return GridSpec.covering(mesh_bounds_xy(mesh), resolution, margin=m)
+    except InputError as e:
+        name = mesh.metadata.get("file_name")
+        raise type(e)(f"{name}: the mesh's footprint needs {e}" if name else str(e)) from None
 
 
 def project_mesh(

@@ -24,7 +24,7 @@ import numpy.typing as npt
 from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2, quat_to_yaw, wrap_angles, yaw_to_quat
-from augmap.slam.logs import iter_lines
+from augmap.streams import iter_lines
 
 F64Array = npt.NDArray[np.float64]
 

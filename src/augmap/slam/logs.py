@@ -28,11 +28,10 @@ import bz2
 import gzip
 import io
 import math
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, overload
+from typing import IO, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +39,7 @@ import numpy.typing as npt
 from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2
+from augmap.streams import CorruptStreamError, compression_of, iter_lines
 
 F32Array = npt.NDArray[np.float32]
 
@@ -143,208 +143,13 @@ class CarmenLog:
         return float(ts.max() - ts.min())
 
 
-COMPRESSED_CHUNK = 1 << 16  # compressed bytes fed to the decompressor at a time
-
-
-class CorruptStreamError(InputError):
-    """A compressed (or plain) log that cannot be read to its end.
-
-    Attributes:
-        path: the file.
-        offset: byte offset in the file where the damage was found (the end of the data read
-            when the decompressor failed; the file size for a truncated stream).
-        line: the number of complete lines read before it.
-        reason: what is wrong, as a sentence fragment.
-    """
-
-    def __init__(self, path: Path, kind: str, offset: int, line: int, reason: str) -> None:
-        self.path = path
-        self.kind = kind
-        self.offset = offset
-        self.line = line
-        self.reason = reason
-        what = f"corrupt or truncated {kind}" if kind else "unreadable file"
-        where = f"after {line:,} complete lines" if line else "before the first complete line"
-        super().__init__(f"{path}: {what} at byte {offset:,}: {reason} ({where})")
-
-
-def _magic_kind(path: Path) -> str:
-    try:
-        with open(path, "rb") as f:
-            magic = f.read(3)
-    except OSError as e:
-        raise InputError(f"{path}: cannot read ({e.strerror})") from None
-    if magic[:2] == b"\x1f\x8b":
-        return ".gz"
-    if magic == b"BZh":
-        return ".bz2"
-    return ""
-
-
-def _raw_chunks(path: Path, kind: str) -> Iterator[tuple[bytes, int]]:
-    """Decompressed chunks of a plain, gzip or bzip2 file with the file offset reached.
-
-    Concatenated gzip members and bzip2 streams are read one after the other, as ``gzip`` and
-    ``bz2`` do. Raises ``_StreamBreakError`` at the offset where decompression failed.
-    """
-    try:
-        f = open(path, "rb")  # noqa: SIM115 - closed in the finally below
-    except OSError as e:
-        raise _StreamBreakError(0, f"cannot read the file ({e.strerror})") from None
-    try:
-        offset = 0
-        if not kind:
-            while True:
-                try:
-                    data = f.read(COMPRESSED_CHUNK)
-                except OSError as e:
-                    raise _StreamBreakError(offset, f"read error: {e.strerror}") from None
-                if not data:
-                    return
-                offset += len(data)
-                yield data, offset
-        dec: Any = _decompressor(kind)
-        started = False  # the current member/stream has consumed input
-        while True:
-            try:
-                data = f.read(COMPRESSED_CHUNK)
-            except OSError as e:
-                raise _StreamBreakError(offset, f"read error: {e.strerror}") from None
-            if not data:
-                if started and not dec.eof:
-                    raise _StreamBreakError(offset, "the file ends before the end-of-stream marker")
-                return
-            offset += len(data)
-            while data:
-                try:
-                    out = dec.decompress(data)
-                except (OSError, EOFError, ValueError, zlib.error) as e:
-                    raise _StreamBreakError(offset, _why(e)) from None
-                started = True
-                if out:
-                    yield out, offset
-                if not dec.eof:
-                    break
-                rest = dec.unused_data
-                if not rest:
-                    started = False
-                    dec = _decompressor(kind)
-                    break
-                if kind == ".gz" and not rest.strip(b"\x00"):
-                    return  # zero padding after the last member, as gzip allows
-                if not rest.startswith(b"\x1f\x8b" if kind == ".gz" else b"BZh"):
-                    raise _StreamBreakError(
-                        offset - len(rest), "data after the end of the compressed stream"
-                    )
-                dec = _decompressor(kind)
-                data = rest
-    finally:
-        f.close()
-
-
-class _StreamBreakError(Exception):
-    def __init__(self, offset: int, reason: str) -> None:
-        super().__init__(offset, reason)
-        self.offset = offset
-        self.reason = reason
-
-
-def _decompressor(kind: str) -> Any:
-    if kind == ".gz":
-        return zlib.decompressobj(wbits=31)  # gzip header and trailer (CRC32, size) checked
-    return bz2.BZ2Decompressor()
-
-
-def _why(e: BaseException) -> str:
-    text = str(e)
-    if isinstance(e, zlib.error):
-        # "Error -3 while decompressing data: invalid code lengths set" -> the cause
-        text = text.split(":", 1)[-1].strip() or "invalid compressed data"
-        if "incorrect data check" in text:
-            return "the data does not match its CRC checksum"
-        if "incorrect length check" in text:
-            return "the data does not match its recorded length"
-        if "incorrect header check" in text or "unknown compression method" in text:
-            return f"not a valid gzip header: {text}"
-        return f"invalid compressed data: {text}"
-    if text == "Invalid data stream":
-        return "invalid compressed data"
-    return text or type(e).__name__
-
-
-def iter_lines(
-    path: str | Path, max_line_bytes: int | None = None
-) -> Iterator[tuple[int, str | None]]:
-    """``(line number, text)`` of a plain, .gz or .bz2 text file, streamed.
-
-    Text is UTF-8 with undecodable bytes replaced; ``\\n``, ``\\r\\n`` and ``\\r`` end lines. A line
-    longer than ``max_line_bytes`` (default: the ``max_line_bytes`` limit) is yielded as
-    ``None`` without its text, so a reader can count it as malformed instead of holding it.
-
-    Raises:
-        CorruptStreamError: the file cannot be read or decompressed to its end; the lines before
-            the damage have been yielded (a line cut by the damage is not).
-        LimitError: the decompressed text exceeds the ``max_log_bytes`` limit.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such file")
-    lim = limits.current()
-    max_line = lim.max_line_bytes if max_line_bytes is None else max_line_bytes
-    kind = _magic_kind(p)
-    lineno = 0
-    pending: list[bytes] = []
-    pending_len = 0
-    overlong = False
-    carry_cr = False
-    total = 0
-    try:
-        for chunk, _offset in _raw_chunks(p, kind):
-            total += len(chunk)
-            if total > lim.max_log_bytes:
-                raise limits.refuse(
-                    f"{p}: decompressed text", total, "max_log_bytes", "bytes"
-                ) from None
-            if carry_cr:
-                chunk = b"\r" + chunk
-                carry_cr = False
-            if b"\r" in chunk:
-                if chunk.endswith(b"\r"):
-                    chunk = chunk[:-1]
-                    carry_cr = True
-                chunk = chunk.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-            parts = chunk.split(b"\n")
-            for part in parts[:-1]:
-                lineno += 1
-                if overlong or pending_len + len(part) > max_line:
-                    yield lineno, None
-                elif pending:
-                    pending.append(part)
-                    yield lineno, b"".join(pending).decode("utf-8", errors="replace")
-                else:
-                    yield lineno, part.decode("utf-8", errors="replace")
-                pending, pending_len, overlong = [], 0, False
-            last = parts[-1]
-            if last and not overlong:
-                pending_len += len(last)
-                if pending_len > max_line:
-                    pending, overlong = [], True
-                else:
-                    pending.append(last)
-    except _StreamBreakError as e:
-        raise CorruptStreamError(p, kind, e.offset, lineno, e.reason) from None
-    if pending or overlong or carry_cr:
-        lineno += 1
-        yield lineno, None if overlong else b"".join(pending).decode("utf-8", errors="replace")
-
-
 def open_text(path: str | Path) -> IO[str]:
     """Open a text file, decompressing gzip or bzip2 by their magic bytes (whole-file reads;
     prefer :func:`iter_lines`, whose errors name the byte where a stream is damaged)."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: no such file")
-    kind = _magic_kind(p)
+    kind = compression_of(p)
     if kind == ".gz":
         return io.TextIOWrapper(gzip.open(p, "rb"), encoding="utf-8", errors="replace")
     if kind == ".bz2":
