@@ -291,6 +291,14 @@ def _png_size(head: bytes, image: Path, where: str) -> tuple[int, int]:
     return w, h
 
 
+def _raise_pil_limit() -> None:
+    """The image library refuses images above its own pixel budget; ours (checked from the
+    header first) governs, so its budget is raised to ours when ours is larger."""
+    lim = limits.current().max_image_pixels
+    if Image.MAX_IMAGE_PIXELS is not None and lim > Image.MAX_IMAGE_PIXELS:
+        Image.MAX_IMAGE_PIXELS = lim
+
+
 def _check_pixels(w: int, h: int, image: Path, where: str) -> None:
     if w * h > limits.current().max_image_pixels:
         raise limits.refuse(
@@ -298,9 +306,10 @@ def _check_pixels(w: int, h: int, image: Path, where: str) -> None:
         )
 
 
-def _check_header(image: Path, where: str) -> None:
-    """Dimensions from the PNG / netpbm header checked against the pixel limit (and netpbm
-    binary data against the file size) before any pixel is decoded."""
+def check_image_header(image: Path, where: str) -> None:
+    """Dimensions from the PNG / netpbm header checked against the ``max_image_pixels`` limit
+    (and netpbm binary data against the file size) before any pixel is decoded; other formats
+    by the image library's header-only open. ``where`` starts every message."""
     try:
         with open(image, "rb") as f:
             head = f.read(PNM_HEADER_MAX)
@@ -331,6 +340,18 @@ def _check_header(image: Path, where: str) -> None:
                     f"{where}: {image} is a truncated P{kind.decode()} image: {w} x {h} pixels "
                     f"need {need:,} bytes of pixel data, the file has {max(0, size - start):,}"
                 )
+    else:
+        _raise_pil_limit()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                with Image.open(image) as im:  # reads the header only
+                    w, h = im.size
+        except Image.DecompressionBombError:
+            raise limits.refuse(f"{where}: image {image}", math.inf, "max_image_pixels") from None
+        except Exception:  # not an image the library knows: the caller's decoder decides
+            return
+        _check_pixels(w, h, image, where)
 
 
 def _load_channels(
@@ -344,13 +365,11 @@ def _load_channels(
         exists = False
     if not exists:
         raise InputError(f"{yaml_path}: field 'image': file {image} does not exist")
-    _check_header(image, str(yaml_path))
-    lim = limits.current().max_image_pixels
+    check_image_header(image, str(yaml_path))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-            if Image.MAX_IMAGE_PIXELS is not None and lim > Image.MAX_IMAGE_PIXELS:
-                Image.MAX_IMAGE_PIXELS = lim  # our own limit is checked below
+            _raise_pil_limit()
             with Image.open(image) as opened:
                 w, h = opened.size
                 _check_pixels(w, h, image, str(yaml_path))

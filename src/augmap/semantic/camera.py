@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from augmap import limits
 from augmap.errors import InputError
 
 F32Array = npt.NDArray[np.float32]
@@ -60,9 +61,18 @@ class Intrinsics:
             object.__setattr__(self, name, v)
         for name in ("width", "height"):
             v = getattr(self, name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise InputError(f"intrinsics field {name} must be a positive integer, got {v!r}")
             if int(v) != v or int(v) <= 0:
                 raise InputError(f"intrinsics field {name} must be a positive integer, got {v!r}")
             object.__setattr__(self, name, int(v))
+        if self.width * self.height > limits.current().max_image_pixels:
+            raise limits.refuse(
+                f"intrinsics of a {self.width:,} x {self.height:,} camera",
+                self.width * self.height,
+                "max_image_pixels",
+                "pixels",
+            )
 
     # -- construction -----------------------------------------------------------------------------
     @staticmethod
@@ -107,14 +117,20 @@ class Intrinsics:
         p = Path(path)
         if not p.is_file():
             raise InputError(f"{p}: intrinsics file does not exist")
-        text = p.read_text(encoding="utf-8", errors="replace")
+        size = p.stat().st_size
+        if size > INTRINSICS_MAX_BYTES:
+            raise InputError(f"{p}: {size:,} bytes, too large to be an intrinsics file")
+        text = p.read_bytes().decode("utf-8", errors="replace")
         if p.suffix.lower() in (".json", ".yaml", ".yml"):
             import yaml
 
             try:
                 doc = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
             except (ValueError, yaml.YAMLError) as e:
-                raise InputError(f"{p}: cannot parse intrinsics: {e}") from e
+                why = " ".join(str(e).split())
+                raise InputError(f"{p}: cannot parse intrinsics: {why}") from e
+            except RecursionError:
+                raise InputError(f"{p}: cannot parse intrinsics: nested too deeply") from None
             if not isinstance(doc, dict):
                 raise InputError(f"{p}: intrinsics must be a mapping, got {type(doc).__name__}")
             return _intrinsics_from_mapping(doc, p, width, height)
@@ -185,6 +201,9 @@ class Intrinsics:
         }
 
 
+INTRINSICS_MAX_BYTES = 1 << 20  # a camera_info YAML is a few KB
+
+
 def _intrinsics_from_mapping(doc: dict[str, Any], p: Path, width: int, height: int) -> Intrinsics:
     w = doc.get("width", doc.get("image_width", width))
     h = doc.get("height", doc.get("image_height", height))
@@ -212,10 +231,10 @@ def _intrinsics_from_mapping(doc: dict[str, Any], p: Path, width: int, height: i
             int(w),
             int(h),
         )
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
         if isinstance(e, InputError):
-            raise
-        raise InputError(f"{p}: bad intrinsics value: {e}") from e
+            raise InputError(f"{p}: {e}") from None
+        raise InputError(f"{p}: an intrinsics value is not a number ({e})") from e
 
 
 # -------------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.errors import InputError
+from augmap.grid.mapio import check_image_header
 from augmap.grid.spec import GridSpec
 from augmap.semantic.camera import Intrinsics, depth_from_millimetres
 from augmap.semantic.fusion import FusionParams, SemanticFusion
@@ -43,13 +44,26 @@ class FrameFiles:
     color: Path | None
 
 
+SMALL_TEXT_MAX_BYTES = 1 << 16  # a matrix or vector file is < 1 KB; larger is not one
+
+
+def _small_text(p: Path, what: str) -> str:
+    try:
+        size = p.stat().st_size
+        if size > SMALL_TEXT_MAX_BYTES:
+            raise InputError(f"{p}: {size:,} bytes, too large to be a {what} file")
+        return p.read_bytes().decode("utf-8", errors="replace")
+    except OSError as e:
+        raise InputError(f"{p}: cannot read the {what} file ({e.strerror})") from e
+
+
 def read_matrix(path: str | Path, rows: int = 4, cols: int = 4, what: str = "matrix") -> FloatArray:
     """A whitespace-separated numeric matrix; errors name the file, line and value."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: {what} file does not exist")
     vals: list[list[float]] = []
-    for lineno, line in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+    for lineno, line in enumerate(_small_text(p, what).splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -96,7 +110,7 @@ def read_gravity(path: str | Path) -> FloatArray:
     if not p.is_file():
         raise InputError(f"{p}: gravity file does not exist")
     try:
-        g = np.asarray([float(v) for v in p.read_text().replace(",", " ").split()])
+        g = np.asarray([float(v) for v in _small_text(p, "gravity").replace(",", " ").split()])
     except ValueError as e:
         raise InputError(f"{p}: gravity direction must be 3 numbers: {e}") from e
     n = float(np.linalg.norm(g)) if g.size == 3 else 0.0
@@ -207,6 +221,7 @@ def read_depth(
     import cv2
 
     p = Path(path)
+    check_image_header(p, str(p))
     raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise InputError(f"{p}: cannot read depth image")
@@ -221,6 +236,7 @@ def read_color(path: str | Path) -> npt.NDArray[np.uint8]:
     """A colour image as RGB uint8."""
     import cv2
 
+    check_image_header(Path(path), str(path))
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise InputError(f"{path}: cannot read colour image")

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2, quat_to_yaw
 from augmap.slam.logs import ScanRecord
@@ -146,6 +147,35 @@ class _StaticTree:
         return None
 
 
+MAX_BEAMS = 100_000  # readings of one scan, as for CARMEN logs
+
+
+def _check_scan(p: Path, topic: str, i: int, msg: Any, t: float) -> None:
+    """A LaserScan's geometry is finite and plausible (what SLAM relies on), else InputError
+    naming the bag, topic and scan."""
+    where = f"{p}: {topic} scan {i}"
+    for name in ("angle_min", "angle_increment"):
+        v = float(getattr(msg, name))
+        if not (math.isfinite(v) and abs(v) <= 2 * math.pi + 1e-9):
+            raise InputError(f"{where}: {name} is {v!r}, not an angle in radians within +-2 pi")
+    rmin, rmax = float(msg.range_min), float(msg.range_max)
+    if math.isnan(rmin) or math.isnan(rmax) or rmin < 0 or math.isinf(rmin):
+        raise InputError(f"{where}: range_min {rmin!r} / range_max {rmax!r} are not ranges")
+    if len(msg.ranges) > MAX_BEAMS:
+        raise InputError(f"{where}: {len(msg.ranges):,} readings, more than {MAX_BEAMS:,}")
+    if not math.isfinite(t):
+        raise InputError(f"{where}: the header stamp is not a time")
+
+
+def _finite_pose(p: Path, what: str, pose: Pose2, lim: float) -> Pose2:
+    if not (math.isfinite(pose.yaw) and abs(pose.x) <= lim and abs(pose.y) <= lim):
+        raise InputError(
+            f"{p}: {what}: pose ({pose.x!r}, {pose.y!r}, {pose.yaw!r}) is not finite or lies "
+            f"beyond +-{lim:g} m (max_coordinate_m)"
+        )
+    return pose
+
+
 def _interp(ts: np.ndarray, poses: list[Pose2], t: float) -> Pose2 | None:
     if not poses:
         return None
@@ -176,6 +206,7 @@ def read_bag(
     tf_dyn: dict[tuple[str, str], list[tuple[float, Pose2]]] = {}
     static = _StaticTree()
     topics: dict[str, str] = {}
+    lim = limits.current().max_coordinate_m
     for topic, mtype, msg in _messages(p):
         topics[topic] = mtype
         if mtype in SCAN_TYPES:
@@ -188,11 +219,12 @@ def read_bag(
                 float(msg.pose.pose.position.y),
                 quat_to_yaw((q.x, q.y, q.z, q.w)),
             )
+            pose = _finite_pose(p, f"{topic} message {len(odom_msgs.get(topic, []))}", pose, lim)
             odom_msgs.setdefault(topic, []).append((t, pose, msg.child_frame_id.lstrip("/")))
         else:
             for tr in msg.transforms:
                 parent, child = tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/")
-                pose = _tf_pose(tr.transform)
+                pose = _finite_pose(p, f"{topic} {parent}->{child}", _tf_pose(tr.transform), lim)
                 if "static" in topic:
                     static.add(parent, child, pose)
                 else:
@@ -264,6 +296,7 @@ def read_bag(
                 if lk is not None and bf != frame:
                     off = lk
                     break
+        _check_scan(p, scan_topic, len(scans), msg, t)
         rmin = float(msg.range_min)
         rmax = float(msg.range_max) if msg.range_max > 0 else math.inf
         scans.append(
