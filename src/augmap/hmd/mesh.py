@@ -24,6 +24,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import struct
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
@@ -163,7 +164,9 @@ def _read_geometry(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     """
     precheck_mesh_file(p)
     try:
-        loaded = trimesh.load(str(p), process=False, force=None, skip_materials=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # casts of broken data: checked below
+            loaded = trimesh.load(str(p), process=False, force=None, skip_materials=True)
     except MemoryError:
         raise InputError(f"{p}: the mesh does not fit in memory") from None
     except RecursionError:
@@ -843,7 +846,11 @@ def estimate_floor_z(
         nz = np.divide(n[:, 2], area2, out=np.zeros(len(n)), where=ok)
     up = ok & (nz >= min_normal_z)
     if not up.any():
-        raise InputError("cannot find a floor: the mesh has no up-facing surface")
+        name = mesh.metadata.get("file_name")
+        raise InputError(
+            f"{name + ': ' if name else ''}cannot find a floor: the mesh has no up-facing "
+            "surface (is its up axis right? see --up, or give --floor)"
+        )
     z = tri[up, :, 2].mean(axis=1)
     w = area2[up]
     lo = float(z.min())

@@ -65,6 +65,8 @@ def check_rigid(m: FloatArray, tol: float = 1e-3) -> str | None:
     if not np.allclose(m[3], [0, 0, 0, 1], atol=tol):
         return f"last row {m[3].tolist()} is not 0 0 0 1"
     r = m[:3, :3]
+    if np.abs(r).max() > 1.0 + tol:  # (and r.T @ r could overflow)
+        return "rotation part is not orthonormal"
     if not np.allclose(r.T @ r, np.eye(3), atol=tol) or np.linalg.det(r) < 0:
         return "rotation part is not orthonormal"
     return None
@@ -280,8 +282,10 @@ def read_tum(path: str | Path) -> PoseSeries:
             skipped.append((label, f"the position lies beyond +-{lim:g} m (max_coordinate_m)"))
             continue
         q = np.asarray(vals[4:8])
-        if abs(float(np.linalg.norm(q)) - 1.0) > 1e-2:
-            skipped.append((label, f"quaternion norm {np.linalg.norm(q):.4f} is not 1"))
+        if np.abs(q).max() > 2.0 or abs(float(np.linalg.norm(q)) - 1.0) > 1e-2:
+            norm = float(np.sqrt(np.sum((q / max(1.0, float(np.abs(q).max()))) ** 2)))
+            norm *= max(1.0, float(np.abs(q).max()))
+            skipped.append((label, f"quaternion norm {norm:.4g} is not 1"))
             continue
         names.append(label)
         stamps.append(vals[0])

@@ -76,7 +76,7 @@ def _messages(path: Path) -> Iterator[tuple[str, str, Any]]:
     except InputError:
         raise
     except Exception as e:  # rosbags raises its own error types per format
-        raise InputError(f"{path}: cannot read bag: {e}") from None
+        raise InputError(f"{path}: cannot read bag: {_brief(e)}") from None
 
 
 def _mcap_messages(path: Path) -> Iterator[tuple[str, str, Any]]:
@@ -100,7 +100,13 @@ def _mcap_messages(path: Path) -> Iterator[tuple[str, str, Any]]:
     except InputError:
         raise
     except Exception as e:
-        raise InputError(f"{path}: cannot read MCAP file: {e}") from None
+        raise InputError(f"{path}: cannot read MCAP file: {_brief(e)}") from None
+
+
+def _brief(e: BaseException, n: int = 240) -> str:
+    """An exception as one line of at most ``n`` characters (parsers quote whole headers)."""
+    text = " ".join(str(e).split()) or type(e).__name__
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 class _StaticTree:

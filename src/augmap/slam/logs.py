@@ -230,7 +230,8 @@ def _ranges(tok: list[str], start: int, n: int) -> F32Array:
             f"reading count says {n}"
         )
     try:
-        r = np.array(tok[start : start + n], dtype=np.float32)
+        with np.errstate(over="ignore"):  # beyond float32: +-inf, a no-return like the sentinel
+            r = np.array(tok[start : start + n], dtype=np.float32)
     except ValueError:
         for k in range(start, start + n):
             try:

@@ -1,0 +1,258 @@
+"""Fuzz every reader the command line reaches: N mutated inputs each, in worker processes with a
+per-input timeout and an address-space limit.
+
+Seeds are cut from the real files in ``../shared/datasets`` (written synthetically when it is
+absent); each input is a seed with 1-4 mutations (bits, header integers, extreme numbers, lines
+duplicated or cut, compressed members re-packed) or generated junk. An input ends as
+
+* ``ok`` (read), ``refused`` (augmap's own error: the wanted outcome for bad input);
+* ``crash``: any other exception (its signature: type and the deepest augmap frame);
+* ``memory``: MemoryError under the address-space limit, or the worker killed while growing;
+* ``hang``: no answer within ``--timeout`` twice (the second time in a fresh worker with 3x
+  the time, so a loaded machine does not count as a hang);
+* ``died``: the worker process died (a signal, e.g. SIGSEGV in a native kernel).
+
+One JSON line per reader on stdout (inputs, outcomes, distinct signatures with counts and an
+example each); progress on stderr. ``--save DIR`` keeps one input per failure signature.
+
+    python bench/fuzz.py                      # 20,000 inputs per reader
+    python bench/fuzz.py --n 500 --targets map,mesh --save /tmp/fuzz-found
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import random
+import resource
+import shutil
+import signal
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import contextlib
+
+from tests.fuzz.targets import TARGETS, Case, Tally, build_seeds, classify, mutate  # noqa: E402
+
+
+def _worker(conn: Any, target: str, mem_bytes: int, warm: Case | None, scratch: str) -> None:
+    """Run inputs of one target until told to stop; answers (kind, signature, message)."""
+    os.nice(5)
+    import warnings
+
+    warnings.simplefilter("error", RuntimeWarning)  # printed to a user, a warning is a defect
+    t = TARGETS[target]
+    folder = Path(scratch) / f"w{os.getpid()}"
+    if warm is not None:  # imports and compiled kernels before the clock starts
+        p = warm.write(folder / "warm")
+        classify(lambda: t.run(p))
+        shutil.rmtree(folder / "warm", ignore_errors=True)
+    _soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    used = _vm_size()
+    limit = used + mem_bytes
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    conn.send(("ready", "", ""))
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            return
+        case: Case = msg
+        d = folder / "in"
+        shutil.rmtree(d, ignore_errors=True)
+        try:
+            p = case.write(d)
+        except OSError as e:
+            conn.send(("ok", "", f"could not write the input: {e}"))
+            continue
+        o = classify(lambda p=p: t.run(p))
+        conn.send((o.kind, o.signature, o.message))
+
+
+def _vm_size() -> int:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmSize:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+class Worker:
+    def __init__(self, target: str, mem_bytes: int, warm: Case | None, scratch: str) -> None:
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_worker, args=(child, target, mem_bytes, warm, scratch), daemon=True
+        )
+        self.proc.start()
+        child.close()
+        if not self.conn.poll(600):
+            raise RuntimeError(f"{target} worker did not start")
+        self.conn.recv()
+
+    def run(self, case: Case, timeout: float) -> tuple[str, str, str]:
+        try:
+            self.conn.send(case)
+        except (BrokenPipeError, OSError):
+            return ("died", "died (worker gone)", "")
+        if not self.conn.poll(timeout):
+            self.kill()
+            return ("hang", f"hang (no answer in {timeout:g} s)", "")
+        try:
+            return self.conn.recv()  # type: ignore[no-any-return]
+        except (EOFError, OSError):
+            self.proc.join(5)
+            code = self.proc.exitcode
+            if code is not None and code < 0:
+                name = signal.Signals(-code).name
+                kind = "memory" if name == "SIGKILL" else "died"
+                return (kind, f"died ({name})", "")
+            return ("died", f"died (exit {code})", "")
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(5)
+
+    def stop(self) -> None:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self.conn.send(None)
+        self.proc.join(5)
+        self.kill()
+
+
+def fuzz_target(
+    name: str,
+    seeds: list[Case],
+    n: int,
+    seed: int,
+    timeout: float,
+    mem_bytes: int,
+    save: Path | None,
+    scratch: str,
+) -> dict[str, Any]:
+    t = TARGETS[name]
+    rng = random.Random(f"{seed}:{name}")
+    tally = Tally()
+    warm = seeds[0] if seeds else None
+    w = Worker(name, mem_bytes, warm, scratch)
+    t0 = time.perf_counter()
+    last = t0
+    try:
+        for i in range(n):
+            case = mutate(rng.choice(seeds), rng, t.weight_text)
+            kind, sig, message = w.run(case, timeout)
+            if kind in ("hang", "died", "memory") and not w.proc.is_alive():
+                w = Worker(name, mem_bytes, warm, scratch)
+            if kind == "hang":  # confirm in a fresh worker with more time
+                kind, sig2, message = w.run(case, 3 * timeout)
+                if kind == "hang":
+                    w = Worker(name, mem_bytes, warm, scratch)
+                    sig = f"hang (no answer in {timeout:g} s, then {3 * timeout:g} s)"
+                else:
+                    sig = sig2
+                    if not w.proc.is_alive():
+                        w = Worker(name, mem_bytes, warm, scratch)
+            tally.add(kind, sig, f"{case.label}: {message[:200]}")
+            if kind not in ("ok", "refused") and save is not None:
+                _save(save / name, sig, case, tally.signatures[sig or kind])
+            now = time.perf_counter()
+            if now - last > 30 or i + 1 == n:
+                last = now
+                print(
+                    f"fuzz {name}: {i + 1}/{n} in {now - t0:.0f} s, {tally.crashes} crashes, "
+                    f"{tally.hangs} hangs, {tally.memory} memory, {tally.died} died",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    finally:
+        w.stop()
+    wall = time.perf_counter() - t0
+    sigs = sorted(tally.signatures.items(), key=lambda kv: -kv[1])
+    return {
+        "bench": "fuzz",
+        "reader": name,
+        "entry": t.note,
+        "inputs": tally.inputs,
+        "ok": tally.ok,
+        "refused": tally.refused,
+        "crashes": tally.crashes,
+        "hangs": tally.hangs,
+        "memory_blowups": tally.memory,
+        "died": tally.died,
+        "distinct_signatures": len(sigs),
+        "signatures": [{"signature": s, "count": c, "example": tally.examples[s]} for s, c in sigs],
+        "seeds": len(seeds),
+        "timeout_s": timeout,
+        "memory_limit_mb": mem_bytes // 2**20,
+        "wall_s": round(wall, 1),
+        "inputs_per_s": round(tally.inputs / wall, 2) if wall > 0 else None,
+    }
+
+
+def _save(folder: Path, sig: str, case: Case, count: int) -> None:
+    if count > 1:
+        return
+    import hashlib
+
+    h = hashlib.sha1(sig.encode()).hexdigest()[:12]
+    d = folder / h
+    case.write(d)
+    (d / "SIGNATURE.txt").write_text(f"signature: {sig}\nlabel: {case.label}\nmain: {case.main}\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=20_000, help="inputs per reader [20000]")
+    ap.add_argument("--targets", default=",".join(TARGETS), help="comma-separated readers")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--timeout", type=float, default=10.0, help="seconds per input [10]")
+    ap.add_argument("--mem-mb", type=int, default=3072, help="address space per worker [3072]")
+    ap.add_argument("--save", type=Path, default=None, help="keep one input per signature here")
+    args = ap.parse_args()
+    names = [s.strip() for s in args.targets.split(",") if s.strip()]
+    unknown = [s for s in names if s not in TARGETS]
+    if unknown:
+        ap.error(f"unknown targets {unknown}; known: {', '.join(TARGETS)}")
+    t0 = time.perf_counter()
+    seeds = build_seeds()
+    print(f"fuzz: seeds built in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    scratch = tempfile.mkdtemp(prefix="augmap-fuzz-run-")
+    try:
+        for name in names:
+            if not seeds[name]:
+                print(json.dumps({"bench": "fuzz", "reader": name, "skipped": "no seeds"}))
+                continue
+            try:
+                row = fuzz_target(
+                    name,
+                    seeds[name],
+                    args.n,
+                    args.seed,
+                    args.timeout,
+                    args.mem_mb * 2**20,
+                    args.save,
+                    scratch,
+                )
+            except Exception:
+                row = {"bench": "fuzz", "reader": name, "error": traceback.format_exc()[-500:]}
+            print(json.dumps(row), flush=True)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    print(f"fuzz: {time.perf_counter() - t0:.0f} s in all", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
