@@ -22,6 +22,7 @@ example each); progress on stderr. ``--save DIR`` keeps one input per failure si
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -38,8 +39,6 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-import contextlib
 
 from tests.fuzz.targets import TARGETS, Case, Tally, build_seeds, classify, mutate  # noqa: E402
 
