@@ -145,7 +145,7 @@ def test_bad_inputs_exit_2_with_message(tmp_path: Path) -> None:
     rel = tmp_path / "r.rel"
     rel.write_text("1.0 2.0 x 0 0 0 0 0\n")
     r = _cli("eval", "relations", str(traj), str(rel))
-    assert r.returncode == 2 and "r.rel:1: field x = 'x'" in r.stderr
+    assert r.returncode == 2 and "r.rel:1: field x is 'x', not a number" in r.stderr
 
 
 def test_skip_bad_lines(tmp_path: Path) -> None:
