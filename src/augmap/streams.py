@@ -213,3 +213,52 @@ def iter_lines(
     if pending or overlong or carry_cr:
         lineno += 1
         yield lineno, None if overlong else b"".join(pending).decode("utf-8", errors="replace")
+
+
+#: Leading bytes of binary formats someone may pass where a text file is expected.
+BINARY_MAGIC: tuple[tuple[bytes, str], ...] = (
+    (b"\x89PNG", "a PNG image"),
+    (b"\xff\xd8\xff", "a JPEG image"),
+    (b"GIF8", "a GIF image"),
+    (b"BM", "a BMP image"),
+    (b"II*\x00", "a TIFF image"),
+    (b"MM\x00*", "a TIFF image"),
+    (b"PK\x03\x04", "a zip archive"),
+    (b"PK\x05\x06", "an empty zip archive"),
+    (b"glTF", "a GLB mesh"),
+    (b"SQLite format 3\x00", "an SQLite database"),
+    (b"#ROSBAG", "a ROS 1 bag"),
+    (b"\x89MCAP", "an MCAP file"),
+    (b"\x1f\x8b", "a gzip file"),
+    (b"BZh", "a bzip2 file"),
+    (b"\x93NUMPY", "a NumPy array file"),
+)
+
+
+def sniff_binary(head: bytes) -> str | None:
+    """What a binary file is by its first bytes ("a PNG image"), or None for text-like bytes.
+
+    Files holding NUL bytes in their first kilobyte are "binary data" even when unknown.
+    """
+    for magic, what in BINARY_MAGIC:
+        if head.startswith(magic):
+            return what
+    if b"\x00" in head[:1024]:
+        return "binary data"
+    return None
+
+
+def check_text_head(path: Path, head: bytes, what: str) -> None:
+    """Refuse a binary file where the text ``what`` is expected, saying what it is."""
+    kind = sniff_binary(head)
+    if kind is not None:
+        raise InputError(f"{path}: this is {kind}, not {what}")
+
+
+def yaml_problem(e: BaseException) -> str:
+    """A YAML parser error as one short sentence with its line and column."""
+    problem = getattr(e, "problem", None) or getattr(e, "context", None)
+    mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    text = str(problem) if problem else " ".join(str(e).split())
+    return f"{where}{' '.join(text.split())}"

@@ -741,20 +741,20 @@ def run_frames(p: Path) -> None:
 
 EDITS_SEED = {
     "edits": [
-        {"op": "cells", "action": "occupy", "points": [[0.5, 0.5], [0.6, 0.5]]},
+        {"op": "cells", "action": "occupy", "points": [[0.3, 0.3], [0.35, 0.3]]},
         {
             "op": "stroke",
             "action": "free",
-            "points": [[0.0, 0.0], [1.0, 0.5], [1.5, 1.2]],
+            "points": [[0.0, 0.0], [0.4, 0.2], [0.5, 0.4]],
             "width": 0.2,
             "author": "fuzz",
         },
-        {"op": "line", "action": "occupy", "points": [[-1.0, 1.0], [1.0, 1.0]], "thickness": 0.05},
-        {"op": "polygon", "action": "keepout", "points": [[0, 0], [1, 0], [1, 1], [0, 1]]},
-        {"op": "rectangle", "action": "unknown", "min": [-0.5, -0.5], "max": [0.5, 0.2]},
-        {"op": "circle", "action": "clear", "center": [0.3, 0.3], "radius": 0.4},
+        {"op": "line", "action": "occupy", "points": [[-0.5, 0.4], [0.5, 0.4]], "thickness": 0.05},
+        {"op": "polygon", "action": "keepout", "points": [[0, 0], [0.4, 0], [0.4, 0.3], [0, 0.3]]},
+        {"op": "rectangle", "action": "unknown", "points": [[-0.5, -0.5], [-0.1, -0.2]]},
+        {"op": "circle", "action": "clear", "center": [0.2, -0.2], "radius": 0.2},
     ]
-}
+}  # inside every seed map (x -1..1, y -0.75..0.75 and larger)
 
 
 def edit_seeds(root: Path | None) -> list[Case]:

@@ -36,6 +36,7 @@ from PIL import Image, UnidentifiedImageError
 from augmap import limits
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec
+from augmap.streams import sniff_binary, yaml_problem
 
 MapMode = Literal["trinary", "scale", "raw"]
 MODES: tuple[str, ...] = ("trinary", "scale", "raw")
@@ -102,6 +103,16 @@ def _finite(v: Any) -> bool:
         return False
 
 
+def _type_name(v: Any) -> str:
+    return {
+        "NoneType": "nothing",
+        "list": "a list",
+        "str": "a single string",
+        "int": "a number",
+        "float": "a number",
+    }.get(type(v).__name__, type(v).__name__)
+
+
 def _short(v: Any) -> str:
     r = repr(v)
     return r if len(r) <= 80 else r[:60] + "..." + r[-10:]
@@ -138,12 +149,14 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         raw = p.read_bytes()
     except OSError as e:
         raise InputError(f"{p}: cannot read map YAML ({e.strerror})") from e
-    what = _image_kind(raw[:8])
+    what = _image_kind(raw[:8]) or sniff_binary(raw[:1024])
     if what is not None:
         raise InputError(
-            f"{p}: this is {what}, not a map YAML; give the .yaml file that names it "
+            f"{p}: this is {what}, not a map YAML; give the .yaml file that names the image "
             "(image, resolution, origin, thresholds)"
         )
+    if not raw.strip():
+        raise InputError(f"{p}: the map YAML is empty")
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
@@ -153,11 +166,14 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     try:
         doc = yaml.load(text, Loader=_YamlLoader)
     except yaml.YAMLError as e:
-        raise InputError(f"{p}: not valid YAML: {' '.join(str(e).split())}") from e
+        raise InputError(f"{p}: not valid YAML at {yaml_problem(e)}") from e
     except RecursionError:
         raise InputError(f"{p}: not valid YAML (nested too deeply)") from None
     if not isinstance(doc, dict):
-        raise InputError(f"{p}: a map YAML must be a mapping of keys, got {type(doc).__name__}")
+        raise InputError(
+            f"{p}: a map YAML is a mapping of keys (image, resolution, origin, ...), "
+            f"got {_type_name(doc)}"
+        )
     if "image" not in doc:
         raise InputError(f"{p}: missing key 'image'")
     if not isinstance(doc["image"], str) or not doc["image"].strip() or "\x00" in doc["image"]:
@@ -244,8 +260,8 @@ def _pnm_header(head: bytes, image: Path, where: str) -> tuple[int, int, int, in
         if j == i:
             if i >= n:
                 raise InputError(
-                    f"{where}: {image} is a truncated {magic.decode()} image: its header ends "
-                    f"before the {name} field (the file has {n} bytes)"
+                    f"{where}: {image} is a truncated {magic.decode()} image: the file ends at "
+                    f"byte {n} inside its header, before the {name} field"
                 )
             raise InputError(
                 f"{where}: {image}: the {magic.decode()} header's {name} field is "
@@ -258,12 +274,12 @@ def _pnm_header(head: bytes, image: Path, where: str) -> tuple[int, int, int, in
             )
         vals.append(int(head[i:j]))
         i = j
-    if i >= n or not head[i : i + 1].isspace():
         if i >= n:
             raise InputError(
-                f"{where}: {image} is a truncated {magic.decode()} image: it ends after its "
-                "header, before the pixel data"
+                f"{where}: {image} is a truncated {magic.decode()} image: the file ends at byte "
+                f"{n} inside its header, in the {name} field"
             )
+    if not head[i : i + 1].isspace():
         raise InputError(
             f"{where}: {image}: the {magic.decode()} header's {names[-1]} field runs into "
             f"{head[i : i + 8]!r}"

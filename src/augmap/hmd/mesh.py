@@ -35,6 +35,7 @@ import trimesh
 
 from augmap import limits
 from augmap.errors import InputError, NotAvailableError
+from augmap.streams import check_text_head
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -80,14 +81,23 @@ def read_transform(path: str | Path) -> FloatArray:
     p = Path(path)
     if not p.is_file():
         raise InputError(f"{p}: transform file not found")
+    if p.stat().st_size > 1 << 16:
+        raise InputError(f"{p}: {p.stat().st_size:,} bytes, too large to be a 4x4 transform")
     if p.suffix.lower() == ".npy":
         try:
-            values = np.load(p, allow_pickle=False).astype(np.float64).reshape(-1)
-        except (ValueError, OSError) as e:
+            arr = np.load(p, allow_pickle=False, mmap_mode="r")  # header first, no allocation
+            if arr.size != 16:
+                raise InputError(f"{p}: a transform needs 16 numbers (4x4), got shape {arr.shape}")
+            values = np.asarray(arr, dtype=np.float64).reshape(-1)
+        except (ValueError, OSError, TypeError) as e:
+            if isinstance(e, InputError):
+                raise
             raise InputError(f"{p}: cannot read a 4x4 matrix from .npy: {e}") from e
     else:
         numbers: list[float] = []
-        text = p.read_text(encoding="utf-8", errors="replace")
+        data = p.read_bytes()
+        check_text_head(p, data, "a 4x4 transform (text)")
+        text = data.decode("utf-8", errors="replace")
         for lineno, raw in enumerate(text.splitlines(), 1):
             line = raw.split("#", 1)[0].replace(",", " ").replace("[", " ").replace("]", " ")
             for tok in line.split():
@@ -176,8 +186,10 @@ def _read_geometry(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
             # trimesh's OBJ reader fails on out-of-range indices; read strictly to count them
             # (or to name the bad line).
             return _read_obj_strict(p)
-        why = " ".join(str(e).split())[:200]
-        raise InputError(f"{p}: cannot read mesh: {type(e).__name__}: {why}") from e
+        why = " ".join(str(e).split())[:200] or type(e).__name__
+        raise InputError(
+            f"{p}: cannot read the mesh (damaged or not a {p.suffix} file: {why})"
+        ) from e
     if isinstance(loaded, trimesh.Scene):
         try:
             meshes = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
@@ -185,7 +197,7 @@ def _read_geometry(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
             why = " ".join(str(e).split())[:200]
             raise InputError(f"{p}: cannot read the mesh's scene: {why}") from e
         if not meshes:
-            raise InputError(f"{p}: the scene holds no triangle mesh")
+            raise InputError(f"{p}: the file holds no triangle mesh (no faces found)")
         verts: list[FloatArray] = []
         faces: list[npt.NDArray[np.int64]] = []
         base = 0
@@ -260,6 +272,7 @@ def precheck_mesh_file(p: Path) -> None:
     elif suffix == ".stl":
         _precheck_stl(p, head, size)
     elif suffix == ".obj":
+        check_text_head(p, head, "an OBJ mesh (text)")
         _precheck_obj(p)
 
 

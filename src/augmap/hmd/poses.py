@@ -23,7 +23,7 @@ import numpy.typing as npt
 from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import pose3_matrix
-from augmap.streams import iter_lines
+from augmap.streams import iter_lines, sniff_binary
 
 FloatArray = npt.NDArray[np.float64]
 POSE_SUFFIX = ".pose.txt"
@@ -179,7 +179,20 @@ def _read_zip(p: Path) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
     try:
         z = zipfile.ZipFile(p)
     except zipfile.BadZipFile as e:
-        raise InputError(f"{p}: not a readable zip ({e})") from None
+        if p.stat().st_size == 0:
+            raise InputError(f"{p}: the file is empty, not a zip of poses") from None
+        with open(p, "rb") as f:
+            kind = sniff_binary(f.read(1024))
+        if kind is not None and kind not in (
+            "binary data",
+            "a zip archive",
+            "an empty zip archive",
+        ):
+            raise InputError(f"{p}: this is {kind}, not a zip of poses") from None
+        why = "not a zip file" if "not a zip file" in str(e) else str(e)
+        raise InputError(
+            f"{p}: not a readable zip ({why}; a truncated or damaged archive?)"
+        ) from None
     except UnicodeDecodeError as e:
         raise InputError(
             f"{p}: not a readable zip: an entry name is not valid UTF-8 ({e.reason})"

@@ -120,7 +120,13 @@ class Intrinsics:
         size = p.stat().st_size
         if size > INTRINSICS_MAX_BYTES:
             raise InputError(f"{p}: {size:,} bytes, too large to be an intrinsics file")
-        text = p.read_bytes().decode("utf-8", errors="replace")
+        raw = p.read_bytes()
+        from augmap.streams import check_text_head
+
+        check_text_head(p, raw, "an intrinsics file (text)")
+        text = raw.decode("utf-8", errors="replace")
+        if not text.strip():
+            raise InputError(f"{p}: the intrinsics file is empty")
         if p.suffix.lower() in (".json", ".yaml", ".yml"):
             import yaml
 

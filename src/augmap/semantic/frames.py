@@ -29,6 +29,7 @@ from augmap.semantic.camera import Intrinsics, depth_from_millimetres
 from augmap.semantic.fusion import FusionParams, SemanticFusion
 from augmap.semantic.masks import MaskSource
 from augmap.semantic.projection import MapPoints, Model, project
+from augmap.streams import check_text_head
 
 FloatArray = npt.NDArray[np.float64]
 _NAME = re.compile(r"^(frame-\d+)\.depth\.png$")
@@ -52,7 +53,9 @@ def _small_text(p: Path, what: str) -> str:
         size = p.stat().st_size
         if size > SMALL_TEXT_MAX_BYTES:
             raise InputError(f"{p}: {size:,} bytes, too large to be a {what} file")
-        return p.read_bytes().decode("utf-8", errors="replace")
+        raw = p.read_bytes()
+        check_text_head(p, raw, f"a {what} file (text)")
+        return raw.decode("utf-8", errors="replace")
     except OSError as e:
         raise InputError(f"{p}: cannot read the {what} file ({e.strerror})") from e
 
@@ -74,6 +77,8 @@ def read_matrix(path: str | Path, rows: int = 4, cols: int = 4, what: str = "mat
         if len(row) != cols:
             raise InputError(f"{p}:{lineno}: {what} row has {len(row)} numbers, expected {cols}")
         vals.append(row)
+    if not vals:
+        raise InputError(f"{p}: the {what} file is empty; expected {rows} rows of {cols} numbers")
     if len(vals) != rows:
         raise InputError(f"{p}: {what} has {len(vals)} rows, expected {rows}")
     m = np.asarray(vals, dtype=np.float64)
@@ -113,7 +118,9 @@ def read_gravity(path: str | Path) -> FloatArray:
         g = np.asarray([float(v) for v in _small_text(p, "gravity").replace(",", " ").split()])
     except ValueError as e:
         raise InputError(f"{p}: gravity direction must be 3 numbers: {e}") from e
-    n = float(np.linalg.norm(g)) if g.size == 3 else 0.0
+    if g.size == 3 and np.isfinite(g).all() and np.abs(g).max() > 0:
+        g = g / np.abs(g).max()  # a direction: scale first so the norm cannot overflow
+    n = float(np.linalg.norm(g)) if g.size == 3 and np.isfinite(g).all() else 0.0
     if g.size != 3 or not math.isfinite(n) or n < 1e-9:
         raise InputError(
             f"{p}: gravity direction must be 3 numbers, not all zero, got {g.tolist()}"
@@ -224,7 +231,9 @@ def read_depth(
     check_image_header(p, str(p))
     raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if raw is None:
-        raise InputError(f"{p}: cannot read depth image")
+        raise InputError(
+            f"{p}: cannot decode the depth image: it is damaged, truncated or not a PNG"
+        )
     if raw.ndim != 2 or raw.dtype != np.uint16:
         raise InputError(
             f"{p}: depth image must be single-channel 16-bit, got {raw.dtype} {raw.shape}"
@@ -239,7 +248,7 @@ def read_color(path: str | Path) -> npt.NDArray[np.uint8]:
     check_image_header(Path(path), str(path))
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise InputError(f"{path}: cannot read colour image")
+        raise InputError(f"{path}: cannot decode the colour image: it is damaged or truncated")
     return np.ascontiguousarray(img[:, :, ::-1])
 
 

@@ -1085,4 +1085,6 @@ def load_world(path: str | Path) -> World:
         raise InputError(f"{p}: {where}invalid YAML ({' '.join(str(problem).split())})") from e
     except RecursionError:
         raise InputError(f"{p}: invalid YAML (nested too deeply)") from None
+    if doc is None:
+        raise InputError(f"{p}: the world file is empty (see augmap demo --help for the format)")
     return parse_world(doc, p)

@@ -248,7 +248,9 @@ class SlamConfig:
         except OSError as e:
             raise InputError(f"{p}: cannot read the config file ({e.strerror})") from None
         except yaml.YAMLError as e:
-            raise InputError(f"{p}: not valid YAML: {' '.join(str(e).split())}") from None
+            from augmap.streams import yaml_problem
+
+            raise InputError(f"{p}: not valid YAML at {yaml_problem(e)}") from None
         if doc is None:
             doc = {}
         if not isinstance(doc, dict):

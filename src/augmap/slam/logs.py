@@ -39,7 +39,7 @@ import numpy.typing as npt
 from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2
-from augmap.streams import CorruptStreamError, compression_of, iter_lines
+from augmap.streams import CorruptStreamError, compression_of, iter_lines, sniff_binary
 
 F32Array = npt.NDArray[np.float32]
 
@@ -332,6 +332,24 @@ def _sentinel_range(raws: list[_RawScan]) -> float:
     return top + 1e-3
 
 
+def _no_scans(p: Path, lines: int, messages: tuple[str, ...]) -> str:
+    """Why a file gave no scans, as the user would want to hear it."""
+    try:
+        with open(p, "rb") as f:
+            head = f.read(1024)
+    except OSError:
+        head = b""
+    if not head:
+        return f"{p}: the log is empty"
+    kind = sniff_binary(head) if not compression_of(p) else None
+    if kind is not None:
+        return f"{p}: this is {kind}, not a CARMEN log"
+    return (
+        f"{p}: no laser scans in {lines:,} lines: a CARMEN log has {'/'.join(messages)} lines "
+        "(see augmap slam --help)"
+    )
+
+
 def read_carmen(
     path: str | Path,
     skip_bad_lines: bool = False,
@@ -409,7 +427,7 @@ def read_carmen(
             "(a line cut by the damage is dropped)"
         )
     if not raws:
-        raise InputError(f"{p}: no laser scans ({'/'.join(messages)}) found")
+        raise InputError(_no_scans(p, lineno, messages))
     if range_max is None:
         for key in (
             "laser_front_laser_max_range",
