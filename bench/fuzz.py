@@ -212,6 +212,16 @@ def _save(folder: Path, sig: str, case: Case, count: int) -> None:
     (d / "SIGNATURE.txt").write_text(f"signature: {sig}\nlabel: {case.label}\nmain: {case.main}\n")
 
 
+def _run_job(job: tuple[Any, ...]) -> dict[str, Any]:
+    name, seeds = job[0], job[1]
+    if not seeds:
+        return {"bench": "fuzz", "reader": name, "skipped": "no seeds"}
+    try:
+        return fuzz_target(*job)
+    except Exception:
+        return {"bench": "fuzz", "reader": name, "error": traceback.format_exc()[-500:]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=20_000, help="inputs per reader [20000]")
@@ -220,6 +230,7 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=10.0, help="seconds per input [10]")
     ap.add_argument("--mem-mb", type=int, default=3072, help="address space per worker [3072]")
     ap.add_argument("--save", type=Path, default=None, help="keep one input per signature here")
+    ap.add_argument("--jobs", type=int, default=1, help="readers fuzzed at the same time [1]")
     args = ap.parse_args()
     names = [s.strip() for s in args.targets.split(",") if s.strip()]
     unknown = [s for s in names if s not in TARGETS]
@@ -229,25 +240,29 @@ def main() -> None:
     seeds = build_seeds()
     print(f"fuzz: seeds built in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     scratch = tempfile.mkdtemp(prefix="augmap-fuzz-run-")
+    jobs = [
+        (
+            name,
+            seeds[name],
+            args.n,
+            args.seed,
+            args.timeout,
+            args.mem_mb * 2**20,
+            args.save,
+            scratch,
+        )
+        for name in names
+    ]
     try:
-        for name in names:
-            if not seeds[name]:
-                print(json.dumps({"bench": "fuzz", "reader": name, "skipped": "no seeds"}))
-                continue
-            try:
-                row = fuzz_target(
-                    name,
-                    seeds[name],
-                    args.n,
-                    args.seed,
-                    args.timeout,
-                    args.mem_mb * 2**20,
-                    args.save,
-                    scratch,
-                )
-            except Exception:
-                row = {"bench": "fuzz", "reader": name, "error": traceback.format_exc()[-500:]}
-            print(json.dumps(row), flush=True)
+        if args.jobs <= 1:
+            for job in jobs:
+                print(json.dumps(_run_job(job)), flush=True)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(args.jobs) as pool:  # each job drives its own process
+                for row in pool.map(_run_job, jobs):
+                    print(json.dumps(row), flush=True)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     print(f"fuzz: {time.perf_counter() - t0:.0f} s in all", file=sys.stderr)

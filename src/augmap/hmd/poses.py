@@ -165,6 +165,32 @@ def _zip_why(e: BaseException) -> str:
     return f"has damaged compressed data ({text or type(e).__name__})"
 
 
+LZMA_MAX_DICTIONARY = 1 << 26  # 64 MiB; encoders use 8 MiB by default, a pose needs 1 KB
+
+
+def _check_lzma_dictionary(p: Path, info: zipfile.ZipInfo) -> None:
+    """An LZMA entry names its dictionary size before its data; the decompressor allocates it
+    whole, so a few bytes could ask for 4 GiB: refuse a dictionary no pose entry needs."""
+    try:
+        with open(p, "rb") as f:
+            f.seek(info.header_offset)
+            head = f.read(30)
+            if len(head) < 30 or head[:4] != b"PK\x03\x04":
+                return  # zipfile names the damage when it opens the entry
+            n, m = struct.unpack("<HH", head[26:30])
+            f.seek(info.header_offset + 30 + n + m)
+            props = f.read(9)  # version (2), properties size (2), properties (5)
+    except OSError:
+        return
+    if len(props) == 9:
+        (dict_size,) = struct.unpack("<I", props[5:9])
+        if dict_size > LZMA_MAX_DICTIONARY:
+            raise InputError(
+                f"{p}: entry {info.filename!r} asks for an LZMA dictionary of {dict_size:,} "
+                f"bytes (more than {LZMA_MAX_DICTIONARY:,}): a damaged or hostile archive"
+            )
+
+
 def _read_zip(p: Path) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
     """(name, text) of the ``*.pose.txt`` entries of a zip, and (name, reason) of entries too
     large to be a pose. An entry that cannot be read (encrypted, unsupported method, damaged
@@ -216,6 +242,8 @@ def _read_zip(p: Path) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
             if info.file_size > POSE_FILE_MAX_BYTES:
                 bad.append((name, f"{info.file_size:,} bytes: too large to be a 4x4 pose"))
                 continue
+            if info.compress_type == zipfile.ZIP_LZMA:
+                _check_lzma_dictionary(p, info)
             try:
                 with z.open(info) as f:
                     data = f.read(POSE_FILE_MAX_BYTES + 1)
@@ -223,6 +251,11 @@ def _read_zip(p: Path) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
                     ValueError, zlib.error, lzma.LZMAError, struct.error) as e:  # fmt: skip
                 # a damaged archive is an error (unlike a malformed matrix inside a good one)
                 raise InputError(f"{p}: entry {info.filename!r} {_zip_why(e)}") from None
+            except MemoryError:
+                raise InputError(
+                    f"{p}: entry {info.filename!r} needs more memory to decompress than this "
+                    "machine has (a damaged or hostile archive)"
+                ) from None
             if len(data) > POSE_FILE_MAX_BYTES:
                 bad.append((name, "more data than its header says: too large to be a 4x4 pose"))
                 continue
