@@ -227,7 +227,7 @@ def test_unreadable_image_and_bad_yaml(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="not valid YAML"):
         read_map(p)
     p.write_text("- just\n- a list\n")
-    with pytest.raises(InputError, match="a map YAML is a mapping of keys .* got a list"):
+    with pytest.raises(InputError, match=r"a map YAML is a mapping of keys .* got a list"):
         read_map(p)
     with pytest.raises(InputError, match="cannot read map YAML"):
         read_map(tmp_path / "missing.yaml")
