@@ -98,7 +98,9 @@ def read_pose(path: str | Path) -> FloatArray:
 
 def _rigid(m: FloatArray, where: str) -> FloatArray:
     r = m[:3, :3]
-    if not np.allclose(r @ r.T, np.eye(3), atol=1e-3) or np.linalg.det(r) < 0:
+    if np.abs(r).max() > 1.001 or not np.allclose(r @ r.T, np.eye(3), atol=1e-3):
+        raise InputError(f"{where}: pose rotation is not a proper rotation matrix")
+    if np.linalg.det(r) < 0:
         raise InputError(f"{where}: pose rotation is not a proper rotation matrix")
     if not np.allclose(m[3], (0, 0, 0, 1), atol=1e-6):
         raise InputError(f"{where}: pose last row must be 0 0 0 1, got {m[3].tolist()}")
