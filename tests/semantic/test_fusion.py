@@ -264,3 +264,57 @@ def test_integrate_rgbd_equals_align_then_integrate() -> None:
     assert [(o.id, o.class_name, o.centroid, o.cells, o.views, o.polygon.wkt) for o in oa] == [
         (o.id, o.class_name, o.centroid, o.cells, o.views, o.polygon.wkt) for o in ob
     ]
+
+
+def test_a_lamp_on_a_night_stand_is_two_overlapping_objects() -> None:
+    """Objects may overlap: the lamp's points stand on the stand's top, and neither object takes
+    the other's cells (one class per cell would have split them)."""
+    stand = Box(5, "night_stand", (CX - 0.25, CY - 0.25, 0.0), (CX + 0.25, CY + 0.25, 0.55))
+    lamp = Box(6, "lamp", (CX - 0.08, CY - 0.08, 0.55), (CX + 0.08, CY + 0.08, 0.95))
+    classes = {5: "night_stand", 6: "lamp"}
+    f = SemanticFusion(SPEC)
+    det = GroundTruthDetector(min_pixels=5)
+    for p in around(CX, CY, 1.6, 8):
+        d, inst = render([stand, lamp], p)
+        f.integrate(
+            d, det.detect(RGBDFrame(depth=d, instance=inst, classes=classes)), SMALL, p, MOUNT
+        )
+    objs = {o.class_name: o for o in f.objects()}
+    assert sorted(objs) == ["lamp", "night_stand"]
+    s, lp = objs["night_stand"], objs["lamp"]
+    assert object_iou(s, stand.footprint) > 0.9
+    assert object_iou(lp, lamp.footprint) > 0.85
+    assert lp.polygon.intersection(s.polygon).area > 0.9 * lp.area  # the lamp is on the stand
+    # the class map is a rendering: the lamp drawn over the stand where it stands
+    ix, iy = SPEC.world_to_cell([[CX, CY]])[0]
+    assert f.class_mask("lamp")[iy, ix] and f.class_mask("night_stand")[iy, ix]
+
+
+def test_touching_chairs_stay_apart_with_stable_ids() -> None:
+    """Three chairs in a row with no gap between them: three objects, each keeping its id while
+    the views go round (Hungarian association on each chair's visible part)."""
+    scene = [
+        Box(
+            i + 1,
+            "chair",
+            (CX - 0.225 + 0.45 * i, CY - 0.225, 0.0),
+            (CX + 0.225 + 0.45 * i, CY + 0.225, 0.9),
+        )
+        for i in range(3)
+    ]
+    classes = {1: "chair", 2: "chair", 3: "chair"}
+    f = SemanticFusion(SPEC)
+    det = GroundTruthDetector(min_pixels=5)
+    ids = []
+    for p in around(CX + 0.45, CY, 2.0, 10):
+        d, inst = render(scene, p)
+        f.integrate(
+            d, det.detect(RGBDFrame(depth=d, instance=inst, classes=classes)), SMALL, p, MOUNT
+        )
+        ids.append(sorted(o.id for o in f.objects()))
+    objs = sorted(f.objects(), key=lambda o: o.centroid[0])
+    assert len(objs) == 3
+    for o, b in zip(objs, scene, strict=True):
+        assert object_iou(o, b.footprint) > 0.8
+    assert ids[-1] == ids[-5]  # no id churn once all three are seen
+    assert all(o.views >= 5 for o in objs)

@@ -617,13 +617,22 @@ class RgbdFrame:
     robot_pose: Pose2
 
 
+_STRUCTURE_RGB = {
+    "none": (0, 0, 0),
+    "wall": (150, 150, 150),
+    "floor": (110, 110, 110),
+    "ceiling": (190, 190, 190),
+}
+
+
 @lru_cache(maxsize=8)
-def class_colours(n: int) -> npt.NDArray[np.uint8]:
-    """A fixed colour per class id (0 black)."""
-    rng = np.random.default_rng(7)
-    cols = rng.integers(40, 230, size=(max(n, 1), 3)).astype(np.uint8)
-    cols[0] = 0
-    return cols
+def class_colours(names: tuple[str, ...]) -> npt.NDArray[np.uint8]:
+    """(len(names), 3) a colour per class: the semantic class palette for objects (the colours
+    of every other picture and the web UI), greys for the room's structure, black for none."""
+    from augmap.semantic.palette import class_colours as palette_colours
+
+    pal = palette_colours(n for n in names if n not in _STRUCTURE_RGB)
+    return np.array([_STRUCTURE_RGB.get(n, pal.get(n, (0, 0, 0))) for n in names], np.uint8)
 
 
 class RgbdCamera:
@@ -684,7 +693,7 @@ class RgbdCamera:
         h, w = cfg.height, cfg.width
         if colour:
             # Class colour, darker with distance (a picture for people, not a photometric model).
-            cols = class_colours(len(scene.labels.classes))[labels].astype(np.float32)
+            cols = class_colours(scene.labels.classes)[labels].astype(np.float32)
             zz = np.where(valid, z, 0.0).astype(np.float32)
             lum = 0.45 + 0.55 / (1.0 + 0.25 * zz)
             rgb = np.clip(cols * lum[:, None], 0, 255).astype(np.uint8).reshape(h, w, 3)
