@@ -29,6 +29,12 @@ def test_geojson_round_trip(tmp_path: Path) -> None:
     p = write_geojson(tmp_path / "map.objects.geojson", objs, SPEC, source="test")
     doc = json.loads(p.read_text())
     assert doc["source"] == "test" and doc["crs"]["properties"]["name"] == "map"
+    # each feature carries its class colour from the palette, distinct within the file
+    cols = {f["properties"]["class"]: f["properties"]["colour"] for f in doc["features"]}
+    assert len(set(cols.values())) == len(cols) == 2
+    from augmap.semantic.palette import class_colours
+
+    assert cols == {k: "#{:02x}{:02x}{:02x}".format(*c) for k, c in class_colours(cols).items()}
     back = read_geojson(p)
     assert [(r.id, r.class_name, r.action) for r in back] == [
         (o.id, o.class_name, o.action) for o in objs

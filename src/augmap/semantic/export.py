@@ -1,8 +1,9 @@
 """Export of fused objects: GeoJSON next to the map YAML, and a semantic map picture.
 
 The GeoJSON is a FeatureCollection in the map frame (metres, not WGS84: ``crs`` names the
-frame), one Polygon feature per object with properties ``id, class, action, confidence,
-area_m2, centroid, views, first_seen, last_seen``; the collection carries the grid's ``spec``
+frame), one Polygon feature per object with properties ``id, class, colour`` (the class
+palette's, distinct within the file), ``action, confidence, area_m2, centroid, views,
+first_seen, last_seen, times_seen, class_probabilities``; the collection carries the grid's ``spec``
 so a reader can place it on the map YAML it sits beside. :func:`read_geojson` reads it back
 (also hand-written files), checking each field.
 """
@@ -10,7 +11,7 @@ so a reader can place it on the map YAML it sits beside. :func:`read_geojson` re
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,11 @@ __all__ = [
 FORMAT = "augmap.objects/1"
 
 
+def _hex_colours(names: Iterable[str]) -> dict[str, str]:
+    """Class -> "#rrggbb" from the class palette, distinct among ``names``."""
+    return {k: "#{:02x}{:02x}{:02x}".format(*c) for k, c in class_colours(names).items()}
+
+
 def _ring(coords: Any) -> list[list[float]]:
     return [[round(float(x), 6), round(float(y), 6)] for x, y in coords]
 
@@ -51,6 +57,7 @@ def objects_to_geojson(
     objects: Sequence[SemanticObject], spec: GridSpec | None = None, **properties: Any
 ) -> dict[str, Any]:
     """A GeoJSON FeatureCollection of object footprints (map-frame metres)."""
+    cols = _hex_colours(o.class_name for o in objects)
     feats = []
     for o in objects:
         poly = o.polygon
@@ -63,6 +70,7 @@ def objects_to_geojson(
                 "properties": {
                     "id": o.id,
                     "class": o.class_name,
+                    "colour": cols[o.class_name],
                     "action": o.action.value,
                     "confidence": round(o.confidence, 4),
                     "area_m2": round(o.area, 6),
@@ -271,6 +279,7 @@ def footprints_to_geojson(
     layout as :func:`objects_to_geojson` (closed rings; ``id, class, action, centroid``)."""
     from shapely.geometry import Polygon
 
+    cols = _hex_colours(o.class_name for o in footprints)
     feats = []
     for o in footprints:
         poly = Polygon(o.polygon)
@@ -283,6 +292,7 @@ def footprints_to_geojson(
                 "properties": {
                     "id": o.id,
                     "class": o.class_name,
+                    "colour": cols[o.class_name],
                     "action": o.action.value,
                     "centroid": [round(float(c.x), 6), round(float(c.y), 6)],
                 },
