@@ -301,3 +301,60 @@ def test_fuzz_classes_and_segmentations_raise_only_input_error(doc: Any) -> None
     ):
         with contextlib.suppress(InputError):
             f()
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.recursive(
+        st.none() | st.booleans() | st.integers(-3, 70000) | st.text(max_size=8),
+        lambda c: (
+            st.lists(c, max_size=4)
+            | st.dictionaries(
+                st.sampled_from(
+                    [
+                        "images",
+                        "annotations",
+                        "categories",
+                        "id",
+                        "file_name",
+                        "width",
+                        "height",
+                        "image_id",
+                        "category_id",
+                        "segmentation",
+                        "name",
+                        "score",
+                        "size",
+                        "counts",
+                    ]
+                ),
+                c,
+                max_size=5,
+            )
+        ),
+        max_leaves=20,
+    )
+)
+def test_fuzz_coco_files_raise_only_input_error(tmp_path_factory: Any, doc: Any) -> None:
+    p = tmp_path_factory.mktemp("coco") / "c.json"
+    p.write_text(json.dumps(doc))
+    with contextlib.suppress(InputError):
+        src = CocoMasks(p)
+        for name in src.frames():
+            with contextlib.suppress(InputError):
+                src.for_frame(name, (4, 4))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=200) | st.text(max_size=200).map(str.encode))
+def test_fuzz_instance_pngs_and_trajectories_raise_only_input_error(
+    tmp_path_factory: Any, data: bytes
+) -> None:
+    from augmap.semantic.frames import read_trajectory
+    from augmap.semantic.masks import read_instance_png
+
+    d = tmp_path_factory.mktemp("f")
+    for name, f in (("a.png", read_instance_png), ("t.txt", read_trajectory)):
+        (d / name).write_bytes(data)
+        with contextlib.suppress(InputError):
+            f(d / name)
