@@ -198,3 +198,12 @@ def test_scripted_changes_matched_by_kind_class_and_place() -> None:
         {"t": 36.0, "kind": "removed", "class": "chair", "x": 1.0, "y": 1.0},
     ]
     assert not scripted_reported(changes[:1], objs, split)[0]["reported"]
+
+
+def test_a_gone_object_seen_again_before_its_removal_is_told_is_not_removed() -> None:
+    m = monitor()
+    for k in range(4):  # four clear views without the table: gone, waiting
+        m.observe(0.5 * k, [("chair", np.array([1.0, 1.0]))], always)
+    m.observe(3.0, [("chair", np.array([1.0, 1.0])), ("table", np.array([3.0, 1.0]))], always)
+    m.finish(100.0)
+    assert m.events == []

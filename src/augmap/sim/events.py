@@ -9,6 +9,8 @@ built while mapping, and tells **one story per object**:
 - a mapped object whose place is in the camera's view with a clear line of sight (the measured
   depth there is not nearer than the object) but which is not detected in ``miss_frames``
   consecutive such views is *gone*;
+- a gone object seen in place again before anything was reported is not gone (a missed
+  detection or a person standing in the way);
 - a gone object and a new one of the same class are the same object: one **moved** event (the
   mapped object's id and history, where it was and where it is now);
 - a new object that cannot be a mapped one that moved (every mapped object of its class has
@@ -151,7 +153,7 @@ class ChangeMonitor:
             p = Point(float(xy[0]), float(xy[1]))
             best, best_d = -1, math.inf
             for i, k in enumerate(self.known):
-                if k.cls != cls or k.gone_at is not None:
+                if k.cls != cls or k.reported:
                     continue
                 d = (
                     float(k.polygon.distance(p))
@@ -162,8 +164,10 @@ class ChangeMonitor:
                     best, best_d = i, d
             if best >= 0 and best_d <= self.match_distance:
                 matched.add(best)
-                self.known[best].misses = 0
-                self.known[best].seen = t
+                k = self.known[best]
+                k.misses = 0
+                k.seen = t
+                k.gone_at = None  # seen in place again before its removal was told: not gone
                 continue
             self._candidate(t, cls, np.asarray(xy, dtype=np.float64))
         for i, k in enumerate(self.known):
