@@ -213,6 +213,35 @@ def _db(d: Path) -> Path:
     return p
 
 
+def _onnx(d: Path) -> Path:
+    import onnx
+    from onnx import TensorProto, helper
+
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 8, 8])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 8, 8])
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g", [x], [y])
+    p = d / "model.onnx"
+    onnx.save(helper.make_model(graph), p)
+    return p
+
+
+COCO = {
+    "images": [{"id": 1, "file_name": "frame-000000.color.png", "width": 64, "height": 48}],
+    "annotations": [
+        {
+            "id": 1,
+            "image_id": 1,
+            "category_id": 1,
+            "segmentation": [[10, 10, 30, 10, 30, 30]],
+            "bbox": [10, 10, 20, 20],
+            "area": 200,
+            "iscrowd": 0,
+        }
+    ],
+    "categories": [{"id": 1, "name": "box"}],
+}
+
+
 def _half(data: bytes) -> int:
     return len(data) // 2
 
@@ -340,6 +369,22 @@ KINDS: dict[str, Kind] = {
             "empty": _empty("empty.txt"),
         },
     ),
+    "masks": Kind(
+        _write("masks.json", json.dumps(COCO)),
+        {
+            "truncated": _cut("cut.json", _half),
+            "wrong-type": _bytes("image.json", PNG),
+            "empty": _empty("empty.json"),
+        },
+    ),
+    "onnx": Kind(
+        _onnx,
+        {
+            "truncated": _cut("cut.onnx", _half),
+            "wrong-type": _bytes("image.onnx", PNG),
+            "empty": _empty("empty.onnx"),
+        },
+    ),
     "db": Kind(
         _db,
         {
@@ -348,6 +393,8 @@ KINDS: dict[str, Kind] = {
         },  # an empty file is where a new session is created
     ),
 }
+
+KINDS["keepout"] = KINDS["map"]  # a keep-out filter mask is a map file
 
 HMD = ["hmd", "project", "{mesh}", "--out", "{out}/hmd.yaml", "--quiet"]
 SEM = ["semantic", "project", "--frames", "{frames}", "--out", "{out}", "--resolution", "0.05"]
@@ -376,10 +423,34 @@ ROWS: list[tuple[str, list[str], str, bool]] = [
         "map",
         False,
     ),
+    (
+        "plan-keepout",
+        [
+            *["plan", "{map}", "--start", "-0.5,-0.5", "--goal", "0.5,0.2"],
+            *["--out", "{out}/p.json", "--keepout", "{keepout}"],
+        ],
+        "keepout",
+        False,
+    ),
     ("semantic-project", SEM, "frames", False),
     ("semantic-project-map", [*SEM[:-2], "--map", "{map}"], "map", False),
     ("semantic-project-intrinsics", [*SEM, "--intrinsics", "{intrinsics}"], "intrinsics", False),
     ("semantic-project-transform", [*SEM, "--transform", "{transform}"], "transform", False),
+    ("semantic-project-masks", [*SEM, "--masks", "{masks}"], "masks", False),
+    ("semantic-project-poses", [*SEM, "--poses", "{traj}"], "traj", False),
+    (
+        "semantic-project-color-intrinsics",
+        [*SEM, "--color-intrinsics", "{intrinsics}"],
+        "intrinsics",
+        False,
+    ),
+    (
+        "semantic-project-color-from-depth",
+        [*SEM, "--color-from-depth", "{transform}"],
+        "transform",
+        False,
+    ),
+    ("semantic-project-onnx", [*SEM, "--onnx", "{onnx}"], "onnx", False),
     (
         "demo-world",
         ["demo", "--world", "{world}", "--trials", "0", "--quiet", "--out", "{out}"],

@@ -148,10 +148,10 @@ def _load_json(path: str | Path, what: str) -> Any:
         raise InputError(f"{p}: cannot read {what} file ({e.strerror})") from e
     except UnicodeDecodeError as e:
         raise InputError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from e
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"{p}:{e.lineno}: not valid JSON: {e.msg}") from e
+    from augmap.jsonio import loads_bounded
+
+    # bounded: size, nesting depth (a deep document would exhaust the recursion), long integers
+    return loads_bounded(text, str(p), allow_overflow=True, allow_constants=True)
 
 
 def read_geojson(path: str | Path) -> list[ObjectRecord]:

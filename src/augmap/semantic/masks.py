@@ -28,7 +28,6 @@ Two sources, both giving per frame a list of :class:`~augmap.semantic.detectors.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -83,10 +82,10 @@ def _load_json(path: Path) -> Any:
         raise InputError(f"{path}: cannot read ({e.strerror})") from e
     except UnicodeDecodeError as e:
         raise InputError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from e
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}:{e.lineno}: not valid JSON: {e.msg}") from e
+    from augmap.jsonio import loads_bounded
+
+    # bounded: size, nesting depth (a deep document would exhaust the recursion), long integers
+    return loads_bounded(text, str(path), allow_overflow=True, allow_constants=True)
 
 
 def _score(v: Any, where: str) -> float:
