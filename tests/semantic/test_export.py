@@ -48,7 +48,7 @@ def test_geojson_round_trip(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("content", "needle"),
     [
-        ("{oops", r"x.geojson:1: not valid JSON"),
+        ("{oops", r"x.geojson: not valid JSON: line 1 column 2"),
         ('{"type": "Feature"}', "type must be 'FeatureCollection'"),
         ('{"type": "FeatureCollection", "features": 3}', "features must be a list"),
         (
