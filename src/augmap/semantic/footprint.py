@@ -75,6 +75,9 @@ def parse_shape(value: object, where: str = "shape") -> Shape:
     raise InputError(f"{where} must be one of {', '.join(SHAPES)}, got {value!r}")
 
 
+_SEARCH_POINTS = 1500
+
+
 def _weighted_quantiles(
     proj: npt.NDArray[np.float64], w: npt.NDArray[np.float64], qs: tuple[float, ...]
 ) -> npt.NDArray[np.float64]:
@@ -109,14 +112,21 @@ def trimmed_rectangle(
         area = (u[:, 1] - u[:, 0]) * (v[:, 1] - v[:, 0])
         return area, u, v
 
+    # the orientation from an evenly strided subset (the points come in raster order, so the
+    # subset covers the object evenly); the extents from every point
+    full_p, full_w = p, w
+    if len(p) > _SEARCH_POINTS:
+        idx = np.linspace(0, len(p) - 1, _SEARCH_POINTS).astype(np.int64)
+        p, w = p[idx], w[idx]
     coarse = np.radians(np.arange(0.0, 90.0, 5.0))
     area, _, _ = extents(coarse)
     a0 = coarse[int(np.argmin(area))]
     fine = a0 + np.radians(np.arange(-5.0, 5.01, 0.5))
-    area, u, v = extents(fine)
-    k = int(np.argmin(area))
-    th = float(fine[k])
-    (u0, u1), (v0, v1) = u[k], v[k]
+    area, _, _ = extents(fine)
+    th = float(fine[int(np.argmin(area))])
+    p, w = full_p, full_w
+    _, u, v = extents(np.array([th]))
+    (u0, u1), (v0, v1) = u[0], v[0]
     ca, sa = math.cos(th), math.sin(th)
     uv = np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]])
     return np.column_stack([uv[:, 0] * ca - uv[:, 1] * sa, uv[:, 0] * sa + uv[:, 1] * ca]) + c0
