@@ -481,24 +481,26 @@ class SemanticFusion:
         need = np.maximum(1.0, p.label_fraction * n_band)
         labelled = n_lab.sum(axis=0) >= need if len(n_lab) else np.zeros(n_band.shape, bool)
         unlabelled = observed & ~labelled
-        # 1. hypotheses (each on its own bounding window)
+        # 1. hypotheses (each on the bounding window of its points)
+        order = np.argsort(pts_lab, kind="stable")
+        bounds = np.searchsorted(pts_lab[order], np.arange(len(detections) + 1))
+        own: list[npt.NDArray[np.float64]] = []
         hyp: dict[int, _Patch] = {}
         gap = int(p.merge_gap)
         for i in range(len(detections)):
-            li = n_lab[i]
-            rows = np.flatnonzero(li.any(axis=1))
-            if rows.size == 0:
+            g = pts[order[bounds[i] : bounds[i + 1]]]
+            own.append(g)
+            if len(g) == 0:
                 continue
-            cols = np.flatnonzero(li.any(axis=0))
-            sub = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
-            group = main_group(observed[sub] & (li[sub] >= need[sub]), li[sub], gap)
+            c0 = np.floor(g.min(axis=0)).astype(np.int64) - (win.ix0, win.iy0)
+            c1 = np.floor(g.max(axis=0)).astype(np.int64) + 1 - (win.ix0, win.iy0)
+            x0, y0 = max(int(c0[0]), 0), max(int(c0[1]), 0)
+            x1, y1 = min(int(c1[0]), win.width), min(int(c1[1]), win.height)
+            sub = (slice(y0, y1), slice(x0, x1))
+            li = n_lab[i][sub]
+            group = main_group(observed[sub] & (li >= need[sub]), li, gap)
             if group.any():
-                w = Window(
-                    win.ix0 + int(cols[0]),
-                    win.iy0 + int(rows[0]),
-                    win.ix0 + int(cols[-1]) + 1,
-                    win.iy0 + int(rows[-1]) + 1,
-                )
+                w = Window(win.ix0 + x0, win.iy0 + y0, win.ix0 + x1, win.iy0 + y1)
                 hyp[i] = _Patch(w, group)
         # 2. association
         near = [o for o in self._objects.values() if not intersect(o.window, win).empty]
@@ -545,7 +547,7 @@ class SemanticFusion:
             det = detections[i]
             o.grow(cells.window)
             self._update(o, win, cells, unlabelled, empty)
-            g = pts[pts_lab == i]
+            g = own[i]
             if len(g):
                 o.add_points(g[cells.contains(np.floor(g).astype(np.int64))])
             sc = o.class_scores
