@@ -76,8 +76,8 @@ def objects_to_geojson(
                     "area_m2": round(o.area, 6),
                     "centroid": [round(o.centroid[0], 6), round(o.centroid[1], 6)],
                     "views": o.views,
-                    "first_seen": o.first_seen,
-                    "last_seen": o.last_seen,
+                    "first_seen": round(float(o.first_seen), 3),
+                    "last_seen": round(float(o.last_seen), 3),
                     "cells": o.cells,
                     "times_seen": o.views,
                     "class_probabilities": {

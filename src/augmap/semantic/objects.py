@@ -59,8 +59,8 @@ class SemanticObject:
         return {
             "id": self.id,
             "class": self.class_name,
-            "first_seen": self.first_seen,
-            "last_seen": self.last_seen,
+            "first_seen": round(float(self.first_seen), 3),
+            "last_seen": round(float(self.last_seen), 3),
             "times_seen": self.views,
             "class_probabilities": {
                 k: round(float(v), 4) for k, v in self.class_probabilities.items()
