@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 
 def wrap_angle(a: float) -> float:

@@ -24,14 +24,10 @@ import time as _time
 from dataclasses import dataclass, replace
 
 import numpy as np
-import numpy.typing as npt
 
 from augmap.edits.ops import Action, Edit, EditBoundsError, check_bounds
 from augmap.grid.spec import GridSpec, Window
-
-U8Array = npt.NDArray[np.uint8]
-I8Array = npt.NDArray[np.int8]
-BoolArray = npt.NDArray[np.bool_]
+from augmap.typing import BoolArray, I8Array, U8Array
 
 NONE = 0
 FREE = 1

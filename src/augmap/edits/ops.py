@@ -61,9 +61,9 @@ from augmap.errors import InputError
 from augmap.grid.raytrace import trace_cells
 from augmap.grid.spec import BBox, GridSpec, Window
 from augmap.jsonio import MAX_JSON_BYTES, loads_bounded, short_repr
+from augmap.typing import BoolArray
 
 Point = tuple[float, float]
-BoolArray = npt.NDArray[np.bool_]
 
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "edits.schema.json"
 

@@ -26,8 +26,8 @@ import numpy.typing as npt
 
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec
+from augmap.typing import BoolArray
 
-BoolArray = npt.NDArray[np.bool_]
 IouType = Literal["segm", "bbox"]
 
 

@@ -37,10 +37,10 @@ from augmap import limits
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec
 from augmap.streams import sniff_binary, yaml_problem
+from augmap.typing import I8Array
 
 MapMode = Literal["trinary", "scale", "raw"]
 MODES: tuple[str, ...] = ("trinary", "scale", "raw")
-Int8Array = npt.NDArray[np.int8]
 
 SAVE_OCCUPIED_THRESH = 0.65
 SAVE_FREE_THRESH = 0.25
@@ -63,7 +63,7 @@ class MapFile:
     """
 
     spec: GridSpec
-    data: Int8Array
+    data: I8Array
     mode: str
     negate: bool
     occupied_thresh: float
@@ -441,7 +441,7 @@ def decode_image(
     negate: bool,
     occupied_thresh: float,
     free_thresh: float,
-) -> Int8Array:
+) -> I8Array:
     """Apply nav2's per-pixel rules to image channels (image row order kept)."""
     if mode == "trinary" and alpha is not None:
         shade = (channels.sum(axis=2) + alpha) / (channels.shape[2] + 1)
@@ -502,7 +502,7 @@ def read_map(path: str | Path) -> MapFile:
 
 
 def encode_image(
-    data: Int8Array, mode: str, occupied_thresh: float, free_thresh: float
+    data: I8Array, mode: str, occupied_thresh: float, free_thresh: float
 ) -> Image.Image:
     """Image (top row = highest y) of int8 map data as nav2's map_saver writes it."""
     d = np.asarray(data, dtype=np.int16)[::-1]

@@ -14,9 +14,7 @@ import numpy.typing as npt
 
 from augmap.grid.raytrace import update_beams
 from augmap.grid.spec import GridSpec, embed
-
-Int8Array = npt.NDArray[np.int8]
-F32Array = npt.NDArray[np.float32]
+from augmap.typing import F32Array, I8Array
 
 UNKNOWN = -1
 FREE = 0
@@ -145,17 +143,17 @@ class OccupancyLayer:
     def probability(self) -> npt.NDArray[np.float32]:
         return logodds_to_probability(self.logodds)
 
-    def to_int8(self) -> Int8Array:
+    def to_int8(self) -> I8Array:
         return logodds_to_int8(self.logodds)
 
-    def to_trinary(self) -> Int8Array:
+    def to_trinary(self) -> I8Array:
         return logodds_to_trinary(
             self.logodds, self.params.occupied_thresh, self.params.free_thresh
         )
 
     @staticmethod
     def from_int8(
-        spec: GridSpec, data: Int8Array, params: LogOddsParams | None = None
+        spec: GridSpec, data: I8Array, params: LogOddsParams | None = None
     ) -> OccupancyLayer:
         return OccupancyLayer(spec, params, int8_to_logodds(data))
 
@@ -164,7 +162,7 @@ def logodds_to_probability(l: F32Array) -> npt.NDArray[np.float32]:
     return (1.0 / (1.0 + np.exp(-l.astype(np.float32)))).astype(np.float32)
 
 
-def logodds_to_int8(l: F32Array) -> Int8Array:
+def logodds_to_int8(l: F32Array) -> I8Array:
     """ROS int8: -1 never observed (log-odds exactly 0), else rint(p * 100) in 0..100."""
     p = logodds_to_probability(l)
     out = np.rint(p * 100.0).astype(np.int8)
@@ -174,7 +172,7 @@ def logodds_to_int8(l: F32Array) -> Int8Array:
 
 def logodds_to_trinary(
     l: F32Array, occupied_thresh: float = 0.65, free_thresh: float = 0.25
-) -> Int8Array:
+) -> I8Array:
     """-1 / 0 / 100 by probability thresholds (p > occupied -> 100, p < free -> 0)."""
     p = logodds_to_probability(l)
     out = np.full(l.shape, UNKNOWN, dtype=np.int8)
@@ -184,7 +182,7 @@ def logodds_to_trinary(
     return out
 
 
-def int8_to_logodds(data: Int8Array, p_min: float = 0.01, p_max: float = 0.99) -> F32Array:
+def int8_to_logodds(data: I8Array, p_min: float = 0.01, p_max: float = 0.99) -> F32Array:
     """Inverse of :func:`logodds_to_int8` (0 and 100 map to the clamp bounds, -1 to 0)."""
     d = np.asarray(data).astype(np.float64)
     p = np.clip(d / 100.0, p_min, p_max)
@@ -196,8 +194,8 @@ def int8_to_logodds(data: Int8Array, p_min: float = 0.01, p_max: float = 0.99) -
 
 
 def int8_to_trinary(
-    data: Int8Array, occupied_thresh: float = 0.65, free_thresh: float = 0.25
-) -> Int8Array:
+    data: I8Array, occupied_thresh: float = 0.65, free_thresh: float = 0.25
+) -> I8Array:
     """Classify ROS int8 values with nav2's saver rule (<= free -> 0, >= occupied -> 100)."""
     d = np.asarray(data)
     out = np.full(d.shape, UNKNOWN, dtype=np.int8)

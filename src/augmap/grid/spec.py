@@ -16,9 +16,8 @@ import numpy.typing as npt
 
 from augmap import limits
 from augmap.errors import InputError
+from augmap.typing import FloatArray, IntArray
 
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
 BBox = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax in metres (map frame)
 
 

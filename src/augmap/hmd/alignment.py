@@ -33,8 +33,7 @@ import numpy.typing as npt
 
 from augmap.errors import InputError, StateError
 from augmap.geometry import Pose2, pose2_to_pose3, pose3_inverse
-
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 
 class AlignmentState(StrEnum):

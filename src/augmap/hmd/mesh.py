@@ -36,9 +36,7 @@ import trimesh
 from augmap import limits
 from augmap.errors import InputError, NotAvailableError
 from augmap.streams import check_text_head
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+from augmap.typing import FloatArray, IntArray
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl")
 UP_AXES = ("x", "y", "z", "-x", "-y", "-z")

@@ -24,8 +24,8 @@ from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import pose3_matrix
 from augmap.streams import iter_lines, sniff_binary
+from augmap.typing import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 POSE_SUFFIX = ".pose.txt"
 MAX_POSES = 10_000_000  # poses of one TUM file (a day at 100 Hz)
 

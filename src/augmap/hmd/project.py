@@ -24,8 +24,8 @@ from augmap.grid.render import MapPicture
 from augmap.grid.spec import GridSpec
 from augmap.hmd.mesh import LoadReport, estimate_floor_z, make_engine, mesh_bounds_xy
 from augmap.hmd.sensor import HmdSensorConfig, VirtualLidar, full_projection
+from augmap.typing import I8Array
 
-Int8Array = npt.NDArray[np.int8]
 MODES = ("rays", "full")
 
 
@@ -45,7 +45,7 @@ class ProjectResult:
     """
 
     spec: GridSpec
-    data: Int8Array
+    data: I8Array
     mode: str
     floor_z: float
     sweeps: int = 0
@@ -53,7 +53,7 @@ class ProjectResult:
     engine: str = ""
     head_path: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
 
-    def trinary(self, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> Int8Array:
+    def trinary(self, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> I8Array:
         if self.mode == "full":
             return self.data
         d = self.data

@@ -53,9 +53,7 @@ from augmap.hmd.sweep import (
     link_segments,
     sweep_update,
 )
-
-FloatArray = npt.NDArray[np.float64]
-Int8Array = npt.NDArray[np.int8]
+from augmap.typing import FloatArray, I8Array
 
 #: Default log-odds model of the headset layer. The mesh is already a fused surface (the headset
 #: integrated many depth frames into it), and a sweep updates each cell once, so one sweep is
@@ -629,11 +627,11 @@ class VirtualLidar:
             bool(wrap),
         )
 
-    def layer_int8(self) -> Int8Array:
+    def layer_int8(self) -> I8Array:
         """ROS int8 values (-1 unknown, 0..100 probability) of the layer."""
         return self.layer.to_int8()
 
-    def layer_trinary(self) -> Int8Array:
+    def layer_trinary(self) -> I8Array:
         """-1 / 0 / 100 by the layer's thresholds."""
         return self.layer.to_trinary()
 
@@ -645,7 +643,7 @@ def full_projection(
     z_max: float = 1.8,
     floor_z: float | None = None,
     frame_to_map: npt.ArrayLike | None = None,
-) -> Int8Array:
+) -> I8Array:
     """Project the whole mesh at once: int8 [iy, ix] on ``spec``.
 
     100 where any triangle has a part with height above the floor in [z_min, z_max]; 0 where
@@ -798,5 +796,5 @@ class HmdMapper:
     def grow_to(self, spec: GridSpec, offset: tuple[int, int]) -> None:
         self.lidar.grow_to(spec, offset)
 
-    def layer_int8(self) -> Int8Array:
+    def layer_int8(self) -> I8Array:
         return self.lidar.layer_int8()

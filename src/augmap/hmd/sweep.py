@@ -25,11 +25,7 @@ import numpy.typing as npt
 from numba import njit
 
 from augmap.grid.raytrace import trace_into
-
-F64 = npt.NDArray[np.float64]
-F32 = npt.NDArray[np.float32]
-I64 = npt.NDArray[np.int64]
-Bool = npt.NDArray[np.bool_]
+from augmap.typing import F32, F64, I64, Bool
 
 
 class SweepRays(NamedTuple):

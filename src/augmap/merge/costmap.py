@@ -51,12 +51,11 @@ from numba import njit
 
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec, Window
+from augmap.typing import I8Array, U8Array
 
 if TYPE_CHECKING:
     from augmap.merge.policy import MergeThresholds
 
-U8Array = npt.NDArray[np.uint8]
-I8Array = npt.NDArray[np.int8]
 
 FREE_SPACE = 0
 INSCRIBED_INFLATED_OBSTACLE = 253

@@ -42,9 +42,7 @@ from numba import njit
 from augmap.errors import InputError
 from augmap.grid.render import FREE_RGB, UNKNOWN_RGB, LegendItem
 from augmap.grid.spec import Window
-
-I8Array = npt.NDArray[np.int8]
-U8Array = npt.NDArray[np.uint8]
+from augmap.typing import I8Array, U8Array
 
 
 class Source(IntEnum):

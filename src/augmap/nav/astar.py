@@ -55,10 +55,7 @@ from numba import njit
 
 from augmap.errors import AugmapError, InputError
 from augmap.grid.spec import GridSpec
-
-U8Array = npt.NDArray[np.uint8]
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray, IntArray, U8Array
 
 FREE_SPACE = 0
 MAX_GRADED = 252

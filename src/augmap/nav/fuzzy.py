@@ -42,8 +42,7 @@ import numpy.typing as npt
 from numba import njit
 
 from augmap.errors import InputError
-
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 DISTANCE_SETS = ("near", "medium", "far")
 ANGLE_SETS = ("right", "center", "left")

@@ -53,13 +53,12 @@ import numpy.typing as npt
 from augmap.errors import InputError, StateError
 from augmap.grid.spec import GridSpec, Window
 from augmap.nav.astar import LETHAL, AStarConfig, AStarPlanner, NoPathError, Path, smooth_path
+from augmap.typing import FloatArray, U8Array
 
 if TYPE_CHECKING:
     from augmap.grid.render import MapPicture
     from augmap.nav.tracking import PeopleTracker
 
-FloatArray = npt.NDArray[np.float64]
-U8Array = npt.NDArray[np.uint8]
 
 Action = Literal["continue", "slow", "pause", "replan", "arrived", "blocked", "idle"]
 Policy = Literal["pause_then_replan", "replan"]

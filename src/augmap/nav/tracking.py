@@ -38,8 +38,7 @@ import numpy.typing as npt
 
 from augmap.errors import InputError
 from augmap.geometry import Pose2
-
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 CHI2_2DOF_999 = 13.8155  # 99.9% gate for a 2D position innovation
 

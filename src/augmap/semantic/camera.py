@@ -24,9 +24,7 @@ from numba import njit
 
 from augmap import limits
 from augmap.errors import InputError
-
-F32Array = npt.NDArray[np.float32]
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import F32Array, FloatArray
 
 Splat = Literal["pixel", "point"]
 

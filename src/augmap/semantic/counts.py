@@ -15,8 +15,8 @@ from augmap.errors import InputError
 from augmap.grid.spec import Window
 from augmap.semantic.detectors import Detection
 from augmap.semantic.projection import ray_terms
+from augmap.typing import BoolArray
 
-BoolArray = npt.NDArray[np.bool_]
 IntCounts = npt.NDArray[np.integer[Any]]
 
 

@@ -27,8 +27,8 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.errors import InputError, NotAvailableError
+from augmap.typing import BoolArray
 
-BoolArray = npt.NDArray[np.bool_]
 Box = tuple[float, float, float, float]
 
 

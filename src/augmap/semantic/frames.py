@@ -30,8 +30,8 @@ from augmap.semantic.fusion import FusionParams, SemanticFusion
 from augmap.semantic.masks import MaskSource
 from augmap.semantic.projection import MapPoints, Model, project
 from augmap.streams import check_text_head
+from augmap.typing import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 _NAME = re.compile(r"^(frame-\d+)\.depth\.png$")
 
 

@@ -72,9 +72,8 @@ from augmap.semantic.footprint import Shape, fit_polygon, parse_shape, shape_for
 from augmap.semantic.objects import SemanticObject
 from augmap.semantic.params import FusionParams
 from augmap.semantic.projection import MapPoints, PoseLike, map_from_camera
+from augmap.typing import BoolArray, F32Array
 
-F32Array = npt.NDArray[np.float32]
-BoolArray = npt.NDArray[np.bool_]
 IntCounts = npt.NDArray[np.integer[Any]]
 
 SUB = 5

@@ -39,8 +39,7 @@ import numpy.typing as npt
 
 from augmap.errors import InputError
 from augmap.semantic.detectors import Detection, mask_box
-
-I32Array = npt.NDArray[np.int32]
+from augmap.typing import I32Array
 
 
 @dataclass(frozen=True)

@@ -31,9 +31,8 @@ from numba import njit
 from augmap.errors import InputError
 from augmap.geometry import Pose2, pose2_to_pose3, pose3_matrix
 from augmap.semantic.camera import Intrinsics
+from augmap.typing import FloatArray, IntArray
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 Model = Literal["pinhole", "angle"]
 MODELS: tuple[str, ...] = ("pinhole", "angle")
 

@@ -21,6 +21,7 @@ import numpy.typing as npt
 from augmap.errors import InputError, StateError
 from augmap.geometry import Pose2, pose2_to_pose3, pose3_inverse, pose3_matrix
 from augmap.grid.spec import GridSpec
+from augmap.typing import FloatArray
 
 if TYPE_CHECKING:
     import trimesh
@@ -28,7 +29,6 @@ if TYPE_CHECKING:
     from augmap.hmd.mesh import RayEngine
     from augmap.hmd.sensor import HmdMapper, HmdSensorConfig
 
-FloatArray = npt.NDArray[np.float64]
 MAP_FRAMES = ("map", "")
 
 

@@ -26,10 +26,10 @@ import numpy.typing as npt
 from augmap.errors import InputError
 from augmap.geometry import quat_to_yaw, yaw_to_quat
 from augmap.grid.spec import GridSpec
+from augmap.typing import I8Array
 
 Dialect = Literal["ros1", "ros2"]
 DIALECTS: tuple[str, ...] = ("ros1", "ros2")
-Int8Array = npt.NDArray[np.int8]
 
 OCCUPANCY_GRID = "nav_msgs/OccupancyGrid"
 OCCUPANCY_GRID_UPDATE = "map_msgs/OccupancyGridUpdate"
@@ -377,11 +377,11 @@ def occupancy_grid_update_json(
 @dataclass(frozen=True)
 class OccupancyGridMsg:
     spec: GridSpec
-    data: Int8Array
+    data: I8Array
     stamp: float
 
 
-def _int_array(v: Any, field: str, n: int) -> Int8Array:
+def _int_array(v: Any, field: str, n: int) -> I8Array:
     if not isinstance(v, list):
         raise InputError(f"field '{field}': expected a list of int8 values, got {type(v).__name__}")
     if len(v) != n:

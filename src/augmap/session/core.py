@@ -120,10 +120,7 @@ from augmap.session.events import LAYERS, ChangeEvent, EditChanges, EventStream
 from augmap.session.rehome import lattice_offset, resample_layer, shift_layer
 from augmap.session.settings import SessionSettings, check_spec
 from augmap.session.store import Store
-
-I8Array = npt.NDArray[np.int8]
-U8Array = npt.NDArray[np.uint8]
-BoolArray = npt.NDArray[np.bool_]
+from augmap.typing import BoolArray, I8Array, U8Array
 
 HMD_COMPACT_MIN = 1 << 20  # HMD patches (bytes) kept before they are folded into a snapshot
 HMD_P_MIN = 0.001  # int8 0 / 100 -> log-odds that convert back to exactly 0 / 100

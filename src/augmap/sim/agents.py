@@ -18,13 +18,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from augmap.geometry import Pose2, wrap_angle
 from augmap.sim.sensors import head_pose
 from augmap.sim.world import Person, WearerSetup
-
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 
 def integrate_arc(pose: Pose2, d_left: float, d_right: float, wheel_base: float) -> Pose2:

@@ -33,11 +33,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from augmap.merge.objects import ObjectAction
-
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 KINDS = ("person", "added", "removed", "moved")
 """Event kinds."""

@@ -43,8 +43,8 @@ from augmap.sim.sensors import (
     head_pose,
 )
 from augmap.sim.world import GroundTruth, World
+from augmap.typing import I8Array
 
-Int8Array = npt.NDArray[np.int8]
 FREE_MAX = 25  # the merge's free threshold (ROS int8)
 
 #: What each phase of the demo needs from the other areas (module -> what it provides).
@@ -136,8 +136,8 @@ class MappingResult:
 
     spec: GridSpec
     truth: GroundTruth
-    robot: Int8Array
-    hmd: Int8Array
+    robot: I8Array
+    hmd: I8Array
     edit_codes: npt.NDArray[np.uint8]
     keepout: npt.NDArray[np.bool_]
     session: Any
@@ -162,7 +162,7 @@ class MappingResult:
     labels: Labels
 
 
-def free_iou(data: Int8Array, truth: GroundTruth) -> float:
+def free_iou(data: I8Array, truth: GroundTruth) -> float:
     """IoU of free cells of a map and of the ground truth, inside the room."""
     from augmap.eval.metrics import mask_iou
 
@@ -172,7 +172,7 @@ def free_iou(data: Int8Array, truth: GroundTruth) -> float:
     return float(mask_iou(pred[r], ref[r]))
 
 
-def slam_layer(mapper: Any, spec: GridSpec) -> Int8Array:
+def slam_layer(mapper: Any, spec: GridSpec) -> I8Array:
     """The SLAM robot map (its nodes' scans at their optimised poses) on the session's spec."""
     _, data = mapper.occupancy(spec=spec)
     return np.asarray(data, dtype=np.int8)
@@ -188,7 +188,7 @@ def resample(data: npt.NDArray[Any], src: GridSpec, dst: GridSpec, fill: Any) ->
     return out.reshape(dst.shape)
 
 
-def objects_layer(fusion: Any, spec: GridSpec | None = None) -> Int8Array:
+def objects_layer(fusion: Any, spec: GridSpec | None = None) -> I8Array:
     """Occupied footprints of the fused objects whose class blocks the robot (int8 100 / -1).
 
     On ``spec`` (default: the fusion's own grid), the footprint polygons rasterised.
@@ -204,12 +204,12 @@ def objects_layer(fusion: Any, spec: GridSpec | None = None) -> Int8Array:
 
 
 def merged(
-    robot: Int8Array | None = None,
-    hmd: Int8Array | None = None,
+    robot: I8Array | None = None,
+    hmd: I8Array | None = None,
     edits: npt.NDArray[np.uint8] | None = None,
-    objects: Int8Array | None = None,
+    objects: I8Array | None = None,
     policy: str = "default",
-) -> Int8Array:
+) -> I8Array:
     """The augmented map of the given layers under a merge policy."""
     from augmap.merge.policy import merge_layers
 

@@ -29,9 +29,7 @@ import numpy.typing as npt
 
 from augmap.geometry import Pose2
 from augmap.sim.world import STRUCTURE_CLASSES, World, WorldObject
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+from augmap.typing import FloatArray, IntArray
 
 # Optical frame (z forward, x right, y down) expressed in a body frame (x forward, y left, z up).
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

@@ -82,6 +82,7 @@ from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec
+from augmap.typing import FloatArray, I8Array
 
 Material = Literal["opaque", "glass"]
 MATERIALS: tuple[str, ...] = ("opaque", "glass")
@@ -91,8 +92,6 @@ PERSON_MODES: tuple[str, ...] = ("pingpong", "cycle", "once")
 ACTIONS: tuple[str, ...] = ("add", "move", "remove")
 BAND: tuple[float, float] = (0.05, 1.3)
 STRUCTURE_CLASSES: tuple[str, ...] = ("wall", "floor", "ceiling")
-FloatArray = npt.NDArray[np.float64]
-Int8Array = npt.NDArray[np.int8]
 Point = tuple[float, float]
 
 
@@ -352,7 +351,7 @@ class GroundTruth:
     """
 
     spec: GridSpec
-    occupancy: Int8Array
+    occupancy: I8Array
     region: npt.NDArray[np.bool_]
     footprints: dict[str, tuple[str, Any]]
     band: tuple[float, float]

@@ -25,9 +25,7 @@ from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2, quat_to_yaw, wrap_angles, yaw_to_quat
 from augmap.streams import iter_lines
-
-F64Array = npt.NDArray[np.float64]
-
+from augmap.typing import FloatArray
 
 MAX_ABS_STAMP_S = 1e12  # beyond 30,000 years from the epoch is not a clock reading
 
@@ -190,7 +188,7 @@ def _match_indices(
     return out
 
 
-def _compose_arrays(a: F64Array, b: F64Array) -> F64Array:
+def _compose_arrays(a: FloatArray, b: FloatArray) -> FloatArray:
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     return np.stack(
         [
@@ -202,7 +200,7 @@ def _compose_arrays(a: F64Array, b: F64Array) -> F64Array:
     )
 
 
-def _inverse_arrays(a: F64Array) -> F64Array:
+def _inverse_arrays(a: FloatArray) -> FloatArray:
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     return np.stack([-c * a[:, 0] - s * a[:, 1], s * a[:, 0] - c * a[:, 1], -a[:, 2]], axis=1)
 

@@ -40,8 +40,7 @@ from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2
 from augmap.streams import CorruptStreamError, compression_of, iter_lines, sniff_binary
-
-F32Array = npt.NDArray[np.float32]
+from augmap.typing import F32Array
 
 LASER_MESSAGES = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2")
 DEFAULT_MESSAGES = ("FLASER", "ROBOTLASER1")

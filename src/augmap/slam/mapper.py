@@ -45,13 +45,12 @@ from augmap.slam.matching import (
 )
 from augmap.slam.posegraph import Constraint, PoseGraph
 from augmap.slam.submaps import ProbabilityParams, Submap
-
-F64Array = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 __all__ = ["Mapper", "Node", "SlamConfig", "voxel_filter"]
 
 
-def voxel_filter(points: F64Array, size: float) -> F64Array:
+def voxel_filter(points: FloatArray, size: float) -> FloatArray:
     """Keep the first point (in beam order) of each ``size`` voxel; order preserved."""
     if size <= 0 or len(points) < 2:
         return points
@@ -69,10 +68,10 @@ class Node:
     scan_index: int
     timestamp: float
     local: Pose2
-    points: F64Array  # returns in the robot frame
-    frees: F64Array  # no-return ray ends in the robot frame
+    points: FloatArray  # returns in the robot frame
+    frees: FloatArray  # no-return ray ends in the robot frame
     sensor: tuple[float, float]  # laser position in the robot frame
-    loop_points: F64Array
+    loop_points: FloatArray
     loop_step: float
     travel: float = 0.0  # path length of the local trajectory up to this node (m)
     submaps: list[int] = field(default_factory=list)
@@ -138,7 +137,7 @@ class Mapper:
         self._innov_n = 0
         self._innov_mean = 0.0  # running mean of the innovation (rad)
         self._odom_trusted = False
-        self._xy: F64Array | None = None  # node positions cache (see _node_positions)
+        self._xy: FloatArray | None = None  # node positions cache (see _node_positions)
         self._xy_opt = -1
         # finished submaps' trajectories, sampled: node ids, start offset per submap, submap ids
         self._traj_nodes = np.zeros(0, dtype=np.int64)
@@ -155,7 +154,7 @@ class Mapper:
 
     # ------------------------------------------------------------------------------------------
     # helpers
-    def _points(self, scan: ScanRecord) -> tuple[F64Array, F64Array]:
+    def _points(self, scan: ScanRecord) -> tuple[FloatArray, FloatArray]:
         """(returns, no-return ray ends) in the robot frame."""
         c = self.config
         r = scan.ranges.astype(np.float64)
@@ -300,7 +299,7 @@ class Mapper:
         return self._odom_trusted
 
     def _match_local(
-        self, sm: Submap, pts: F64Array, pred: Pose2, has_odom: bool
+        self, sm: Submap, pts: FloatArray, pred: Pose2, has_odom: bool
     ) -> tuple[Pose2, float | None]:
         """(matched local pose, the search's heading under the free rotation cost or None)."""
         c = self.config
@@ -358,7 +357,9 @@ class Mapper:
         )
         return sm.local_pose @ Pose2(r.x, r.y, r.yaw), free_yaw
 
-    def _insert_node(self, scan: ScanRecord, local: Pose2, pts: F64Array, frees: F64Array) -> None:
+    def _insert_node(
+        self, scan: ScanRecord, local: Pose2, pts: FloatArray, frees: FloatArray
+    ) -> None:
         c = self.config
         t0 = time.perf_counter()
         if self._last_node_local is not None:
@@ -510,7 +511,7 @@ class Mapper:
             self._closure_travel[k] = self._travel
         return True
 
-    def _node_positions(self) -> F64Array:
+    def _node_positions(self) -> FloatArray:
         """Global (x, y) of every node, current estimate (cached until the graph changes)."""
         k = len(self.nodes)
         start = 0

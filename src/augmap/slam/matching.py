@@ -20,11 +20,8 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
-import numpy.typing as npt
 
-F32Array = npt.NDArray[np.float32]
-F64Array = npt.NDArray[np.float64]
-U8Array = npt.NDArray[np.uint8]
+from augmap.typing import F32Array, FloatArray, U8Array
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,7 +40,7 @@ class MatchResult:
     rotation cost (a heading measurement that the prediction does not pull)."""
 
 
-def angular_step(points: F64Array, resolution: float, percentile: float = 95.0) -> float:
+def angular_step(points: FloatArray, resolution: float, percentile: float = 95.0) -> float:
     """Angle that moves the far points (``percentile`` of ranges) by one cell (Hess eq. 7)."""
     if len(points) == 0:
         return math.radians(1.0)
@@ -64,14 +61,14 @@ def _csm_kernel(
     y0: float,
     res: float,
     pmin: float,
-    pts: F64Array,
+    pts: FloatArray,
     cx: float,
     cy: float,
     cyaw: float,
     n_ang: int,
     dang: float,
     n_lin: int,
-) -> F64Array:
+) -> FloatArray:
     """Scores [angle, dy, dx] (mean cell probability) of the candidates around (cx, cy, cyaw)."""
     H, W = grid.shape
     na = 2 * n_ang + 1
@@ -111,7 +108,7 @@ def correlative_match(
     grid: F32Array,
     origin: tuple[float, float],
     resolution: float,
-    points: F64Array,
+    points: FloatArray,
     initial: tuple[float, float, float],
     linear_window: float,
     angular_window: float,
@@ -240,10 +237,10 @@ def _cost(
     y0: float,
     res: float,
     pmin: float,
-    pts: F64Array,
-    xx: F64Array,
-    init: F64Array,
-    target: F64Array,
+    pts: FloatArray,
+    xx: FloatArray,
+    init: FloatArray,
+    target: FloatArray,
     wp: float,
     w_t: float,
     w_r: float,
@@ -271,14 +268,14 @@ def _refine_kernel(
     y0: float,
     res: float,
     pmin: float,
-    pts: F64Array,
-    init: F64Array,
-    target: F64Array,
+    pts: FloatArray,
+    init: FloatArray,
+    target: FloatArray,
     w_occ: float,
     w_t: float,
     w_r: float,
     max_iter: int,
-) -> F64Array:
+) -> FloatArray:
     """LM on (x, y, yaw). Returns [x, y, yaw, cost, mean_prob]."""
     n = pts.shape[0]
     wp = w_occ / math.sqrt(max(n, 1))
@@ -397,7 +394,7 @@ def refine_pose(
     grid: F32Array,
     origin: tuple[float, float],
     resolution: float,
-    points: F64Array,
+    points: FloatArray,
     initial: tuple[float, float, float],
     target: tuple[float, float] | None = None,
     occupied_weight: float = 1.0,
@@ -449,7 +446,7 @@ def _score_kernel(
     y0: float,
     res: float,
     pmin: float,
-    pts: F64Array,
+    pts: FloatArray,
     px: float,
     py: float,
     pyaw: float,
@@ -474,7 +471,7 @@ def score_pose(
     grid: F32Array,
     origin: tuple[float, float],
     resolution: float,
-    points: F64Array,
+    points: FloatArray,
     pose: tuple[float, float, float],
     p_min: float = 0.1,
 ) -> float:
@@ -573,7 +570,7 @@ def _bnb_kernel(
     x0: float,
     y0: float,
     res: float,
-    pts: F64Array,
+    pts: FloatArray,
     cx: float,
     cy: float,
     cyaw: float,
@@ -581,7 +578,7 @@ def _bnb_kernel(
     dang: float,
     wx: int,
     min_score: float,
-) -> F64Array:
+) -> FloatArray:
     """Returns [found, x, y, yaw, score]."""
     depth, Hp, Wp = stack.shape
     n = pts.shape[0]
@@ -712,7 +709,7 @@ def _bnb_kernel(
 
 def branch_and_bound(
     pre: PrecomputedGrids,
-    points: F64Array,
+    points: FloatArray,
     initial: tuple[float, float, float],
     linear_window: float,
     angular_window: float,

@@ -15,14 +15,10 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
-import numpy.typing as npt
 
 from augmap.geometry import Pose2
 from augmap.slam.matching import PrecomputedGrids, precompute_grids
-
-F32Array = npt.NDArray[np.float32]
-F64Array = npt.NDArray[np.float64]
-I32Array = npt.NDArray[np.int32]
+from augmap.typing import F32Array, FloatArray, I32Array
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,8 +54,8 @@ def _insert_kernel(
     res: float,
     ox: float,
     oy: float,
-    hits: F64Array,
-    frees: F64Array,
+    hits: FloatArray,
+    frees: FloatArray,
     p_hit: float,
     p_miss: float,
     pmin: float,
@@ -178,7 +174,7 @@ class Submap:
         x0, y0 = self.origin
         return (x0, y0, x0 + w * self.resolution, y0 + h * self.resolution)
 
-    def _ensure(self, xy: F64Array) -> None:
+    def _ensure(self, xy: FloatArray) -> None:
         if xy.size == 0:
             return
         xmin, ymin = xy.min(axis=0)
@@ -206,8 +202,8 @@ class Submap:
     def insert(
         self,
         pose: Pose2,
-        hits: F64Array,
-        frees: F64Array,
+        hits: FloatArray,
+        frees: FloatArray,
         sensor: tuple[float, float],
         scan_id: int,
     ) -> int:

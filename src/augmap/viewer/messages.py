@@ -52,8 +52,6 @@ from foxglove.messages import (
 from augmap.geometry import Pose2, matrix_to_quat
 from augmap.grid.spec import GridSpec, Window
 
-FloatArray = npt.NDArray[np.float64]
-
 #: The fields of the map grid, in byte order within a cell: (name, numeric type).
 GRID_FIELDS: tuple[tuple[str, PackedElementFieldNumericType], ...] = (
     ("occupancy", PackedElementFieldNumericType.Int8),
