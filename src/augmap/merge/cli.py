@@ -50,8 +50,9 @@ def merge(
 
     from augmap.edits.ops import load_edits_file
     from augmap.grid.mapio import read_map
+    from augmap.grid.resample import rehome_layer
     from augmap.merge.policy import Policy
-    from augmap.session import Session, rehome_layer
+    from augmap.session import Session
     from augmap.session.bundle import write_nav2_bundle
 
     pol = Policy.parse(policy)

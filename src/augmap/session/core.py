@@ -108,6 +108,7 @@ from augmap.grid.occupancy import (
     int8_to_logodds,
     logodds_to_int8,
 )
+from augmap.grid.resample import lattice_offset, rehome_layer
 from augmap.grid.spec import GridSpec, Window
 from augmap.merge.costmap import (
     costmap_window,
@@ -117,7 +118,6 @@ from augmap.merge.costmap import (
 from augmap.merge.objects import ObjectFootprint
 from augmap.merge.policy import MergeThresholds, Policy, merge_into
 from augmap.session.events import LAYERS, ChangeEvent, EditChanges, EventStream
-from augmap.session.rehome import lattice_offset, resample_layer, shift_layer
 from augmap.session.settings import SessionSettings, check_spec
 from augmap.session.store import Store
 from augmap.typing import BoolArray, I8Array, U8Array
@@ -517,11 +517,7 @@ class Session:
     def _rehome(self, spec: GridSpec, robot: I8Array) -> list[ChangeEvent]:
         old = self._spec
         offset = lattice_offset(old, spec)
-        if offset is not None:
-            hmd = shift_layer(self._hmd.logodds, offset, spec.shape, 0.0)
-        else:
-            hmd = resample_layer(self._hmd.logodds, old, spec, 0.0)
-        hmd = hmd.astype(np.float32)
+        hmd = rehome_layer(self._hmd.logodds, old, spec, 0.0).astype(np.float32)
         # the whole new state is computed first; it is committed only once nothing can fail,
         # and put back as it was when anything does (all or nothing)
         saved = self._snapshot()

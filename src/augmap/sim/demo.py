@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.errors import AugmapError, InputError
+from augmap.grid.resample import rehome_layer
 from augmap.sim.mapping import (
     MappingConfig,
     MappingResult,
@@ -40,7 +41,6 @@ from augmap.sim.mapping import (
     object_classes,
     objects_layer,
     require,
-    resample,
     run_mapping,
 )
 from augmap.sim.patrol import PatrolConfig, PatrolResult, run_patrol
@@ -176,7 +176,7 @@ def map_variants(mres: MappingResult) -> dict[str, npt.NDArray[np.int8]]:
     """The ablation's maps: each source alone and the cumulative merges."""
     obj = objects_layer(mres.fusion, mres.spec)
     # the RGB-D evidence (on the fusion's finer grid) on the map grid
-    rgbd_map = resample(mres.fusion.obstacle_int8(), mres.fusion.spec, mres.spec, -1)
+    rgbd_map = rehome_layer(mres.fusion.obstacle_int8(), mres.fusion.spec, mres.spec, -1)
     return {
         "robot_only": merged(mres.robot, policy="robot_only"),
         "robot_hmd": merged(mres.robot, mres.hmd),

@@ -178,16 +178,6 @@ def slam_layer(mapper: Any, spec: GridSpec) -> I8Array:
     return np.asarray(data, dtype=np.int8)
 
 
-def resample(data: npt.NDArray[Any], src: GridSpec, dst: GridSpec, fill: Any) -> npt.NDArray[Any]:
-    """A layer on ``dst``: each cell takes the value of the ``src`` cell under its centre."""
-    ix, iy = np.meshgrid(np.arange(dst.width), np.arange(dst.height))
-    cells = src.world_to_cell(dst.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1)))
-    ok = src.contains(cells)
-    out = np.full(dst.width * dst.height, fill, dtype=data.dtype)
-    out[ok] = data[cells[ok, 1], cells[ok, 0]]
-    return out.reshape(dst.shape)
-
-
 def objects_layer(fusion: Any, spec: GridSpec | None = None) -> I8Array:
     """Occupied footprints of the fused objects whose class blocks the robot (int8 100 / -1).
 

@@ -245,14 +245,14 @@ def write_outputs(
         pngs[name] = pic.save(out / f"{name}.png")
     pngs["merged"] = bundle["merged.png"]
     pngs["costmap"] = bundle["costmap_view.png"]
-    from augmap.sim.mapping import resample
+    from augmap.grid.resample import rehome_layer
 
     fspec = mres.fusion.spec
     pngs["semantic"] = save_semantic_png(
         out / "semantic.png",
         fspec,
         mres.fusion.objects(),
-        resample(layers["robot"], spec, fspec, -1),
+        rehome_layer(layers["robot"], spec, fspec, -1),
         mres.fusion.labels,
         mres.fusion.class_names,
         title="semantic map (multi-view fusion)",
