@@ -75,6 +75,36 @@ def test_window_clips_and_slices() -> None:
     assert Window(0, 0, 2, 2).union(Window(5, 5, 6, 7)) == Window(0, 0, 6, 7)
 
 
+windows = st.builds(
+    Window, st.integers(-5, 15), st.integers(-5, 15), st.integers(-5, 15), st.integers(-5, 15)
+)
+
+
+def _cells(w: Window) -> set[tuple[int, int]]:
+    return {(x, y) for x in range(w.ix0, w.ix1) for y in range(w.iy0, w.iy1)}
+
+
+@given(windows, windows)
+def test_window_intersect_and_overlaps_are_the_common_cells(a: Window, b: Window) -> None:
+    common = _cells(a) & _cells(b)
+    i = a.intersect(b)
+    assert _cells(i) == common
+    assert i.empty == (not common)
+    if i.empty:
+        assert i == Window(0, 0, 0, 0)
+    assert a.overlaps(b) == b.overlaps(a) == bool(common)
+
+
+@given(windows, st.integers(0, 6))
+def test_window_grow_within_bounds(a: Window, n: int) -> None:
+    bounds = Window(0, 0, 10, 8)
+    g = a.grow(n)
+    assert (g.ix0, g.iy0, g.ix1, g.iy1) == (a.ix0 - n, a.iy0 - n, a.ix1 + n, a.iy1 + n)
+    assert _cells(a.grow(n, bounds)) == _cells(g) & _cells(bounds)
+    assert Window(3, 3, 5, 4).grow(2, bounds) == Window(1, 1, 7, 6)
+    assert Window(0, 7, 1, 8).grow(3, bounds) == Window(0, 4, 4, 8)
+
+
 @given(specs, st.tuples(st.floats(-80, 80), st.floats(-80, 80)), st.floats(0, 20), st.floats(0, 20))
 def test_grow_contains_old_and_new(
     spec: GridSpec, corner: tuple[float, float], w: float, h: float

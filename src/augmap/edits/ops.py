@@ -124,12 +124,7 @@ class Edit:
         check_bounds(self, spec)
         win = _spec_window(spec, self.bbox())
         if clip is not None:
-            win = Window(
-                max(win.ix0, clip.ix0),
-                max(win.iy0, clip.iy0),
-                min(win.ix1, clip.ix1),
-                min(win.iy1, clip.iy1),
-            )
+            win = win.intersect(clip)
         if win.empty:
             return Window(0, 0, 0, 0), np.zeros((0, 0), dtype=np.bool_)
         return win, self._mask(spec, win)

@@ -59,8 +59,34 @@ class Window:
             max(self.iy1, other.iy1),
         )
 
+    def intersect(self, other: Window) -> Window:
+        """The cells in both windows; ``Window(0, 0, 0, 0)`` when they do not overlap."""
+        w = Window(
+            max(self.ix0, other.ix0),
+            max(self.iy0, other.iy0),
+            min(self.ix1, other.ix1),
+            min(self.iy1, other.iy1),
+        )
+        return _EMPTY if w.empty else w
+
+    def overlaps(self, other: Window) -> bool:
+        """Whether the windows share at least one cell (an empty window overlaps nothing)."""
+        return not self.intersect(other).empty
+
+    def grow(self, cells: int, within: Window | None = None) -> Window:
+        """The window grown by ``cells`` on every side, clipped to ``within`` when given.
+
+        ``within`` is usually ``spec.full_window()``: a dirty window grown by an inflation
+        radius stays inside the grid.
+        """
+        w = Window(self.ix0 - cells, self.iy0 - cells, self.ix1 + cells, self.iy1 + cells)
+        return w if within is None else w.intersect(within)
+
     def as_list(self) -> list[int]:
         return [self.ix0, self.iy0, self.ix1, self.iy1]
+
+
+_EMPTY = Window(0, 0, 0, 0)
 
 
 @dataclass(frozen=True, slots=True)

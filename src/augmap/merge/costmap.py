@@ -611,19 +611,8 @@ def costmap_window(
         return window
     data = np.asarray(occ)
     rc = inflation_cells(spec.resolution, robot_radius, inflation_radius)
-    h, w = spec.shape
-    write = Window(
-        max(0, window.ix0 - rc),
-        max(0, window.iy0 - rc),
-        min(w, window.ix1 + rc),
-        min(h, window.iy1 + rc),
-    )
-    read = Window(
-        max(0, write.ix0 - rc),
-        max(0, write.iy0 - rc),
-        min(w, write.ix1 + rc),
-        min(h, write.iy1 + rc),
-    )
+    write = window.grow(rc, spec.full_window())
+    read = write.grow(rc, spec.full_window())
     sub_spec = GridSpec(spec.resolution, read.width, read.height)
     sub_keep = None if keepout is None else np.asarray(keepout)[read.slices]
     sub_obs = None if obstacles is None else np.asarray(obstacles)[read.slices]

@@ -112,7 +112,6 @@ from augmap.grid.resample import lattice_offset, rehome_layer
 from augmap.grid.spec import GridSpec, Window
 from augmap.merge.costmap import (
     costmap_window,
-    inflation_cells,
     merge_costmap,
 )
 from augmap.merge.objects import ObjectFootprint
@@ -174,16 +173,6 @@ def _diff_window(a: npt.NDArray[Any], b: npt.NDArray[Any]) -> Window:
         return EMPTY
     cols = np.flatnonzero(d[rows[0] : rows[-1] + 1].any(axis=0))
     return Window(int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
-
-
-def _union(a: Window, b: Window) -> Window:
-    return b if a.empty else a.union(b)
-
-
-def _overlaps(a: Window, b: Window) -> bool:
-    return not (
-        a.empty or b.empty or a.ix1 <= b.ix0 or a.ix0 >= b.ix1 or a.iy1 <= b.iy0 or a.iy0 >= b.iy1
-    )
 
 
 class Session:
@@ -475,18 +464,6 @@ class Session:
         )
         return [("augmented", window), ("costmap", cwin)]
 
-    def _grown(self, window: Window) -> Window:
-        rc = inflation_cells(
-            self._spec.resolution, self._settings.robot_radius, self._settings.inflation_radius
-        )
-        h, w = self._spec.shape
-        return Window(
-            max(0, window.ix0 - rc),
-            max(0, window.iy0 - rc),
-            min(w, window.ix1 + rc),
-            min(h, window.iy1 + rc),
-        )
-
     def _save_version(self, cur: Any) -> None:
         Store.put_meta(cur, "version", self._stream.version + 1)
 
@@ -704,7 +681,7 @@ class Session:
                     raise
             win = EMPTY
             for r in new:
-                win = _union(win, self._raster.apply(r))
+                win = win.union(self._raster.apply(r))
             events = self._emit([("edits", win), ("keepout", win), *self._recompute(win)])
         self._notify(events)
         return [r.id for r in new]
@@ -749,10 +726,10 @@ class Session:
                     rec = self._log.get(int(eid))
                 except KeyError:
                     raise InputError(f"place_edits: no edit with id {eid}") from None
-                win = _union(win, self._raster.window_of(self._painted(rec)))
+                win = win.union(self._raster.window_of(self._painted(rec)))
                 self._placed[rec.id] = e
                 self._raster.forget(rec.id)
-                win = _union(win, self._raster.window_of(self._painted(rec)))
+                win = win.union(self._raster.window_of(self._painted(rec)))
             if win.empty:
                 return []
             self._raster.repaint(win, self._painted_records())
@@ -787,12 +764,7 @@ class Session:
             if o.action == "ignore" or not self._in_bound(o):
                 continue
             ow = self._spec.window(o.bbox())
-            clip = Window(
-                max(ow.ix0, window.ix0),
-                max(ow.iy0, window.iy0),
-                min(ow.ix1, window.ix1),
-                min(ow.iy1, window.iy1),
-            )
+            clip = ow.intersect(window)
             if clip.empty:
                 continue
             g = self._spec.world_to_grid(np.asarray(o.polygon)) - np.array([clip.ix0, clip.iy0])
@@ -831,7 +803,7 @@ class Session:
             win = EMPTY
             for o in old ^ new:
                 if self._in_bound(o):
-                    win = _union(win, self._spec.window(o.bbox()))
+                    win = win.union(self._spec.window(o.bbox()))
             if self._store is not None:
                 with self._store.tx() as cur:
                     Store.put_objects(cur, [o.to_json() for o in objs])
@@ -879,7 +851,7 @@ class Session:
                 )
             entry = _Dynamic(cells, t + ttl, _cells_window(cells))
             old = self._dyn_entries.get(source)
-            win = entry.window if old is None else _union(old.window, entry.window)
+            win = entry.window if old is None else old.window.union(entry.window)
             self._dyn_entries[source] = entry
             events = self._emit(self._repaint_dynamic(win))
         return self._notify(events)
@@ -889,7 +861,7 @@ class Session:
             return [("dynamic", win)]
         self._dyn[win.slices] = -1
         for e in self._dyn_entries.values():
-            if len(e.cells) and _overlaps(e.window, win):
+            if len(e.cells) and e.window.overlaps(win):
                 self._dyn[e.cells[:, 1], e.cells[:, 0]] = 100
         self._dyn_obs[win.slices] = self._dyn[win.slices] == 100
         return [("dynamic", win), *self._recompute(win)]
@@ -903,7 +875,7 @@ class Session:
                 return []
             win = EMPTY
             for k in gone:
-                win = _union(win, self._dyn_entries.pop(k).window)
+                win = win.union(self._dyn_entries.pop(k).window)
             events = self._emit(self._repaint_dynamic(win))
         return self._notify(events)
 
