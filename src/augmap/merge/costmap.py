@@ -1,14 +1,7 @@
 """nav2 costmaps from an augmented occupancy map: cost values, inflation, keep-out filter masks.
 
-Cost values are nav2's (``nav2_costmap_2d/cost_values.hpp``), uint8:
-
-====  =======================================================
-0     FREE_SPACE
-1-252 graded cost (inflation)
-253   INSCRIBED_INFLATED_OBSTACLE (the robot's centre here means a collision)
-254   LETHAL_OBSTACLE
-255   NO_INFORMATION
-====  =======================================================
+Cost values are nav2's, defined once in :mod:`augmap.merge.costvalues` (0 free, 1..252 graded,
+253 inscribed, 254 lethal, 255 no information).
 
 The static-layer interpretation of an ``int8`` OccupancyGrid follows nav2's ``StaticLayer``
 (``interpretValue``): -1 is unknown (``unknown="unknown"`` keeps it 255 like
@@ -51,16 +44,18 @@ from numba import njit
 
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec, Window
+from augmap.merge.costvalues import (
+    FREE_SPACE,
+    INSCRIBED_INFLATED_OBSTACLE,
+    LETHAL_OBSTACLE,
+    MAX_NON_OBSTACLE,
+    NO_INFORMATION,
+)
 from augmap.typing import I8Array, U8Array
 
 if TYPE_CHECKING:
     from augmap.merge.policy import MergeThresholds
 
-
-FREE_SPACE = 0
-INSCRIBED_INFLATED_OBSTACLE = 253
-LETHAL_OBSTACLE = 254
-NO_INFORMATION = 255
 
 UnknownAs = Literal["unknown", "free", "lethal"]
 UNKNOWN_OPTIONS: tuple[str, ...] = ("unknown", "free", "lethal")
@@ -223,8 +218,8 @@ def cost_lut(
     d = np.sqrt(d2) * resolution
     lut = np.empty(d2.shape, dtype=np.uint8)
     factor = np.exp(-cost_scaling_factor * (d - robot_radius))
-    graded = np.floor((INSCRIBED_INFLATED_OBSTACLE - 1) * factor)
-    lut[:] = np.clip(graded, 0, INSCRIBED_INFLATED_OBSTACLE - 1).astype(np.uint8)
+    graded = np.floor(MAX_NON_OBSTACLE * factor)
+    lut[:] = np.clip(graded, 0, MAX_NON_OBSTACLE).astype(np.uint8)
     lut[d <= robot_radius] = INSCRIBED_INFLATED_OBSTACLE
     lut[0] = LETHAL_OBSTACLE
     return lut

@@ -55,13 +55,13 @@ from numba import njit
 
 from augmap.errors import AugmapError, InputError
 from augmap.grid.spec import GridSpec
+from augmap.merge.costvalues import (
+    INSCRIBED_INFLATED_OBSTACLE,
+    LETHAL_OBSTACLE,
+    MAX_NON_OBSTACLE,
+    NO_INFORMATION,
+)
 from augmap.typing import FloatArray, IntArray, U8Array
-
-FREE_SPACE = 0
-MAX_GRADED = 252
-INSCRIBED = 253
-LETHAL = 254
-NO_INFORMATION = 255
 
 Heuristic = Literal["euclidean", "octile", "manhattan"]
 NoPathReason = Literal[
@@ -101,9 +101,9 @@ class AStarConfig:
 
     connectivity: int = 8
     cost_weight: float = 2.0
-    lethal_cost: int = INSCRIBED
+    lethal_cost: int = INSCRIBED_INFLATED_OBSTACLE
     allow_unknown: bool = False
-    unknown_cost: int = MAX_GRADED
+    unknown_cost: int = MAX_NON_OBSTACLE
     heuristic: Heuristic = "octile"
     jump_points: bool = True
 
@@ -114,7 +114,7 @@ class AStarConfig:
             raise InputError(f"cost_weight must be a finite number >= 0, got {self.cost_weight!r}")
         if not 1 <= self.lethal_cost <= 255:
             raise InputError(f"lethal_cost must be in 1..255, got {self.lethal_cost!r}")
-        if not 0 <= self.unknown_cost <= MAX_GRADED:
+        if not 0 <= self.unknown_cost <= MAX_NON_OBSTACLE:
             raise InputError(f"unknown_cost must be in 0..252, got {self.unknown_cost!r}")
         if self.heuristic not in _HEURISTICS:
             raise InputError(
@@ -128,10 +128,10 @@ class AStarConfig:
     def multipliers(self) -> FloatArray:
         """(256,) travel multiplier per cost value; ``inf`` marks a non-traversable value."""
         c = np.arange(256, dtype=np.float64)
-        lut = 1.0 + self.cost_weight * np.minimum(c, MAX_GRADED) / MAX_GRADED
+        lut = 1.0 + self.cost_weight * np.minimum(c, MAX_NON_OBSTACLE) / MAX_NON_OBSTACLE
         lut[c >= self.lethal_cost] = np.inf
         if self.allow_unknown:
-            lut[NO_INFORMATION] = 1.0 + self.cost_weight * self.unknown_cost / MAX_GRADED
+            lut[NO_INFORMATION] = 1.0 + self.cost_weight * self.unknown_cost / MAX_NON_OBSTACLE
         else:
             lut[NO_INFORMATION] = np.inf
         return lut
@@ -741,7 +741,11 @@ def _check_costmap(costmap: npt.ArrayLike, spec: GridSpec) -> U8Array:
 
 
 def _cost_name(v: int) -> str:
-    return {LETHAL: "lethal", INSCRIBED: "inscribed", NO_INFORMATION: "unknown"}.get(v, "graded")
+    return {
+        LETHAL_OBSTACLE: "lethal",
+        INSCRIBED_INFLATED_OBSTACLE: "inscribed",
+        NO_INFORMATION: "unknown",
+    }.get(v, "graded")
 
 
 class AStarPlanner:
@@ -765,7 +769,7 @@ class AStarPlanner:
         """Load (or compile) the numba kernels now, so the first timed plan measures planning."""
         spec = GridSpec(1.0, 4, 4)
         cost = np.zeros(spec.shape, np.uint8)
-        cost[1, 1] = LETHAL
+        cost[1, 1] = LETHAL_OBSTACLE
         smooth_path(self.plan_cells(cost, spec, (0, 0), (3, 3)), cost, spec)  # jump points
         cost[2, 2] = 100
         self.plan_cells(cost, spec, (0, 0), (3, 3))  # graded: plain A*

@@ -52,7 +52,8 @@ import numpy.typing as npt
 
 from augmap.errors import InputError, StateError
 from augmap.grid.spec import GridSpec, Window
-from augmap.nav.astar import LETHAL, AStarConfig, AStarPlanner, NoPathError, Path, smooth_path
+from augmap.merge.costvalues import LETHAL_OBSTACLE
+from augmap.nav.astar import AStarConfig, AStarPlanner, NoPathError, Path, smooth_path
 from augmap.typing import FloatArray, U8Array
 
 if TYPE_CHECKING:
@@ -293,7 +294,7 @@ class DynamicLayer:
         """Boolean ``[iy, ix]`` mask of the cells blocked at ``now``."""
         return self.expiry > now
 
-    def apply(self, costmap: npt.ArrayLike, now: float, cost: int = LETHAL) -> U8Array:
+    def apply(self, costmap: npt.ArrayLike, now: float, cost: int = LETHAL_OBSTACLE) -> U8Array:
         """A copy of a nav2 costmap with the blocked cells raised to ``cost`` (lethal)."""
         out = np.array(costmap, dtype=np.uint8, copy=True)
         m = self.blocked(now)
