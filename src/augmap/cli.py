@@ -1,13 +1,13 @@
 """The ``augmap`` command: a thin typer layer over the library.
 
-Each agent's package may add its commands through a module ``augmap.<area>.cli`` exposing
-``register(app)``; heavy imports happen inside the commands, so ``augmap --help`` stays fast.
+Each package listed in :data:`AREAS` adds its commands through a module ``augmap.<area>.cli``
+exposing ``register(app)``; heavy imports happen inside the commands, so ``augmap --help`` stays
+fast.
 """
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import json
 import os
 import sys
@@ -29,7 +29,8 @@ app = typer.Typer(
 map_app = typer.Typer(help="Inspect, convert and draw nav2 map_server maps.", no_args_is_help=True)
 app.add_typer(map_app, name="map")
 
-AREAS = ("slam", "hmd", "merge", "semantic", "nav", "eval", "sim", "server", "link", "session")
+#: The packages with a ``cli`` module whose ``register(app)`` adds their commands.
+AREAS = ("slam", "hmd", "merge", "semantic", "nav", "sim", "server", "link", "session")
 
 
 def _version(value: bool) -> None:
@@ -132,27 +133,9 @@ def map_show(
     typer.echo(f"wrote {out}")
 
 
-def _has_module(name: str) -> bool:
-    try:
-        return importlib.util.find_spec(name) is not None
-    except ModuleNotFoundError:
-        return False
-
-
 def _register_areas() -> None:
     for area in AREAS:
-        name = f"augmap.{area}.cli"
-        if _has_module(name):
-            importlib.import_module(name).register(app)
-    if not _has_module("augmap.sim.cli"):
-
-        @app.command("demo")
-        def demo(
-            out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-out"),
-        ) -> None:
-            """Run the collaborative loop on the simulated classroom (not available yet)."""
-            typer.echo("augmap demo: not available yet (the simulator has not landed)", err=True)
-            raise typer.Exit(3)
+        importlib.import_module(f"augmap.{area}.cli").register(app)
 
 
 _register_areas()

@@ -24,7 +24,7 @@ class LimitError(InputError):
 
 
 class NotAvailableError(AugmapError):
-    """A feature that is not available (missing optional dependency or not built yet)."""
+    """A feature that is not available here (a missing optional dependency or backend)."""
 
 
 class StateError(AugmapError):

@@ -11,9 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from augmap.errors import NotAvailableError
 from augmap.sim.demo import METRIC_KEYS, DemoConfig, run_demo
-from augmap.sim.mapping import MappingConfig, free_iou, require
+from augmap.sim.mapping import MappingConfig, free_iou
 from augmap.sim.patrol import PatrolConfig
 from augmap.sim.scenarios import classroom
 
@@ -31,11 +30,6 @@ def test_free_iou_against_the_truth() -> None:
     assert 0.9 < iou < 1.0
     unexplored = np.full(spec.shape, -1, dtype=np.int8)
     assert free_iou(unexplored, gt) == 0.0
-
-
-def test_missing_parts_are_named() -> None:
-    with pytest.raises(NotAvailableError, match=r"augmap\.nosuchpart"):
-        require(["augmap.nosuchpart"])
 
 
 def test_cli_rejects_a_bad_world_file(tmp_path: Path) -> None:

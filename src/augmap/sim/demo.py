@@ -12,9 +12,6 @@
 4. **Outputs** in ``DIR``: ``metrics.json`` (fixed keys, see :data:`METRIC_KEYS`), ``report.html``,
    the maps as nav2 YAML + PGM, PNG pictures, ``objects.geojson``, ``events.jsonl`` and the
    session database ``session.sqlite`` (``augmap serve --db`` opens it).
-
-The demo never fakes a result: when a part of augmap it needs is missing it raises
-:class:`~augmap.errors.NotAvailableError` naming it, before running anything.
 """
 
 from __future__ import annotations
@@ -40,10 +37,10 @@ from augmap.sim.mapping import (
     merged,
     object_classes,
     objects_layer,
-    require,
     run_mapping,
 )
 from augmap.sim.patrol import PatrolConfig, PatrolResult, run_patrol
+from augmap.sim.report import write_outputs
 from augmap.sim.world import World
 
 #: The keys of metrics.json (fixed so they can be tracked over time).
@@ -280,11 +277,8 @@ def run_demo(
         cfg: what to run.
         progress: callback (phase, done, total, message) for a progress display.
     Raises:
-        NotAvailableError: a part of augmap the loop needs is missing.
         DemoFailedError: the loop ran but failed (no trial reached its goal).
     """
-    require()
-    from augmap.sim.report import write_outputs
 
     where = world.source or world.name
     if len(world.robot.patrol) < 2 and cfg.trials > 0:
@@ -329,7 +323,9 @@ def run_demo(
     if progress is not None:
         progress("patrol", patrol_total, patrol_total, "patrol done")
     metrics, extra = compute_metrics(world, mres, pres, cfg)
-    files = write_outputs(out, world, cfg, mres, pres, metrics, extra)
+    files = write_outputs(
+        out, world, mres, pres, metrics, extra, seed=cfg.seed, iou_target=cfg.mapping.iou_target
+    )
     files["metrics"] = write_json(out / "metrics.json", metrics)
     mres.session.close()
     result = DemoResult(metrics, mres, pres, files, time.perf_counter() - wall0)

@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from augmap.errors import NotAvailableError
 from augmap.geometry import Pose2, pose2_to_pose3
 from augmap.grid.spec import GridSpec
 from augmap.sim.agents import DiffDriveRobot, PathFollower, Polyline, Wearer
@@ -46,51 +45,6 @@ from augmap.sim.world import GroundTruth, World
 from augmap.typing import I8Array
 
 FREE_MAX = 25  # the merge's free threshold (ROS int8)
-
-#: What each phase of the demo needs from the other areas (module -> what it provides).
-REQUIRED_MODULES: dict[str, str] = {
-    "augmap.slam.mapper": "robot SLAM (Mapper)",
-    "augmap.slam.logs": "scan records (ScanRecord)",
-    "augmap.hmd.mesh": "ray engine on the spatial mesh (make_engine)",
-    "augmap.hmd.sensor": "the virtual 3D LiDAR (VirtualLidar)",
-    "augmap.hmd.alignment": "the map <- headset alignment from the marker (HmdAlignment)",
-    "augmap.edits.ops": "edit operations (parse_edit)",
-    "augmap.edits.log": "the edit log (decision codes)",
-    "augmap.session": "the session holding every layer (Session)",
-    "augmap.merge.policy": "the layer merge (merge_layers)",
-    "augmap.merge.costmap": "the costmap (build_costmap)",
-    "augmap.semantic.detectors": "the ground-truth detector (GroundTruthDetector)",
-    "augmap.semantic.fusion": "multi-view semantic fusion (SemanticFusion)",
-    "augmap.semantic.camera": "camera intrinsics (Intrinsics)",
-    "augmap.semantic.projection": "semantic projection (camera_mount, project)",
-    "augmap.eval.metrics": "map and object metrics",
-    "augmap.nav.astar": "A* planning",
-    "augmap.nav.fuzzy": "fuzzy avoidance",
-    "augmap.nav.tracking": "people tracking (Kalman)",
-    "augmap.nav.replan": "prediction -> dynamic layer, replanning",
-}
-
-
-def missing_modules(names: list[str] | None = None) -> list[str]:
-    """The required modules that cannot be imported here, as 'module (what)'."""
-    import importlib
-
-    out = []
-    for name in names if names is not None else list(REQUIRED_MODULES):
-        try:
-            importlib.import_module(name)
-        except ImportError as e:
-            out.append(f"{name} ({REQUIRED_MODULES.get(name, '?')}: {e})")
-    return out
-
-
-def require(names: list[str] | None = None) -> None:
-    """Raise NotAvailableError naming every required module that is not importable."""
-    miss = missing_modules(names)
-    if miss:
-        raise NotAvailableError(
-            "augmap demo needs parts that are not available yet: " + "; ".join(miss)
-        )
 
 
 @dataclass(frozen=True)
@@ -314,7 +268,6 @@ def run_mapping(
     by default): the robot map, the HMD layer and the objects are pushed to it every
     ``eval_period``, the edits when the wearer makes them.
     """
-    require([m for m in REQUIRED_MODULES if not m.startswith("augmap.nav")])
     from augmap.edits.ops import parse_edit
     from augmap.hmd.alignment import HmdAlignment
     from augmap.hmd.mesh import make_engine

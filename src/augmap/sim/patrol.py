@@ -48,7 +48,6 @@ from augmap.sim.mapping import (
     intrinsics,
     make_detector,
     object_classes,
-    require,
     scan_record,
 )
 from augmap.sim.sensors import CameraConfig, Crowd, Lidar2D, RgbdCamera, Scene
@@ -167,18 +166,6 @@ def run_patrol(
     progress: Callable[[float, str], None] | None = None,
 ) -> PatrolResult:
     """Run the patrol trials on the session's costmap (see the module docstring)."""
-    require(
-        [
-            m
-            for m in (
-                "augmap.nav.astar",
-                "augmap.nav.fuzzy",
-                "augmap.nav.tracking",
-                "augmap.nav.replan",
-                "augmap.semantic.projection",
-            )
-        ]
-    )
     from augmap.nav.astar import AStarConfig, NoPathError
     from augmap.nav.fuzzy import FuzzyController, bearing_to_angle
     from augmap.nav.replan import ReplanConfig, Replanner, obstacles_from_tracker

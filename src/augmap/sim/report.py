@@ -20,7 +20,6 @@ from augmap.grid.render import OCCUPANCY_LEGEND, MapPicture, layer_rgb
 from augmap.grid.spec import GridSpec
 
 if TYPE_CHECKING:
-    from augmap.sim.demo import DemoConfig
     from augmap.sim.mapping import MappingResult
     from augmap.sim.patrol import PatrolResult
     from augmap.sim.world import World
@@ -200,13 +199,17 @@ def _history_text(h: Any) -> str:
 def write_outputs(
     out: Path,
     world: World,
-    cfg: DemoConfig,
     mres: MappingResult,
     pres: PatrolResult,
     metrics: dict[str, Any],
     extra: dict[str, Any],
+    seed: int,
+    iou_target: float,
 ) -> dict[str, Path]:
-    """Write maps, pictures, GeoJSON, events and the HTML report; returns the paths."""
+    """Write maps, pictures, GeoJSON, events and the HTML report; returns the paths.
+
+    ``seed`` and ``iou_target`` are the run's, for the report's text and progress figure.
+    """
     from augmap.grid.mapio import write_map
     from augmap.semantic.export import save_semantic_png, write_geojson
     from augmap.session.bundle import write_nav2_bundle
@@ -306,7 +309,7 @@ def write_outputs(
         out / "ablation.png", spec, extra["variants"], extra["ious"], mres.truth.occupancy
     )
     pngs["mapping_progress"] = _timeline_png(
-        out / "mapping_progress.png", mres.iou_timeline, cfg.mapping.iou_target
+        out / "mapping_progress.png", mres.iou_timeline, iou_target
     )
     if mres.frames:
         pngs["camera"] = _frame_png(out / "camera.png", mres.frames[0], mres.labels)
@@ -319,7 +322,7 @@ def write_outputs(
             f.write(json.dumps({k: v for k, v in e.items() if k != "paired"}) + "\n")
     files["events.jsonl"] = ev_path
     files["report.html"] = _write_html(
-        out / "report.html", world, cfg, mres, pres, metrics, extra, pngs
+        out / "report.html", world, seed, mres, pres, metrics, extra, pngs
     )
     return files
 
@@ -342,7 +345,7 @@ def _table(rows: list[list[str]], head: list[str]) -> str:
 def _write_html(
     path: Path,
     world: World,
-    cfg: DemoConfig,
+    seed: int,
     mres: MappingResult,
     pres: PatrolResult,
     m: dict[str, Any],
@@ -515,7 +518,7 @@ def _write_html(
         "gap:8px}</style></head><body>",
         f"<h1>augmap demo: {html.escape(world.name)}</h1>",
         f"<p>World {html.escape(world.name)} ({world.size[0]} m x {world.size[1]} m), seed "
-        f"{cfg.seed}, {nav['trials']} patrol trials. Simulated {extra['sim_time']:.0f} s "
+        f"{seed}, {nav['trials']} patrol trials. Simulated {extra['sim_time']:.0f} s "
         f"(mapping {mres.sim_time:.0f} s, patrol {pres.sim_time:.0f} s) in "
         f"{extra['wall_time']:.0f} s of wall time. Every figure below is measured against the "
         "simulator's ground truth.</p>",
