@@ -41,7 +41,7 @@ import numpy.typing as npt
 from augmap.datasets import dataset_path
 from augmap.grid.mapio import read_map
 from augmap.grid.spec import GridSpec
-from augmap.merge.costmap import build_costmap
+from augmap.merge.costmap import CostmapParams, build_costmap
 from augmap.nav.astar import AStarConfig, AStarPlanner
 
 PAPER_REPLAN_S = 0.42
@@ -150,7 +150,7 @@ def bench_maps(repeat: int) -> None:
             print(f"skip: dataset maps/{folder}/{file} is absent", file=sys.stderr)
             continue
         m = read_map(p)
-        cost = build_costmap(m.data, m.spec)
+        cost = build_costmap(m.data, m.spec, CostmapParams(robot_radius=0.0, inflation_radius=0.0))
         s, g = far_pair(cost)
         bench_grid(name, cost, s, g, 3 * repeat)  # millisecond plans: more rounds against noise
 
@@ -169,7 +169,7 @@ def bench_replan(repeat: int) -> None:
         occ[y : y + 12, x : x + 24] = 100
     occ[45:65, 5:15] = 0
     occ[45:65, 165:175] = 0
-    cost = build_costmap(occ, spec, robot_radius=0.2, inflation_radius=0.5)
+    cost = build_costmap(occ, spec, CostmapParams(robot_radius=0.2, inflation_radius=0.5))
     r = Replanner(spec, lambda: cost, ReplanConfig(policy="replan"))
     start, goal = np.array([0.5, 2.75]), np.array([8.5, 2.75])
     lat = []

@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from augmap.grid.spec import GridSpec
-from augmap.merge.costmap import build_costmap, merge_costmap
+from augmap.merge.costmap import CostmapParams, build_costmap, merge_costmap
+from augmap.merge.policy import Layers
 from augmap.session import Session
 
 RES = 0.05
-ROBOT_RADIUS = 0.22
-INFLATION = 0.55
+PARAMS = CostmapParams(robot_radius=0.22, inflation_radius=0.55)
 
 
 def building(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -104,8 +104,7 @@ def peer_full(L: dict[str, np.ndarray], spec: GridSpec) -> tuple[np.ndarray, np.
     cost = build_costmap(
         aug,
         spec,
-        ROBOT_RADIUS,
-        INFLATION,
+        PARAMS,
         keepout=L["keepout"],
         obstacles=L["dynamic"] == 100,
         backend="scipy",
@@ -120,15 +119,10 @@ def ours_full(
         spec,
         aug,
         prov,
-        L["robot"],
-        L["hmd"],
-        L["edits"],
-        L["objects"],
-        L["dynamic"],
+        Layers(L["robot"], L["hmd"], L["edits"], L["objects"], L["dynamic"]),
         "default",
         None,
-        ROBOT_RADIUS,
-        INFLATION,
+        PARAMS,
         keepout=L["keepout"],
         obstacles=L["dynamic"] == 100,
         backend="numba",
@@ -207,7 +201,7 @@ def main() -> None:
     )
 
     print("session edits ...", file=sys.stderr)
-    s = Session(spec, robot_radius=ROBOT_RADIUS, inflation_radius=INFLATION)
+    s = Session(spec, costmap=PARAMS)
     s.set_robot_map(L["robot"])
     s.set_hmd_layer(L["hmd"])
     rng = np.random.default_rng(1)
@@ -237,9 +231,7 @@ def main() -> None:
     )
     del s
     with tempfile.TemporaryDirectory() as d:
-        sd = Session(
-            spec, db=Path(d) / "bench.sqlite", robot_radius=ROBOT_RADIUS, inflation_radius=INFLATION
-        )
+        sd = Session(spec, db=Path(d) / "bench.sqlite", costmap=PARAMS)
         sd.set_robot_map(L["robot"])
         edit_latencies(sd, rng, 3)
         lat_d = edit_latencies(sd, rng, max(10, args.edits // 2))

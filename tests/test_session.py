@@ -23,12 +23,13 @@ from augmap.edits.ops import Action, CircleEdit, LineEdit, RectangleEdit
 from augmap.errors import InputError, StateError
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec, Window
-from augmap.merge.costmap import build_costmap
-from augmap.merge.policy import Source, merge_layers
+from augmap.merge.costmap import CostmapParams, build_costmap
+from augmap.merge.policy import Layers, Source, merge_layers
 from augmap.session import ChangeEvent, ObjectFootprint, Session
 
 SPEC = GridSpec(0.05, 120, 90, (-1.0, -1.0, 0.0))
-KW = {"robot_radius": 0.1, "inflation_radius": 0.3}
+PARAMS = CostmapParams(robot_radius=0.1, inflation_radius=0.3)
+KW = {"costmap": PARAMS}
 
 
 def robot_map(spec: GridSpec = SPEC) -> np.ndarray:
@@ -58,13 +59,15 @@ def test_layers_merge_and_costmap_agree_with_pure_functions() -> None:
     s.check_consistency()
     np.testing.assert_array_equal(s.layer("hmd"), hmd)  # int8 round trip is exact
     aug, prov = merge_layers(
-        s.layer("robot"), s.layer("hmd"), s.edit_codes(), s.layer("objects"), s.layer("dynamic")
+        Layers(
+            s.layer("robot"), s.layer("hmd"), s.edit_codes(), s.layer("objects"), s.layer("dynamic")
+        )
     )
     np.testing.assert_array_equal(s.layer("augmented"), aug)
     np.testing.assert_array_equal(s.provenance(), prov)
     keep = s.keepout_mask() == 100
     assert keep.sum() > 0
-    np.testing.assert_array_equal(s.costmap(), build_costmap(aug, SPEC, keepout=keep, **KW))
+    np.testing.assert_array_equal(s.costmap(), build_costmap(aug, SPEC, PARAMS, keep))
     assert (prov == Source.HMD).sum() == 100 and (prov == Source.HUMAN).any()
     assert (prov == Source.OBJECTS).any()
 
@@ -334,7 +337,7 @@ def test_bad_updates_are_rejected_with_names() -> None:
     with pytest.raises(InputError, match="unknown merge policy"):
         Session(SPEC, policy="loudest")
     with pytest.raises(InputError, match="robot_radius"):
-        Session(SPEC, robot_radius=-0.1)
+        s.configure(robot_radius=-0.1)
     with pytest.raises(InputError, match="unknown setting"):
         s.configure(colour="red")
     with pytest.raises(InputError, match="field 'polygon' needs >= 3 points"):
@@ -351,11 +354,15 @@ def test_bad_updates_are_rejected_with_names() -> None:
 
 
 def test_configure_and_hmd_pose() -> None:
-    s = Session(SPEC)
+    s = Session(SPEC, costmap=CostmapParams(robot_radius=0.0, inflation_radius=0.0))
     s.set_robot_map(robot_map())
     assert (s.costmap() == 253).sum() == 0
     s.configure(robot_radius=0.1, inflation_radius=0.2, policy="robot_only")
     assert (s.costmap() == 253).sum() > 0 and s.settings()["policy"] == "robot_only"
+    assert s.costmap_params == CostmapParams(robot_radius=0.1, inflation_radius=0.2)
+    s.configure(unknown="free", lethal_threshold=50)
+    assert s.costmap_params.unknown == "free" and s.settings()["lethal_threshold"] == 50
+    s.check_consistency()
     s.check_consistency()
     m = np.eye(4)
     m[:3, 3] = [1.0, 2.0, 1.6]
@@ -391,9 +398,10 @@ CHILD = textwrap.dedent(
     """
     import sys, numpy as np
     from augmap.grid.spec import GridSpec
+    from augmap.merge.costmap import CostmapParams
     from augmap.session import Session
     spec = GridSpec(0.05, 120, 90, (-1.0, -1.0, 0.0))
-    s = Session(spec, db=sys.argv[1], robot_radius=0.1, inflation_radius=0.3)
+    s = Session(spec, db=sys.argv[1], costmap=CostmapParams(0.1, 0.3))
     s.set_robot_map(np.zeros(spec.shape, np.int8))
     i = 0
     while True:
@@ -430,7 +438,7 @@ def test_acknowledged_edit_survives_kill_9(tmp_path: Path) -> None:
     assert ids[:acked] == list(range(1, acked + 1))
     assert len(ids) >= acked
     # the restored map is exactly what replaying the stored edits gives
-    ref = Session(s.spec, robot_radius=0.1, inflation_radius=0.3)
+    ref = Session(s.spec, costmap=PARAMS)
     ref.set_robot_map(np.zeros(s.spec.shape, np.int8))
     ref.apply_edits(
         [{k: v for k, v in e.items() if k not in ("id", "time", "active")} for e in s.edits()],

@@ -14,7 +14,7 @@ import yaml
 
 from augmap.grid.mapio import read_map, write_map
 from augmap.grid.spec import GridSpec
-from augmap.merge.costmap import build_costmap, costmap_to_occupancy_grid
+from augmap.merge.costmap import CostmapParams, build_costmap, costmap_to_occupancy_grid
 
 EDITS = {
     "edits": [
@@ -106,7 +106,7 @@ def test_merge_real_map(tmp_path: Path, dataset: Callable[..., Path]) -> None:
     keep = read_map(out / "keepout.yaml")
     assert keep.data[int(11 / 0.1), int(12 / 0.1)] == 100 and keep.data[0, 0] == 0
     cost = read_map(out / "costmap.yaml")
-    expected = build_costmap(aug.data, aug.spec, 0.2, 0.5, keepout=keep.data == 100)
+    expected = build_costmap(aug.data, aug.spec, CostmapParams(0.2, 0.5), keep.data == 100)
     np.testing.assert_array_equal(cost.data, costmap_to_occupancy_grid(expected))
     stats = json.loads((out / "stats.json").read_text())
     assert stats["edits"] == 4 and stats["provenance"]["hmd"] > 0

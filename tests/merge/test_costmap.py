@@ -15,6 +15,7 @@ from augmap.errors import InputError
 from augmap.grid.mapio import read_map
 from augmap.grid.spec import GridSpec, Window
 from augmap.merge.costmap import (
+    CostmapParams,
     build_costmap,
     costmap_to_occupancy_grid,
     costmap_window,
@@ -23,6 +24,7 @@ from augmap.merge.costmap import (
 )
 
 RES = 0.05
+NO_INFLATION = CostmapParams(robot_radius=0.0, inflation_radius=0.0)
 
 
 def nav2_cost(d_m: float, inscribed: float, k: float) -> int:
@@ -43,9 +45,8 @@ def single_obstacle(n: int = 41) -> tuple[np.ndarray, GridSpec]:
 @pytest.mark.parametrize("backend", ["scipy", "numba"])
 def test_inflation_matches_nav2_formula_around_one_obstacle(backend: str) -> None:
     occ, spec = single_obstacle()
-    cost = build_costmap(
-        occ, spec, robot_radius=0.22, inflation_radius=0.6, cost_scaling_factor=2.5, backend=backend
-    )
+    p = CostmapParams(robot_radius=0.22, inflation_radius=0.6, cost_scaling_factor=2.5)
+    cost = build_costmap(occ, spec, p, backend=backend)
     c = occ.shape[0] // 2
     rc = math.ceil(0.6 / RES)
     iy, ix = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
@@ -75,16 +76,17 @@ def test_unknown_cells_keep_no_information_unless_inscribed() -> None:
     occ[10, 10] = 100
     spec = GridSpec(RES, 21, 21)
     for backend in ("scipy", "numba"):
-        cost = build_costmap(occ, spec, 0.1, 0.4, backend=backend)
+        cost = build_costmap(occ, spec, CostmapParams(0.1, 0.4), backend=backend)
         assert cost[10, 12] == 253  # 0.10 m: inscribed overwrites unknown
         assert cost[10, 14] == 255  # graded cost does not (inflate_unknown false)
-        cost2 = build_costmap(occ, spec, 0.1, 0.4, inflate_unknown=True, backend=backend)
+        p = CostmapParams(0.1, 0.4, inflate_unknown=True)
+        cost2 = build_costmap(occ, spec, p, backend=backend)
         assert 0 < cost2[10, 14] < 253
 
 
 def test_inscribed_ring_exists_even_without_inflation_radius() -> None:
     occ, spec = single_obstacle(21)
-    cost = build_costmap(occ, spec, robot_radius=0.1, inflation_radius=0.0)
+    cost = build_costmap(occ, spec, CostmapParams(robot_radius=0.1, inflation_radius=0.0))
     assert cost[10, 12] == 253
     assert cost[10, 13] == 0
 
@@ -96,16 +98,17 @@ def test_keepout_is_lethal_and_not_inflated_by_default() -> None:
     keep[10:15, 10:15] = True
     keep[0:2, 0:2] = True
     spec = GridSpec(RES, 30, 30)
-    cost = build_costmap(occ, spec, 0.1, 0.5, keepout=keep)
+    cost = build_costmap(occ, spec, CostmapParams(0.1, 0.5), keepout=keep)
     assert (cost[keep] == 254).all()  # also over unknown cells
     assert (cost[~keep & (occ == 0)] == 0).all()
-    inflated = build_costmap(occ, spec, 0.1, 0.5, keepout=keep, inflate_keepout=True)
+    p = CostmapParams(0.1, 0.5, inflate_keepout=True)
+    inflated = build_costmap(occ, spec, p, keepout=keep)
     assert inflated[12, 16] == 253
     assert 0 < inflated[12, 19] < 253
     graded = np.zeros((30, 30), dtype=np.int8)
     graded[5, 5] = 50
     graded[6, 6] = 100
-    c = build_costmap(occ, spec, keepout=graded)
+    c = build_costmap(occ, spec, NO_INFLATION, keepout=graded)
     assert c[5, 5] == 127 and c[6, 6] == 254
 
 
@@ -137,8 +140,9 @@ def test_backends_agree(args: tuple[int, int, int, float, float]) -> None:
     rng = np.random.default_rng(seed)
     occ = rng.choice(np.array([-1, 0, 100], dtype=np.int8), size=(h, w), p=[0.1, 0.8, 0.1])
     spec = GridSpec(RES, w, h)
-    a = build_costmap(occ, spec, robot, infl, backend="scipy")
-    b = build_costmap(occ, spec, robot, infl, backend="numba")
+    p = CostmapParams(robot, infl)
+    a = build_costmap(occ, spec, p, backend="scipy")
+    b = build_costmap(occ, spec, p, backend="numba")
     np.testing.assert_array_equal(a, b)
 
 
@@ -156,13 +160,13 @@ def test_window_update_equals_full_rebuild(seed: int, x0: int, y0: int, ww: int,
     keep = np.zeros((60, 60), dtype=bool)
     keep[40:50, 5:15] = True
     spec = GridSpec(RES, 60, 60)
-    kw = {"robot_radius": 0.15, "inflation_radius": 0.35, "keepout": keep}
-    cost = build_costmap(occ, spec, **kw)  # type: ignore[arg-type]
+    p = CostmapParams(robot_radius=0.15, inflation_radius=0.35)
+    cost = build_costmap(occ, spec, p, keep)
     win = Window(x0, y0, min(60, x0 + ww), min(60, y0 + wh))
     values = np.array([-1, 0, 100], dtype=np.int8)
     occ[win.slices] = rng.choice(values, size=(win.height, win.width))
-    written = costmap_window(occ, spec, win, cost, **kw)  # type: ignore[arg-type]
-    np.testing.assert_array_equal(cost, build_costmap(occ, spec, **kw))  # type: ignore[arg-type]
+    written = costmap_window(occ, spec, win, cost, p, keep)
+    np.testing.assert_array_equal(cost, build_costmap(occ, spec, p, keep))
     assert written.ix0 <= win.ix0 and written.ix1 >= win.ix1
 
 
@@ -187,17 +191,25 @@ def test_keepout_mask_export_round_trip(tmp_path: Path) -> None:
 def test_bad_inputs_are_named() -> None:
     occ, spec = single_obstacle(11)
     with pytest.raises(InputError, match="unknown must be one of"):
-        build_costmap(occ, spec, unknown="maybe")
+        CostmapParams(unknown="maybe")  # type: ignore[arg-type]
     with pytest.raises(InputError, match="robot_radius"):
-        build_costmap(occ, spec, robot_radius=-1.0)
+        CostmapParams(robot_radius=-1.0)
     with pytest.raises(InputError, match="inflation_radius"):
-        build_costmap(occ, spec, inflation_radius=float("nan"))
+        CostmapParams(inflation_radius=float("nan"))
+    with pytest.raises(InputError, match="cost_scaling_factor must be a number"):
+        CostmapParams(cost_scaling_factor="3")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="lethal_threshold"):
+        CostmapParams(lethal_threshold=0)
+    with pytest.raises(InputError, match="inflate_unknown must be true or false"):
+        CostmapParams(inflate_unknown=1)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"unknown costmap parameter.*radius"):
+        CostmapParams().replace(radius=0.3)
     with pytest.raises(InputError, match="does not match the spec"):
         build_costmap(occ[:5], spec)
     with pytest.raises(InputError, match="keepout mask shape"):
         build_costmap(occ, spec, keepout=np.zeros((3, 3), dtype=bool))
     with pytest.raises(InputError, match="backend"):
-        build_costmap(occ, spec, 0.1, 0.2, backend="gpu")
+        build_costmap(occ, spec, CostmapParams(0.1, 0.2), backend="gpu")
 
 
 @given(
@@ -211,7 +223,7 @@ def test_fused_merge_costmap_equals_separate_passes(
     seed: int, policy: str, inflate_keep: bool, backend: str
 ) -> None:
     from augmap.merge.costmap import merge_costmap
-    from augmap.merge.policy import merge_layers
+    from augmap.merge.policy import Layers, merge_layers
 
     rng = np.random.default_rng(seed)
     shape = (37, 53)
@@ -220,37 +232,30 @@ def test_fused_merge_costmap_equals_separate_passes(
     e = rng.integers(0, 4, shape).astype(np.uint8)
     keep = rng.random(shape) < 0.05
     obs = rng.random(shape) < 0.02
-    aug, prov = merge_layers(r, h, e, o, d, policy=policy)
-    want = build_costmap(
-        aug,
-        spec,
-        0.1,
-        0.3,
-        keepout=keep,
-        obstacles=obs,
-        inflate_keepout=inflate_keep,
-        backend=backend,
-    )
+    layers = Layers(r, h, e, o, d)
+    aug, prov = merge_layers(layers, policy=policy)
+    p = CostmapParams(0.1, 0.3, inflate_keepout=inflate_keep)
+    want = build_costmap(aug, spec, p, keep, obstacles=obs, backend=backend)
     out = np.empty(shape, np.int8)
     pv = np.empty(shape, np.uint8)
     got = merge_costmap(
-        spec,
-        out,
-        pv,
-        r,
-        h,
-        e,
-        o,
-        d,
-        policy,
-        None,
-        0.1,
-        0.3,
-        keepout=keep,
-        obstacles=obs,
-        inflate_keepout=inflate_keep,
-        backend=backend,
+        spec, out, pv, layers, policy, None, p, keep, obstacles=obs, backend=backend
     )
     np.testing.assert_array_equal(out, aug)
     np.testing.assert_array_equal(pv, prov)
     np.testing.assert_array_equal(got, want)
+
+
+def test_params_defaults_json_and_replace() -> None:
+    p = CostmapParams()
+    assert (p.robot_radius, p.inflation_radius, p.cost_scaling_factor) == (0.22, 0.55, 3.0)
+    assert p.inflation_cells(0.05) == 11  # ceil(0.55 / 0.05)
+    assert CostmapParams.from_json(p.to_json()) == p
+    q = p.replace(robot_radius=1, unknown="lethal")
+    assert q.robot_radius == 1.0 and isinstance(q.robot_radius, float) and q.unknown == "lethal"
+    assert p.robot_radius == 0.22  # frozen: replace made a copy
+    with pytest.raises(AttributeError):
+        p.robot_radius = 0.3  # type: ignore[misc]
+    # the default is what every entry point uses: inflation is on
+    occ, spec = single_obstacle(21)
+    assert build_costmap(occ, spec)[10, 14] == 253  # 0.20 m <= 0.22 m

@@ -13,6 +13,7 @@ from augmap.errors import InputError
 from augmap.grid.render import UNKNOWN_RGB
 from augmap.grid.spec import Window
 from augmap.merge.policy import (
+    Layers,
     MergeThresholds,
     Policy,
     Source,
@@ -92,7 +93,7 @@ def all_combinations() -> tuple[np.ndarray, ...]:
 @pytest.mark.parametrize("policy", list(Policy))
 def test_truth_table(policy: Policy) -> None:
     r, h, e, o, d = all_combinations()
-    aug, prov = merge_layers(r, h, e, o, d, policy=policy)
+    aug, prov = merge_layers(Layers(r, h, e, o, d), policy=policy)
     for i in range(r.shape[1]):
         want = reference(
             policy, int(r[0, i]), int(h[0, i]), int(e[0, i]), int(o[0, i]), int(d[0, i])
@@ -124,14 +125,13 @@ def test_default_policy_rows(robot: int, hmd: int, edit: int, want: int, source:
     a = np.array([[robot]], dtype=np.int8)
     b = np.array([[hmd]], dtype=np.int8)
     c = np.array([[edit]], dtype=np.uint8)
-    aug, prov = merge_layers(a, b, c)
+    aug, prov = merge_layers(Layers(a, b, c))
     assert aug[0, 0] == want and prov[0, 0] == source
 
 
 def test_priority_policy_lets_hmd_free_a_stale_robot_obstacle() -> None:
-    aug, prov = merge_layers(
-        np.array([[100]], np.int8), np.array([[0]], np.int8), policy="human>hmd>robot"
-    )
+    layers = Layers(np.array([[100]], np.int8), np.array([[0]], np.int8))
+    aug, prov = merge_layers(layers, policy="human>hmd>robot")
     assert aug[0, 0] == 0 and prov[0, 0] == Source.HMD
 
 
@@ -145,7 +145,9 @@ def test_a_human_edit_always_wins(seed: int, policy: Policy) -> None:
     shape = (17, 23)
     layers = [rng.integers(-1, 101, shape).astype(np.int8) for _ in range(4)]
     edits = rng.integers(0, 4, shape).astype(np.uint8)
-    aug, prov = merge_layers(layers[0], layers[1], edits, layers[2], layers[3], policy=policy)
+    aug, prov = merge_layers(
+        Layers(layers[0], layers[1], edits, layers[2], layers[3]), policy=policy
+    )
     human = edits > 0
     assert (prov[human] == Source.HUMAN).all()
     expected = np.select([edits == 1, edits == 2, edits == 3], [0, 100, -1])
@@ -169,11 +171,12 @@ def test_window_merge_equals_full(
     shape = (17, 23)
     r, hm, o, d = (rng.integers(-1, 101, shape).astype(np.int8) for _ in range(4))
     e = rng.integers(0, 4, shape).astype(np.uint8)
-    full, fprov = merge_layers(r, hm, e, o, d, policy=policy)
+    layers = Layers(r, hm, e, o, d)
+    full, fprov = merge_layers(layers, policy=policy)
     out = np.full(shape, 7, np.int8)
     prov = np.full(shape, 9, np.uint8)
     win = Window(x0, y0, min(23, x0 + w), min(17, y0 + h))
-    merge_into(out, prov, win, r, hm, e, o, d, policy)
+    merge_into(out, prov, win, layers, policy)
     np.testing.assert_array_equal(out[win.slices], full[win.slices])
     np.testing.assert_array_equal(prov[win.slices], fprov[win.slices])
     outside = np.ones(shape, bool)
@@ -183,21 +186,21 @@ def test_window_merge_equals_full(
 
 def test_missing_layers_are_unknown_and_thresholds_apply() -> None:
     r = np.array([[70, 30]], np.int8)
-    aug, prov = merge_layers(r)
+    aug, prov = merge_layers(Layers(r))
     assert aug.tolist() == [[100, -1]] and prov.tolist() == [[1, 0]]
-    aug, _ = merge_layers(r, thresholds=MergeThresholds(occupied=80, free=30))
+    aug, _ = merge_layers(Layers(r), thresholds=MergeThresholds(occupied=80, free=30))
     assert aug.tolist() == [[-1, 0]]
 
 
 def test_bad_inputs() -> None:
     with pytest.raises(InputError, match="unknown merge policy 'best'"):
-        merge_layers(np.zeros((2, 2), np.int8), policy="best")
+        merge_layers(Layers(np.zeros((2, 2), np.int8)), policy="best")
     with pytest.raises(InputError, match="layer 'hmd' has shape"):
-        merge_layers(np.zeros((2, 2), np.int8), np.zeros((3, 2), np.int8))
+        merge_layers(Layers(np.zeros((2, 2), np.int8), np.zeros((3, 2), np.int8)))
     with pytest.raises(InputError, match="thresholds"):
         MergeThresholds(occupied=20, free=30)
     with pytest.raises(InputError, match="at least one layer"):
-        merge_layers()
+        merge_layers(Layers())
 
 
 def test_pictures_colour_by_source() -> None:

@@ -14,7 +14,7 @@ from scipy import ndimage
 
 from augmap.grid.mapio import read_map, write_map
 from augmap.grid.spec import GridSpec
-from augmap.merge.costmap import build_costmap
+from augmap.merge.costmap import CostmapParams, build_costmap
 
 AUGMAP = [sys.executable, "-m", "augmap.cli"]
 
@@ -40,10 +40,13 @@ def run_here(
 
 
 def far_free_pair(data: np.ndarray, spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
-    """Two far-apart free cells of the largest free component, as map-frame points."""
-    lab, _ = ndimage.label(data == 0)
+    """Two far-apart free cells of the largest free component, as map-frame points, each with
+    0.3 m of free space around it (beyond the default robot radius, so not blocked)."""
+    free = data == 0
+    lab, _ = ndimage.label(free)
     biggest = np.argmax(np.bincount(lab.ravel())[1:]) + 1
-    iy, ix = np.nonzero(lab == biggest)
+    clear = ndimage.distance_transform_edt(free) * spec.resolution > 0.3
+    iy, ix = np.nonzero((lab == biggest) & clear)
     a = int(np.argmin(ix + iy))
     b = int(np.argmax(ix + iy))
     pts = spec.cell_to_world(np.array([[ix[a], iy[a]], [ix[b], iy[b]]]))
@@ -101,7 +104,7 @@ def test_plan_on_willow_garage(dataset: Callable[..., Path], tmp_path: Path) -> 
     assert r.returncode == 0, r.stderr
     doc2 = json.loads(out2.read_text())
     c2 = np.array(doc2["cells"])
-    inflated = build_costmap(m.data, m.spec, robot_radius=0.2, inflation_radius=0.6)
+    inflated = build_costmap(m.data, m.spec, CostmapParams(robot_radius=0.2, inflation_radius=0.6))
     assert (inflated[c2[:, 1], c2[:, 0]] < 253).all()
     assert doc2["smoothed"] is False
     assert doc2["length_m"] == doc2["raw_length_m"]

@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 
 from augmap.grid.mapio import write_map
 from augmap.grid.spec import GridSpec
+from augmap.merge.costmap import CostmapParams
 from augmap.server.app import ServerConfig, create_app
 from augmap.session import Session
 
@@ -40,7 +41,7 @@ def map_yaml(tmp_path: Path) -> Path:
 
 @pytest.fixture
 def session(tmp_path: Path) -> Iterator[Session]:
-    s = Session(SPEC, db=tmp_path / "session.sqlite", robot_radius=0.1, inflation_radius=0.3)
+    s = Session(SPEC, db=tmp_path / "session.sqlite", costmap=CostmapParams(0.1, 0.3))
     s.set_robot_map(room(), SPEC)
     yield s
     s.close()

@@ -1,6 +1,7 @@
 """Layers -> the augmented map (with provenance) -> the nav2 costmap and keep-out mask."""
 
 from augmap.merge.costmap import (
+    CostmapParams,
     build_costmap,
     costmap_to_occupancy_grid,
     costmap_window,
@@ -14,7 +15,14 @@ from augmap.merge.costvalues import (
     MAX_NON_OBSTACLE,
     NO_INFORMATION,
 )
-from augmap.merge.policy import MergeThresholds, Policy, Source, merge_into, merge_layers
+from augmap.merge.policy import (
+    Layers,
+    MergeThresholds,
+    Policy,
+    Source,
+    merge_into,
+    merge_layers,
+)
 
 __all__ = [
     "FREE_SPACE",
@@ -22,6 +30,8 @@ __all__ = [
     "LETHAL_OBSTACLE",
     "MAX_NON_OBSTACLE",
     "NO_INFORMATION",
+    "CostmapParams",
+    "Layers",
     "MergeThresholds",
     "Policy",
     "Source",

@@ -3,14 +3,61 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional, cast
 
 import typer
 
 from augmap.errors import InputError
+from augmap.merge.costmap import (
+    DEFAULT_COST_SCALING_FACTOR,
+    DEFAULT_INFLATION_RADIUS,
+    DEFAULT_ROBOT_RADIUS,
+    UNKNOWN_OPTIONS,
+    CostmapParams,
+    UnknownAs,
+)
 
 if TYPE_CHECKING:
     from augmap.merge.objects import ObjectFootprint
+
+# The costmap options every command that builds a costmap takes (merge, plan, serve), with the
+# defaults of CostmapParams.
+RobotRadiusOption = Annotated[
+    float,
+    typer.Option(
+        "--robot-radius", help="inscribed radius of the robot (m): cost 253 this close to obstacles"
+    ),
+]
+InflationRadiusOption = Annotated[
+    float, typer.Option("--inflation-radius", help="how far costs decay around obstacles (m)")
+]
+CostScalingOption = Annotated[
+    float, typer.Option("--cost-scaling-factor", help="nav2 exponential decay of costs (1/m)")
+]
+UnknownOption = Annotated[
+    str, typer.Option("--unknown", help="unknown cells in the costmap: unknown | free | lethal")
+]
+
+
+def costmap_params(
+    robot_radius: float = DEFAULT_ROBOT_RADIUS,
+    inflation_radius: float = DEFAULT_INFLATION_RADIUS,
+    cost_scaling_factor: float = DEFAULT_COST_SCALING_FACTOR,
+    unknown: str = "unknown",
+) -> CostmapParams:
+    """The costmap parameters of a command's options (a bad value names its option)."""
+    if unknown not in UNKNOWN_OPTIONS:
+        raise InputError(f"--unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {unknown!r}")
+    for option, v in (
+        ("--robot-radius", robot_radius),
+        ("--inflation-radius", inflation_radius),
+        ("--cost-scaling-factor", cost_scaling_factor),
+    ):
+        if not (v >= 0 and v < float("inf")):
+            raise InputError(f"{option} must be a finite number >= 0, got {v}")
+    return CostmapParams(
+        robot_radius, inflation_radius, cost_scaling_factor, cast(UnknownAs, unknown)
+    )
 
 
 def merge(
@@ -30,18 +77,10 @@ def merge(
         str,
         typer.Option("--policy", help="default | human>hmd>robot | human>robot | max | robot_only"),
     ] = "default",
-    robot_radius: Annotated[
-        float, typer.Option("--robot-radius", help="inscribed radius (m)")
-    ] = 0.0,
-    inflation_radius: Annotated[
-        float, typer.Option("--inflation-radius", help="inflation radius (m)")
-    ] = 0.0,
-    cost_scaling_factor: Annotated[
-        float, typer.Option("--cost-scaling-factor", help="nav2 exponential decay (1/m)")
-    ] = 3.0,
-    unknown: Annotated[
-        str, typer.Option("--unknown", help="unknown cells in the costmap: unknown | free | lethal")
-    ] = "unknown",
+    robot_radius: RobotRadiusOption = DEFAULT_ROBOT_RADIUS,
+    inflation_radius: InflationRadiusOption = DEFAULT_INFLATION_RADIUS,
+    cost_scaling_factor: CostScalingOption = DEFAULT_COST_SCALING_FACTOR,
+    unknown: UnknownOption = "unknown",
     author: Annotated[str, typer.Option("--author", help="author of edits that name none")] = "cli",
 ) -> None:
     """Merge layers into augmented.yaml/.pgm, costmap.yaml/.png (nav2's published scaling, raw
@@ -56,18 +95,12 @@ def merge(
     from augmap.session.bundle import write_nav2_bundle
 
     pol = Policy.parse(policy)
+    params = costmap_params(robot_radius, inflation_radius, cost_scaling_factor, unknown)
     robot_map = read_map(robot)
     spec = robot_map.spec
     parsed = load_edits_file(edits) if edits is not None else []
     objs = _load_objects(objects) if objects is not None else []
-    session = Session(
-        spec,
-        policy=pol.value,
-        robot_radius=robot_radius,
-        inflation_radius=inflation_radius,
-        cost_scaling_factor=cost_scaling_factor,
-        unknown=unknown,
-    )
+    session = Session(spec, policy=pol.value, costmap=params)
     session.set_robot_map(robot_map.data)
     if hmd is not None:
         hmd_map = read_map(hmd)

@@ -33,6 +33,7 @@ CostmapFilterInfo parameters (type 0, base 0.0, multiplier 1.0) in nav2's params
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,13 +55,105 @@ from augmap.merge.costvalues import (
 from augmap.typing import I8Array, U8Array
 
 if TYPE_CHECKING:
-    from augmap.merge.policy import MergeThresholds
+    from augmap.merge.policy import Layers, MergeThresholds, Policy
 
 
 UnknownAs = Literal["unknown", "free", "lethal"]
 UNKNOWN_OPTIONS: tuple[str, ...] = ("unknown", "free", "lethal")
 Backend = Literal["auto", "scipy", "numba"]
 _AUTO_NUMBA_CELLS = 250_000
+
+#: The robot's inscribed radius (m) every command and the session use unless told otherwise:
+#: nav2_bringup's ``nav2_params.yaml`` (a TurtleBot3-sized robot).
+DEFAULT_ROBOT_RADIUS = 0.22
+#: How far costs decay around obstacles (m): nav2's inflation layer default.
+DEFAULT_INFLATION_RADIUS = 0.55
+#: Exponential decay of the graded costs (1/m): nav2_bringup's ``nav2_params.yaml``.
+DEFAULT_COST_SCALING_FACTOR = 3.0
+#: Largest robot or inflation radius (m).
+MAX_RADIUS_M = 100.0
+
+
+@dataclass(frozen=True, slots=True)
+class CostmapParams:
+    """How an occupancy map becomes a nav2 costmap (validated when made; immutable).
+
+    The names and meanings are nav2's (``StaticLayer`` and ``InflationLayer`` parameters), so a
+    ``nav2_params.yaml`` translates one to one; the defaults are nav2's (module constants
+    ``DEFAULT_*``), the same for ``augmap merge``, ``augmap plan``, ``augmap serve``, the session
+    and the simulator.
+
+    Attributes:
+        robot_radius: inscribed radius of the robot (m): cells this close to a lethal cell get
+            253 (a circular robot centred there touches the obstacle).
+        inflation_radius: how far graded costs reach from lethal cells (m).
+        cost_scaling_factor: exponential decay rate of the graded costs (1/m).
+        unknown: what -1 cells become: "unknown" (255, nav2's ``track_unknown_space: true``),
+            "free" (0) or "lethal" (254).
+        lethal_threshold: occupancy (1..100) at or above which a cell is lethal.
+        trinary: nav2's ``trinary_costmap``: below the threshold is free; False scales
+            ``value / lethal_threshold * 254``.
+        inflate_unknown: let graded inflation overwrite unknown cells.
+        inflate_keepout: treat keep-out cells as obstacles for inflation too (nav2 does not
+            inflate filters; a footprint planner keeping the robot's whole body out wants it).
+    """
+
+    robot_radius: float = DEFAULT_ROBOT_RADIUS
+    inflation_radius: float = DEFAULT_INFLATION_RADIUS
+    cost_scaling_factor: float = DEFAULT_COST_SCALING_FACTOR
+    unknown: UnknownAs = "unknown"
+    lethal_threshold: int = 100
+    trinary: bool = True
+    inflate_unknown: bool = False
+    inflate_keepout: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("robot_radius", "inflation_radius", "cost_scaling_factor"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InputError(f"{name} must be a number (m), got {v!r}")
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
+            if name != "cost_scaling_factor" and v > MAX_RADIUS_M:
+                raise InputError(f"{name} must be at most {MAX_RADIUS_M:g} m, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.unknown not in UNKNOWN_OPTIONS:
+            raise InputError(
+                f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {self.unknown!r}"
+            )
+        lt = self.lethal_threshold
+        if isinstance(lt, bool) or not isinstance(lt, int) or not 1 <= lt <= 100:
+            raise InputError(f"lethal_threshold must be an integer in 1..100, got {lt!r}")
+        for name in ("trinary", "inflate_unknown", "inflate_keepout"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"{name} must be true or false, got {getattr(self, name)!r}")
+
+    def inflation_cells(self, resolution: float) -> int:
+        """Radius in cells that inflation reaches on a grid of ``resolution`` (see module)."""
+        return inflation_cells(resolution, self.robot_radius, self.inflation_radius)
+
+    def replace(self, **changes: Any) -> CostmapParams:
+        """A copy with ``changes`` (validated); an unknown name is an InputError naming it."""
+        bad = set(changes) - set(COSTMAP_PARAM_NAMES)
+        if bad:
+            raise InputError(
+                f"unknown costmap parameter(s) {', '.join(sorted(bad))} "
+                f"(expected {', '.join(COSTMAP_PARAM_NAMES)})"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def to_json(self) -> dict[str, Any]:
+        """The parameters as a flat JSON object (the field names)."""
+        return {name: getattr(self, name) for name in COSTMAP_PARAM_NAMES}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> CostmapParams:
+        """Parameters from the fields of ``d`` that name one (others are ignored; missing
+        ones take the defaults)."""
+        return cls(**{k: d[k] for k in COSTMAP_PARAM_NAMES if k in d})
+
+
+COSTMAP_PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(CostmapParams))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -331,13 +424,6 @@ def _inflate_rows(
                     out[y, x] = c
 
 
-def _inflate_numba(out: U8Array, lut: U8Array, rc: int, inflate_unknown: bool) -> None:
-    """Inflate ``out`` in place (column distances are taken before any cost changes)."""
-    g = np.empty(out.shape, dtype=np.uint8 if rc + 1 <= 255 else np.int16)
-    _vertical_distance(out, rc + 1, g)
-    _inflate_rows(out, g, lut, rc, inflate_unknown)
-
-
 def _inflate_scipy(
     base: U8Array, lethal: npt.NDArray[np.bool_], lut: U8Array, rc: int, inflate_unknown: bool
 ) -> U8Array:
@@ -361,43 +447,7 @@ def _inflate_scipy(
     return out
 
 
-def inflate(
-    base: U8Array,
-    resolution: float,
-    robot_radius: float = 0.0,
-    inflation_radius: float = 0.0,
-    cost_scaling_factor: float = 3.0,
-    inflate_unknown: bool = False,
-    backend: str = "auto",
-) -> U8Array:
-    """Inflate lethal (254) cells of a static costmap ``base`` (uint8 [iy, ix]) as nav2 does."""
-    _check_radii(resolution, robot_radius, inflation_radius, cost_scaling_factor)
-    if backend not in ("auto", "scipy", "numba"):
-        raise InputError(f"backend must be auto, scipy or numba, got {backend!r}")
-    b = np.ascontiguousarray(base, dtype=np.uint8)
-    rc = inflation_cells(resolution, robot_radius, inflation_radius)
-    if rc > 30000:
-        raise InputError(f"inflation radius of {rc} cells is beyond what a costmap can use")
-    if rc == 0 or b.size == 0:
-        return b.copy()
-    lut = cost_lut(resolution, robot_radius, inflation_radius, cost_scaling_factor)
-    if backend == "scipy" or (backend == "auto" and b.size < _AUTO_NUMBA_CELLS):
-        return _inflate_scipy(b, b == LETHAL_OBSTACLE, lut, rc, inflate_unknown)
-    out = b.copy()
-    _inflate_numba(out, lut, rc, inflate_unknown)
-    return out
-
-
-def _check_radii(
-    resolution: float, robot_radius: float, inflation_radius: float, cost_scaling_factor: float
-) -> None:
-    for name, v in (
-        ("robot_radius", robot_radius),
-        ("inflation_radius", inflation_radius),
-        ("cost_scaling_factor", cost_scaling_factor),
-    ):
-        if not math.isfinite(float(v)) or float(v) < 0:
-            raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
+def _check_resolution(resolution: float) -> None:
     if not (math.isfinite(resolution) and resolution > 0):
         raise InputError(f"resolution must be positive, got {resolution!r}")
 
@@ -408,17 +458,10 @@ def _check_radii(
 def build_costmap(
     occ: npt.ArrayLike,
     spec: GridSpec,
-    robot_radius: float = 0.0,
-    inflation_radius: float = 0.0,
-    cost_scaling_factor: float = 3.0,
-    unknown: str = "unknown",
+    params: CostmapParams | None = None,
     keepout: npt.ArrayLike | None = None,
     *,
     obstacles: npt.ArrayLike | None = None,
-    lethal_threshold: int = 100,
-    trinary: bool = True,
-    inflate_unknown: bool = False,
-    inflate_keepout: bool = False,
     backend: str = "auto",
 ) -> U8Array:
     """The nav2 costmap (uint8 [iy, ix]) of an occupancy map, inflated, with keep-out applied.
@@ -426,40 +469,21 @@ def build_costmap(
     Args:
         occ: [iy, ix] int8 ROS occupancy on ``spec`` (-1 unknown, 0..100).
         spec: the grid (its resolution turns radii into cells).
-        robot_radius: inscribed radius of the robot (m): cells this close to a lethal cell -> 253.
-        inflation_radius: how far costs decay from lethal cells (m).
-        cost_scaling_factor: nav2's exponential decay rate (1/m).
-        unknown: "unknown" (255), "free" (0) or "lethal" (254) for cells with no information.
+        params: radii, decay and the static-layer interpretation (default
+            ``CostmapParams()``, nav2's defaults).
         keepout: optional mask on ``spec`` (bool, or int8 0..100 as a nav2 keep-out mask).
         obstacles: optional bool mask of extra lethal cells inflated like map obstacles (live
             obstacles such as predicted people, an obstacle layer over the static map).
-        lethal_threshold, trinary: nav2 StaticLayer parameters.
-        inflate_unknown: let graded inflation overwrite unknown cells (nav2's parameter).
-        inflate_keepout: treat keep-out cells as obstacles for inflation too.
         backend: distance transform: "auto", "scipy" or "numba" (identical results).
     """
+    p = params if params is not None else CostmapParams()
     data = np.asarray(occ)
     if data.shape != spec.shape:
         raise InputError(f"occupancy shape {data.shape} does not match the spec {spec.shape}")
-    _check_radii(spec.resolution, robot_radius, inflation_radius, cost_scaling_factor)
-    if backend not in ("auto", "scipy", "numba"):
-        raise InputError(f"backend must be auto, scipy or numba, got {backend!r}")
-    prep = _prepare(
-        spec,
-        robot_radius,
-        inflation_radius,
-        cost_scaling_factor,
-        unknown,
-        keepout,
-        obstacles,
-        lethal_threshold,
-        trinary,
-        inflate_keepout,
-        backend,
-    )
+    prep = _prepare(spec, p, keepout, obstacles, backend)
     occ_u8 = np.ascontiguousarray(data, dtype=np.int8).view(np.uint8)
     base = np.empty(spec.shape, dtype=np.uint8)
-    if trinary and int(lethal_threshold) == 100 and not prep.inflate_keep:
+    if p.trinary and p.lethal_threshold == 100 and not prep.inflate_keep:
         _static_trinary(occ_u8.reshape(-1), int(prep.slut[255]), base.reshape(-1))
         if prep.has_obs:
             _overlay_lethal(
@@ -476,7 +500,7 @@ def build_costmap(
             prep.inflate_keep,
             base,
         )
-    return _finish(base, prep, inflate_unknown)
+    return _finish(base, prep, p.inflate_unknown)
 
 
 @dataclass
@@ -498,21 +522,15 @@ class _Prepared:
 
 def _prepare(
     spec: GridSpec,
-    robot_radius: float,
-    inflation_radius: float,
-    cost_scaling_factor: float,
-    unknown: str,
+    p: CostmapParams,
     keepout: npt.ArrayLike | None,
     obstacles: npt.ArrayLike | None,
-    lethal_threshold: int,
-    trinary: bool,
-    inflate_keepout: bool,
     backend: str,
 ) -> _Prepared:
-    _check_radii(spec.resolution, robot_radius, inflation_radius, cost_scaling_factor)
+    _check_resolution(spec.resolution)
     if backend not in ("auto", "scipy", "numba"):
         raise InputError(f"backend must be auto, scipy or numba, got {backend!r}")
-    slut = static_lut(unknown, lethal_threshold, trinary)
+    slut = static_lut(p.unknown, p.lethal_threshold, p.trinary)
     ob = np.zeros((1, 1), dtype=np.bool_)
     if obstacles is not None:
         oa = np.asarray(obstacles)
@@ -527,10 +545,10 @@ def _prepare(
         if ka.shape != spec.shape:
             raise InputError(f"keepout mask shape {ka.shape} does not match the spec {spec.shape}")
         keep_u8, keep_lut = _keepout_view(ka)
-    rc = inflation_cells(spec.resolution, robot_radius, inflation_radius)
+    rc = p.inflation_cells(spec.resolution)
     if rc > 30000:
         raise InputError(f"inflation radius of {rc} cells is beyond what a costmap can use")
-    lut = cost_lut(spec.resolution, robot_radius, inflation_radius, cost_scaling_factor)
+    lut = cost_lut(spec.resolution, p.robot_radius, p.inflation_radius, p.cost_scaling_factor)
     size = spec.width * spec.height
     use_numba = (
         rc > 0
@@ -550,7 +568,7 @@ def _prepare(
         keep_u8,
         keep_lut,
         keepout is not None,
-        keepout is not None and inflate_keepout,
+        keepout is not None and p.inflate_keepout,
         rc,
         lut,
         use_numba,
@@ -584,28 +602,22 @@ def costmap_window(
     spec: GridSpec,
     window: Window,
     out: U8Array,
-    robot_radius: float = 0.0,
-    inflation_radius: float = 0.0,
-    cost_scaling_factor: float = 3.0,
-    unknown: str = "unknown",
+    params: CostmapParams | None = None,
     keepout: npt.ArrayLike | None = None,
     *,
     obstacles: npt.ArrayLike | None = None,
-    lethal_threshold: int = 100,
-    trinary: bool = True,
-    inflate_unknown: bool = False,
-    inflate_keepout: bool = False,
 ) -> Window:
     """Recompute ``out`` (a full costmap of ``occ``) after cells in ``window`` changed.
 
     Costs can change up to the inflation radius around the window, so the window grown by it is
     rewritten, from a sub-grid grown by twice that radius. Returns the rewritten window; the
-    result equals :func:`build_costmap` on the whole grid.
+    result equals :func:`build_costmap` on the whole grid with the same ``params``.
     """
     if window.empty:
         return window
+    p = params if params is not None else CostmapParams()
     data = np.asarray(occ)
-    rc = inflation_cells(spec.resolution, robot_radius, inflation_radius)
+    rc = p.inflation_cells(spec.resolution)
     write = window.grow(rc, spec.full_window())
     read = write.grow(rc, spec.full_window())
     sub_spec = GridSpec(spec.resolution, read.width, read.height)
@@ -614,16 +626,9 @@ def costmap_window(
     sub = build_costmap(
         data[read.slices],
         sub_spec,
-        robot_radius,
-        inflation_radius,
-        cost_scaling_factor,
-        unknown,
+        p,
         sub_keep,
         obstacles=sub_obs,
-        lethal_threshold=lethal_threshold,
-        trinary=trinary,
-        inflate_unknown=inflate_unknown,
-        inflate_keepout=inflate_keepout,
         backend="scipy" if read.width * read.height < _AUTO_NUMBA_CELLS else "numba",
     )
     oy, ox = write.iy0 - read.iy0, write.ix0 - read.ix0
@@ -721,39 +726,19 @@ def merge_costmap(
     spec: GridSpec,
     out: I8Array,
     prov: U8Array,
-    robot: I8Array | None = None,
-    hmd: I8Array | None = None,
-    edits: U8Array | None = None,
-    objects: I8Array | None = None,
-    dynamic: I8Array | None = None,
-    policy: str = "default",
+    layers: Layers,
+    policy: str | Policy = "default",
     thresholds: MergeThresholds | None = None,
-    robot_radius: float = 0.0,
-    inflation_radius: float = 0.0,
-    cost_scaling_factor: float = 3.0,
-    unknown: str = "unknown",
+    params: CostmapParams | None = None,
     keepout: npt.ArrayLike | None = None,
     *,
     obstacles: npt.ArrayLike | None = None,
-    inflate_unknown: bool = False,
-    inflate_keepout: bool = False,
     backend: str = "auto",
 ) -> U8Array:
-    """Whole-grid merge into ``out``/``prov`` (:func:`augmap.merge.policy.merge_into`) and the
-    costmap of the result (:func:`build_costmap`): what a session recomputes from scratch."""
+    """Whole-grid merge of ``layers`` into ``out``/``prov``
+    (:func:`augmap.merge.policy.merge_into`) and the costmap of the result
+    (:func:`build_costmap` with ``params``): what a session recomputes from scratch."""
     from augmap.merge.policy import merge_into
 
-    merge_into(out, prov, None, robot, hmd, edits, objects, dynamic, policy, thresholds)
-    return build_costmap(
-        out,
-        spec,
-        robot_radius,
-        inflation_radius,
-        cost_scaling_factor,
-        unknown,
-        keepout,
-        obstacles=obstacles,
-        inflate_unknown=inflate_unknown,
-        inflate_keepout=inflate_keepout,
-        backend=backend,
-    )
+    merge_into(out, prov, None, layers, policy, thresholds)
+    return build_costmap(out, spec, params, keepout, obstacles=obstacles, backend=backend)

@@ -98,6 +98,54 @@ class MergeThresholds:
             )
 
 
+@dataclass(frozen=True, slots=True)
+class Layers:
+    """The merge's inputs: whole ``[iy, ix]`` layers on one spec, each optional.
+
+    A missing layer (None) is all unknown (for ``edits``: no decisions).
+
+    Attributes:
+        robot: int8 ROS occupancy of the robot's SLAM map.
+        hmd: int8 ROS occupancy of the headset's virtual-LiDAR layer.
+        edits: uint8 human decision codes of :mod:`augmap.edits.log` (0 none, 1 free,
+            2 occupied, 3 unknown).
+        objects: int8 object footprints (100 occupy, 0 free, -1 elsewhere).
+        dynamic: int8 live obstacles (100, else -1).
+    """
+
+    robot: I8Array | None = None
+    hmd: I8Array | None = None
+    edits: U8Array | None = None
+    objects: I8Array | None = None
+    dynamic: I8Array | None = None
+
+    def items(self) -> list[tuple[str, npt.NDArray[Any]]]:
+        """(name, array) of the layers that are present, in field order."""
+        return [
+            (name, a)
+            for name, a in (
+                ("robot", self.robot),
+                ("hmd", self.hmd),
+                ("edits", self.edits),
+                ("objects", self.objects),
+                ("dynamic", self.dynamic),
+            )
+            if a is not None
+        ]
+
+    @property
+    def shape(self) -> tuple[int, int] | None:
+        """The shape of the first present layer (None when there is none)."""
+        items = self.items()
+        return (int(items[0][1].shape[0]), int(items[0][1].shape[1])) if items else None
+
+    def check(self, shape: tuple[int, int]) -> None:
+        """InputError naming the first layer whose shape is not ``shape``."""
+        for name, a in self.items():
+            if a.shape != shape:
+                raise InputError(f"layer '{name}' has shape {a.shape}, expected {shape}")
+
+
 @njit(cache=True, inline="always")
 def _cls(v: int, occ_t: int, free_t: int) -> int:
     """1 occupied, 0 free, -1 unknown."""
@@ -411,17 +459,13 @@ def merge_into(
     out: I8Array,
     prov: U8Array,
     window: Window | None,
-    robot: I8Array | None = None,
-    hmd: I8Array | None = None,
-    edits: U8Array | None = None,
-    objects: I8Array | None = None,
-    dynamic: I8Array | None = None,
+    layers: Layers,
     policy: str | Policy = Policy.DEFAULT,
     thresholds: MergeThresholds | None = None,
 ) -> None:
     """Recompute ``out`` / ``prov`` (full-size arrays) inside ``window`` (None: everywhere).
 
-    Layers are full-size arrays on the same spec, or None (all unknown / no edits).
+    ``layers`` are full-size arrays on the same spec as ``out``.
     """
     pol = Policy.parse(policy)
     th = thresholds or MergeThresholds()
@@ -429,15 +473,9 @@ def merge_into(
     if win.empty:
         return
     sl = win.slices
-    for name, arr in (
-        ("robot", robot),
-        ("hmd", hmd),
-        ("edits", edits),
-        ("objects", objects),
-        ("dynamic", dynamic),
-    ):
-        if arr is not None and arr.shape != out.shape:
-            raise InputError(f"layer '{name}' has shape {arr.shape}, expected {out.shape}")
+    layers.check((int(out.shape[0]), int(out.shape[1])))
+    robot, hmd, edits = layers.robot, layers.hmd, layers.edits
+    objects, dynamic = layers.objects, layers.dynamic
 
     def part_i8(a: I8Array | None) -> I8Array:
         return _DUMMY_I8 if a is None else a[sl]
@@ -512,26 +550,21 @@ def merge_into(
 
 
 def merge_layers(
-    robot: I8Array | None = None,
-    hmd: I8Array | None = None,
-    edits: U8Array | None = None,
-    objects: I8Array | None = None,
-    dynamic: I8Array | None = None,
+    layers: Layers,
     policy: str | Policy = Policy.DEFAULT,
     thresholds: MergeThresholds | None = None,
     shape: tuple[int, int] | None = None,
 ) -> tuple[I8Array, U8Array]:
-    """The augmented map (int8) and provenance (uint8 Source) of whole layers."""
-    if shape is None:
-        for a in (robot, hmd, edits, objects, dynamic):
-            if a is not None:
-                shape = (int(a.shape[0]), int(a.shape[1]))
-                break
+    """The augmented map (int8) and provenance (uint8 Source) of whole layers.
+
+    ``shape`` is needed only when no layer is given (the result is then all unknown).
+    """
+    shape = shape or layers.shape
     if shape is None:
         raise InputError("merge_layers needs at least one layer or a shape")
     out = np.empty(shape, dtype=np.int8)
     prov = np.empty(shape, dtype=np.uint8)
-    merge_into(out, prov, None, robot, hmd, edits, objects, dynamic, policy, thresholds)
+    merge_into(out, prov, None, layers, policy, thresholds)
     return out, prov
 
 

@@ -1,4 +1,4 @@
-"""``augmap plan``: A* on a map_server map (optionally inflated into a nav2 costmap)."""
+"""``augmap plan``: A* on a map_server map inflated into a nav2 costmap."""
 
 from __future__ import annotations
 
@@ -12,6 +12,15 @@ import numpy.typing as npt
 import typer
 
 from augmap.errors import InputError
+from augmap.merge.cli import (
+    DEFAULT_COST_SCALING_FACTOR,
+    DEFAULT_INFLATION_RADIUS,
+    DEFAULT_ROBOT_RADIUS,
+    CostScalingOption,
+    InflationRadiusOption,
+    RobotRadiusOption,
+    costmap_params,
+)
 
 
 def parse_xy(text: str, option: str) -> tuple[float, float]:
@@ -83,15 +92,9 @@ def plan_command(
     start: Annotated[str, typer.Option("--start", help="start X,Y in the map frame (m)")],
     goal: Annotated[str, typer.Option("--goal", help="goal X,Y in the map frame (m)")],
     out: Annotated[Path, typer.Option("--out", help="PATH.json to write (a PNG goes beside it)")],
-    robot_radius: Annotated[
-        float, typer.Option("--robot-radius", help="inscribed radius (m): 253 around obstacles")
-    ] = 0.0,
-    inflation_radius: Annotated[
-        float, typer.Option("--inflation-radius", help="nav2 inflation radius (m)")
-    ] = 0.0,
-    cost_scaling_factor: Annotated[
-        float, typer.Option("--cost-scaling-factor", help="nav2 exponential decay (1/m)")
-    ] = 3.0,
+    robot_radius: RobotRadiusOption = DEFAULT_ROBOT_RADIUS,
+    inflation_radius: InflationRadiusOption = DEFAULT_INFLATION_RADIUS,
+    cost_scaling_factor: CostScalingOption = DEFAULT_COST_SCALING_FACTOR,
     cost_weight: Annotated[
         float, typer.Option("--cost-weight", help="w in step x (1 + w cost / 252)")
     ] = 2.0,
@@ -124,14 +127,8 @@ def plan_command(
     if notice:
         typer.echo(notice, err=True)
     m = read_map(map_yaml)
-    cost = build_costmap(
-        m.data,
-        m.spec,
-        robot_radius=robot_radius,
-        inflation_radius=inflation_radius,
-        cost_scaling_factor=cost_scaling_factor,
-        unknown="unknown",
-    )
+    params = costmap_params(robot_radius, inflation_radius, cost_scaling_factor)
+    cost = build_costmap(m.data, m.spec, params)
     kept = 0
     if mask_yaml is not None:
         mask = read_map(mask_yaml)
@@ -174,9 +171,7 @@ def plan_command(
             "connectivity": connectivity,
             "cost_weight": cost_weight,
             "allow_unknown": allow_unknown,
-            "robot_radius": robot_radius,
-            "inflation_radius": inflation_radius,
-            "cost_scaling_factor": cost_scaling_factor,
+            **params.to_json(),
         },
     }
     out.parent.mkdir(parents=True, exist_ok=True)

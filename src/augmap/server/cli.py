@@ -10,8 +10,16 @@ from typing import TYPE_CHECKING, Annotated, Optional
 import typer
 
 from augmap.errors import InputError
+from augmap.merge.cli import (
+    DEFAULT_INFLATION_RADIUS,
+    DEFAULT_ROBOT_RADIUS,
+    InflationRadiusOption,
+    RobotRadiusOption,
+    costmap_params,
+)
 
 if TYPE_CHECKING:
+    from augmap.merge.costmap import CostmapParams
     from augmap.session import Session
 
 
@@ -49,8 +57,8 @@ def register(app: typer.Typer) -> None:
         ] = "20x20",
         resolution: Annotated[float, typer.Option(help="m/cell of an empty map")] = 0.05,
         policy: Annotated[str, typer.Option(help="merge policy of a new session")] = "default",
-        robot_radius: Annotated[float, typer.Option(help="inscribed radius (m)")] = 0.2,
-        inflation_radius: Annotated[float, typer.Option(help="inflation radius (m)")] = 0.5,
+        robot_radius: RobotRadiusOption = DEFAULT_ROBOT_RADIUS,
+        inflation_radius: InflationRadiusOption = DEFAULT_INFLATION_RADIUS,
         dialect: Annotated[
             str, typer.Option(help="rosbridge default dialect: ros2 or ros1")
         ] = "ros2",
@@ -183,9 +191,8 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--foxglove-port {foxglove_port} is the HTTP --port too")
         if record is not None and record.suffix.lower() != ".mcap":
             raise InputError(f"--record {record}: the recording must be an .mcap file")
-        session = open_session(
-            map_yaml, db, size, resolution, policy, robot_radius, inflation_radius, sync.upper()
-        )
+        params = costmap_params(robot_radius, inflation_radius)
+        session = open_session(map_yaml, db, size, resolution, policy, params, sync.upper())
         cfg = ServerConfig(
             token=tok,
             rosbridge_dialect=dialect,  # type: ignore[arg-type]
@@ -245,13 +252,13 @@ def open_session(
     size: str,
     resolution: float,
     policy: str,
-    robot_radius: float,
-    inflation_radius: float,
+    costmap: CostmapParams,
     synchronous: str = "FULL",
 ) -> Session:
     """Resume ``db`` if it holds a session, else start one from ``map_yaml`` or an empty map.
 
-    A ``--map`` given with an existing session replaces its robot map (a new version).
+    A ``--map`` given with an existing session replaces its robot map (a new version); a
+    resumed session keeps its stored settings (``costmap`` applies to a new one).
     """
     from augmap.grid.mapio import read_map
     from augmap.grid.spec import GridSpec
@@ -274,8 +281,7 @@ def open_session(
         spec,
         db=db,
         policy=policy,
-        robot_radius=robot_radius,
-        inflation_radius=inflation_radius,
+        costmap=costmap,
         synchronous=synchronous,
     )
     if m is not None:

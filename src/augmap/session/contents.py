@@ -273,9 +273,7 @@ def _read_meta(c: Contents, meta: dict[str, Any]) -> None:
         except InputError as e:
             c.damage(str(e))
     try:
-        s = SessionSettings.from_json(_json(meta.get("settings", "{}"), "meta 'settings'"))
-        s.check()
-        c.settings = s
+        c.settings = SessionSettings.from_json(_json(meta.get("settings", "{}"), "meta 'settings'"))
     except InputError as e:
         c.damage(f"meta 'settings': {e}")
     try:

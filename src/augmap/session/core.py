@@ -7,13 +7,13 @@ The session is the only thing that mutates map state; the simulator and the serv
 
 Construction::
 
-    s = Session(spec, db="run.sqlite", policy="default", robot_radius=0.2, inflation_radius=0.5)
+    s = Session(spec, db="run.sqlite", costmap=CostmapParams(robot_radius=0.3))
     s = Session.open("run.sqlite")                 # restores the same augmented map bit for bit
     s = Session.open_or_create("run.sqlite", spec)  # open if the file holds a session, else create
 
-``Session(spec, db=None, policy="default", robot_radius=0.0, inflation_radius=0.0,
-cost_scaling_factor=3.0, unknown="unknown", inflate_keepout=False, merge_thresholds=(65, 25),
-hmd_params=None, synchronous="FULL")``; with ``db=None`` nothing is persisted.
+``Session(spec, db=None, policy="default", costmap=CostmapParams(), merge_thresholds=(65, 25),
+hmd_params=None, synchronous="FULL")``; with ``db=None`` nothing is persisted. The costmap
+parameters (:class:`augmap.merge.costmap.CostmapParams`) default to nav2's.
 ``Session(spec, db=path)`` refuses a file that already holds a session (use ``Session.open``).
 
 Layers (``layer(name, window=None) -> np.ndarray``, a copy, ``[iy, ix]``):
@@ -51,7 +51,8 @@ returns the :class:`ChangeEvent` list it emitted, except ``apply_edits`` which r
   obstacles are transient: they are not stored, and they are lethal in the costmap even where a
   human edit says free (the augmented map keeps the human decision);
 - ``set_robot_pose(Pose2)``, ``set_hmd_pose(4x4 or Pose2)``: live state (events only, not stored);
-- ``configure(policy=..., robot_radius=..., ...)``: change settings, full recompute.
+- ``configure(policy=..., robot_radius=..., ...)``: change the policy, the merge thresholds or
+  any costmap parameter by name; full recompute.
 
 Events: ``ChangeEvent(version, layer, window, time)``; one update increments ``version`` once
 and emits one event per layer it changed ("robot", "hmd", "edits", "objects", "dynamic",
@@ -111,11 +112,13 @@ from augmap.grid.occupancy import (
 from augmap.grid.resample import lattice_offset, rehome_layer
 from augmap.grid.spec import GridSpec, Window
 from augmap.merge.costmap import (
+    COSTMAP_PARAM_NAMES,
+    CostmapParams,
     costmap_window,
     merge_costmap,
 )
 from augmap.merge.objects import ObjectFootprint
-from augmap.merge.policy import MergeThresholds, Policy, merge_into
+from augmap.merge.policy import Layers, MergeThresholds, Policy, merge_into
 from augmap.session.events import LAYERS, ChangeEvent, EditChanges, EventStream
 from augmap.session.settings import SessionSettings, check_spec
 from augmap.session.store import Store
@@ -183,26 +186,17 @@ class Session:
         spec: GridSpec,
         db: str | Path | None = None,
         policy: str = "default",
-        robot_radius: float = 0.0,
-        inflation_radius: float = 0.0,
-        cost_scaling_factor: float = 3.0,
-        unknown: str = "unknown",
-        inflate_keepout: bool = False,
+        costmap: CostmapParams | None = None,
         merge_thresholds: tuple[int, int] = (65, 25),
         hmd_params: LogOddsParams | None = None,
         synchronous: str = "FULL",
     ) -> None:
         settings = SessionSettings(
             Policy.parse(policy),
-            float(robot_radius),
-            float(inflation_radius),
-            float(cost_scaling_factor),
-            unknown,
-            bool(inflate_keepout),
+            costmap if costmap is not None else CostmapParams(),
             MergeThresholds(*merge_thresholds),
             hmd_params or LogOddsParams(),
         )
-        settings.check()
         check_spec(spec)
         store = Store.create(db, spec, settings.to_json(), synchronous) if db is not None else None
         self._init(spec, settings, store)
@@ -321,6 +315,11 @@ class Session:
     def db_path(self) -> Path | None:
         return None if self._store is None else self._store.path
 
+    @property
+    def costmap_params(self) -> CostmapParams:
+        """The parameters the session's costmap is built with."""
+        return self._settings.costmap
+
     def settings(self) -> dict[str, Any]:
         return self._settings.to_json()
 
@@ -406,15 +405,8 @@ class Session:
     # ------------------------------------------------------------------------------------------
     # recomputation
     # ------------------------------------------------------------------------------------------
-    def _costmap_kwargs(self) -> dict[str, Any]:
-        s = self._settings
-        return {
-            "robot_radius": s.robot_radius,
-            "inflation_radius": s.inflation_radius,
-            "cost_scaling_factor": s.cost_scaling_factor,
-            "unknown": s.unknown,
-            "inflate_keepout": s.inflate_keepout,
-        }
+    def _layers(self) -> Layers:
+        return Layers(self._robot, self._hmd_i8, self._raster.codes, self._obj, self._dyn)
 
     def _full_recompute(self) -> None:
         self._keep = self._raster.keepout | self._obj_keep
@@ -423,16 +415,12 @@ class Session:
             self._spec,
             self._aug,
             self._prov,
-            self._robot,
-            self._hmd_i8,
-            self._raster.codes,
-            self._obj,
-            self._dyn,
+            self._layers(),
             self._settings.policy,
             self._settings.thresholds,
+            self._settings.costmap,
             keepout=self._keep,
             obstacles=self._dyn_obs,
-            **self._costmap_kwargs(),
         )
 
     def _recompute(self, window: Window) -> list[tuple[str, Window]]:
@@ -445,11 +433,7 @@ class Session:
             self._aug,
             self._prov,
             window,
-            self._robot,
-            self._hmd_i8,
-            self._raster.codes,
-            self._obj,
-            self._dyn,
+            self._layers(),
             self._settings.policy,
             self._settings.thresholds,
         )
@@ -458,9 +442,9 @@ class Session:
             self._spec,
             window,
             self._cost,
+            self._settings.costmap,
             keepout=self._keep,
             obstacles=self._dyn_obs,
-            **self._costmap_kwargs(),
         )
         return [("augmented", window), ("costmap", cwin)]
 
@@ -910,17 +894,9 @@ class Session:
         return self._notify(events)
 
     def configure(self, **kwargs: Any) -> list[ChangeEvent]:
-        """Change policy, robot_radius, inflation_radius, cost_scaling_factor, unknown,
-        inflate_keepout or merge_thresholds; recomputes the whole map."""
-        allowed = {
-            "policy",
-            "robot_radius",
-            "inflation_radius",
-            "cost_scaling_factor",
-            "unknown",
-            "inflate_keepout",
-            "merge_thresholds",
-        }
+        """Change ``policy``, ``merge_thresholds`` or any :class:`CostmapParams` field by name
+        (``robot_radius=0.3``, ...); recomputes the whole map."""
+        allowed = {"policy", "merge_thresholds", *COSTMAP_PARAM_NAMES}
         bad = set(kwargs) - allowed
         if bad:
             raise InputError(
@@ -936,7 +912,6 @@ class Session:
                 new = SessionSettings.from_json(d)
             except (TypeError, ValueError, IndexError) as e:
                 raise InputError(f"settings: {e}") from None
-            new.check()
             saved = self._snapshot(copy_arrays=True)
             try:
                 self._settings = new

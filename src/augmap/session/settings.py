@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from augmap.errors import InputError
 from augmap.grid.occupancy import LogOddsParams
 from augmap.grid.spec import GridSpec
-from augmap.merge.costmap import UNKNOWN_OPTIONS
+from augmap.merge.costmap import CostmapParams
 from augmap.merge.policy import MergeThresholds, Policy
 
 #: Bounds of a session's grid (checked before anything is stored): resolution (m/cell), cells,
@@ -18,9 +17,6 @@ MIN_RESOLUTION = 1e-3
 MAX_RESOLUTION = 1e3
 MAX_CELLS = 64_000_000
 MAX_ORIGIN_M = 1e7
-#: Largest robot or inflation radius (m).
-MAX_RADIUS_M = 100.0
-#: The attributes that hold the map state (replaced, never mutated, by a re-homing).
 
 
 def check_spec(spec: GridSpec, what: str = "map") -> GridSpec:
@@ -48,35 +44,31 @@ def check_spec(spec: GridSpec, what: str = "map") -> GridSpec:
     return spec
 
 
-@dataclass
+@dataclass(frozen=True)
 class SessionSettings:
-    """The settings a session stores: merge policy, costmap parameters, HMD log-odds."""
+    """The settings a session stores: merge policy and thresholds, costmap, HMD log-odds.
+
+    Stored as one flat JSON object (the costmap's fields at the top level, as they always were).
+    """
 
     policy: Policy = Policy.DEFAULT
-    robot_radius: float = 0.0
-    inflation_radius: float = 0.0
-    cost_scaling_factor: float = 3.0
-    unknown: str = "unknown"
-    inflate_keepout: bool = False
+    costmap: CostmapParams = field(default_factory=CostmapParams)
     thresholds: MergeThresholds = field(default_factory=MergeThresholds)
     hmd_params: LogOddsParams = field(default_factory=LogOddsParams)
 
     def to_json(self) -> dict[str, Any]:
+        """The settings as the flat JSON object the store keeps."""
         p = self.hmd_params
         return {
             "policy": self.policy.value,
-            "robot_radius": self.robot_radius,
-            "inflation_radius": self.inflation_radius,
-            "cost_scaling_factor": self.cost_scaling_factor,
-            "unknown": self.unknown,
-            "inflate_keepout": self.inflate_keepout,
+            **self.costmap.to_json(),
             "merge_thresholds": [self.thresholds.occupied, self.thresholds.free],
             "hmd_params": [p.p_hit, p.p_miss, p.p_min, p.p_max, p.occupied_thresh, p.free_thresh],
         }
 
     @staticmethod
     def from_json(d: Any) -> SessionSettings:
-        """From the stored JSON; InputError names what cannot be read."""
+        """From the stored JSON (validated); InputError names what cannot be read."""
         if not isinstance(d, dict):
             raise InputError(f"settings: expected a JSON object, got {type(d).__name__}")
         try:
@@ -90,25 +82,7 @@ class SessionSettings:
         hp = d.get("hmd_params")
         return SessionSettings(
             Policy.parse(d.get("policy", "default")),
-            float(d.get("robot_radius", 0.0)),
-            float(d.get("inflation_radius", 0.0)),
-            float(d.get("cost_scaling_factor", 3.0)),
-            str(d.get("unknown", "unknown")),
-            bool(d.get("inflate_keepout", False)),
+            CostmapParams.from_json(d),
             MergeThresholds(int(th[0]), int(th[1])),
             LogOddsParams(*hp) if hp else LogOddsParams(),
         )
-
-    def check(self) -> None:
-        for name in ("robot_radius", "inflation_radius", "cost_scaling_factor"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name in ("robot_radius", "inflation_radius"):
-            v = getattr(self, name)
-            if v > MAX_RADIUS_M:
-                raise InputError(f"{name} must be at most {MAX_RADIUS_M:g} m, got {v!r}")
-        if self.unknown not in UNKNOWN_OPTIONS:
-            raise InputError(
-                f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {self.unknown!r}"
-            )

@@ -155,9 +155,9 @@ def merged(
     policy: str = "default",
 ) -> I8Array:
     """The augmented map of the given layers under a merge policy."""
-    from augmap.merge.policy import merge_layers
+    from augmap.merge.policy import Layers, merge_layers
 
-    aug, _ = merge_layers(robot=robot, hmd=hmd, edits=edits, objects=objects, policy=policy)
+    aug, _ = merge_layers(Layers(robot, hmd, edits, objects), policy=policy)
     return aug
 
 
@@ -244,15 +244,11 @@ def make_session(
     world: World, spec: GridSpec, db: Any = None, inflation_radius: float = 0.45
 ) -> Any:
     """The session the demo drives (robot radius from the world, nav2-like inflation)."""
+    from augmap.merge.costmap import CostmapParams
     from augmap.session import Session
 
-    return Session(
-        spec,
-        db=db,
-        robot_radius=world.robot.radius,
-        inflation_radius=inflation_radius,
-        unknown="unknown",
-    )
+    params = CostmapParams(robot_radius=world.robot.radius, inflation_radius=inflation_radius)
+    return Session(spec, db=db, costmap=params)
 
 
 def run_mapping(

@@ -311,8 +311,7 @@ def run_patrol(
                     build_costmap(
                         augmented,
                         spec,
-                        r_robot,
-                        pcfg.inflation_radius,
+                        session.costmap_params,
                         keepout=keepout,
                         obstacles=live_mask,
                     )
