@@ -165,7 +165,7 @@ def logodds_to_probability(l: F32Array) -> npt.NDArray[np.float32]:
 def logodds_to_int8(l: F32Array) -> I8Array:
     """ROS int8: -1 never observed (log-odds exactly 0), else rint(p * 100) in 0..100."""
     p = logodds_to_probability(l)
-    out = np.rint(p * 100.0).astype(np.int8)
+    out: I8Array = np.rint(p * 100.0).astype(np.int8)
     out[l == 0.0] = UNKNOWN
     return out
 

@@ -13,13 +13,15 @@ import typer
 
 from augmap.errors import InputError
 from augmap.merge.cli import (
-    DEFAULT_COST_SCALING_FACTOR,
-    DEFAULT_INFLATION_RADIUS,
-    DEFAULT_ROBOT_RADIUS,
     CostScalingOption,
     InflationRadiusOption,
     RobotRadiusOption,
     costmap_params,
+)
+from augmap.merge.costmap import (
+    DEFAULT_COST_SCALING_FACTOR,
+    DEFAULT_INFLATION_RADIUS,
+    DEFAULT_ROBOT_RADIUS,
 )
 
 

@@ -11,12 +11,11 @@ import typer
 
 from augmap.errors import InputError
 from augmap.merge.cli import (
-    DEFAULT_INFLATION_RADIUS,
-    DEFAULT_ROBOT_RADIUS,
     InflationRadiusOption,
     RobotRadiusOption,
     costmap_params,
 )
+from augmap.merge.costmap import DEFAULT_INFLATION_RADIUS, DEFAULT_ROBOT_RADIUS
 
 if TYPE_CHECKING:
     from augmap.merge.costmap import CostmapParams
