@@ -29,13 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.viewer.fgclient import FoxgloveClient
 
 from augmap.grid.spec import GridSpec
+from augmap.merge.costmap import CostmapParams
 from augmap.session import Session
 from augmap.viewer.live import FoxgloveLive
 
 
 def bench(n: int, repeats: int) -> list[dict[str, object]]:
     spec = GridSpec(0.05, n, n, (0.0, 0.0, 0.0))
-    s = Session(spec, robot_radius=0.22, inflation_radius=0.55)
+    s = Session(spec, costmap=CostmapParams(robot_radius=0.22, inflation_radius=0.55))
     robot = np.zeros(spec.shape, dtype=np.int8)
     robot[:: n // 10, :] = 100
     s.set_robot_map(robot)

@@ -21,12 +21,8 @@ DOC = ROOT / "docs" / "architecture.md"
 
 # Imports that go against the table today, each being removed by a change in progress. Empty
 # when the code matches the design; an entry that no longer occurs fails the test (remove it).
-KNOWN_VIOLATIONS: set[tuple[str, str]] = {
-    ("augmap.semantic.fusion", "augmap.session"),  # ObjectFootprint moves into merge.objects
-}
-KNOWN_CYCLES: list[set[str]] = [
-    {"augmap.semantic.export", "augmap.semantic.fusion"},  # the GeoJSON export moves
-]
+KNOWN_VIOLATIONS: set[tuple[str, str]] = set()
+KNOWN_CYCLES: list[set[str]] = []
 
 
 @dataclass(frozen=True)

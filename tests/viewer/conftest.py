@@ -7,13 +7,14 @@ import pytest
 
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec
+from augmap.merge.costmap import CostmapParams
 from augmap.session import ObjectFootprint, Session
 
 
 @pytest.fixture
 def session() -> Session:
     spec = GridSpec(0.05, 120, 80, (-1.0, -0.5, 0.0))
-    s = Session(spec, robot_radius=0.1, inflation_radius=0.3)
+    s = Session(spec, costmap=CostmapParams(robot_radius=0.1, inflation_radius=0.3))
     robot = np.zeros(spec.shape, dtype=np.int8)
     robot[0, :] = robot[-1, :] = 100
     robot[:, 0] = robot[:, -1] = 100
