@@ -336,15 +336,17 @@ async def map_from_upload(
     from augmap.grid.mapio import read_map
 
     check_upload_length(request, config.max_upload_bytes)
-    form = await request.form(max_files=2, max_fields=4)
-    y, img = form.get("yaml"), form.get("image")
-    if not isinstance(y, UploadFile) or not isinstance(img, UploadFile):
-        raise ApiError(422, "map upload: multipart fields 'yaml' and 'image' (files) are required")
-    img_name = safe_name(img.filename, IMAGE_SUFFIXES, "image")
-    ybytes = await y.read(config.max_json_bytes + 1)
-    if len(ybytes) > config.max_json_bytes:
-        raise ApiError(413, "map upload: the YAML file is too large")
-    ibytes = await img.read(config.max_upload_bytes + 1)
+    async with request.form(max_files=2, max_fields=4) as form:  # closes the spooled files
+        y, img = form.get("yaml"), form.get("image")
+        if not isinstance(y, UploadFile) or not isinstance(img, UploadFile):
+            raise ApiError(
+                422, "map upload: multipart fields 'yaml' and 'image' (files) are required"
+            )
+        img_name = safe_name(img.filename, IMAGE_SUFFIXES, "image")
+        ybytes = await y.read(config.max_json_bytes + 1)
+        if len(ybytes) > config.max_json_bytes:
+            raise ApiError(413, "map upload: the YAML file is too large")
+        ibytes = await img.read(config.max_upload_bytes + 1)
     if len(ibytes) > config.max_upload_bytes:
         raise ApiError(413, f"map upload: the image exceeds {config.max_upload_bytes} bytes")
     try:
@@ -372,12 +374,12 @@ async def save_mesh_upload(request: Request, config: ServerConfig, work: Path) -
     d = Path(tempfile.mkdtemp(dir=work))
     if ctype.startswith("multipart/form-data"):
         check_upload_length(request, config.max_upload_bytes)
-        form = await request.form(max_files=1, max_fields=2)
-        f = form.get("mesh")
-        if not isinstance(f, UploadFile):
-            raise ApiError(422, "mesh upload: multipart field 'mesh' (a file) is required")
-        name = safe_name(f.filename, MESH_SUFFIXES, "mesh")
-        data = await f.read(config.max_upload_bytes + 1)
+        async with request.form(max_files=1, max_fields=2) as form:  # closes the spooled file
+            f = form.get("mesh")
+            if not isinstance(f, UploadFile):
+                raise ApiError(422, "mesh upload: multipart field 'mesh' (a file) is required")
+            name = safe_name(f.filename, MESH_SUFFIXES, "mesh")
+            data = await f.read(config.max_upload_bytes + 1)
     else:
         name = safe_name(request.query_params.get("name"), MESH_SUFFIXES, "query 'name'")
         data = await read_body(request, config.max_upload_bytes)
