@@ -156,7 +156,7 @@ def _visible_fn(
     return visible
 
 
-def run_patrol(
+def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, plan, act
     world: World,
     mres: MappingResult,
     session: Any,
