@@ -49,6 +49,7 @@ class Pose2:
 
     @staticmethod
     def identity() -> Pose2:
+        """The identity pose (0, 0, 0)."""
         return Pose2(0.0, 0.0, 0.0)
 
     @staticmethod
@@ -63,6 +64,7 @@ class Pose2:
         return np.array([[c, -s, self.x], [s, c, self.y], [0.0, 0.0, 1.0]])
 
     def as_array(self) -> FloatArray:
+        """(x, y, yaw) as a float64 array."""
         return np.array([self.x, self.y, self.yaw])
 
     def compose(self, other: Pose2) -> Pose2:
@@ -78,6 +80,7 @@ class Pose2:
         return self.compose(other)
 
     def inverse(self) -> Pose2:
+        """The inverse transform: ``p.inverse() @ p`` is the identity."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return Pose2(-c * self.x - s * self.y, s * self.x - c * self.y, -self.yaw)
 
@@ -95,6 +98,7 @@ class Pose2:
         return out
 
     def translation_norm(self) -> float:
+        """Length of the translation (m)."""
         return math.hypot(self.x, self.y)
 
 

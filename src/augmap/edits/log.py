@@ -60,6 +60,7 @@ class EditRecord:
     undo_seq: int = 0
 
     def to_json(self) -> dict[str, object]:
+        """The EDITS.json item of the edit with its id, author, time (UNIX s) and active flag."""
         d = self.edit.to_json()
         d.update({"id": self.id, "author": self.author, "time": self.time, "active": self.active})
         return d
@@ -79,16 +80,20 @@ class EditLog:
 
     @property
     def records(self) -> list[EditRecord]:
+        """Every record, in log order (a copy of the list)."""
         return list(self._records)
 
     def active(self) -> list[EditRecord]:
+        """The records not undone, in log order."""
         return [r for r in self._records if r.active]
 
     def get(self, edit_id: int) -> EditRecord:
+        """The record of ``edit_id`` (KeyError when the log has none)."""
         return self._records[self._index[edit_id]]
 
     @property
     def next_id(self) -> int:
+        """The id the next appended edit gets."""
         return self._next_id
 
     def append(

@@ -158,10 +158,13 @@ def _pts_bbox(pts: Sequence[Point], pad: float = 0.0) -> BBox:
 
 @dataclass(frozen=True, slots=True)
 class CellsEdit(Edit):
+    """Paint the cells under each point (map frame, m)."""
+
     points: tuple[Point, ...] = ()
     op = "cells"
 
     def bbox(self) -> BBox:
+        """Bounding box of the points (m)."""
         return _pts_bbox(self.points)
 
     def _mask(self, spec: GridSpec, win: Window) -> BoolArray:
@@ -172,6 +175,7 @@ class CellsEdit(Edit):
         return m
 
     def to_json(self) -> dict[str, Any]:
+        """The EDITS.json item of this edit."""
         return {
             "op": self.op,
             "action": self.action.value,
@@ -181,17 +185,21 @@ class CellsEdit(Edit):
 
 @dataclass(frozen=True, slots=True)
 class StrokeEdit(Edit):
+    """A brush stroke: the polyline through ``points`` widened to ``width`` (m)."""
+
     points: tuple[Point, ...] = ()
     width: float = 0.0
     op = "stroke"
 
     def bbox(self) -> BBox:
+        """Bounding box of the stroke, half its width around the points (m)."""
         return _pts_bbox(self.points, self.width / 2.0)
 
     def _mask(self, spec: GridSpec, win: Window) -> BoolArray:
         return _capsules(spec, win, self.points, self.width / 2.0)
 
     def to_json(self) -> dict[str, Any]:
+        """The EDITS.json item of this edit."""
         return {
             "op": self.op,
             "action": self.action.value,
@@ -202,18 +210,22 @@ class StrokeEdit(Edit):
 
 @dataclass(frozen=True, slots=True)
 class LineEdit(Edit):
+    """A wall: the segment ``start`` - ``end`` with ``thickness`` (m)."""
+
     start: Point = (0.0, 0.0)
     end: Point = (0.0, 0.0)
     thickness: float = 0.0
     op = "line"
 
     def bbox(self) -> BBox:
+        """Bounding box of the segment, half its thickness around it (m)."""
         return _pts_bbox((self.start, self.end), self.thickness / 2.0)
 
     def _mask(self, spec: GridSpec, win: Window) -> BoolArray:
         return _capsules(spec, win, (self.start, self.end), self.thickness / 2.0)
 
     def to_json(self) -> dict[str, Any]:
+        """The EDITS.json item of this edit."""
         return {
             "op": self.op,
             "action": self.action.value,
@@ -224,10 +236,13 @@ class LineEdit(Edit):
 
 @dataclass(frozen=True, slots=True)
 class PolygonEdit(Edit):
+    """The cells whose centres lie inside a polygon (map frame, m; even-odd rule)."""
+
     points: tuple[Point, ...] = ()
     op = "polygon"
 
     def bbox(self) -> BBox:
+        """Bounding box of the vertices (m)."""
         return _pts_bbox(self.points)
 
     def _mask(self, spec: GridSpec, win: Window) -> BoolArray:
@@ -235,6 +250,7 @@ class PolygonEdit(Edit):
         return fill_polygon(g, win.width, win.height)
 
     def to_json(self) -> dict[str, Any]:
+        """The EDITS.json item of this edit."""
         return {
             "op": self.op,
             "action": self.action.value,
@@ -244,22 +260,27 @@ class PolygonEdit(Edit):
 
 @dataclass(frozen=True, slots=True)
 class RectangleEdit(Edit):
+    """An axis-aligned rectangle between two opposite corners (map frame, m)."""
+
     corner0: Point = (0.0, 0.0)
     corner1: Point = (0.0, 0.0)
     op = "rectangle"
 
     def corners(self) -> tuple[Point, Point, Point, Point]:
+        """The four corners, counter-clockwise from the lowest x and y."""
         x0, x1 = sorted((self.corner0[0], self.corner1[0]))
         y0, y1 = sorted((self.corner0[1], self.corner1[1]))
         return ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
 
     def bbox(self) -> BBox:
+        """Bounding box of the rectangle (m)."""
         return _pts_bbox(self.corners())
 
     def _mask(self, spec: GridSpec, win: Window) -> BoolArray:
         return fill_polygon(_grid_xy(spec, self.corners(), win), win.width, win.height)
 
     def to_json(self) -> dict[str, Any]:
+        """The EDITS.json item of this edit."""
         return {
             "op": self.op,
             "action": self.action.value,
@@ -269,11 +290,14 @@ class RectangleEdit(Edit):
 
 @dataclass(frozen=True, slots=True)
 class CircleEdit(Edit):
+    """A disc of ``radius`` around ``center`` (map frame, m)."""
+
     center: Point = (0.0, 0.0)
     radius: float = 0.0
     op = "circle"
 
     def bbox(self) -> BBox:
+        """Bounding box of the disc (m)."""
         return _pts_bbox((self.center,), self.radius)
 
     def _mask(self, spec: GridSpec, win: Window) -> BoolArray:
@@ -283,6 +307,7 @@ class CircleEdit(Edit):
         return np.asarray((xx + 0.5 - c[0]) ** 2 + (yy + 0.5 - c[1]) ** 2 <= r * r)
 
     def to_json(self) -> dict[str, Any]:
+        """The EDITS.json item of this edit."""
         return {
             "op": self.op,
             "action": self.action.value,
@@ -478,6 +503,7 @@ def _pts(points: list[tuple[float, float]]) -> tuple[Point, ...]:
 
 
 def edit_from_model(m: BaseModel) -> Edit:
+    """The :class:`Edit` value of a validated EDITS.json model."""
     a = Action(m.action)  # type: ignore[attr-defined]
     if isinstance(m, CellsModel):
         return CellsEdit(a, _pts(m.points))
@@ -572,6 +598,7 @@ def load_edits_file(path: str | Path, max_bytes: int = MAX_JSON_BYTES) -> list[P
 
 
 def edit_to_json(edit: Edit) -> dict[str, Any]:
+    """The EDITS.json item of ``edit`` (same as ``edit.to_json()``)."""
     return edit.to_json()
 
 

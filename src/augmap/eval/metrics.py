@@ -151,6 +151,7 @@ class TruthObject:
 
     @property
     def centroid(self) -> tuple[float, float]:
+        """Centre of the footprint (map frame, m)."""
         c = self.polygon.centroid
         return (float(c.x), float(c.y))
 
@@ -181,6 +182,7 @@ class ObjectReport:
     mean_completeness: float | None
 
     def to_dict(self) -> dict[str, Any]:
+        """The scores and matches as a JSON object (metrics.json)."""
         return {
             "precision": self.precision,
             "recall": self.recall,
@@ -313,6 +315,7 @@ class DetectionReport:
     ground_truths: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The scores as a JSON object (metrics.json)."""
         return {
             "mAP": self.map,
             "per_class": self.per_class,

@@ -77,6 +77,7 @@ class MapFile:
 
 
 def cell_counts(data: npt.NDArray[np.generic]) -> dict[str, int]:
+    """Free (0), occupied (100) and unknown (-1) cells of an int8 ROS grid."""
     d = np.asarray(data)
     return {
         "free": int(np.count_nonzero(d == 0)),

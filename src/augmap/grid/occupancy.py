@@ -22,6 +22,7 @@ OCCUPIED = 100
 
 
 def logit(p: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Log-odds log(p / (1 - p)) of probabilities, clipped to [1e-6, 1 - 1e-6] first."""
     q = np.clip(np.asarray(p, dtype=np.float64), 1e-6, 1 - 1e-6)
     return np.asarray(np.log(q / (1.0 - q)), dtype=np.float64)
 
@@ -39,18 +40,22 @@ class LogOddsParams:
 
     @property
     def l_occ(self) -> float:
+        """Log-odds added by a hit (``logit(p_hit)``)."""
         return float(logit(self.p_hit))
 
     @property
     def l_free(self) -> float:
+        """Log-odds added by a miss (``logit(p_miss)``, negative)."""
         return float(logit(self.p_miss))
 
     @property
     def l_min(self) -> float:
+        """Lower clamp of a cell's log-odds (``logit(p_min)``)."""
         return float(logit(self.p_min))
 
     @property
     def l_max(self) -> float:
+        """Upper clamp of a cell's log-odds (``logit(p_max)``)."""
         return float(logit(self.p_max))
 
 
@@ -141,12 +146,15 @@ class OccupancyLayer:
 
     # -- conversions ---------------------------------------------------------------------------
     def probability(self) -> npt.NDArray[np.float32]:
+        """Occupancy probability per cell, float32 [iy, ix] (0.5 where never observed)."""
         return logodds_to_probability(self.logodds)
 
     def to_int8(self) -> I8Array:
+        """ROS int8 values (see :func:`logodds_to_int8`)."""
         return logodds_to_int8(self.logodds)
 
     def to_trinary(self) -> I8Array:
+        """Trinary ROS values (-1 / 0 / 100) under the layer's thresholds."""
         return logodds_to_trinary(
             self.logodds, self.params.occupied_thresh, self.params.free_thresh
         )
@@ -155,10 +163,12 @@ class OccupancyLayer:
     def from_int8(
         spec: GridSpec, data: I8Array, params: LogOddsParams | None = None
     ) -> OccupancyLayer:
+        """A layer on ``spec`` whose log-odds reproduce the int8 values ``data``."""
         return OccupancyLayer(spec, params, int8_to_logodds(data))
 
 
 def logodds_to_probability(l: F32Array) -> npt.NDArray[np.float32]:
+    """Occupancy probabilities 1 / (1 + exp(-l)) of log-odds, float32."""
     return (1.0 / (1.0 + np.exp(-l.astype(np.float32)))).astype(np.float32)
 
 

@@ -37,17 +37,21 @@ class Window:
 
     @property
     def width(self) -> int:
+        """Number of columns (cells along x)."""
         return self.ix1 - self.ix0
 
     @property
     def height(self) -> int:
+        """Number of rows (cells along y)."""
         return self.iy1 - self.iy0
 
     @property
     def empty(self) -> bool:
+        """True when the window holds no cell."""
         return self.ix1 <= self.ix0 or self.iy1 <= self.iy0
 
     def union(self, other: Window | None) -> Window:
+        """The smallest window holding both (an empty or missing one adds nothing)."""
         if other is None or other.empty:
             return self
         if self.empty:
@@ -83,6 +87,7 @@ class Window:
         return w if within is None else w.intersect(within)
 
     def as_list(self) -> list[int]:
+        """``[ix0, iy0, ix1, iy1]`` (JSON form)."""
         return [self.ix0, self.iy0, self.ix1, self.iy1]
 
 
@@ -154,6 +159,7 @@ class GridSpec:
 
     @property
     def size_m(self) -> tuple[float, float]:
+        """(width, height) of the grid in metres."""
         return (self.width * self.resolution, self.height * self.resolution)
 
     def _rot(self) -> tuple[float, float]:
@@ -195,6 +201,7 @@ class GridSpec:
         return (c[:, 0] >= 0) & (c[:, 0] < self.width) & (c[:, 1] >= 0) & (c[:, 1] < self.height)
 
     def contains_world(self, xy: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """Which map-frame points (N, 2) lie on the grid."""
         return self.contains(self.world_to_cell(xy))
 
     def bbox(self) -> BBox:
@@ -229,6 +236,7 @@ class GridSpec:
         return Window(ix0, iy0, max(ix0, ix1), max(iy0, iy1))
 
     def full_window(self) -> Window:
+        """The window of every cell."""
         return Window(0, 0, self.width, self.height)
 
     def grow(self, bbox: BBox) -> tuple[GridSpec, tuple[int, int]]:
@@ -262,6 +270,7 @@ class GridSpec:
         return spec, (dx, dy)
 
     def to_dict(self) -> dict[str, object]:
+        """The spec as a JSON object (resolution, width, height, origin, frame_id)."""
         return {
             "resolution": self.resolution,
             "width": self.width,
@@ -272,6 +281,7 @@ class GridSpec:
 
     @staticmethod
     def from_dict(d: dict[str, object]) -> GridSpec:
+        """A spec from :meth:`to_dict`'s form (origin defaults to 0, frame_id to ``map``)."""
         origin = d.get("origin", (0.0, 0.0, 0.0))
         return GridSpec(
             float(d["resolution"]),  # type: ignore[arg-type]

@@ -88,6 +88,7 @@ class Alignment:
         return m
 
     def as_dict(self) -> dict[str, object]:
+        """The alignment as a JSON object (epoch, version, pose, source, tilt, stamp)."""
         return {
             "epoch": self.epoch,
             "version": self.version,
@@ -172,6 +173,7 @@ class HmdAlignment:
 
     @property
     def tracking(self) -> bool:
+        """True while the headset tracks (its alignment can be used)."""
         return self.state is AlignmentState.TRACKING
 
     def require_tracking(self) -> Alignment:

@@ -150,9 +150,11 @@ class LoadReport:
 
     @property
     def dropped(self) -> int:
+        """Faces dropped at load, for any reason."""
         return self.dropped_nonfinite + self.dropped_out_of_range + self.dropped_degenerate
 
     def as_dict(self) -> dict[str, Any]:
+        """What loading the mesh found, as a JSON object."""
         return {
             "path": self.path,
             "vertices": self.vertices,
@@ -628,6 +630,7 @@ class RayHits(NamedTuple):
 
     @property
     def hit(self) -> npt.NDArray[np.bool_]:
+        """Which rays hit a face."""
         return self.triangle >= 0
 
 
@@ -685,6 +688,7 @@ class EmbreeEngine:
         )
 
     def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
+        """Cast rays (N, 3 origins and unit directions, mesh frame) with Embree."""
         o, d = _prepare_rays(origins, directions)
         if len(o) == 0:
             return RayHits(np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
@@ -722,6 +726,7 @@ class Open3DEngine:
         self._invalid = int(self._scene.INVALID_ID)
 
     def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
+        """Cast rays (N, 3 origins and unit directions, mesh frame) with Open3D."""
         o, d = _prepare_rays(origins, directions)
         if len(o) == 0:
             return RayHits(np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
@@ -755,6 +760,7 @@ class NumpyEngine:
         self._eps = eps
 
     def intersect(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> RayHits:
+        """Cast rays (N, 3 origins and unit directions, mesh frame): Moller-Trumbore in chunks."""
         o, d = _prepare_rays(origins, directions)
         n = len(o)
         dist = np.full(n, np.inf)

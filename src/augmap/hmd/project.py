@@ -54,6 +54,7 @@ class ProjectResult:
     head_path: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
 
     def trinary(self, occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> I8Array:
+        """The layer as trinary ROS values under map_server-style thresholds (probabilities)."""
         if self.mode == "full":
             return self.data
         d = self.data

@@ -135,4 +135,5 @@ def _load_objects(path: Path) -> list[ObjectFootprint]:
 
 
 def register(app: typer.Typer) -> None:
+    """Add ``augmap merge`` to the command line."""
     app.command("merge")(merge)

@@ -57,6 +57,8 @@ class Source(IntEnum):
 
 
 class Policy(StrEnum):
+    """How layers combine into the augmented map (the policies of the module docstring)."""
+
     DEFAULT = "default"
     HUMAN_HMD_ROBOT = "human>hmd>robot"
     HUMAN_ROBOT = "human>robot"
@@ -65,6 +67,7 @@ class Policy(StrEnum):
 
     @staticmethod
     def parse(name: str | Policy) -> Policy:
+        """A policy from its name; InputError listing the names for an unknown one."""
         if isinstance(name, Policy):
             return name
         try:

@@ -198,4 +198,5 @@ def plan_command(
 
 
 def register(app: typer.Typer) -> None:
+    """Add ``augmap plan`` to the command line."""
     app.command("plan")(plan_command)

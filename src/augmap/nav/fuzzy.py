@@ -145,6 +145,7 @@ class FuzzyConfig:
             raise InputError(f"output_samples must be >= 3, got {self.output_samples!r}")
 
     def output_universe(self) -> FloatArray:
+        """The samples of the steering output's universe, -1..1."""
         return np.linspace(-1.0, 1.0, self.output_samples)
 
     def set_centre(self, label: str) -> float:

@@ -241,6 +241,7 @@ class DynamicLayer:
         self.expiry = np.full(spec.shape, -np.inf, dtype=np.float64)
 
     def clear(self) -> None:
+        """Unblock every cell."""
         self.expiry.fill(-np.inf)
 
     def grow_to(self, spec: GridSpec, offset: tuple[int, int]) -> None:

@@ -246,14 +246,17 @@ class Track:
 
     @property
     def position(self) -> FloatArray:
+        """Estimated position (x, y), map frame (m)."""
         return self.x[:2].copy()
 
     @property
     def velocity(self) -> FloatArray:
+        """Estimated velocity (vx, vy), map frame (m/s)."""
         return self.x[2:].copy()
 
     @property
     def speed(self) -> float:
+        """Estimated speed (m/s)."""
         return float(math.hypot(self.x[2], self.x[3]))
 
     def predicted_state(self, horizon: float) -> tuple[FloatArray, FloatArray]:
@@ -411,6 +414,7 @@ class PeopleTracker:
         )
 
     def confirmed(self) -> list[Track]:
+        """The confirmed tracks (``confirm_hits`` detections or more): the people reported."""
         return [tr for tr in self.tracks if tr.confirmed]
 
     def predictions(

@@ -195,6 +195,7 @@ class Intrinsics:
         return Intrinsics(self.fx, self.fy, self.cx - 1.0, self.cy - 1.0, self.width, self.height)
 
     def to_dict(self) -> dict[str, float | int]:
+        """The intrinsics as a JSON object."""
         return {
             "fx": self.fx,
             "fy": self.fy,

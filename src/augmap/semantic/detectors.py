@@ -52,6 +52,7 @@ class RGBDFrame:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(height, width) of the frame's images."""
         for a in (self.instance, self.depth, self.color):
             if a is not None:
                 return (int(a.shape[0]), int(a.shape[1]))
@@ -78,6 +79,7 @@ class Detection:
 
     @property
     def area(self) -> int:
+        """Pixels in the mask."""
         return int(np.count_nonzero(self.mask))
 
 
@@ -85,7 +87,9 @@ class Detection:
 class Detector(Protocol):
     """Anything that turns a frame into detections."""
 
-    def detect(self, frame: RGBDFrame) -> list[Detection]: ...
+    def detect(self, frame: RGBDFrame) -> list[Detection]:
+        """The detections in ``frame`` (masks on its image grid), best first or in any order."""
+        ...
 
 
 def mask_box(mask: npt.ArrayLike) -> Box:
@@ -215,6 +219,7 @@ class GroundTruthDetector:
         return out
 
     def detect(self, frame: RGBDFrame) -> list[Detection]:
+        """Detections from the frame's instance labels, with the configured noise."""
         inst = _check_instance(frame)
         h, w = inst.shape
         for name in frame.classes.values():
@@ -449,6 +454,7 @@ class OnnxSegmentationDetector:
         return x, gain, pad
 
     def detect(self, frame: RGBDFrame) -> list[Detection]:
+        """Detections from the ONNX segmentation model on the frame's colour image."""
         if frame.color is None:
             raise InputError(
                 "OnnxSegmentationDetector needs the frame's colour image (frame.color is None)"

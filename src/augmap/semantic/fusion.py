@@ -289,6 +289,7 @@ class SemanticFusion:
 
     @property
     def frames(self) -> int:
+        """Frames integrated so far."""
         return self._frames
 
     # -- updates --------------------------------------------------------------------------------

@@ -67,9 +67,11 @@ class MapPoints:
         return int(self.z.shape[0])
 
     def select(self, keep: npt.NDArray[np.bool_]) -> MapPoints:
+        """The points where ``keep`` is True."""
         return MapPoints(self.xy[keep], self.z[keep], self.pixel[keep], self.origin)
 
     def in_band(self, band: tuple[float, float]) -> MapPoints:
+        """The points whose height lies in ``band`` (zmin, zmax; m, inclusive)."""
         zmin, zmax = band
         return self.select((self.z >= zmin) & (self.z <= zmax))
 

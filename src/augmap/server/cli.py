@@ -33,6 +33,8 @@ def is_loopback(host: str) -> bool:
 
 
 def register(app: typer.Typer) -> None:
+    """Add ``augmap serve`` to the command line."""
+
     @app.command("serve")
     def serve(
         map_yaml: Annotated[

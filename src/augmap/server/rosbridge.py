@@ -114,6 +114,7 @@ class TopicMessage:
         self.size_hint = size_hint
 
     def text(self, dialect: Dialect) -> str:
+        """The frame's JSON text in ``dialect``, rendered once and cached."""
         t = self._cache.get(dialect)
         if t is None:
             t = self._render(dialect)
@@ -204,6 +205,8 @@ class Topic:
 
 @dataclass
 class Subscription:
+    """One ``subscribe`` op of a client: its id, topic spelling, type and delivery options."""
+
     sid: str
     spelling: str
     type: str | None
@@ -235,21 +238,26 @@ class SubGroup:
     # the reference merges several subscriptions: min throttle, min queue, strongest compression
     @property
     def throttle_s(self) -> float:
+        """The shortest throttle of the subscriptions (s)."""
         return min(s.throttle_ms for s in self.subs.values()) / 1000.0
 
     @property
     def queue_length(self) -> int:
+        """The shortest queue length of the subscriptions (0: no queue)."""
         return min(s.queue_length for s in self.subs.values())
 
     @property
     def latest(self) -> Subscription:
+        """The newest subscription (its dialect and spelling are used for sending)."""
         return self.subs[self.order[-1]]
 
     @property
     def compression(self) -> str:
+        """The strongest compression any subscription asked for."""
         return max((s.compression for s in self.subs.values()), key=lambda c: COMPRESSION_RANK[c])
 
     def add(self, sub: Subscription) -> None:
+        """Add or renew a subscription (it becomes the newest)."""
         self.subs[sub.sid] = sub
         if sub.sid in self.order:
             self.order.remove(sub.sid)
@@ -257,6 +265,7 @@ class SubGroup:
         self._resize()
 
     def remove(self, sid: str) -> None:
+        """Drop a subscription by id."""
         self.subs.pop(sid, None)
         if sid in self.order:
             self.order.remove(sid)
@@ -316,6 +325,7 @@ class SubGroup:
         return True
 
     async def run(self) -> None:
+        """Send queued messages, honouring the throttle, until cancelled or the client closes."""
         try:
             while True:
                 await self.wake.wait()
@@ -418,6 +428,7 @@ class Connection:
             self.closed = True
 
     async def send_json(self, obj: dict[str, Any]) -> None:
+        """Send a JSON object as one text frame (fragmented when configured)."""
         await self.send_frame(dumps(obj))
 
     async def status(self, level: str, msg: str, op_id: Any = None) -> None:
@@ -430,6 +441,7 @@ class Connection:
         await self.send_json(out)
 
     async def close(self, code: int = 1000, reason: str = "") -> None:
+        """Close the websocket once (later calls do nothing)."""
         if self.closed:
             return
         self.closed = True
@@ -603,6 +615,7 @@ class RosbridgeHub:
         handler: TopicHandler | None = None,
         server_owned: bool = False,
     ) -> Topic:
+        """Declare a topic with its message type; ``handler`` receives client publications."""
         t = self._topic(normalise_name(name))
         t.type = normalise_type(type_)
         t.latched = latched
@@ -612,6 +625,7 @@ class RosbridgeHub:
         return t
 
     def add_service(self, name: str, type_: str, handler: ServiceHandler) -> None:
+        """Declare a service that clients may call."""
         n = normalise_name(name, "service")
         self.services[n] = _Service(n, normalise_type(type_), handler=handler)
 
@@ -629,6 +643,7 @@ class RosbridgeHub:
                 self._drop_slow(g.conn)
 
     def has_subscribers(self, name: str) -> bool:
+        """Whether any client subscribes to the topic."""
         t = self.topics.get(normalise_name(name))
         return bool(t and t.groups)
 
@@ -684,6 +699,7 @@ class RosbridgeHub:
 
     # -- connection lifecycle --
     def connect(self, conn: Connection) -> None:
+        """Register a new client connection."""
         self.connections[conn.key] = conn
 
     async def disconnect(self, conn: Connection) -> None:

@@ -176,6 +176,7 @@ def parse_time(obj: Any, field: str, now: float | None = None) -> float:
 
 
 def encode_header(frame_id: str, stamp: float, dialect: Dialect, seq: int = 0) -> dict[str, Any]:
+    """A ``std_msgs/Header`` in ``dialect`` (ROS 1 has ``seq``)."""
     h: dict[str, Any] = {"stamp": encode_time(stamp, dialect), "frame_id": frame_id}
     if dialect == "ros1":
         return {"seq": int(seq) & 0xFFFFFFFF, **h}
@@ -184,6 +185,8 @@ def encode_header(frame_id: str, stamp: float, dialect: Dialect, seq: int = 0) -
 
 @dataclass(frozen=True, slots=True)
 class Header:
+    """A parsed ``std_msgs/Header``: frame and stamp (UNIX s)."""
+
     frame_id: str
     stamp: float
 
@@ -229,6 +232,7 @@ class PoseStamped:
 
     @property
     def yaw(self) -> float:
+        """Heading (rad) of the orientation."""
         return quat_to_yaw(self.orientation)
 
     @staticmethod
@@ -240,6 +244,7 @@ class PoseStamped:
         stamp: float | None = None,
         z: float = 0.0,
     ) -> PoseStamped:
+        """A pose on the ground plane from x, y (m) and yaw (rad), stamped now by default."""
         q = yaw_to_quat(yaw)
         return PoseStamped(
             frame_id,
@@ -252,6 +257,7 @@ class PoseStamped:
 def encode_pose(
     position: tuple[float, float, float], orientation: tuple[float, float, float, float]
 ) -> dict[str, Any]:
+    """A ``geometry_msgs/Pose`` as JSON."""
     x, y, z = position
     qx, qy, qz, qw = orientation
     return {
@@ -261,6 +267,7 @@ def encode_pose(
 
 
 def encode_pose_stamped(p: PoseStamped, dialect: Dialect, seq: int = 0) -> dict[str, Any]:
+    """A ``geometry_msgs/PoseStamped`` as JSON in ``dialect``."""
     return {
         "header": encode_header(p.frame_id, p.stamp, dialect, seq),
         "pose": encode_pose(p.position, p.orientation),
@@ -279,6 +286,7 @@ def _parse_vector(
 def parse_pose(
     obj: Any, field: str
 ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Position and unit quaternion of a ``geometry_msgs/Pose`` JSON object; names ``field``."""
     d = _check_fields(obj if obj is not None else {}, field, {"position", "orientation"})
     pos = _parse_vector(d.get("position"), f"{field}.position", ("x", "y", "z"), (0.0, 0.0, 0.0))
     q = _parse_vector(
@@ -301,6 +309,7 @@ def parse_pose_stamped(msg: Any, field: str = "msg", default_frame: str = "map")
 
 # -- strings --
 def parse_string(msg: Any, field: str = "msg") -> str:
+    """The text of a ``std_msgs/String`` JSON object; InputError names ``field``."""
     d = _check_fields(msg, field, {"data"})
     s = d.get("data", "")
     if not isinstance(s, str):
@@ -309,6 +318,7 @@ def parse_string(msg: Any, field: str = "msg") -> str:
 
 
 def string_msg_json(s: str) -> str:
+    """A ``std_msgs/String`` as JSON text."""
     return dumps({"data": s})
 
 
@@ -376,6 +386,8 @@ def occupancy_grid_update_json(
 
 @dataclass(frozen=True)
 class OccupancyGridMsg:
+    """A parsed ``nav_msgs/OccupancyGrid``: its grid, int8 data ``[iy, ix]`` and stamp."""
+
     spec: GridSpec
     data: I8Array
     stamp: float

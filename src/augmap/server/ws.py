@@ -88,6 +88,7 @@ class DeltaClient:
         return True
 
     async def writer(self) -> None:
+        """Send queued frames until the client closes (skipping what the catch-up covered)."""
         try:
             while True:
                 item = await self.queue.get()
@@ -110,12 +111,14 @@ class DeltaClient:
             self.closed = True
 
     async def close(self, code: int, reason: str) -> None:
+        """Close the client once (later calls do nothing)."""
         if self.closed:
             return
         self.closed = True
         await self.close_socket(code, reason)
 
     async def close_socket(self, code: int, reason: str) -> None:
+        """Close the websocket, ignoring a connection that is already gone."""
         with contextlib.suppress(Exception):
             await self._close(code, reason)
 

@@ -107,6 +107,7 @@ class DiffDriveRobot:
         self.odom = integrate_arc(self.odom, ml, mr, p.wheel_base_odom)
 
     def stop(self) -> None:
+        """Stop both wheels."""
         self.v_left = self.v_right = 0.0
 
 
@@ -121,6 +122,7 @@ class Polyline:
 
     @property
     def length(self) -> float:
+        """Length of the polyline (m)."""
         return float(self._cum[-1])
 
     def at(self, s: float) -> tuple[float, float, float]:
@@ -173,6 +175,7 @@ class PathFollower:
     progress: float = 0.0
 
     def done(self, pose: Pose2) -> bool:
+        """Whether ``pose`` is within the goal tolerance of the path's end."""
         gx, gy = self.path.points[-1]
         return math.hypot(gx - pose.x, gy - pose.y) <= self.goal_tolerance
 
@@ -222,9 +225,11 @@ class Wearer:
 
     @property
     def active(self) -> bool:
+        """Whether the wearer has a path to walk."""
         return bool(self.setup.path)
 
     def finished(self, t: float) -> bool:
+        """Whether the wearer has reached the end of the path at time ``t`` (s)."""
         return (t - self.setup.start) * self.setup.speed >= self.path.length
 
     def state(self, t: float) -> tuple[float, float, float, float]:
@@ -244,6 +249,7 @@ class Wearer:
         return head_pose(x, y, yaw, pitch, self.eye_height)
 
     def pose2(self, t: float) -> Pose2:
+        """The wearer's planar pose at time ``t`` (s)."""
         x, y, yaw, _ = self.state(t)
         return Pose2(x, y, yaw)
 

@@ -102,6 +102,8 @@ class DemoConfig:
 
 @dataclass
 class DemoResult:
+    """What a demo run produced: the metrics, both phases' results, the files and the wall time."""
+
     metrics: dict[str, Any]
     mapping: MappingResult
     patrol: PatrolResult
@@ -261,6 +263,7 @@ def _clean(v: Any) -> Any:
 
 
 def write_json(path: Path, doc: Any) -> Path:
+    """Write ``doc`` as indented JSON (numpy values converted); returns the path."""
     path.write_text(
         json.dumps(_clean(doc), indent=2, default=_json_default) + "\n", encoding="utf-8"
     )

@@ -167,6 +167,7 @@ def object_classes(world: World) -> list[str]:
 
 
 def make_detector(noise: DetectorNoise, classes: list[str], seed: int) -> Any:
+    """The ground-truth detector with the run's noise over ``classes``."""
     from augmap.semantic.detectors import GroundTruthDetector
 
     return GroundTruthDetector(
@@ -196,18 +197,21 @@ def detector_frame(frame: RgbdFrame, labels: Labels) -> Any:
 
 
 def camera_mount_matrix(cfg: CameraConfig) -> npt.NDArray[np.float64]:
+    """The camera's 4x4 mount on the robot (base <- optical frame)."""
     from augmap.semantic.projection import camera_mount
 
     return camera_mount(cfg.mount[0], cfg.mount[1], cfg.mount[2], pitch=math.radians(cfg.pitch_deg))
 
 
 def intrinsics(cfg: CameraConfig) -> Any:
+    """The semantic package's intrinsics of the simulated camera."""
     from augmap.semantic.camera import Intrinsics
 
     return Intrinsics(cfg.fx, cfg.fy, cfg.cx, cfg.cy, cfg.width, cfg.height)
 
 
 def scan_record(scan: Any, t: float, odom: Pose2, mount_x: float) -> Any:
+    """A SLAM scan record of a simulated scan at time ``t`` with odometry ``odom``."""
     from augmap.slam.logs import ScanRecord
 
     return ScanRecord(

@@ -76,6 +76,8 @@ class PatrolConfig:
 
 @dataclass
 class Trial:
+    """One patrol trial: its goal, times, outcome and counts."""
+
     index: int
     goal: tuple[float, float]
     start_t: float
@@ -89,6 +91,8 @@ class Trial:
 
 @dataclass
 class PatrolResult:
+    """The patrol phase's trials, encounters with people, replans and reported events."""
+
     trials: list[Trial]
     collisions: int
     encounters: int

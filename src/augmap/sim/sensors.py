@@ -66,6 +66,7 @@ class Labels:
 
     @staticmethod
     def of_world(world: World) -> Labels:
+        """The labels of a world: structure classes first, then one instance per object."""
         classes = world.classes()
         cid = {c: i for i, c in enumerate(classes)}
         names = ["none", *STRUCTURE_CLASSES]
@@ -79,9 +80,11 @@ class Labels:
         return Labels(classes, tuple(names), np.asarray(cls, dtype=np.int32))
 
     def instance(self, name: str) -> int:
+        """The instance id of an object (by name)."""
         return self.instance_names.index(name)
 
     def class_id(self, name: str) -> int:
+        """The class id of a class name."""
         return self.classes.index(name)
 
     @property
@@ -321,6 +324,7 @@ class Crowd:
 
     @staticmethod
     def empty() -> Crowd:
+        """A crowd of no one."""
         z = np.zeros(0)
         return Crowd(np.zeros((0, 2)), z, z, np.zeros(0, dtype=np.int32), np.zeros((0, 2)))
 
@@ -446,17 +450,21 @@ class LidarConfig:
 
     @property
     def beams(self) -> int:
+        """Beams in a full turn."""
         return round(360.0 / self.angle_increment_deg)
 
     @property
     def angle_increment(self) -> float:
+        """Angle between beams (rad)."""
         return math.radians(self.angle_increment_deg)
 
     @property
     def angle_min(self) -> float:
+        """Angle of the first beam (rad)."""
         return -math.pi
 
     def angles(self) -> FloatArray:
+        """Angles of every beam (rad), from ``angle_min``."""
         return np.asarray(
             self.angle_min + np.arange(self.beams) * self.angle_increment, dtype=np.float64
         )
@@ -494,6 +502,7 @@ class Lidar2D:
         self._local_dirs = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
 
     def sensor_pose(self, robot: Pose2) -> Pose2:
+        """The laser's pose in the world for a robot pose."""
         return robot @ Pose2(self.config.mount_x, 0.0, 0.0)
 
     def scan(
@@ -565,22 +574,27 @@ class CameraConfig:
 
     @property
     def fx(self) -> float:
+        """Focal length along x (px) from the horizontal field of view."""
         return (self.width / 2) / math.tan(math.radians(self.hfov_deg) / 2)
 
     @property
     def fy(self) -> float:
+        """Focal length along y (px) from the vertical field of view."""
         return (self.height / 2) / math.tan(math.radians(self.vfov_deg) / 2)
 
     @property
     def cx(self) -> float:
+        """Principal point x (px), the image centre."""
         return (self.width - 1) / 2
 
     @property
     def cy(self) -> float:
+        """Principal point y (px), the image centre."""
         return (self.height - 1) / 2
 
     @property
     def K(self) -> FloatArray:
+        """The 3x3 camera matrix."""
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
 
     def scaled(self, factor: int) -> CameraConfig:
@@ -784,6 +798,7 @@ class SpatialMeshSensor:
 
     @property
     def seen_faces(self) -> int:
+        """Mesh faces the headset has seen so far."""
         return int(self.seen.sum())
 
     def mesh(self) -> Any:

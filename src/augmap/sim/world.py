@@ -115,6 +115,7 @@ class Part:
 
     @property
     def z_range(self) -> tuple[float, float]:
+        """(zmin, zmax) of the object (m)."""
         if self.kind == "mesh" and self.vertices is not None:
             return float(self.vertices[:, 2].min()), float(self.vertices[:, 2].max())
         return self.centre[2] - self.size[2] / 2.0, self.centre[2] + self.size[2] / 2.0
@@ -148,6 +149,7 @@ class WorldObject:
     mesh_faces: npt.NDArray[np.int64] | None = field(default=None, repr=False, compare=False)
 
     def moved(self, pose: Pose2) -> WorldObject:
+        """The object at another pose."""
         return replace(self, pose=pose)
 
     def parts(self) -> list[Part]:
@@ -193,6 +195,7 @@ class WorldObject:
 
     @property
     def z_range(self) -> tuple[float, float]:
+        """(zmin, zmax) over the object's parts (m)."""
         zs = [p.z_range for p in self.parts()]
         return min(z[0] for z in zs), max(z[1] for z in zs)
 
@@ -248,6 +251,7 @@ class Wall:
     z: float = 0.0
 
     def box(self) -> tuple[Pose2, tuple[float, float, float]]:
+        """The wall as a box: centre pose and (length, thickness, height) in metres."""
         (x0, y0), (x1, y1) = self.start, self.end
         length = math.hypot(x1 - x0, y1 - y0)
         pose = Pose2((x0 + x1) / 2, (y0 + y1) / 2, math.atan2(y1 - y0, x1 - x0))
@@ -256,6 +260,8 @@ class Wall:
 
 @dataclass(frozen=True, slots=True)
 class Door:
+    """A door in a wall: centre ``at`` metres along the wall, ``width``, ``height`` (m)."""
+
     wall: str
     at: float
     width: float
@@ -324,6 +330,8 @@ class Change:
 
 @dataclass(frozen=True)
 class RobotSetup:
+    """The robot: start pose, radius (m), exploration and patrol way points."""
+
     start: Pose2
     radius: float
     explore: tuple[Point, ...]
@@ -332,6 +340,8 @@ class RobotSetup:
 
 @dataclass(frozen=True)
 class WearerSetup:
+    """The headset wearer: the path walked, speed (m/s) and start time (s)."""
+
     path: tuple[Point, ...]
     speed: float = 0.7
     start: float = 0.0
@@ -489,6 +499,7 @@ class World:
         return GroundTruth(spec, data, region, footprints, band)
 
     def object(self, object_id: str) -> WorldObject:
+        """The object ``object_id`` (KeyError when there is none)."""
         for o in self.all_objects():
             if o.id == object_id:
                 return o

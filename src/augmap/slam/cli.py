@@ -146,5 +146,6 @@ def eval_relations(
 
 
 def register(app: typer.Typer) -> None:
+    """Add ``augmap slam`` and ``augmap eval`` to the command line."""
     app.command("slam")(slam)
     app.add_typer(eval_app, name="eval")

@@ -80,6 +80,7 @@ class ScanRecord:
 
     @property
     def n_beams(self) -> int:
+        """Beams in the scan."""
         return int(self.ranges.shape[0])
 
     def angles(self) -> npt.NDArray[np.float64]:

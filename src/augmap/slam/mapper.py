@@ -592,6 +592,7 @@ class Mapper:
 
     # ------------------------------------------------------------------------------------------
     def optimize(self, iterations: int) -> None:
+        """Optimise the pose graph (``iterations`` at most) now."""
         t0 = time.perf_counter()
         self.graph.optimize(iterations)
         self._nodes_since_opt = 0
@@ -611,6 +612,7 @@ class Mapper:
     # results
     @property
     def loop_closures(self) -> int:
+        """Loop closures accepted so far."""
         return self.counts["loop_closures"]
 
     def node_poses(self) -> list[Pose2]:
@@ -692,6 +694,7 @@ class Mapper:
         return spec, layer.to_int8()
 
     def stats(self) -> dict[str, Any]:
+        """Counts and timings of the run, as a JSON object (stats.json)."""
         return {
             "scans": len(self.scans),
             "inserted": len(self.nodes),

@@ -544,10 +544,12 @@ class PrecomputedGrids:
 
     @property
     def depth(self) -> int:
+        """Levels in the stack (the coarsest box is 2^(depth - 1) cells wide)."""
         return int(self.stack.shape[0])
 
     @property
     def nbytes(self) -> int:
+        """Bytes the stack holds."""
         return int(self.stack.nbytes)
 
 

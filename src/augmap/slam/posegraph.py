@@ -34,10 +34,12 @@ def _p(g: gtsam.Pose2) -> Pose2:
 
 
 def submap_key(i: int) -> int:
+    """The GTSAM key of submap ``i``."""
     return int(gtsam.symbol("s", i))
 
 
 def node_key(j: int) -> int:
+    """The GTSAM key of node (scan) ``j``."""
     return int(gtsam.symbol("x", j))
 
 
@@ -57,6 +59,7 @@ class Constraint:
     score: float | None = None
 
     def to_json(self) -> dict[str, Any]:
+        """The constraint as a JSON object (pose_graph.json)."""
         return {
             "kind": self.kind,
             "from": f"{self.a[0]}{self.a[1]}",
@@ -85,6 +88,7 @@ class PoseGraph:
         return submap_key(ref[1]) if ref[0] == "s" else node_key(ref[1])
 
     def add_submap(self, i: int, pose: Pose2) -> None:
+        """Add submap ``i`` at ``pose`` (the first one is anchored by a tight prior); once only."""
         if i in self.submaps:
             return
         self.submaps[i] = pose
@@ -94,12 +98,14 @@ class PoseGraph:
             self.graph.add(gtsam.PriorFactorPose2(submap_key(i), _g(pose), noise))
 
     def add_node(self, j: int, pose: Pose2) -> None:
+        """Add node ``j`` at ``pose`` (initial guess); once only."""
         if j in self.nodes:
             return
         self.nodes[j] = pose
         self.values.insert(node_key(j), _g(pose))
 
     def add(self, c: Constraint) -> None:
+        """Add a constraint (with a Huber loss when it has one)."""
         if c.kind not in KINDS:
             raise ValueError(f"unknown constraint kind {c.kind!r}")
         noise: Any = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(c.sigmas, dtype=np.float64))
@@ -112,6 +118,7 @@ class PoseGraph:
         self.constraints.append(c)
 
     def count(self, kind: str) -> int:
+        """Constraints of ``kind``."""
         return sum(1 for c in self.constraints if c.kind == kind)
 
     def optimize(self, max_iterations: int = 50) -> float:
@@ -136,6 +143,7 @@ class PoseGraph:
         return self.last_error
 
     def to_json(self) -> dict[str, Any]:
+        """The graph (poses, edges, loop closures) as a JSON object (pose_graph.json)."""
         return {
             "submaps": [
                 {"id": i, "pose": [p.x, p.y, p.yaw]} for i, p in sorted(self.submaps.items())

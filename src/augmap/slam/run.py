@@ -64,6 +64,7 @@ def load_scans(
 
 
 def log_duration(scans: Sequence[ScanRecord]) -> float:
+    """Time spanned by the scans (s)."""
     if len(scans) < 2:
         return 0.0
     ts = np.array([s.timestamp for s in scans])
