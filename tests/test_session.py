@@ -432,6 +432,7 @@ def test_acknowledged_edit_survives_kill_9(tmp_path: Path) -> None:
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
+        proc.stdout.close()
     assert proc.returncode == -signal.SIGKILL
     s = Session.open(db)
     ids = [e["id"] for e in s.edits()]

@@ -1,4 +1,5 @@
-"""grid.resample: exact shifts on a shared lattice, max-keeping resampling otherwise."""
+"""grid.resample: exact shifts (grid.spec.embed) on a shared lattice, max-keeping resampling
+otherwise."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from augmap.grid.resample import lattice_offset, rehome_layer, resample, shift
-from augmap.grid.spec import GridSpec
+from augmap.grid.resample import lattice_offset, rehome_layer, resample
+from augmap.grid.spec import GridSpec, embed
 
 
 def test_lattice_offset_shared_and_not() -> None:
@@ -29,10 +30,10 @@ def test_lattice_offset_shared_and_not() -> None:
     st.integers(-15, 15),
     st.tuples(st.integers(1, 14), st.integers(1, 14)),
 )
-def test_shift_moves_every_cell_and_crops(
+def test_embed_moves_every_cell_and_crops(
     src: np.ndarray, dx: int, dy: int, shape: tuple[int, int]
 ) -> None:
-    out = shift(src, (dx, dy), shape, -1)
+    out = embed(src, (dx, dy), shape, -1)
     assert out.shape == shape and out.dtype == src.dtype
     seen = np.zeros(shape, dtype=bool)
     for iy in range(src.shape[0]):

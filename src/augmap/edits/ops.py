@@ -597,11 +597,6 @@ def load_edits_file(path: str | Path, max_bytes: int = MAX_JSON_BYTES) -> list[P
     return parse_edits(doc, source=str(p))
 
 
-def edit_to_json(edit: Edit) -> dict[str, Any]:
-    """The EDITS.json item of ``edit`` (same as ``edit.to_json()``)."""
-    return edit.to_json()
-
-
 def edits_json_schema() -> dict[str, Any]:
     """The JSON Schema of EDITS.json (published as ``augmap/schemas/edits.schema.json``)."""
     schema = EditsFile.model_json_schema()

@@ -141,7 +141,7 @@ class OccupancyLayer:
 
     def grow_to(self, spec: GridSpec, offset: tuple[int, int]) -> None:
         """Re-home the layer on a larger spec (from :meth:`GridSpec.grow`)."""
-        self.logodds = embed(self.logodds, offset, spec.shape, 0.0)  # type: ignore[assignment]
+        self.logodds = embed(self.logodds, offset, spec.shape, 0.0)
         self.spec = spec
 
     # -- conversions ---------------------------------------------------------------------------

@@ -4,7 +4,8 @@ A layer is re-homed when the map grows or moves (a new robot map, an imported ma
 grid). Two cases:
 
 - **Same lattice** (same resolution and yaw, origins a whole number of cells apart): the layer
-  is *shifted* exactly, cell for cell (:func:`shift`); nothing is interpolated.
+  is *shifted* exactly, cell for cell (:func:`augmap.grid.spec.embed`); nothing is
+  interpolated.
 - **Different lattice**: the layer is *resampled* (:func:`resample`) with one rule, chosen for
   occupancy: every target cell takes the source cell under its centre, and then every observed
   source cell (value != ``fill``) is folded, by maximum, into the target cell under its own
@@ -29,9 +30,9 @@ from typing import TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from augmap.grid.spec import GridSpec
+from augmap.grid.spec import GridSpec, embed
 
-__all__ = ["lattice_offset", "rehome_layer", "resample", "shift"]
+__all__ = ["lattice_offset", "rehome_layer", "resample"]
 
 _T = TypeVar("_T", bound=np.generic)
 
@@ -51,24 +52,6 @@ def lattice_offset(old: GridSpec, new: GridSpec) -> tuple[int, int] | None:
     if abs(g[0] - rx) > 1e-6 or abs(g[1] - ry) > 1e-6:
         return None
     return int(rx), int(ry)
-
-
-def shift(
-    src: npt.NDArray[_T], offset: tuple[int, int], shape: tuple[int, int], fill: float
-) -> npt.NDArray[_T]:
-    """``src`` placed at cell offset (dx, dy) in a new ``[iy, ix]`` array of ``shape``.
-
-    Old cell (ix, iy) lands on new cell (ix + dx, iy + dy); parts outside ``shape`` are cropped
-    and new cells not covered by ``src`` get ``fill``.
-    """
-    out = np.full(shape, fill, dtype=src.dtype)
-    dx, dy = offset
-    h, w = src.shape
-    x0, y0 = max(0, dx), max(0, dy)
-    x1, y1 = min(shape[1], dx + w), min(shape[0], dy + h)
-    if x1 > x0 and y1 > y0:
-        out[y0:y1, x0:x1] = src[y0 - dy : y1 - dy, x0 - dx : x1 - dx]
-    return out
 
 
 def resample(src: npt.NDArray[_T], old: GridSpec, new: GridSpec, fill: float) -> npt.NDArray[_T]:
@@ -114,5 +97,5 @@ def rehome_layer(
         return src.copy()
     offset = lattice_offset(old, new)
     if offset is not None:
-        return shift(src, offset, new.shape, fill)
+        return embed(src, offset, new.shape, fill)
     return resample(src, old, new, fill)

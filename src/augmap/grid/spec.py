@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -17,6 +18,8 @@ import numpy.typing as npt
 from augmap import limits
 from augmap.errors import InputError
 from augmap.typing import FloatArray, IntArray
+
+_T = TypeVar("_T", bound=np.generic)
 
 BBox = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax in metres (map frame)
 
@@ -293,10 +296,18 @@ class GridSpec:
 
 
 def embed(
-    src: npt.NDArray[np.generic], offset: tuple[int, int], shape: tuple[int, int], fill: float
-) -> npt.NDArray[np.generic]:
-    """Place an ``[iy, ix]`` array into a larger one of ``shape`` at cell offset (dx, dy)."""
+    src: npt.NDArray[_T], offset: tuple[int, int], shape: tuple[int, int], fill: float
+) -> npt.NDArray[_T]:
+    """``src`` placed at cell offset (dx, dy) in a new ``[iy, ix]`` array of ``shape``.
+
+    Old cell (ix, iy) lands on new cell (ix + dx, iy + dy) (:meth:`GridSpec.grow`'s offset);
+    parts outside ``shape`` are cropped and new cells not covered by ``src`` get ``fill``.
+    """
     out = np.full(shape, fill, dtype=src.dtype)
     dx, dy = offset
-    out[dy : dy + src.shape[0], dx : dx + src.shape[1]] = src
+    h, w = src.shape
+    x0, y0 = max(0, dx), max(0, dy)
+    x1, y1 = min(shape[1], dx + w), min(shape[0], dy + h)
+    if x1 > x0 and y1 > y0:
+        out[y0:y1, x0:x1] = src[y0 - dy : y1 - dy, x0 - dx : x1 - dx]
     return out

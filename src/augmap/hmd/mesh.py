@@ -837,14 +837,6 @@ def mesh_bounds_xy(mesh: trimesh.Trimesh) -> tuple[float, float, float, float]:
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
-def face_normals_z(mesh: trimesh.Trimesh) -> FloatArray:
-    """Z component of each face's unit normal (right-hand winding)."""
-    tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces, dtype=np.int64)]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    norm = np.linalg.norm(n, axis=1)
-    return np.asarray(np.divide(n[:, 2], norm, out=np.zeros(len(n)), where=norm > 0), np.float64)
-
-
 def estimate_floor_z(
     mesh: trimesh.Trimesh, bin_m: float = 0.02, min_normal_z: float = 0.9, lowest_share: float = 0.5
 ) -> float:

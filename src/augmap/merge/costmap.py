@@ -224,20 +224,6 @@ def _keepout_view(keepout: npt.ArrayLike) -> tuple[U8Array, U8Array]:
     return k.astype(np.int16).clip(-1, 100).astype(np.int8).view(np.uint8), lut
 
 
-def keepout_costs(keepout: npt.ArrayLike) -> U8Array:
-    """Costs a keep-out mask imposes: bool True -> 254; int8 100 -> 254, 1..99 graded, else 0."""
-    k, lut = _keepout_view(keepout)
-    out = np.empty(k.shape, dtype=np.uint8)
-    _apply_lut(lut, k.reshape(-1), out.reshape(-1))
-    return out
-
-
-def apply_keepout(cost: U8Array, keepout: npt.ArrayLike) -> None:
-    """Write a keep-out mask's costs over a costmap in place (max; they also replace unknown)."""
-    k, lut = _keepout_view(keepout)
-    _apply_keepout(cost.reshape(-1), k.reshape(-1), lut)
-
-
 @njit(cache=True)
 def _apply_keepout(cost: U8Array, k: U8Array, lut: U8Array) -> None:
     for i in range(cost.size):

@@ -248,11 +248,6 @@ class Wearer:
         x, y, yaw, pitch = self.state(t)
         return head_pose(x, y, yaw, pitch, self.eye_height)
 
-    def pose2(self, t: float) -> Pose2:
-        """The wearer's planar pose at time ``t`` (s)."""
-        x, y, yaw, _ = self.state(t)
-        return Pose2(x, y, yaw)
-
 
 class Pedestrians:
     """People walking their scripted paths who give way to the robot, as people do.

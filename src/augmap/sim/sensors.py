@@ -87,13 +87,6 @@ class Labels:
         """The class id of a class name."""
         return self.classes.index(name)
 
-    @property
-    def first_person(self) -> int:
-        """Instance id of the first person (people follow the objects)."""
-        return len(self.instance_names) - sum(
-            1 for c in self.instance_class if c == self.class_id("person")
-        )
-
 
 class RayCaster:
     """First hits of rays on a triangle mesh (Embree through trimesh + embreex).
