@@ -161,6 +161,7 @@ class HmdSensorConfig:
 
     @property
     def ray_count(self) -> int:
+        """Rays in one sweep (ray sets by yaw x rays by pitch)."""
         return len(self.yaws()) * len(self.pitches())
 
 
@@ -428,6 +429,7 @@ class VirtualLidar:
 
     @property
     def spec(self) -> GridSpec:
+        """The grid the layer lives on."""
         return self.layer.spec
 
     def reset(self) -> None:
@@ -696,6 +698,7 @@ class HmdObservation:
     engine: int
 
     def matrix(self) -> FloatArray:
+        """The head pose as a 4x4 float64 matrix (headset frame)."""
         return np.asarray(self.head_pose, dtype=np.float64)
 
 
@@ -723,10 +726,12 @@ class HmdMapper:
 
     @property
     def spec(self) -> GridSpec:
+        """The grid the layer lives on."""
         return self.lidar.spec
 
     @property
     def config(self) -> HmdSensorConfig:
+        """The virtual LiDAR's configuration."""
         return self.lidar.config
 
     def set_engine(self, engine: RayEngine, supersede: bool = False) -> None:
@@ -794,7 +799,9 @@ class HmdMapper:
         return Window(int(lo[1]), int(lo[0]), int(hi[1]), int(hi[0]))
 
     def grow_to(self, spec: GridSpec, offset: tuple[int, int]) -> None:
+        """Move the layer onto a grown ``spec`` (old cell (ix, iy) is new (ix + dx, iy + dy))."""
         self.lidar.grow_to(spec, offset)
 
     def layer_int8(self) -> I8Array:
+        """The layer as ROS int8 values."""
         return self.lidar.layer_int8()

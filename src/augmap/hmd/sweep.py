@@ -25,7 +25,7 @@ import numpy.typing as npt
 from numba import njit
 
 from augmap.grid.raytrace import trace_into
-from augmap.typing import F32, F64, I64, Bool
+from augmap.typing import BoolArray, F32Array, FloatArray, IntArray
 
 
 class SweepRays(NamedTuple):
@@ -41,15 +41,15 @@ class SweepRays(NamedTuple):
         mark_h: the marking hit's height above the floor (NaN when none).
     """
 
-    set: I64
-    tan: F64
-    a: F64
-    b: F64
-    s: F64
-    mark: Bool
-    mark_x: F64
-    mark_y: F64
-    mark_h: F64
+    set: IntArray
+    tan: FloatArray
+    a: FloatArray
+    b: FloatArray
+    s: FloatArray
+    mark: BoolArray
+    mark_x: FloatArray
+    mark_y: FloatArray
+    mark_h: FloatArray
 
 
 class SetLines(NamedTuple):
@@ -57,8 +57,8 @@ class SetLines(NamedTuple):
 
     ox: float
     oy: float
-    ux: F64
-    uy: F64
+    ux: FloatArray
+    uy: FloatArray
 
 
 class LogOddsStep(NamedTuple):
@@ -77,11 +77,11 @@ class LogOddsStep(NamedTuple):
 
 @njit(cache=True)
 def classify_rays(
-    dist: F64,
-    points: F64,
-    tri: I64,
-    cosp: F64,
-    tanp: F64,
+    dist: FloatArray,
+    points: FloatArray,
+    tri: IntArray,
+    cosp: FloatArray,
+    tanp: FloatArray,
     head_h: float,
     floor: float,
     max_distance: float,
@@ -89,13 +89,13 @@ def classify_rays(
     z_max: float,
     clear_above_band: bool,
     clear_on_miss: bool,
-    aff: F64,
-    ray_a: F64,
-    ray_b: F64,
-    ray_s: F64,
-    mark: Bool,
-    mark_g: F64,
-    mark_h: F64,
+    aff: FloatArray,
+    ray_a: FloatArray,
+    ray_b: FloatArray,
+    ray_s: FloatArray,
+    mark: BoolArray,
+    mark_g: FloatArray,
+    mark_h: FloatArray,
 ) -> int:
     """Per-ray clearing stretch, mark flag and mark cell coordinates from first hits.
 
@@ -165,12 +165,12 @@ def _clear_stretch(
 
 @njit(cache=True)
 def link_segments(
-    grid: I64,
-    points: F64,
-    mark_g: F64,
+    grid: IntArray,
+    points: FloatArray,
+    mark_g: FloatArray,
     link_distance: float,
     wrap: bool,
-) -> F64:
+) -> FloatArray:
     """Segments (L, 4) joining in-band hits of neighbouring rays (``grid[set, pitch]`` holds the
     ray index or -1) whose 3D hit points lie within ``link_distance`` (pairs inside one cell
     are left out: their cell is marked by the hits themselves)."""
@@ -238,7 +238,7 @@ def cell_span(cx: int, cy: int, ox: float, oy: float, ux: float, uy: float) -> t
 
 
 @njit(cache=True)
-def sweep_window(rays: SweepRays, lines: SetLines, links: F64, w: int, h: int) -> I64:
+def sweep_window(rays: SweepRays, lines: SetLines, links: FloatArray, w: int, h: int) -> IntArray:
     """(ix0, iy0, ix1, iy1): the cells any clearing stretch, mark or link of the sweep can reach
     (with the head's cell), clipped to the grid; empty (ix1 <= ix0) when none is inside."""
     gx0 = lines.ox
@@ -275,11 +275,11 @@ def sweep_window(rays: SweepRays, lines: SetLines, links: F64, w: int, h: int) -
 @njit(cache=True)
 def mark_cells(
     scratch: npt.NDArray[np.uint8],
-    win: I64,
+    win: IntArray,
     rays: SweepRays,
-    links: F64,
-    span_lo: F32,
-    span_hi: F32,
+    links: FloatArray,
+    span_lo: F32Array,
+    span_hi: F32Array,
 ) -> None:
     """Flag (bit 2) the cells of the marking hits and of the link segments; widen the height
     span of each hit's cell by the hit's height."""
@@ -317,11 +317,11 @@ def clear_pieces(
     j: int,
     rays: SweepRays,
     hit_margin: float,
-    prot: F64,
-    zs: I64,
-    ze: I64,
-    ia: F64,
-    ib: F64,
+    prot: FloatArray,
+    zs: IntArray,
+    ze: IntArray,
+    ia: FloatArray,
+    ib: FloatArray,
 ) -> int:
     """The clearing pieces of the rays i..j-1 of one set, written to ia/ib; returns their count.
 
@@ -377,20 +377,20 @@ def clear_pieces(
 @njit(cache=True)
 def clear_set(
     scratch: npt.NDArray[np.uint8],
-    win: I64,
+    win: IntArray,
     i: int,
     j: int,
     k: int,
     rays: SweepRays,
     lines: SetLines,
     head_h: float,
-    ia: F64,
-    ib: F64,
+    ia: FloatArray,
+    ib: FloatArray,
     m: int,
-    span_lo: F32,
-    span_hi: F32,
-    bx: I64,
-    by: I64,
+    span_lo: F32Array,
+    span_hi: F32Array,
+    bx: IntArray,
+    by: IntArray,
 ) -> None:
     """Flag (bit 1) the cells the merged pieces ia/ib[:m] of set k (rays i..j-1) clear.
 
@@ -445,12 +445,12 @@ def clear_set(
 @njit(cache=True)
 def apply_update(
     scratch: npt.NDArray[np.uint8],
-    win: I64,
-    logodds: F32,
-    span_lo: F32,
-    span_hi: F32,
+    win: IntArray,
+    logodds: F32Array,
+    span_lo: F32Array,
+    span_hi: F32Array,
     lo: LogOddsStep,
-    out_win: I64,
+    out_win: IntArray,
 ) -> int:
     """One log-odds step per flagged cell: hit (bit 2) beats free (bit 1). A cell whose
     log-odds fall below the free threshold forgets its span (the obstacle is gone). Writes the
@@ -494,16 +494,16 @@ def apply_update(
 
 @njit(cache=True)
 def sweep_update(
-    logodds: F32,
-    span_lo: F32,
-    span_hi: F32,
+    logodds: F32Array,
+    span_lo: F32Array,
+    span_hi: F32Array,
     rays: SweepRays,
     lines: SetLines,
-    links: F64,
+    links: FloatArray,
     head_h: float,
     hit_margin: float,
     lo: LogOddsStep,
-    out_win: I64,
+    out_win: IntArray,
 ) -> int:
     """Apply one classified sweep to ``logodds``, each cell updated at most once.
 

@@ -111,6 +111,7 @@ class OriginPolicy:
         allowed_hosts: Iterable[str] = (),
         check_host: bool = True,
     ) -> OriginPolicy:
+        """A policy from command-line values; ValueError names an origin that is not one."""
         origins = set()
         hosts = {h.strip("[]").lower() for h in allowed_hosts}
         for o in allow_origins:
@@ -122,6 +123,7 @@ class OriginPolicy:
         return OriginPolicy(frozenset(origins), frozenset(hosts), check_host)
 
     def host_ok(self, host: str | None) -> bool:
+        """Whether a ``Host`` header names this server (loopback, or an allowed host)."""
         if not self.check_host:
             return True
         if not host:
@@ -130,6 +132,7 @@ class OriginPolicy:
         return is_loopback_host(name) or name.strip("[]") in self.allowed_hosts
 
     def origin_ok(self, origin: str, host: str | None, scheme: str) -> bool:
+        """Whether a request from ``origin`` may write: an allowed origin, or the server's own."""
         n = normalise_origin(origin)
         if n is None:
             return False
@@ -170,6 +173,7 @@ class OriginPolicy:
         return None
 
     def log_once(self, reason: str, origin: str) -> None:
+        """Log a refusal once per (reason, origin), up to 1000 distinct ones."""
         key = (reason[:40], origin[:80])
         if key not in self._seen and len(self._seen) < 1000:
             self._seen.add(key)
@@ -184,6 +188,7 @@ class OriginGuard:
         self.policy = policy
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Pass the request on, or answer 421/403 with the reason (before any handler runs)."""
         if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
