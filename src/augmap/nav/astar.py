@@ -1,5 +1,8 @@
 """A* on a nav2-valued costmap (numba, 4-ary heap), with optional line-of-sight smoothing.
 
+(Over 800 lines on purpose: plain A*, jump point search and the smoothing all price a step with
+the one travel-cost model below and share its numba kernels; split, each would re-derive it.)
+
 The graph: one node per cell of a ``uint8`` costmap on a :class:`~augmap.grid.spec.GridSpec`
 (``[iy, ix]``, nav2 values: 0 free, 1..252 graded, 253 inscribed, 254 lethal, 255 unknown),
 8-connected by default (4 as an option). Each cell has a *travel multiplier*
