@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -109,24 +110,28 @@ class CostmapParams:
 
     def __post_init__(self) -> None:
         for name in ("robot_radius", "inflation_radius", "cost_scaling_factor"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise InputError(f"{name} must be a number (m), got {v!r}")
+            raw = getattr(self, name)
+            if isinstance(raw, bool) or not isinstance(raw, numbers.Real):
+                raise InputError(f"{name} must be a number, got {raw!r}")
+            v = float(raw)
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
             if name != "cost_scaling_factor" and v > MAX_RADIUS_M:
                 raise InputError(f"{name} must be at most {MAX_RADIUS_M:g} m, got {v!r}")
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, v)
         if self.unknown not in UNKNOWN_OPTIONS:
             raise InputError(
                 f"unknown must be one of {', '.join(UNKNOWN_OPTIONS)}, got {self.unknown!r}"
             )
         lt = self.lethal_threshold
-        if isinstance(lt, bool) or not isinstance(lt, int) or not 1 <= lt <= 100:
+        if isinstance(lt, bool) or not isinstance(lt, numbers.Integral) or not 1 <= int(lt) <= 100:
             raise InputError(f"lethal_threshold must be an integer in 1..100, got {lt!r}")
+        object.__setattr__(self, "lethal_threshold", int(lt))
         for name in ("trinary", "inflate_unknown", "inflate_keepout"):
-            if not isinstance(getattr(self, name), bool):
-                raise InputError(f"{name} must be true or false, got {getattr(self, name)!r}")
+            v = getattr(self, name)
+            if not isinstance(v, (bool, np.bool_)):
+                raise InputError(f"{name} must be true or false, got {v!r}")
+            object.__setattr__(self, name, bool(v))
 
     def inflation_cells(self, resolution: float) -> int:
         """Radius in cells that inflation reaches on a grid of ``resolution`` (see module)."""
