@@ -99,7 +99,7 @@ def nice_length(span_m: float) -> float:
     k = math.floor(math.log10(target))
     for m in (5.0, 2.0, 1.0):
         if m * 10**k <= target:
-            return m * 10**k
+            return float(m * 10.0**k)
     return 10.0**k
 
 
