@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-import numpy.typing as npt
 
 from augmap.edits.ops import (
     CellsEdit,
@@ -35,8 +34,7 @@ from augmap.edits.ops import (
     StrokeEdit,
 )
 from augmap.geometry import Pose2
-
-F64Array = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 
 class NodeSource(Protocol):
@@ -49,7 +47,7 @@ class NodeSource(Protocol):
     def node_poses(self) -> list[Pose2]: ...
 
 
-def edit_points(edit: Edit) -> F64Array:
+def edit_points(edit: Edit) -> FloatArray:
     """The points that define an edit's geometry (map frame), (N, 2)."""
     if isinstance(edit, CellsEdit | StrokeEdit | PolygonEdit):
         return np.asarray(edit.points, dtype=np.float64).reshape(-1, 2)
@@ -62,7 +60,7 @@ def edit_points(edit: Edit) -> F64Array:
     raise TypeError(f"no geometry for edit {type(edit).__name__}")
 
 
-def with_points(edit: Edit, pts: F64Array) -> Edit:
+def with_points(edit: Edit, pts: FloatArray) -> Edit:
     """The same edit (action, widths) with its defining points replaced."""
     tup = tuple((float(x), float(y)) for x, y in pts)
     if isinstance(edit, CellsEdit | StrokeEdit | PolygonEdit):
@@ -83,9 +81,9 @@ class Anchor:
     edit_id: int
     edit: Edit  # as accepted (map frame at the time)
     nodes: list[int]
-    weights: F64Array
-    local: list[F64Array]  # per anchor node: the points in that node's frame
-    current: F64Array  # the points where the edit is painted now (map frame)
+    weights: FloatArray
+    local: list[FloatArray]  # per anchor node: the points in that node's frame
+    current: FloatArray  # the points where the edit is painted now (map frame)
 
 
 class AnchorSet:
@@ -141,7 +139,7 @@ class AnchorSet:
         self.anchors.pop(edit_id, None)
         self.pinned.discard(edit_id)
 
-    def placed(self, a: Anchor, poses: Sequence[Pose2]) -> F64Array:
+    def placed(self, a: Anchor, poses: Sequence[Pose2]) -> FloatArray:
         """Where the anchored points are under node poses ``poses``."""
         out = np.zeros_like(a.current)
         for w, i, loc in zip(a.weights, a.nodes, a.local, strict=True):
@@ -162,11 +160,13 @@ class AnchorSet:
         return out
 
 
-def max_shift(a: F64Array, b: F64Array) -> float:
+def max_shift(a: FloatArray, b: FloatArray) -> float:
     return float(np.max(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])))
 
 
-def point_segment_distance(p: F64Array, a: tuple[float, float], b: tuple[float, float]) -> F64Array:
+def point_segment_distance(
+    p: FloatArray, a: tuple[float, float], b: tuple[float, float]
+) -> FloatArray:
     """Distance of points ``p`` (N, 2) to the segment a-b."""
     ax, ay = a
     bx, by = b

@@ -35,14 +35,12 @@ from augmap.link.ingest import Released, ScanIngest
 from augmap.slam.config import SlamConfig
 from augmap.slam.mapper import Mapper
 from augmap.slam.submaps import Submap
-
-I8Array = npt.NDArray[np.int8]
-F64Array = npt.NDArray[np.float64]
+from augmap.typing import FloatArray, I8Array
 
 
 @nb.njit(cache=True, nogil=True)
 def _warp_add(
-    acc: F64Array,
+    acc: FloatArray,
     cnt: npt.NDArray[np.int32],
     grid: npt.NDArray[np.float32],
     gx0: float,
@@ -141,11 +139,11 @@ class RobotMapRenderer:
         self.full_renders = 0  # renders that redrew every submap
         self.incremental_renders = 0
 
-    def _corners(self, sm: Submap, pose: Pose2) -> F64Array:
+    def _corners(self, sm: Submap, pose: Pose2) -> FloatArray:
         x0, y0, x1, y1 = sm.bbox()
         return pose.apply(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]))
 
-    def _fit(self, pts: F64Array) -> bool:
+    def _fit(self, pts: FloatArray) -> bool:
         """Make the spec contain ``pts`` (margin, same lattice); True if it changed."""
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         m, res = self.grow_margin, self.resolution
@@ -173,7 +171,7 @@ class RobotMapRenderer:
         self.spec, self.acc, self.cnt = new, acc, cnt
         return True
 
-    def _window(self, corners: F64Array) -> tuple[int, int, int, int]:
+    def _window(self, corners: FloatArray) -> tuple[int, int, int, int]:
         assert self.spec is not None
         g = self.spec.world_to_grid(corners)
         ix0 = max(0, math.floor(g[:, 0].min()))

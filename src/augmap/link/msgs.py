@@ -26,6 +26,7 @@ from augmap.errors import InputError
 from augmap.geometry import Pose2, quat_to_yaw, yaw_to_quat
 from augmap.grid.spec import GridSpec
 from augmap.link.typehash import type_hash
+from augmap.typing import I8Array
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -52,8 +53,6 @@ EXTRA_MSGS = {
         "float32 multiplier\n"
     ),
 }
-
-I8Array = npt.NDArray[np.int8]
 
 
 @functools.lru_cache(maxsize=1)
