@@ -43,6 +43,9 @@ def procs() -> Iterator[list[subprocess.Popen[str]]]:
         if p.poll() is None:
             p.kill()
         p.wait(10)
+        for f in (p.stdin, p.stdout, p.stderr):
+            if f is not None:
+                f.close()
 
 
 class ServeProcess:
@@ -203,6 +206,7 @@ class RecordingProxy:
     def close(self) -> None:
         self._loop.call_soon_threadsafe(self._stop.set)
         self._thread.join(10)
+        self._loop.close()
 
 
 def spawn_robot_hub(port: int) -> subprocess.Popen[str]:

@@ -234,6 +234,7 @@ class WsListener:
     def close(self) -> None:
         self._stop = True
         self._thread.join(5)
+        self._loop.close()
 
 
 @pytest.mark.slow
