@@ -51,4 +51,5 @@ def repair(
 
 
 def register(app: typer.Typer) -> None:
+    """Add ``augmap session`` (check, repair) to the command line."""
     app.add_typer(session_app, name="session")

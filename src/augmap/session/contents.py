@@ -87,6 +87,7 @@ class Contents:
     counts: dict[str, int] = field(default_factory=dict)
 
     def damage(self, text: str) -> None:
+        """Record a problem found in the database."""
         self.problems.append(text)
 
 
@@ -143,6 +144,7 @@ def inflate(blob: Any, nbytes: int, where: str) -> bytes:
 
 
 def read_spec_json(value: Any, where: str) -> GridSpec:
+    """A grid spec from its stored JSON (text or object); InputError names ``where``."""
     d = _json(value, where) if not isinstance(value, dict) else value
     if not isinstance(d, dict):
         raise InputError(f"{where}: expected a grid spec object, got {short_repr(d)}")

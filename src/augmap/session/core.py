@@ -289,6 +289,7 @@ class Session:
         return cls(spec, db=p, **kwargs)
 
     def close(self) -> None:
+        """Close the database (the session stays readable in memory)."""
         with self._lock:
             if self._store is not None:
                 self._store.close()
@@ -305,14 +306,17 @@ class Session:
     # ------------------------------------------------------------------------------------------
     @property
     def spec(self) -> GridSpec:
+        """The grid every layer lives on."""
         return self._spec
 
     @property
     def version(self) -> int:
+        """The version of the last update (one per update, stored ones survive a restart)."""
         return self._stream.version
 
     @property
     def db_path(self) -> Path | None:
+        """The database file, or None for a session in memory."""
         return None if self._store is None else self._store.path
 
     @property
@@ -321,6 +325,7 @@ class Session:
         return self._settings.costmap
 
     def settings(self) -> dict[str, Any]:
+        """The stored settings as JSON (policy, thresholds, costmap parameters, HMD log-odds)."""
         return self._settings.to_json()
 
     def layer(self, name: str, window: Window | None = None) -> npt.NDArray[Any]:
@@ -351,15 +356,19 @@ class Session:
             return (arr if window is None else arr[window.slices]).copy()
 
     def costmap(self, window: Window | None = None) -> U8Array:
+        """The nav2 costmap (uint8), or the part in ``window``."""
         return self.layer("costmap", window)
 
     def keepout_mask(self, window: Window | None = None) -> I8Array:
+        """The keep-out mask (int8 100 / 0), or the part in ``window``."""
         return self.layer("keepout", window)
 
     def provenance(self, window: Window | None = None) -> U8Array:
+        """Which source decided each cell (uint8 :class:`augmap.merge.policy.Source`)."""
         return self.layer("provenance", window)
 
     def hmd_logodds(self) -> npt.NDArray[np.float32]:
+        """A copy of the HMD layer's log-odds (float32)."""
         with self._lock:
             return self._hmd.logodds.copy()
 
@@ -371,6 +380,7 @@ class Session:
             return (c if window is None else c[window.slices]).copy()
 
     def edit_records(self) -> list[EditRecord]:
+        """Every edit record of the log, in order."""
         with self._lock:
             return self._log.records
 
@@ -380,6 +390,7 @@ class Session:
             return [r.to_json() for r in self._log.records if include_undone or r.active]
 
     def objects(self) -> list[ObjectFootprint]:
+        """The current object footprints."""
         with self._lock:
             return list(self._objects)
 
@@ -871,6 +882,7 @@ class Session:
     # poses and settings
     # ------------------------------------------------------------------------------------------
     def set_robot_pose(self, pose: Pose2) -> list[ChangeEvent]:
+        """Set the robot's live pose (an event; not stored)."""
         with self._lock:
             self.robot_pose = pose
             events = self._emit([("robot_pose", EMPTY)])

@@ -47,6 +47,7 @@ class ChangeEvent:
     time: float
 
     def to_json(self) -> dict[str, Any]:
+        """The event as JSON (version, layer, window, time)."""
         return {
             "version": self.version,
             "layer": self.layer,

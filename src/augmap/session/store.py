@@ -96,6 +96,7 @@ class StorageError(AugmapError):
 
     @property
     def status(self) -> int:
+        """The HTTP status a server answers with: 507 for a full disk or disk error, else 503."""
         return STORAGE_STATUS.get(self.kind, 503)
 
 
@@ -123,6 +124,7 @@ _REASONS = {
 
 
 def pack(arr: npt.NDArray[Any]) -> bytes:
+    """An array's bytes, zlib-compressed (fast level), for a BLOB column."""
     return zlib.compress(np.ascontiguousarray(arr).tobytes(), 1)
 
 
@@ -263,6 +265,7 @@ class Store:
         return store
 
     def close(self) -> None:
+        """Close the database connection."""
         with self._lock:
             self._conn.close()
 
@@ -357,12 +360,14 @@ class Store:
 
     @staticmethod
     def put_meta(cur: sqlite3.Cursor, key: str, value: Any) -> None:
+        """Store a JSON value under ``key`` in the meta table (inside the caller's transaction)."""
         cur.execute(
             "INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, json.dumps(value))
         )
 
     @staticmethod
     def put_layer(cur: sqlite3.Cursor, name: str, spec: GridSpec, arr: npt.NDArray[Any]) -> None:
+        """Store a whole layer with its spec, dtype and shape (inside the caller's transaction)."""
         cur.execute(
             "INSERT OR REPLACE INTO layers(name, spec, dtype, shape, data) VALUES (?, ?, ?, ?, ?)",
             (
@@ -377,6 +382,7 @@ class Store:
     def put_hmd_snapshot(
         self, cur: sqlite3.Cursor, spec: GridSpec, logodds: npt.NDArray[Any]
     ) -> None:
+        """Store the HMD log-odds as a new snapshot and drop the patches it supersedes."""
         self.put_layer(cur, "hmd", spec, logodds)
         cur.execute("DELETE FROM hmd_patches")
         self.hmd_patch_bytes = 0
@@ -384,6 +390,7 @@ class Store:
     def add_hmd_patch(
         self, cur: sqlite3.Cursor, window: Window, patch: npt.NDArray[np.float32]
     ) -> None:
+        """Append a window of changed HMD log-odds (folded into a snapshot later)."""
         blob = pack(patch.astype(np.float32))
         cur.execute(
             "INSERT INTO hmd_patches(ix0, iy0, ix1, iy1, data) VALUES (?, ?, ?, ?, ?)",
@@ -393,6 +400,7 @@ class Store:
 
     @staticmethod
     def put_edit(cur: sqlite3.Cursor, rec: EditRecord) -> None:
+        """Insert or update an edit record (inside the caller's transaction)."""
         cur.execute(
             "INSERT OR REPLACE INTO edits(id, author, time, body, active, redoable, undo_seq) "
             "VALUES (?, ?, ?, ?, ?, ?, ?)",
@@ -409,6 +417,7 @@ class Store:
 
     @staticmethod
     def put_objects(cur: sqlite3.Cursor, objects: list[dict[str, Any]]) -> None:
+        """Replace the stored object list (inside the caller's transaction)."""
         cur.execute("DELETE FROM objects")
         cur.executemany(
             "INSERT INTO objects(pos, id, class_name, polygon, action) VALUES (?, ?, ?, ?, ?)",

@@ -480,6 +480,7 @@ class WithViewers:
         return getattr(self.app, name)
 
     async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        """Run the Foxglove start and stop hooks around the app's lifespan; pass the rest on."""
         if scope["type"] != "lifespan":
             await self.app(scope, receive, send)
             return

@@ -38,6 +38,7 @@ class RunRecording:
 
     @property
     def path(self) -> Path:
+        """The MCAP file being written."""
         return self.rec.path
 
     def now_ns(self) -> int:
