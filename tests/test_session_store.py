@@ -19,6 +19,7 @@ from augmap.edits.ops import Action, RectangleEdit
 from augmap.errors import InputError, StateError
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec
+from augmap.merge.costmap import CostmapParams
 from augmap.session import Session
 from augmap.session.contents import DamagedDatabase
 from augmap.session.repair import check_database, repair_database
@@ -61,7 +62,7 @@ def sidecars(p: Path) -> list[Path]:
 
 
 def good_session(path: Path) -> Session:
-    s = Session(SPEC, db=path, robot_radius=0.1, inflation_radius=0.2)
+    s = Session(SPEC, db=path, costmap=CostmapParams(robot_radius=0.1, inflation_radius=0.2))
     m = np.zeros(SPEC.shape, dtype=np.int8)
     m[0, :] = 100
     s.set_robot_map(m)
