@@ -236,11 +236,6 @@ def cell_union(mask: BoolArray) -> Any:
     return geom
 
 
-def intersect(a: Window, b: Window) -> Window:
-    ix0, iy0 = max(a.ix0, b.ix0), max(a.iy0, b.iy0)
-    return Window(ix0, iy0, max(ix0, min(a.ix1, b.ix1)), max(iy0, min(a.iy1, b.iy1)))
-
-
 def local_slices(win: Window, inside: Window) -> tuple[slice, slice]:
     """Slices of ``win`` (inside ``inside``) in ``inside``'s array coordinates."""
     return (

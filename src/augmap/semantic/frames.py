@@ -428,7 +428,7 @@ def _first_shape(files: list[FrameFiles], cam: CameraSetup) -> tuple[int, int]:
     return (int(d.shape[0]), int(d.shape[1]))
 
 
-def project_folder(
+def project_folder(  # noqa: C901 - one pass per frame: read, align, detect, project, fuse
     folder: str | Path,
     spec: GridSpec | None = None,
     intrinsics: Intrinsics | None = None,

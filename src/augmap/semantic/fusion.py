@@ -63,7 +63,6 @@ from augmap.semantic.counts import (
     cell_union,
     detection_image,
     frame_counts,
-    intersect,
     local_slices,
     main_group,
 )
@@ -176,13 +175,13 @@ class _Patch:
     def on(self, w: Window) -> BoolArray:
         """The mask on window ``w`` (False outside its own)."""
         out = np.zeros((w.height, w.width), dtype=bool)
-        cut = intersect(self.window, w)
+        cut = self.window.intersect(w)
         if not cut.empty:
             out[local_slices(cut, w)] = self.mask[local_slices(cut, self.window)]
         return out
 
     def overlap(self, other: _Patch) -> int:
-        cut = intersect(self.window, other.window)
+        cut = self.window.intersect(other.window)
         if cut.empty:
             return 0
         a = self.mask[local_slices(cut, self.window)]
@@ -503,7 +502,7 @@ class SemanticFusion:
                 w = Window(win.ix0 + x0, win.iy0 + y0, win.ix0 + x1, win.iy0 + y1)
                 hyp[i] = _Patch(w, group)
         # 2. association
-        near = [o for o in self._objects.values() if not intersect(o.window, win).empty]
+        near = [o for o in self._objects.values() if not o.window.intersect(win).empty]
         visible = {o.id: self._visible(o, win, observed) for o in near}
         match = self._associate(hyp, detections, near, visible)
         objs = {o.id: o for o in near}
@@ -591,7 +590,7 @@ class SemanticFusion:
 
     def _visible(self, o: _Object, win: Window, observed: BoolArray) -> tuple[_Patch, _Patch]:
         """(the object's cells this frame observes, its cells) on their common window."""
-        cut = intersect(o.window, win)
+        cut = o.window.intersect(win)
         if cut.empty:
             e = np.zeros((0, 0), dtype=bool)
             return _Patch(cut, e), _Patch(cut, e)
@@ -653,7 +652,7 @@ class SemanticFusion:
         empty: BoolArray,
     ) -> None:
         """One frame's evidence for object ``o``: hit cells, observed unlabelled cells, floor."""
-        cut = intersect(o.window, win)
+        cut = o.window.intersect(win)
         if cut.empty:
             return
         fl = local_slices(cut, win)
@@ -803,7 +802,7 @@ class SemanticFusion:
     def footprint_cells(self, polygon: Any) -> BoolArray:
         """(H, W) the cells a footprint meets: centres within half a cell of the polygon
         (mitred), the rule the ground truth and the costmap use for obstacles."""
-        from augmap.eval.metrics import rasterize_polygon
+        from augmap.grid.polygon import rasterize_polygon
 
         return rasterize_polygon(
             self.spec, polygon.buffer(0.5 * self.spec.resolution, join_style="mitre")

@@ -239,6 +239,7 @@ class InstanceMaskFolder:
         return self.shared
 
     def for_frame(self, name: str, shape: tuple[int, int]) -> FrameMasks | None:
+        """The masks of frame ``name`` on an image of ``shape`` (None: the folder has none)."""
         p = self.image_path(name)
         if p is None:
             return None
@@ -335,6 +336,7 @@ class CocoMasks:
         return sorted(self._by_frame)
 
     def for_frame(self, name: str, shape: tuple[int, int]) -> FrameMasks | None:
+        """The masks of frame ``name`` on an image of ``shape`` (None: the file has none)."""
         img = self._by_frame.get(name)
         if img is None:
             return None

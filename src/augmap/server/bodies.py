@@ -126,6 +126,7 @@ class BoundedRoute(APIRoute):
     """A route whose JSON body is read bounded and decoded strictly before FastAPI parses it."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        """The handler, reading and decoding the JSON body within the server's limits first."""
         handler = super().get_route_handler()
         if self.body_field is None or (self.methods or set()) <= {"GET", "HEAD"}:
             return handler
@@ -157,6 +158,8 @@ class EditsBody(BaseModel):
 
 
 class UndoBody(BaseModel):
+    """``{author?}``: undo or redo the last edit (of ``author`` when given)."""
+
     model_config = ConfigDict(extra="forbid")
     author: str | None = Field(
         default=None,
@@ -180,6 +183,8 @@ class PoseBody(BaseModel):
 
 
 class PlanBody(BaseModel):
+    """``{goal, start?}``: plan on the session's costmap (map-frame metres)."""
+
     goal: tuple[float, float] = Field(description="[x, y] map-frame metres")
     start: tuple[float, float] | None = Field(
         default=None, description="[x, y]; default: the robot's pose"

@@ -41,20 +41,24 @@ def change_frame(version: int) -> Frame:
 
 
 def reset_frame(version: int, spec: GridSpec) -> Frame:
+    """``/ws``: the client must refetch everything (the grid or the run changed)."""
     return {"type": "reset", "version": version, "spec": spec.to_dict()}
 
 
 def objects_frame(version: int) -> Frame:
+    """``/ws``: the objects changed."""
     return {"type": "objects", "version": version}
 
 
 def path_frame(version: int, points: list[list[float]]) -> Frame:
+    """``/ws``: a new planned path (map-frame points, m)."""
     return {"type": "path", "version": version, "points": points}
 
 
 def pose_frame(
     version: int, which: str, x: float, y: float, yaw: float, z: float, frame_id: str, stamp: float
 ) -> Frame:
+    """``/ws``: the robot's or the headset's pose."""
     return {
         "type": "pose",
         "version": version,
@@ -69,6 +73,7 @@ def pose_frame(
 
 
 def hello_frame(session: Session, since: int | None) -> Frame:
+    """``/ws``: the first frame a client gets (version, grid, layers, ``since``, the run id)."""
     return {
         "type": "hello",
         "version": int(session.version),

@@ -33,6 +33,7 @@ MAP_FRAMES = ("map", "")
 
 
 def parse_matrix(v: Any, field: str) -> FloatArray:
+    """A 4x4 rigid transform from JSON; InputError names ``field``."""
     try:
         m = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError):
@@ -58,6 +59,7 @@ def _num(d: dict[str, Any], key: str, where: str, default: float | None = None) 
 
 
 def parse_planar(d: Any, where: str) -> Pose2:
+    """A planar pose from a JSON object ``{x, y, yaw}`` (m, rad); InputError names ``where``."""
     if not isinstance(d, dict):
         raise InputError(f"{where}: expected {{x, y, yaw}}, got {d!r}")
     extra = set(d) - {"x", "y", "yaw"}
@@ -87,6 +89,7 @@ class HmdBridge:
         self.mesh_info: dict[str, Any] | None = None
 
     def status(self) -> dict[str, Any]:
+        """The headset's state for the API: alignment state and pose, mesh info, sweeps so far."""
         cur = self.alignment.current
         return {
             "state": self.alignment.state.value,
@@ -98,6 +101,7 @@ class HmdBridge:
 
     # -- mesh --
     def set_mesh(self, mesh: trimesh.Trimesh, spec: GridSpec) -> dict[str, Any]:
+        """Use a new spatial mesh (a new mapper when the grid changed); returns its load info."""
         from augmap.hmd.mesh import make_engine
         from augmap.hmd.sensor import HmdMapper
 

@@ -63,11 +63,17 @@ class PoseState:
 class Publisher(Protocol):
     """Where the session's changes go besides ``/ws`` (called on the event loop)."""
 
-    def layer(self, snap: Snapshot, delta: bool) -> None: ...
+    def layer(self, snap: Snapshot, delta: bool) -> None:
+        """A layer changed: the whole layer, or the changed window when ``delta``."""
+        ...
 
-    def objects(self, version: int, geojson: str) -> None: ...
+    def objects(self, version: int, geojson: str) -> None:
+        """The objects changed (a GeoJSON FeatureCollection)."""
+        ...
 
-    def pose(self, version: int, pose: PoseState) -> None: ...
+    def pose(self, version: int, pose: PoseState) -> None:
+        """The robot's or the headset's pose changed."""
+        ...
 
 
 class SessionRunner:
@@ -108,6 +114,7 @@ class SessionRunner:
         self.lag_stalls = 0
 
     async def start(self, expire_every: float = 0.25) -> None:
+        """Subscribe to the session, publish its state once and start the expiry and lag loops."""
         self._loop = asyncio.get_running_loop()
         await self.call(self._subscribe)
         await self.call(self._publish_all)
@@ -132,6 +139,7 @@ class SessionRunner:
                 await self.call(self.session.expire)
 
     async def stop(self) -> None:
+        """Stop the loops and unsubscribe from the session."""
         if self._lagger is not None:
             self._lagger.cancel()
         if self._expirer is not None:

@@ -60,6 +60,7 @@ def _tokens(conn: HTTPConnection) -> list[str]:
 
 
 def authorised(config: ServerConfig, token: str | None) -> bool:
+    """Whether ``token`` is the server's (always, when it has none); constant-time comparison."""
     if config.token is None:
         return True
     return token is not None and hmac.compare_digest(token.encode(), config.token.encode())
@@ -72,6 +73,7 @@ def can_write(conn: HTTPConnection) -> bool:
 
 
 def require_write(conn: HTTPConnection) -> None:
+    """401 unless the request or websocket may write."""
     if not can_write(conn):
         raise ApiError(
             401, "this server requires a token for writes (Authorization: Bearer <token>)"
@@ -82,6 +84,7 @@ class WriteRoute(BoundedRoute):
     """A route that writes: the token is checked before the body is even read (GETs pass)."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        """The route's handler, checking the write token before anything else."""
         handler = super().get_route_handler()
         if (self.methods or set()) <= {"GET", "HEAD"}:
             return handler

@@ -52,6 +52,7 @@ class SessionTopics:
         self.bridge = st.bridge
 
     def layer(self, snap: Snapshot, delta: bool) -> None:
+        """Publish a layer on its rosbridge topics (whole map or OccupancyGridUpdate)."""
         topics = LAYER_TOPICS.get(snap.layer)
         if not topics:
             return
@@ -79,10 +80,12 @@ class SessionTopics:
         )
 
     def objects(self, version: int, geojson: str) -> None:
+        """Publish the objects on ``/augmap/objects``."""
         text = rosmsg.string_msg_json(geojson)
         self.bridge.publish("/augmap/objects", TopicMessage(lambda d: text, version))
 
     def pose(self, version: int, p: PoseState) -> None:
+        """Publish a pose on ``/robot/pose`` or ``/hmd/pose``."""
         ps = rosmsg.PoseStamped.planar(p.x, p.y, p.yaw, p.frame_id, p.stamp, p.z)
         topic = "/robot/pose" if p.which == "robot" else "/hmd/pose"
         self.bridge.publish(

@@ -65,12 +65,14 @@ async def get_map(request: Request) -> dict[str, Any]:
 
 
 def layer_name(name: str) -> str:
+    """``name`` if the session has that layer, else a 404 listing the layers."""
     if name not in LAYERS:
         raise ApiError(404, f"no layer {name!r} (layers: {', '.join(LAYERS)})")
     return name
 
 
 async def read_layer(request: Request, name: str) -> tuple[int, GridSpec, npt.NDArray[Any]]:
+    """(version, spec, array) of a layer, read on the session thread."""
     st = server(request)
     s = st.session
     return await st.runner.call(lambda: (int(s.version), s.spec, s.layer(name)))

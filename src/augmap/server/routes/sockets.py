@@ -22,6 +22,7 @@ router = APIRouter()
 
 @router.websocket("/ws")
 async def ws_deltas(websocket: WebSocket) -> None:
+    """``/ws``: the session's change frames (``?since=VERSION`` to resume) and client requests."""
     st = server(websocket)
     since_raw = websocket.query_params.get("since")
     since: int | None = None
@@ -72,24 +73,29 @@ async def _rosbridge(websocket: WebSocket, dialect: Dialect | None) -> None:
 
 @router.websocket("/rosbridge")
 async def rosbridge_default(websocket: WebSocket) -> None:
+    """The rosbridge v2 protocol in the server's default dialect."""
     await _rosbridge(websocket, None)
 
 
 @router.websocket("/rosbridge/ros1")
 async def rosbridge_ros1(websocket: WebSocket) -> None:
+    """The rosbridge v2 protocol, ROS 1 message names."""
     await _rosbridge(websocket, "ros1")
 
 
 @router.websocket("/rosbridge/ros2")
 async def rosbridge_ros2(websocket: WebSocket) -> None:
+    """The rosbridge v2 protocol, ROS 2 message names."""
     await _rosbridge(websocket, "ros2")
 
 
 @router.websocket("/")
 async def rosbridge_root(websocket: WebSocket) -> None:
+    """The rosbridge v2 protocol on ``/`` (where roslibjs connects by default)."""
     await _rosbridge(websocket, None)
 
 
 @router.get("/", include_in_schema=False)
 async def index() -> FileResponse:
+    """The web editor."""
     return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
