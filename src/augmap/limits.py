@@ -138,6 +138,7 @@ def override(**values: Any) -> Iterator[Limits]:
 
 
 def how_to_raise(name: str) -> str:
+    """The sentence an error adds: how to raise the limit ``name`` (option or environment)."""
     return f"raise it with --limit {name}=N or {env_name(name)}=N"
 
 
