@@ -67,6 +67,23 @@ def test_serve_with_foxglove_and_recording(tmp_path: Path) -> None:
                 return any(e.get("op") == "polygon" for e in edits)
 
             assert wait_for(server_has_polygon, timeout=30)
+            # a headset mesh uploaded over HTTP is drawn on /hmd/mesh
+            import trimesh
+
+            msub = c.subscribe("/hmd/mesh")
+            box = trimesh.creation.box((0.4, 0.4, 0.8))
+            box.apply_translation((1.8, 1.2, 0.4))
+            obj = tmp_path / "box.obj"
+            box.export(obj)
+            r = httpx.post(
+                sp.url + "/api/hmd/mesh",
+                files={"mesh": ("box.obj", obj.read_bytes())},
+                timeout=60,
+            )
+            assert r.status_code == 200, r.text
+            mesh = c.wait_message(msub, timeout=30)
+            tri = mesh.entities[0].triangles[0]
+            assert len(tri.indices) == 3 * len(box.faces)
         finally:
             c.close()
     finally:

@@ -210,7 +210,13 @@ def register(app: typer.Typer) -> None:
             app_ = WithViewers(
                 app_,
                 lambda: start_viewers(
-                    session, foxglove, host, foxglove_port, foxglove_write, record
+                    session,
+                    foxglove,
+                    host,
+                    foxglove_port,
+                    foxglove_write,
+                    record,
+                    hmd=app_.state.server.hmd,
                 ),
             )
         url_host = f"[{host}]" if ":" in host else host

@@ -87,6 +87,7 @@ class HmdBridge:
         self.mapper: HmdMapper | None = None
         self.engine: RayEngine | None = None
         self.mesh_info: dict[str, Any] | None = None
+        self.mesh: trimesh.Trimesh | None = None  # the last mesh given (viewers draw it)
 
     def status(self) -> dict[str, Any]:
         """The headset's state for the API: alignment state and pose, mesh info, sweeps so far."""
@@ -106,6 +107,7 @@ class HmdBridge:
         from augmap.hmd.sensor import HmdMapper
 
         self.engine = make_engine(mesh)
+        self.mesh = mesh
         if self.mapper is None or self.mapper.spec != spec:
             self.mapper = HmdMapper(spec, self.engine, self.alignment, self.config)
         else:

@@ -177,6 +177,8 @@ class FoxgloveLive:
         self._client_channels: dict[tuple[int, int], str] = {}
         self._drafts: dict[tuple[int, int], _Draft] = {}
         self._mesh_message: tuple[Any, Any, Any] | None = None
+        self._hmd: Any = None
+        self._hmd_key: tuple[int, bytes | None] | None = None
         self._recording = (
             foxglove.open_mcap(str(record), allow_overwrite=True, context=self.context)
             if record is not None
@@ -206,10 +208,29 @@ class FoxgloveLive:
         self._thread.start()
 
     # -- lifecycle -----------------------------------------------------------------------------
+    def follow_hmd(self, hmd: Any) -> None:
+        """Show a headset's mesh (``hmd.mesh``, a trimesh) placed by its current alignment
+        (``hmd.alignment.current.matrix()``, headset -> map); re-sent when either changes."""
+        self._hmd = hmd
+
+    def _hmd_changed(self) -> None:
+        hmd = self._hmd
+        mesh = getattr(hmd, "mesh", None)
+        if mesh is None:
+            return
+        cur = hmd.alignment.current
+        matrix = None if cur is None else cur.matrix()
+        key = (id(mesh), None if matrix is None else matrix.tobytes())
+        if key != self._hmd_key:
+            self._hmd_key = key
+            self.set_mesh(mesh.vertices, mesh.faces, matrix)
+
     def _run(self) -> None:
         while not self._stop.wait(self._period):
             try:
                 self.publisher.flush()
+                if self._hmd is not None:
+                    self._hmd_changed()
             except Exception:  # keep publishing after a failed flush; say why once per failure
                 log.exception("foxglove publish")
 
@@ -447,8 +468,12 @@ def start_viewers(
     port: int,
     write: bool,
     record: str | Path | None,
+    hmd: Any = None,
 ) -> Callable[[], None]:
-    """What ``augmap serve --foxglove / --record`` starts; returns the function that stops it."""
+    """What ``augmap serve --foxglove / --record`` starts; returns the function that stops it.
+
+    ``hmd``: the server's headset (its mesh is shown on ``/hmd/mesh`` as the alignment places it).
+    """
     if not foxglove and record is None:
         return lambda: None
     if record is not None:
@@ -457,6 +482,8 @@ def start_viewers(
             raise InputError(f"--record {record}: the recording must be an .mcap file")
     if foxglove:
         live = FoxgloveLive(session, host=host, port=port, write=write, record=record)
+        if hmd is not None:
+            live.follow_hmd(hmd)
         log.info("Foxglove: ws://%s:%d (write %s)", host, live.port, "on" if write else "off")
         return live.close
     rec = SessionRecorder(session, record)  # type: ignore[arg-type]
