@@ -436,8 +436,43 @@ def bag_seeds(root: Path | None) -> list[Case]:
                     counts[c.topic] = counts.get(c.topic, 0) + 1
                     w.write(conns[c.id], t, raw)
         cases.append(Case({"log.bag": tmp.read_bytes()}, "log.bag", ("log.bag",), name))
+        mcap = _to_mcap(tmp)
+        if mcap is not None:
+            cases.append(Case({"log.mcap": mcap}, "log.mcap", ("log.mcap",), f"{name}.mcap"))
         tmp.unlink()
     return cases
+
+
+def _to_mcap(bag: Path) -> bytes | None:
+    """The same messages as a ROS 2 MCAP file (read bare, through its embedded schemas)."""
+    import shutil
+
+    from rosbags.convert import convert
+    from rosbags.typesys import Stores, get_typestore
+
+    out = bag.parent / f"{bag.stem}-mcap"
+    shutil.rmtree(out, ignore_errors=True)
+    try:
+        convert(
+            [bag],
+            out,
+            "mcap",
+            8,
+            None,
+            "file",
+            get_typestore(Stores.ROS1_NOETIC),
+            get_typestore(Stores.ROS2_HUMBLE),
+            [],
+            [],
+            [],
+            [],
+        )
+        files = sorted(out.glob("*.mcap"))
+        return files[0].read_bytes() if files else None
+    except Exception:  # an older rosbags without MCAP output: ROS 1 seeds only
+        return None
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def run_bag(p: Path) -> None:
@@ -833,12 +868,48 @@ def run_session(p: Path) -> None:
         s.close()
 
 
+def config_seeds(root: Path | None) -> list[Case]:
+    from augmap.slam.config import SlamConfig
+
+    text = SlamConfig().to_yaml().encode()
+    short = b"resolution: 0.05\nmax_range: 20.0\nloop_enabled: false\nsubmap_scans: 40\n"
+    return [
+        Case({"slam.yaml": text}, "slam.yaml", ("slam.yaml",), "all settings"),
+        Case({"slam.yaml": short}, "slam.yaml", ("slam.yaml",), "a few settings"),
+    ]
+
+
+def run_config(p: Path) -> None:
+    from augmap.slam.config import SlamConfig
+
+    SlamConfig.from_yaml(p)
+
+
+def transform_seeds(root: Path | None) -> list[Case]:
+    text = b"# map <- mesh\n0 -1 0 1.5\n1 0 0 -0.25\n0 0 1 0\n0 0 0 1\n"
+    buf = io.BytesIO()
+    np.save(buf, np.eye(4))
+    return [
+        Case({"transform.txt": text}, "transform.txt", ("transform.txt",), "text"),
+        Case({"transform.npy": buf.getvalue()}, "transform.npy", ("transform.npy",), "npy"),
+    ]
+
+
+def run_transform(p: Path) -> None:
+    from augmap.hmd.mesh import read_transform
+    from augmap.semantic.frames import read_matrix
+
+    read_transform(p)
+    if p.suffix == ".txt":
+        read_matrix(p, what="transform")
+
+
 TARGETS: dict[str, Target] = {
     t.name: t
     for t in (
         Target("carmen", carmen_seeds, run_carmen, note="read_carmen, strict and skip_bad_lines"),
         Target("carmen_slam", carmen_seeds, run_carmen_slam, note="read_carmen + 8 scans of SLAM"),
-        Target("bags", bag_seeds, run_bag, note="read_bag (ROS 1)", weight_text=0.0),
+        Target("bags", bag_seeds, run_bag, note="read_bag (ROS 1 bag, MCAP)", weight_text=0.0),
         Target("map", map_seeds, run_map, note="read_map (YAML + PGM/PNG)", weight_text=0.4),
         Target("mesh", mesh_seeds, run_mesh, note="load_mesh + full projection", weight_text=0.4),
         Target("poses", pose_seeds, run_poses, note="read_poses (zip, TUM)"),
@@ -851,6 +922,8 @@ TARGETS: dict[str, Target] = {
             note="frame folder + intrinsics + gravity",
             weight_text=0.4,
         ),
+        Target("config", config_seeds, run_config, note="SlamConfig.from_yaml (--config)"),
+        Target("transform", transform_seeds, run_transform, note="4x4 transform files"),
         Target("edits", edit_seeds, run_edits, note="load_edits_file + session edits"),
         Target("session", session_seeds, run_session, note="Session.open", weight_text=0.0),
     )

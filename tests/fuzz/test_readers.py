@@ -32,6 +32,8 @@ EXAMPLES = {
     "relations": 80,
     "world": 60,
     "frames": 30,
+    "config": 80,
+    "transform": 80,
 }
 
 

@@ -87,10 +87,11 @@ def read_transform(path: str | Path) -> FloatArray:
             if arr.size != 16:
                 raise InputError(f"{p}: a transform needs 16 numbers (4x4), got shape {arr.shape}")
             values = np.asarray(arr, dtype=np.float64).reshape(-1)
-        except (ValueError, OSError, TypeError) as e:
-            if isinstance(e, InputError):
-                raise
-            raise InputError(f"{p}: cannot read a 4x4 matrix from .npy: {e}") from e
+        except InputError:
+            raise
+        except Exception as e:  # numpy's header parser raises several kinds (tokenize too)
+            why = " ".join(str(e).split())[:160] or type(e).__name__
+            raise InputError(f"{p}: cannot read a 4x4 matrix from .npy: {why}") from None
     else:
         numbers: list[float] = []
         data = p.read_bytes()
