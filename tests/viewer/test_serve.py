@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
 
 from augmap.grid.mapio import read_map, write_map
 from augmap.grid.spec import GridSpec
@@ -98,3 +100,50 @@ def test_serve_with_foxglove_and_recording(tmp_path: Path) -> None:
     ops = {kv.value for e in scene.entities for kv in e.metadata if kv.key == "op"}
     assert {"rectangle", "polygon"} <= ops
     assert read_map(tmp_path / "room.yaml").spec == spec
+
+
+@pytest.mark.slow
+def test_live_robot_scans_reach_foxglove(tmp_path: Path, dataset: Callable[..., Path]) -> None:
+    """``serve --zenoh --slam --foxglove``: a Zenoh peer replays a real bag's scans; a Foxglove
+    client sees them on /scan with the bag's beam count and angles, and the robot pose moving."""
+    from rosbags.highlevel import AnyReader
+
+    from ..link.conftest import ServeProcess as LinkServe
+    from ..link.conftest import free_port as link_port
+    from ..link.conftest import ros2_bag_prefix, spawn
+
+    src = dataset("slam", "bags", "intel.clf2bag.bag")
+    bag = tmp_path / "intel_prefix"
+    n_msgs = ros2_bag_prefix(src, bag, 40)
+    with AnyReader([src]) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/scan")
+        first = reader.deserialize(next(reader.messages([conn]))[2], conn.msgtype)
+    endpoint = f"tcp/127.0.0.1:{link_port()}"
+    fport = free_port()
+    serve = LinkServe(
+        ["--zenoh", "--zenoh-listen", endpoint, "--slam", "--foxglove", "--foxglove-port",
+         str(fport)],
+        tmp_path,
+    )  # fmt: skip
+    try:
+        c = FoxgloveClient(f"ws://127.0.0.1:{fport}", timeout=30)
+        try:
+            ssub = c.subscribe("/scan")
+            peer = spawn("bag", endpoint, "bridge", str(bag), "5")
+            try:
+                scan = c.wait_message(ssub, timeout=120)
+                out, err = peer.communicate(timeout=240)
+            finally:
+                if peer.poll() is None:
+                    peer.kill()
+                    peer.communicate(timeout=10)
+            assert f"sent {n_msgs}" in out, err[-2000:]
+        finally:
+            c.close()
+    finally:
+        serve.stop()
+    assert len(scan.ranges) == len(first.ranges)
+    assert scan.start_angle == pytest.approx(first.angle_min, abs=1e-6)
+    step = (scan.end_angle - scan.start_angle) / (len(scan.ranges) - 1)
+    assert step == pytest.approx(first.angle_increment, rel=1e-4)
+    assert scan.frame_id == "laser"

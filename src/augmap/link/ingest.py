@@ -120,14 +120,16 @@ class ScanIngest:
         self.counts["malformed"] += 1
         self.errors.append(str(e))
 
-    def add_scan_cdr(self, data: bytes, topic: str = "/scan") -> None:
+    def add_scan_cdr(self, data: bytes, topic: str = "/scan") -> msgs.Scan | None:
+        """Parse and buffer one scan; returns it (None when malformed, counted)."""
         try:
             scan = msgs.parse_scan(data, topic)
         except InputError as e:
             with self._lock:
                 self._bad(e)
-            return
+            return None
         self.add_scan(scan)
+        return scan
 
     def add_odometry_cdr(self, data: bytes, topic: str = "/odom") -> None:
         try:

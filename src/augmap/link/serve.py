@@ -136,6 +136,8 @@ class _LinkApp:
         self.opts = opts
         self.link: RobotLink | None = None
         self.state = getattr(app, "state", None)
+        #: called with each scan the robot link receives (shared with the link once started)
+        self.scan_listeners: list[Callable[[Any], None]] = []
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.app, name)
@@ -150,6 +152,7 @@ class _LinkApp:
             self.opts.link_config(res),
             call=session_caller(self.app, loop),
         )
+        self.link.scan_listeners = self.scan_listeners
         await loop.run_in_executor(None, self.link.start)
         where = "zenoh" if self.opts.zenoh else f"rosbridge client {self.opts.rosbridge_client}"
         print(

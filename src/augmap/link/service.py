@@ -34,6 +34,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from augmap.errors import InputError
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec, Window
 from augmap.link import msgs
@@ -176,6 +177,8 @@ class RobotLink:
             "maps_out": 0,
         }
         self.errors: list[str] = []
+        #: called with each scan received (link thread), e.g. to show it in Foxglove
+        self.scan_listeners: list[Callable[[msgs.Scan], None]] = []
 
     # -- set-up --
     def start(self) -> None:
@@ -207,7 +210,9 @@ class RobotLink:
         if c.slam:
             self._pubs["map"] = t.advertise(c.map_topic, msgs.OCCUPANCY_GRID, latched=True)
             self._pubs["tf"] = t.advertise(c.tf_topic, msgs.TF_MESSAGE)
-            t.subscribe(c.scan_topic, msgs.LASER_SCAN, lambda tp, d: ing.add_scan_cdr(d, tp))
+            t.subscribe(c.scan_topic, msgs.LASER_SCAN, self._on_scan)
+        elif c.robot_map_topic:  # the robot maps itself: scans only for the viewers
+            t.subscribe(c.scan_topic, msgs.LASER_SCAN, self._on_scan)
         if c.robot_map_topic:
             t.subscribe(c.robot_map_topic, msgs.OCCUPANCY_GRID, self._on_robot_map, latched=True)
         self._unsubscribe = self.call(self.session.subscribe, self._on_event)
@@ -236,6 +241,23 @@ class RobotLink:
         del self.errors[:-20]
 
     # -- inputs --
+    def _on_scan(self, topic: str, data: bytes) -> None:
+        if self.slam is not None:
+            scan = self.ingest.add_scan_cdr(data, topic)
+        else:
+            try:
+                scan = msgs.parse_scan(data, topic)
+            except InputError as e:
+                self._error(str(e))
+                return
+        if scan is None:
+            return
+        for fn in list(self.scan_listeners):
+            try:
+                fn(scan)
+            except Exception as e:  # a viewer's failure never stops the link
+                self._error(f"scan listener: {e}")
+
     def _on_robot_map(self, topic: str, data: bytes) -> None:
         try:
             spec, arr, _ = msgs.parse_occupancy_grid(data, topic)

@@ -207,8 +207,9 @@ def register(app: typer.Typer) -> None:
         if foxglove or record is not None:
             from augmap.viewer.live import WithViewers, start_viewers
 
+            inner = app_
             app_ = WithViewers(
-                app_,
+                inner,
                 lambda: start_viewers(
                     session,
                     foxglove,
@@ -216,7 +217,8 @@ def register(app: typer.Typer) -> None:
                     foxglove_port,
                     foxglove_write,
                     record,
-                    hmd=app_.state.server.hmd,
+                    hmd=inner.state.server.hmd,
+                    scans=getattr(inner, "scan_listeners", None),
                 ),
             )
         url_host = f"[{host}]" if ":" in host else host

@@ -42,6 +42,7 @@ from foxglove.websocket import Client, ClientChannel, ServerListener, StatusLeve
 from augmap.errors import AugmapError, InputError
 from augmap.geometry import Pose2, quat_to_yaw
 from augmap.jsonio import loads_bounded
+from augmap.viewer import messages as m
 from augmap.viewer.channels import Channels, SessionPublisher
 
 log = logging.getLogger("augmap.foxglove")
@@ -150,6 +151,7 @@ class FoxgloveLive:
     """
 
     close_distance = 0.25  # m: a clicked point this near the first corner closes the polygon
+    scan_hz = 20.0  # the most scans per second shown on /scan
 
     def __init__(
         self,
@@ -179,6 +181,7 @@ class FoxgloveLive:
         self._mesh_message: tuple[Any, Any, Any] | None = None
         self._hmd: Any = None
         self._hmd_key: tuple[int, bytes | None] | None = None
+        self._last_scan = -1e9
         self._recording = (
             foxglove.open_mcap(str(record), allow_overwrite=True, context=self.context)
             if record is not None
@@ -212,6 +215,20 @@ class FoxgloveLive:
         """Show a headset's mesh (``hmd.mesh``, a trimesh) placed by its current alignment
         (``hmd.alignment.current.matrix()``, headset -> map); re-sent when either changes."""
         self._hmd = hmd
+
+    def on_scan(self, scan: Any) -> None:
+        """Show a robot link's scan on ``/scan`` (in the ``laser`` frame of ``/tf``), at most
+        ``scan_hz`` per second; ``scan`` has ``ranges``, ``angle_min``, ``angle_increment``,
+        ``range_max`` and ``stamp`` (s), as :class:`augmap.link.msgs.Scan`."""
+        now = time.monotonic()
+        if now - self._last_scan < 1.0 / self.scan_hz:
+            return
+        self._last_scan = now
+        t_ns = int(round(float(scan.stamp) * 1e9))
+        msg = m.laser_scan(
+            "laser", scan.ranges, scan.angle_min, scan.angle_increment, t_ns, scan.range_max
+        )
+        self.channels.scan.log(msg)
 
     def _hmd_changed(self) -> None:
         hmd = self._hmd
@@ -469,10 +486,12 @@ def start_viewers(
     write: bool,
     record: str | Path | None,
     hmd: Any = None,
+    scans: list[Callable[[Any], None]] | None = None,
 ) -> Callable[[], None]:
     """What ``augmap serve --foxglove / --record`` starts; returns the function that stops it.
 
     ``hmd``: the server's headset (its mesh is shown on ``/hmd/mesh`` as the alignment places it).
+    ``scans``: the robot link's scan listeners (its scans are shown on ``/scan``).
     """
     if not foxglove and record is None:
         return lambda: None
@@ -484,8 +503,16 @@ def start_viewers(
         live = FoxgloveLive(session, host=host, port=port, write=write, record=record)
         if hmd is not None:
             live.follow_hmd(hmd)
+        if scans is not None:
+            scans.append(live.on_scan)
         log.info("Foxglove: ws://%s:%d (write %s)", host, live.port, "on" if write else "off")
-        return live.close
+
+        def stop() -> None:
+            if scans is not None and live.on_scan in scans:
+                scans.remove(live.on_scan)
+            live.close()
+
+        return stop
     rec = SessionRecorder(session, record)  # type: ignore[arg-type]
     return rec.close
 

@@ -595,7 +595,7 @@ def laser_scan(
         pose=pose_of(0, 0, 0),
         start_angle=float(angle_min),
         end_angle=float(angle_min + angle_increment * max(n - 1, 0)),
-        ranges=[float(v) for v in r],
+        ranges=r.tolist(),
         intensities=[],
     )
 
