@@ -17,6 +17,7 @@ import numba as nb
 import numpy as np
 
 from augmap.geometry import Pose2
+from augmap.grid.raytrace import trace_into
 from augmap.slam.matching import PrecomputedGrids, precompute_grids
 from augmap.typing import F32Array, FloatArray, I32Array
 
@@ -76,6 +77,8 @@ def _insert_kernel(
     gx0 = (ox - x0) / res
     gy0 = (oy - y0) / res
     nh = hits.shape[0]
+    cells_x = np.empty(W + H + 3, np.int64)
+    cells_y = np.empty(W + H + 3, np.int64)
     for k in range(nh + frees.shape[0]):
         if k < nh:
             ex = (hits[k, 0] - x0) / res
@@ -85,46 +88,18 @@ def _insert_kernel(
             ex = (frees[k - nh, 0] - x0) / res
             ey = (frees[k - nh, 1] - y0) / res
             include_end = True
-        # Amanatides-Woo traversal from (gx0, gy0) to (ex, ey) in cell units
-        cx = int(math.floor(gx0))
-        cy = int(math.floor(gy0))
-        tx = int(math.floor(ex))
-        ty = int(math.floor(ey))
-        dx = ex - gx0
-        dy = ey - gy0
-        sx = 1 if dx > 0 else -1
-        sy = 1 if dy > 0 else -1
-        tdx = abs(1.0 / dx) if dx != 0 else 1e30
-        tdy = abs(1.0 / dy) if dy != 0 else 1e30
-        if dx > 0:
-            tmx = (cx + 1 - gx0) * tdx
-        elif dx < 0:
-            tmx = (gx0 - cx) * tdx
-        else:
-            tmx = 1e30
-        if dy > 0:
-            tmy = (cy + 1 - gy0) * tdy
-        elif dy < 0:
-            tmy = (gy0 - cy) * tdy
-        else:
-            tmy = 1e30
-        nsteps = abs(tx - cx) + abs(ty - cy)
-        for _ in range(nsteps + 1):
-            last = cx == tx and cy == ty
-            if last and not include_end:
-                break
-            if cx >= 0 and cx < W and cy >= 0 and cy < H and stamp[cy, cx] != sid:
+        # the cells from the sensor to the end point (the grid's one traversal); a hit's own
+        # cell is not cleared, the end cell of a free ray (no return: max range) is
+        n, ends_inside = trace_into(gx0, gy0, ex, ey, W, H, cells_x, cells_y)
+        if ends_inside and not include_end:
+            n -= 1
+        for j in range(n):
+            cx = cells_x[j]
+            cy = cells_y[j]
+            if stamp[cy, cx] != sid:
                 stamp[cy, cx] = sid
                 grid[cy, cx] = _update(grid[cy, cx], om, p_miss, pmin, pmax)
                 n_up += 1
-            if last:
-                break
-            if tmx < tmy:
-                tmx += tdx
-                cx += sx
-            else:
-                tmy += tdy
-                cy += sy
     return n_up
 
 
