@@ -2,6 +2,8 @@
 
     python zenoh_peer.py latched ENDPOINT KEYS         # latched /map + String, then wait
     python zenoh_peer.py bag ENDPOINT KEYS BAG RATE    # publish a ROS 2 bag's raw CDR, then exit
+    python zenoh_peer.py router ENDPOINT               # a Zenoh router listening on ENDPOINT
+    python zenoh_peer.py latched-client ROUTER KEYS    # ``latched`` as a client of a router
 
 ``bag`` sends the bag's own CDR bytes (written by rosbags), keyed like zenoh-bridge-ros2dds or
 rmw_zenoh, at RATE times the bag's speed, and prints ``sent N`` at the end.
@@ -23,14 +25,29 @@ def _session(endpoint: str, listen: bool):
     return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
 
 
-def latched(endpoint: str, keys: str) -> None:
+def router(endpoint: str) -> None:
+    import zenoh
+
+    cfg = {"mode": "router", "listen": {"endpoints": [endpoint]}}
+    cfg["scouting"] = {"multicast": {"enabled": False}}
+    s = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+    print("ready", flush=True)
+    sys.stdin.read()  # until the test closes our stdin
+    s.close()
+
+
+def latched(endpoint: str, keys: str, client: bool = False) -> None:
     import numpy as np
 
     from augmap.grid.spec import GridSpec
     from augmap.link import msgs
     from augmap.link.zenoh_link import ZenohLink, ZenohOptions
 
-    link = ZenohLink(ZenohOptions(listen=(endpoint,), keys=keys, node_name="peer"))
+    if client:
+        opts = ZenohOptions(mode="client", connect=(endpoint,), keys=keys, node_name="peer")
+    else:
+        opts = ZenohOptions(listen=(endpoint,), keys=keys, node_name="peer")
+    link = ZenohLink(opts)
     spec = GridSpec(0.1, 4, 3, (0.0, 0.0, 0.0))
     data = np.array([[-1, 0, 100, 50], [0, 0, 0, 0], [100, 100, -1, -1]], dtype=np.int8)
     link.advertise("/map", msgs.OCCUPANCY_GRID, latched=True).put(
@@ -80,6 +97,10 @@ if __name__ == "__main__":
     role = sys.argv[1]
     if role == "latched":
         latched(sys.argv[2], sys.argv[3])
+    elif role == "latched-client":
+        latched(sys.argv[2], sys.argv[3], client=True)
+    elif role == "router":
+        router(sys.argv[2])
     elif role == "bag":
         bag(sys.argv[2], sys.argv[3], sys.argv[4], float(sys.argv[5]))
     else:
