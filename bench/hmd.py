@@ -20,6 +20,14 @@ measured in this run, on the real copyroom scan (30,947 faces) and its real came
   the same way.
 - ``hmd_rays_vs_full_iou``: occupied-cell IoU of rays mode (112 sweeps along the real path)
   against the full projection (quality, not speed).
+- ``hmd_warehouse_false_free_m2``: a generated 30 x 20 m warehouse (closed racks, open shelving
+  with boards at 0.15 / 0.85 / 1.55 m, pallets, hanging ducts); the simulator's wearer walks the
+  aisles for 90 s while the spatial mesh grows as the headset sees it (faces it never saw are
+  missing), and the simulator's virtual LiDAR maps; value: area the headset layer calls free
+  where the ground truth holds an obstacle in the robot's band (m^2); peer: the same sweeps with
+  every ray clearing up to its hit (``shadows`` and ``back_faces`` off, the paper's rule);
+  ratio = ours / peer (lower is better). ``free_recall`` is the share of the truly free floor
+  found free (ours and the peer's).
 
 Run: ``.venv/bin/python bench/hmd.py [--quick]``.
 """
@@ -39,11 +47,15 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.datasets import dataset_path
+from augmap.geometry import Pose2
 from augmap.grid.occupancy import OccupancyLayer
 from augmap.hmd.mesh import available_backends, estimate_floor_z, load_mesh, make_engine
 from augmap.hmd.poses import read_poses, transform_poses
 from augmap.hmd.project import grid_for_mesh
 from augmap.hmd.sensor import HmdSensorConfig, VirtualLidar, full_projection, optical_to_head
+from augmap.sim.agents import Wearer
+from augmap.sim.sensors import HmdMeshConfig, Labels, SpatialMeshSensor
+from augmap.sim.world import Door, RobotSetup, WearerSetup, World, WorldObject
 
 UP = (-0.005, -0.804, -0.595)  # copyroom's up vector in mesh coordinates (SOURCES.md)
 
@@ -98,10 +110,107 @@ def peer_full_projection(mesh, spec, z_lo: float, z_hi: float) -> npt.NDArray[np
     return img
 
 
+def warehouse() -> World:
+    """A 30 x 20 m warehouse: rows of closed racks and open shelving, pallets, hanging ducts,
+    and a wearer walking every aisle."""
+    objs: list[WorldObject] = []
+
+    def add(cls: str, x: float, y: float, size: tuple[float, float, float], z: float = 0.0) -> None:
+        objs.append(WorldObject(f"{cls}_{len(objs)}", cls, "box", Pose2(x, y, 0.0), size, z=z))
+
+    rng = np.random.default_rng(0)
+    aisles = []
+    y, row = 2.0, 0
+    while y < 17.5:
+        for x in np.arange(2.0, 27.0, 2.5):
+            if row % 2:  # open shelving: uprights and three boards, 1 m deep
+                for ux in (x + 0.04, x + 2.36):
+                    for uy in (y + 0.04, y + 0.96):
+                        add("upright", ux, uy, (0.08, 0.08, 2.2))
+                for bz in (0.15, 0.85, 1.55):
+                    add("shelf_board", x + 1.2, y + 0.5, (2.4, 1.0, 0.05), z=bz)
+            else:
+                add("rack", x + 1.2, y + 0.5, (2.4, 1.0, float(rng.uniform(1.8, 2.6))))
+        if row % 2 == 0:
+            aisles.append(y + 2.3)
+        y += 3.6 if row % 2 == 0 else 1.1
+        row += 1
+    for _ in range(6):
+        add("pallet", float(rng.uniform(3, 27)), float(rng.uniform(1, 19)), (1.2, 0.8, 0.15))
+    for _ in range(3):
+        add("duct", float(rng.uniform(5, 25)), float(rng.uniform(2, 18)), (3.0, 0.3, 0.2), 1.05)
+    path: list[tuple[float, float]] = []
+    for i, a in enumerate(a for a in aisles if a < 19.5):
+        path += [(1.0, a), (29.0, a)] if i % 2 == 0 else [(29.0, a), (1.0, a)]
+    return World(
+        name="warehouse",
+        size=(30.0, 20.0),
+        height=4.0,
+        wall_thickness=0.2,
+        doors=(Door("south", 15.0, 2.0, 2.5),),
+        objects=tuple(objs),
+        robot=RobotSetup(Pose2(1.0, 1.0, 0.0), 0.25, (), ()),
+        hmd=WearerSetup(tuple(path), speed=0.7),
+    )
+
+
+def headset_walk(world: World, cfg: HmdSensorConfig, seconds: float) -> npt.NDArray[np.int8]:
+    """The headset layer after the wearer walked ``seconds`` (the simulator's mesh and rates)."""
+    mesh_sensor = SpatialMeshSensor(world, HmdMeshConfig(), labels=Labels.of_world(world), seed=2)
+    wearer = Wearer(world.hmd)
+    lidar = VirtualLidar(world.grid_spec(0.05, margin=0.5), cfg)
+    engine = None
+    version = -1
+    for k in range(int(seconds / 0.5)):
+        h = wearer.head_pose(0.5 * k)
+        mesh_sensor.observe(h)
+        if k % 2 == 0 and mesh_sensor.version != version and mesh_sensor.seen_faces:
+            engine, version = make_engine(mesh_sensor.mesh(), "embree"), mesh_sensor.version
+        if engine is not None:
+            lidar.observe(engine, h)
+    return lidar.layer_int8()
+
+
+def warehouse_figure(seconds: float) -> None:
+    world = warehouse()
+    spec = world.grid_spec(0.05, margin=0.5)
+    truth = world.ground_truth(spec, None, (0.05, 1.3))
+    sim = {  # the simulator's headset (augmap.sim.mapping)
+        "z_min": 0.05,
+        "z_max": 1.3,
+        "floor_z": 0.0,
+        "max_distance": 4.0,
+        "pitch_step": np.radians(1.5),
+        "heading_cone": np.radians(100.0),
+    }
+    out = {}
+    for name, extra in (("ours", {}), ("peer", {"shadows": False, "back_faces": False})):
+        layer = headset_walk(world, HmdSensorConfig(**sim, **extra), seconds)
+        free = (layer >= 0) & (layer <= 25) & truth.region
+        wrong = free & (truth.occupancy == 100)
+        right = free & (truth.occupancy == 0)
+        out[name] = (
+            float(wrong.sum() * spec.resolution**2),
+            float(right.sum() / ((truth.occupancy == 0) & truth.region).sum()),
+        )
+    emit(
+        bench="hmd_warehouse_false_free_m2",
+        value=round(out["ours"][0], 2),
+        unit="m^2",
+        peer="every ray clears to its hit (shadows, back faces off)",
+        ratio=round(out["ours"][0] / max(out["peer"][0], 1e-9), 4),
+        peer_value=round(out["peer"][0], 2),
+        free_recall=round(out["ours"][1], 4),
+        peer_free_recall=round(out["peer"][1], 4),
+        walked_s=seconds,
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     args = ap.parse_args()
+    warehouse_figure(45.0 if args.quick else 90.0)
     mesh_path = dataset_path("meshes", "copyroom", "copyroom_c2000_opt.ply")
     zip_path = dataset_path("meshes", "copyroom", "copyroom_gt_poses.zip")
     if mesh_path is None or zip_path is None:

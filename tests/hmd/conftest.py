@@ -43,6 +43,36 @@ def room(
     return trimesh.util.concatenate(parts)
 
 
+def shelf(
+    x0: float,
+    y0: float,
+    length: float,
+    depth: float,
+    levels: tuple[float, ...] = (0.35, 0.9, 1.45),
+) -> list[trimesh.Trimesh]:
+    """A shelf along x: four uprights (1.85 m) and 4 cm boards at ``levels`` (open bays)."""
+    parts = []
+    for ux in (x0, x0 + length - 0.06):
+        for uy in (y0, y0 + depth - 0.06):
+            parts.append(box((ux, uy, 0.0), (ux + 0.06, uy + 0.06, 1.85)))
+    for z in levels:
+        parts.append(box((x0, y0, z), (x0 + length, y0 + depth, z + 0.04)))
+    return parts
+
+
+def open_box(
+    lo: tuple[float, float, float], hi: tuple[float, float, float], missing: int
+) -> trimesh.Trimesh:
+    """A closed box (outward normals) with one side missing: 0 -x, 1 +x, 2 -y, 3 +y, 4 top."""
+    m = box(lo, hi)
+    c = m.triangles_center
+    n = m.face_normals
+    drop = [(0, -1), (0, 1), (1, -1), (1, 1), (2, 1)][missing]
+    keep = ~((np.sign(n[:, drop[0]]) == drop[1]) & (np.abs(n[:, drop[0]]) > 0.9))
+    assert c.shape[0] - keep.sum() == 2
+    return trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
+
+
 @pytest.fixture
 def room_mesh() -> trimesh.Trimesh:
     return room()

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.ndimage import binary_dilation
 
 from augmap.errors import InputError
@@ -16,12 +18,13 @@ from augmap.hmd.mesh import make_engine
 from augmap.hmd.sensor import (
     HmdSensorConfig,
     VirtualLidar,
+    face_normals,
     full_projection,
     head_heading,
     optical_to_head,
 )
 
-from .conftest import box, room
+from .conftest import box, open_box, room, shelf
 
 # Origin off the 5 cm lattice of the synthetic boxes, so no face lies on a cell border.
 SPEC = GridSpec.covering((-0.5123, -0.5077, 6.5, 4.5), 0.05)
@@ -180,7 +183,10 @@ def test_rays_above_the_band_do_not_clear_unless_asked() -> None:
     lidar = VirtualLidar(SPEC, HmdSensorConfig(**up_only))
     lidar.observe(make_engine(room()), head(1.0, 1.0, z=1.6))
     assert not (lidar.layer.logodds < 0).any()
-    literal = VirtualLidar(SPEC, HmdSensorConfig(**up_only, clear_above_band=True))
+    # the paper's literal rule: every ray clears up to its hit, whatever it passes over
+    literal = VirtualLidar(
+        SPEC, HmdSensorConfig(**up_only, clear_above_band=True, shadows=False, back_faces=False)
+    )
     literal.observe(make_engine(room()), head(1.0, 1.0, z=1.6))
     assert (literal.layer.logodds < 0).sum() > 1000
 
@@ -310,3 +316,100 @@ def test_full_projection_on_a_rotated_spec() -> None:
 def test_full_projection_band_check() -> None:
     with pytest.raises(InputError, match="z_max"):
         full_projection(room(), SPEC, 1.0, 0.5, floor_z=0.0)
+
+
+# -- solids with unseen faces, shelves ------------------------------------------------------------
+SIM_CFG = HmdSensorConfig(  # the simulator's headset: a gaze cone, the robot's height band
+    z_min=0.05,
+    z_max=1.3,
+    floor_z=0.0,
+    max_distance=4.0,
+    pitch_step=math.radians(1.5),
+    heading_cone=math.radians(100.0),
+)
+CRATE = (3.0, 1.6, 3.8, 2.4)  # xy footprint of the crate (conftest room is 6 x 4 m)
+
+
+def crate(height: float, missing: int) -> trimesh.Trimesh:
+    """A closed crate (outward normals) with one face never seen: 0..3 a side, 4 the top."""
+    return open_box((CRATE[0], CRATE[1], 0.0), (CRATE[2], CRATE[3], height), missing)
+
+
+wearer = st.tuples(
+    st.floats(0.3, 5.7),
+    st.floats(0.3, 3.7),
+    st.floats(1.2, 1.8),
+    st.floats(-math.pi, math.pi),
+    st.floats(-0.9, 0.2),
+)
+
+
+def outside(bbox: tuple[float, float, float, float], x: float, y: float, gap: float) -> bool:
+    return not (bbox[0] - gap < x < bbox[2] + gap and bbox[1] - gap < y < bbox[3] + gap)
+
+
+@settings(max_examples=30)
+@given(
+    st.sampled_from([0.6, 0.9, 1.2, 2.2]),
+    st.integers(0, 4),
+    st.lists(wearer, min_size=3, max_size=8),
+)
+def test_a_crate_with_an_unseen_face_is_never_cleared_inside(
+    height: float, missing: int, heads: list[tuple[float, ...]]
+) -> None:
+    # The floor runs under the crate (the worst case: rays through the hole find a floor to hit).
+    mesh = trimesh.util.concatenate([room(table=False), crate(height, missing)])
+    eng = make_engine(mesh)
+    lidar = VirtualLidar(SPEC, SIM_CFG)
+    for x, y, z, yaw, pitch in heads:
+        if outside(CRATE, x, y, 0.3):
+            lidar.observe(eng, head(x, y, z, yaw, pitch))
+    inside = lidar.layer_trinary()[cells_in(SPEC, CRATE, 0.05)]
+    assert not (inside == 0).any()
+
+
+def test_rays_into_a_crate_through_its_open_side_hit_back_faces_and_clear_nothing_inside() -> None:
+    mesh = trimesh.util.concatenate([room(table=False), crate(2.2, 0)])  # -x side unseen
+    eng = make_engine(mesh)
+    h = head(1.8, 2.0, 1.6, 0.0, -0.3)  # facing the open side from 1.2 m
+    lidar = VirtualLidar(SPEC, SIM_CFG)
+    _, d, idx = lidar.rays(h)
+    hits = eng.intersect(h[:3, 3], d)
+    sweep = lidar.classify(h, np.eye(4), 0.0, d, idx, hits, face_normals(eng))
+    q = hits.points
+    in_x = (q[:, 0] > CRATE[0] - 0.01) & (q[:, 0] < CRATE[2] + 0.01)
+    in_y = (q[:, 1] > CRATE[1] - 0.01) & (q[:, 1] < CRATE[3] + 0.01)
+    in_box = hits.hit & in_x & in_y & (q[:, 2] < 2.21)
+    walls = in_box & (q[:, 2] > 0.01)  # not the floor inside
+    assert walls.sum() > 100
+    # the rays that entered hit the inner faces from behind; nothing else is a back face
+    assert sweep.rays.back[walls].all()
+    assert not sweep.rays.back[hits.hit & ~in_box].any()
+    for _ in range(3):
+        lidar.update(lidar.classify(h, np.eye(4), 0.0, d, idx, hits, face_normals(eng)))
+    assert not (lidar.layer_trinary()[cells_in(SPEC, CRATE, 0.05)] == 0).any()
+
+
+SHELF = (1.0, 2.8, 4.2, 3.4)  # xy footprint of a shelf against the north wall
+
+
+@settings(max_examples=30)
+@given(st.lists(wearer, min_size=3, max_size=8))
+def test_rays_under_a_shelf_s_first_beam_do_not_clear_its_bays(
+    heads: list[tuple[float, ...]],
+) -> None:
+    # Open bays: uprights and 4 cm boards at 0.25, 0.8, 1.35 m; the floor runs under them. The
+    # cells under the boards hold obstacles inside the robot's height band: never free.
+    x0, y0, x1, y1 = SHELF
+    parts = shelf(x0, y0, x1 - x0, y1 - y0, levels=(0.25, 0.8, 1.35))
+    mesh = trimesh.util.concatenate([room(table=False), *parts])
+    eng = make_engine(mesh)
+    lidar = VirtualLidar(SPEC, SIM_CFG)
+    # one wearer faces the shelf from 2 m, looking down at it; the others anywhere
+    for x, y, z, yaw, pitch in [(2.6, 0.8, 1.6, math.pi / 2, -0.5), *heads]:
+        if outside(SHELF, x, y, 0.3):
+            lidar.observe(eng, head(x, y, z, yaw, pitch))
+    tri = lidar.layer_trinary()
+    assert not (tri[cells_in(SPEC, SHELF, 0.05)] == 0).any()
+    # ... while the open floor in front of it is cleared
+    assert (tri[cells_in(SPEC, (1.6, 1.6, 3.6, 2.6))] == 0).mean() > 0.5

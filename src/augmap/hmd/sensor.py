@@ -15,6 +15,20 @@ clear would erase table tops seen from the other side of the room. A hit beyond 
 clears up to ``max_distance``; a miss (a hole in the mesh) clears nothing unless
 ``clear_on_miss``.
 
+A 2D cell is free when its whole band column is free, and one ray sees the column at one height
+only. So, set by set (one yaw, all pitches), a cell is cleared only where the set looked through
+the band (``shadows``, see :mod:`augmap.hmd.sweep`): not behind a surface it hit (where the
+hit ray would have crossed the band had it gone on: under the first beam of a shelf, behind a
+table top), not between a surface's hit and where the neighbouring ray shows the surface may
+begin (a board seen at a grazing angle), not below the set's lowest ray nor above its highest
+(the wearer's feet, the edge of the gaze cone). And a ray whose hit is on the *back* of a face
+(``back_faces``: it reached the face from inside or behind geometry, through a face the mesh
+never saw) clears nothing; the stretch from where it likely entered the solid (the farthest
+surface a lower ray of its set hit in front of it, or the head) to the back face is cleared by
+no ray of the set. On a generated warehouse the old rule cleared 29 m^2 of rack interiors and
+shelf bays in two minutes of walking; these rules leave under 1 m^2 (``bench/hmd.py``).
+Faces are oriented by their winding (right hand, outwards), as every loader here keeps it.
+
 Each sweep updates a cell at most once, and a cell both hit and crossed in the same sweep counts
 as hit (octomap's rule), so the log-odds do not depend on how many rays of one sweep cross a cell.
 
@@ -33,6 +47,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -99,6 +114,15 @@ class HmdSensorConfig:
         hit_margin: a ray that flies over an in-band hit of another ray of its set does not
             clear within this horizontal distance (m) of that hit: the surface hit (a table top
             seen from above) likely goes on a little beyond the last ray that touched it.
+        back_face_tolerance: a hit is on the back of its face when the ray meets the face's
+            normal (right-hand winding, outwards) at more than this angle past grazing (rad).
+            Such a ray reached the face from inside or behind geometry (through a hole in the
+            mesh, or the head is inside an object): it clears nothing. The tolerance keeps
+            grazing hits on faces whose normals are a few degrees off (a reconstructed mesh's
+            noise: 5 mm on 15 cm triangles tilts them by about 3 degrees) as front hits.
+        back_faces: apply the back-face rule (off: every hit counts as a front hit).
+        shadows: clear a cell only where the ray set looked through its band (the module
+            docstring); off: every ray clears up to its hit, as the paper's rule.
         params: the log-odds sensor model of the layer.
     """
 
@@ -117,6 +141,9 @@ class HmdSensorConfig:
     clear_on_miss: bool = False
     link_distance: float = 0.25
     hit_margin: float = 0.1
+    back_face_tolerance: float = math.radians(5.0)
+    back_faces: bool = True
+    shadows: bool = True
     params: LogOddsParams = field(default_factory=lambda: HMD_LOGODDS)
 
     def __post_init__(self) -> None:
@@ -130,6 +157,11 @@ class HmdSensorConfig:
             )
         if not (math.isfinite(self.hit_margin) and self.hit_margin >= 0):
             raise InputError(f"HmdSensorConfig.hit_margin must be >= 0, got {self.hit_margin!r}")
+        if not (0 <= self.back_face_tolerance < math.pi / 2):
+            raise InputError(
+                "HmdSensorConfig.back_face_tolerance must be in [0, pi/2), "
+                f"got {self.back_face_tolerance!r}"
+            )
         for name in ("yaw_step", "pitch_step", "max_distance"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -354,6 +386,24 @@ def optical_to_head(poses: npt.ArrayLike) -> FloatArray:
     return np.asarray(np.asarray(poses, dtype=np.float64) @ OPTICAL_TO_HEAD, dtype=np.float64)
 
 
+_NORMALS: weakref.WeakKeyDictionary[RayEngine, FloatArray] = weakref.WeakKeyDictionary()
+
+
+def face_normals(engine: RayEngine) -> FloatArray:
+    """Unit normals (F, 3) of the faces of an engine's mesh (right-hand winding), computed once
+    per engine; degenerate faces get a zero normal (never a back face)."""
+    n = _NORMALS.get(engine)
+    if n is None:
+        tri = np.asarray(engine.mesh.vertices, dtype=np.float64)[
+            np.asarray(engine.mesh.faces, dtype=np.int64)
+        ]
+        c = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(c, axis=1, keepdims=True)
+        n = np.ascontiguousarray(np.divide(c, norm, out=np.zeros_like(c), where=norm > 0))
+        _NORMALS[engine] = n
+    return n
+
+
 # ------------------------------------------------------------------------------------------------
 # the sensor
 
@@ -507,7 +557,7 @@ class VirtualLidar:
             self.last = SweepStats(0, 0, 0, 0, Window(0, 0, 0, 0))
             return self.last.window
         hits = engine.intersect(p, d)
-        sweep = self.classify(head, t, floor, d, idx, hits)
+        sweep = self.classify(head, t, floor, d, idx, hits, face_normals(engine))
         return self.update(sweep)
 
     def classify(
@@ -518,8 +568,12 @@ class VirtualLidar:
         directions: FloatArray,
         idx: npt.NDArray[np.int64],
         hits: RayHits,
+        normals: FloatArray,
     ) -> ClassifiedSweep:
-        """Step 3: the height-band classification of a cast sweep, on the layer's cells."""
+        """Step 3: the height-band classification of a cast sweep, on the layer's cells.
+
+        ``normals`` (F, 3) are the unit normals of the mesh's faces (:func:`face_normals`).
+        """
         cfg = self.config
         t = frame_to_map
         p = head[:3, 3]
@@ -532,19 +586,34 @@ class VirtualLidar:
         aff[:, :2] = to_grid @ t[:2, :2]
         aff[:, 2] = to_grid @ (t[:2, 3] - np.asarray(spec.origin[:2]))
         n = len(directions)
-        a = np.empty(n)
-        b = np.empty(n)
-        ray_s = np.empty(n)
-        mark = np.empty(n, dtype=np.bool_)
-        mark_xy = np.empty((n, 2))
-        mark_h = np.empty(n)
-        tanp = np.ascontiguousarray(self._tan_pitch[idx])
+        nan = np.full(n, np.nan)
+        rays = SweepRays(
+            np.ascontiguousarray(self._ray_set[idx]),
+            np.ascontiguousarray(self._tan_pitch[idx]),
+            np.empty(n),
+            np.empty(n),
+            np.empty(n),
+            np.zeros(n, dtype=np.bool_),
+            nan.copy(),
+            nan.copy(),
+            nan,
+            np.empty(n),
+            np.empty(n),
+            np.zeros(n, dtype=np.bool_),
+            np.empty(n),
+            np.empty(n),
+            np.empty(n),
+        )
         n_hits = classify_rays(
             np.ascontiguousarray(hits.distance, dtype=np.float64),
             np.ascontiguousarray(hits.points, dtype=np.float64),
             np.ascontiguousarray(hits.triangle, dtype=np.int64),
+            np.ascontiguousarray(p, dtype=np.float64),
+            np.ascontiguousarray(directions, dtype=np.float64),
+            normals,
+            math.sin(cfg.back_face_tolerance) if cfg.back_faces else 2.0,
+            math.sin(cfg.back_face_tolerance),
             np.ascontiguousarray(self._cos_pitch[idx]),
-            tanp,
             head_h,
             float(floor),
             float(cfg.max_distance),
@@ -553,12 +622,7 @@ class VirtualLidar:
             bool(cfg.clear_above_band),
             bool(cfg.clear_on_miss),
             aff,
-            a,
-            b,
-            ray_s,
-            mark,
-            mark_xy,
-            mark_h,
+            rays,
         )
         og = aff[:, :2] @ p[:2] + aff[:, 2]
         set_yaw = self._yaws + head_heading(head)[2] + math.atan2(t[1, 0], t[0, 0]) - spec.origin[2]
@@ -566,18 +630,8 @@ class VirtualLidar:
         lines = SetLines(
             float(og[0]), float(og[1]), np.cos(set_yaw) * inv_res, np.sin(set_yaw) * inv_res
         )
-        rays = SweepRays(
-            np.ascontiguousarray(self._ray_set[idx]),
-            tanp,
-            a,
-            b,
-            ray_s,
-            mark,
-            np.ascontiguousarray(mark_xy[:, 0]),
-            np.ascontiguousarray(mark_xy[:, 1]),
-            mark_h,
-        )
-        links = self._links(idx, mark, hits.points, mark_xy)
+        mark_xy = np.stack([rays.mark_x, rays.mark_y], axis=1)
+        links = self._links(idx, rays.mark, hits.points, mark_xy)
         return ClassifiedSweep(rays, lines, links, head_h, int(n_hits))
 
     def update(self, sweep: ClassifiedSweep) -> Window:
@@ -594,6 +648,10 @@ class VirtualLidar:
             sweep.links,
             sweep.head_h,
             float(cfg.hit_margin),
+            float(cfg.z_min),
+            float(cfg.z_max),
+            float(cfg.max_distance),
+            bool(cfg.shadows),
             LogOddsStep(p_.l_free, p_.l_occ, p_.l_min, p_.l_max, float(logit(p_.free_thresh))),
             out,
         )
