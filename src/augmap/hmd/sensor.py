@@ -60,6 +60,7 @@ from augmap.grid.occupancy import LogOddsParams, OccupancyLayer, logit
 from augmap.grid.spec import GridSpec, Window, embed
 from augmap.hmd.alignment import HmdAlignment
 from augmap.hmd.mesh import RayEngine, RayHits, estimate_floor_z
+from augmap.hmd.registration import MapMatch, match_to_map, mesh_slice_points
 from augmap.hmd.sweep import (
     LogOddsStep,
     SetLines,
@@ -863,3 +864,36 @@ class HmdMapper:
     def layer_int8(self) -> I8Array:
         """The layer as ROS int8 values."""
         return self.lidar.layer_int8()
+
+    def register_to_map(
+        self,
+        robot: npt.ArrayLike,
+        scan_band: tuple[float, float] = (0.1, 0.4),
+        stamp: float | None = None,
+    ) -> MapMatch:
+        """Match the latest mesh's slice in ``scan_band`` (heights above the floor, where the
+        robot's LiDAR scans) against the robot map (int8 on this mapper's spec) near the current
+        alignment; an accepted match is fused into the alignment (which may refuse it as
+        inconsistent: then the result says so). See :mod:`augmap.hmd.registration`.
+
+        Raises :class:`~augmap.errors.StateError` unless tracking with a mesh.
+        """
+        a = self.alignment.require_tracking()
+        if not self.engines:
+            raise StateError("no headset mesh yet: give one before registering it")
+        est = self.alignment.estimate()
+        if est is None:  # a manual alignment: trust it to a few centimetres and a degree
+            x, y, yaw, cov = a.x, a.y, a.yaw, np.diag([0.05**2, 0.05**2, math.radians(1.0) ** 2])
+        else:
+            x, y, yaw, cov = est
+        mesh = self.engines[-1].mesh
+        floor = self.lidar.floor_for(mesh)
+        pts = mesh_slice_points(mesh, scan_band, floor, self.spec.resolution / 2)
+        m = match_to_map(pts, robot, self.spec, (x, y, yaw), cov)
+        if not m.accepted:
+            return m
+        try:
+            self.alignment.measure(m.x, m.y, m.yaw, m.cov, "map", stamp=stamp)
+        except InputError as e:
+            return replace(m, accepted=False, reason=str(e))
+        return m

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from augmap.errors import InputError
 from augmap.geometry import Pose2, pose2_to_pose3
 from augmap.grid.spec import GridSpec
 from augmap.sim.agents import DiffDriveRobot, PathFollower, Polyline, Wearer
@@ -78,7 +79,10 @@ class MappingConfig:
     hmd_cone_deg: float = 100.0
     hmd_frame: tuple[float, float, float, float] = (7.9, 0.5, 1.6, 2.4)
     marker_on_robot: tuple[float, float, float] = (-0.15, 0.0, 0.45)
-    marker_noise: tuple[float, float] = (0.01, 0.5)  # metres, degrees
+    marker_noise: tuple[float, float] = (0.01, 0.5)  # metres, degrees, at 1 m (grows with d)
+    marker_period: float = 1.0  # the wearer's headset reports the marker at most this often
+    marker_range: float = 3.0  # and only within this distance, facing it, in view
+    register_period: float = 10.0  # match the headset's mesh against the robot map
     band: tuple[float, float] = (0.05, 1.3)
     detector: DetectorNoise = field(default_factory=DetectorNoise)
     slam: Any = None  # an augmap.slam.config.SlamConfig; None: the SLAM's defaults
@@ -114,6 +118,8 @@ class MappingResult:
     steps: int
     frames: list[RgbdFrame]
     labels: Labels
+    #: marker sightings fused / rejected and mesh-to-map matches accepted / refused
+    alignment_counts: dict[str, int] = field(default_factory=dict)
 
 
 def free_iou(data: I8Array, truth: GroundTruth) -> float:
@@ -323,12 +329,10 @@ def run_mapping(
         nx, ny, math.radians(float(rng.normal(0.0, noise_deg))), 0.0, nz
     )
     align.from_marker(sighting, start, stamp=0.0)  # the SLAM pose at t = 0
-    T_map_hmd = align.transform()
-    err = T_map_hmd @ T_hmd_world  # identity when the alignment is perfect
-    align_err = (
-        float(math.hypot(err[0, 3], err[1, 3])),
-        float(abs(math.degrees(math.atan2(err[1, 0], err[0, 0])))),
-    )
+    next_marker = cfg.marker_period
+    marker_rng = np.random.default_rng(seed + 5)  # the other sensors' noise stays as it was
+    next_register = cfg.register_period
+    marker_counts = {"sightings": 1, "rejected": 0, "map_matches": 0, "map_refused": 0}
     session = (session_factory or (lambda s: make_session(world, s)))(spec)
     n_edits = 0
     pending = sorted(world.edits, key=lambda e: float(e.get("time", 0.0)))
@@ -383,6 +387,16 @@ def run_mapping(
                     engine_version = mesh_sensor.version
             if hmd.engines:
                 hmd.observe(head_hmd, stamp=t)
+            # the wearer sees the marker on the robot now and then: the alignment fuses it
+            if t >= next_marker:
+                next_marker += cfg.marker_period
+                seen = marker_sighting(scene, head, robot.pose, T_robot_marker, cfg, marker_rng)
+                if seen is not None:
+                    marker_counts["sightings"] += 1
+                    try:
+                        align.from_marker(T_hmd_world @ seen[0], est, stamp=t, marker_sigma=seen[1])
+                    except InputError:
+                        marker_counts["rejected"] += 1
         # -- the wearer's edits
         while pending and float(pending[0].get("time", 0.0)) <= t:
             e = dict(pending.pop(0))
@@ -403,6 +417,10 @@ def run_mapping(
         # -- compare with the ground truth
         if t >= next_eval:
             next_eval += cfg.eval_period
+            if hmd.engines and t >= next_register:
+                next_register += cfg.register_period
+                match = hmd.register_to_map(session.layer("robot"), stamp=t)
+                marker_counts["map_matches" if match.accepted else "map_refused"] += 1
             _push(session, mapper, spec, hmd, fusion, est, wearer.head_pose(t))
             r_iou = free_iou(merged(session.layer("robot"), policy="robot_only"), truth)
             c_iou = free_iou(session.layer("augmented"), truth)
@@ -418,6 +436,11 @@ def run_mapping(
                 f"objects {len(fusion.objects())}",
             )
     _push(session, mapper, spec, hmd, fusion, est, wearer.head_pose(t))
+    err = align.transform() @ T_hmd_world  # identity when the alignment is perfect
+    align_err = (
+        float(math.hypot(err[0, 3], err[1, 3])),
+        float(abs(math.degrees(math.atan2(err[1, 0], err[0, 0])))),
+    )
     return MappingResult(
         spec,
         truth,
@@ -445,6 +468,7 @@ def run_mapping(
         steps,
         frames,
         labels,
+        marker_counts,
     )
 
 
@@ -459,10 +483,47 @@ def _push(
 ) -> None:
     """Send the current robot map, HMD layer, objects and poses to the session."""
     session.set_robot_map(slam_layer(mapper, spec))
+    hmd.sync()  # re-projected if the alignment was refined
     session.set_hmd_layer(hmd.layer_int8())
     session.set_objects(object_footprints(fusion))
     session.set_robot_pose(est)
     session.set_hmd_pose(head)
+
+
+def marker_sighting(
+    scene: Scene,
+    head: npt.NDArray[np.float64],
+    robot: Pose2,
+    marker_on_robot: npt.NDArray[np.float64],
+    cfg: MappingConfig,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.float64], tuple[float, float]] | None:
+    """The marker's pose in the world as the headset measures it (with noise), and the noise
+    (m, rad), when the wearer can see it: within ``marker_range``, inside the headset camera's
+    view, the marker's face turned to the head (within 60 degrees), nothing in between. The
+    noise grows with the distance (``marker_noise`` at 1 m)."""
+    marker = pose2_to_pose3(robot) @ marker_on_robot
+    v = marker[:3, 3] - head[:3, 3]
+    d = float(np.linalg.norm(v))
+    if not (0.2 < d <= cfg.marker_range):
+        return None
+    u = v / d
+    view = head[:3, :3].T @ u  # in the head frame: x forward, y left, z up
+    h_half = math.radians(cfg.hmd_mesh.hfov_deg) / 2
+    v_half = math.radians(cfg.hmd_mesh.vfov_deg) / 2
+    if view[0] <= 0 or abs(math.atan2(view[1], view[0])) > h_half:
+        return None
+    if abs(math.atan2(view[2], view[0])) > v_half:
+        return None
+    if float(marker[:3, 0] @ -u) < math.cos(math.radians(60.0)):  # the face x axis, seen
+        return None
+    dist, _ = scene.caster.cast(head[:3, 3][None, :].copy(), u[None, :].copy())
+    if float(dist[0]) < d - 0.05:
+        return None
+    sxy = cfg.marker_noise[0] * max(1.0, d)
+    syaw = math.radians(cfg.marker_noise[1]) * max(1.0, d)
+    nx, ny, nz = (float(x) for x in rng.normal(0.0, sxy, 3))
+    return marker @ head_pose(nx, ny, float(rng.normal(0.0, syaw)), 0.0, nz), (sxy, syaw)
 
 
 def _fusion_params(cfg: MappingConfig, model: str) -> Any:
