@@ -10,6 +10,7 @@ grids (hypothesis).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from augmap.grid.spec import GridSpec
-from augmap.hmd.mesh import make_engine
+from augmap.hmd.mesh import RayHits, make_engine
 from augmap.hmd.sensor import HmdSensorConfig, VirtualLidar, check_vertical_transform, head_heading
 
 from .conftest import box, open_box, room, shelf
@@ -100,30 +101,17 @@ def interval_where(c0: float, c1: float, lo: float, hi: float) -> tuple[float, f
     return (lo, min(hi, r)) if c1 > 0 else (max(lo, r), hi)
 
 
-def reference_sweep(
-    lidar: VirtualLidar, head_pose: np.ndarray, frame_to_map: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(log-odds, span_lo, span_hi) after one sweep into copies of the lidar's state."""
-    cfg = lidar.config
-    spec = lidar.spec
-    hgt, wid = spec.shape
-    t = check_vertical_transform(frame_to_map)
-    p, d, idx = lidar.rays(head_pose)
-    hits = ENGINE.intersect(p, d)
-    n_pitch = len(cfg.pitches())
-    pitch = cfg.pitches()[idx % n_pitch]
-    sets = idx // n_pitch
-    head_h = p[2] - cfg.floor_z
-    tri = np.asarray(MESH.vertices)[np.asarray(MESH.faces)]
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-
-    def to_cells(xy: np.ndarray) -> np.ndarray:
-        m = (t[:2, :2] @ np.asarray(xy, float).reshape(-1, 2).T).T + t[:2, 3]
-        return spec.world_to_grid(m)
-
-    o = to_cells(p[:2])[0]
-    # -- per ray: stretch, mark, shadow, back face
+def _reference_rays(
+    cfg: HmdSensorConfig,
+    p: np.ndarray,
+    d: np.ndarray,
+    hits: RayHits,
+    pitch: np.ndarray,
+    sets: np.ndarray,
+    head_h: float,
+    normals: np.ndarray,
+) -> list[dict]:
+    """Per ray: stretch, mark, shadow, back face, and where its surface may begin."""
     rays = []
     for i in range(len(d)):
         tan = math.tan(pitch[i])
@@ -161,7 +149,16 @@ def reference_sweep(
             e = lam * math.cos(pitch[nb])
             if lam > 0 and e < r["s"] - 1e-3 and rays[nb]["s"] >= e - 1e-3:
                 r["edge"] = min(r["edge"], e)
-    # -- marks: hit cells and links between neighbouring in-band hits
+    return rays
+
+
+def _reference_marks(
+    lidar: VirtualLidar, rays: list[dict], hits: RayHits, idx: np.ndarray, to_cells: Callable
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(marked, span_lo, span_hi): hit cells and links between neighbouring in-band hits."""
+    cfg = lidar.config
+    hgt, wid = lidar.spec.shape
+    n_pitch = len(cfg.pitches())
     marked = np.zeros((hgt, wid), bool)
     span_lo = lidar.span_lo.copy()
     span_hi = lidar.span_hi.copy()
@@ -177,89 +174,135 @@ def reference_sweep(
                 span_hi[cy, cx] = np.fmax(span_hi[cy, cx], r["hz"])
     n_sets = len(cfg.yaws())
     wrap = cfg.yaws()[-1] + cfg.yaw_step - cfg.yaws()[0] >= 2 * math.pi - 1e-9
-    if cfg.link_distance > 0:
-        for ray_id, (i, g) in cell_of.items():
-            k, j = divmod(int(ray_id), n_pitch)
-            nbs = [k * n_pitch + j + 1] if j + 1 < n_pitch else []
-            if k + 1 < n_sets or wrap:
-                nbs.append(((k + 1) % n_sets) * n_pitch + j)
-            for nb in nbs:
-                if nb not in cell_of:
-                    continue
-                i2, g2 = cell_of[nb]
-                same = (np.floor(g) == np.floor(g2)).all()
-                near = np.linalg.norm(hits.points[i] - hits.points[i2]) <= cfg.link_distance
-                if near and not same:
-                    marked |= segment_cells(g, g2, wid, hgt)
+    if cfg.link_distance <= 0:
+        return marked, span_lo, span_hi
+    for ray_id, (i, g) in cell_of.items():
+        k, j = divmod(int(ray_id), n_pitch)
+        nbs = [k * n_pitch + j + 1] if j + 1 < n_pitch else []
+        if k + 1 < n_sets or wrap:
+            nbs.append(((k + 1) % n_sets) * n_pitch + j)
+        for nb in nbs:
+            if nb not in cell_of:
+                continue
+            i2, g2 = cell_of[nb]
+            same = (np.floor(g) == np.floor(g2)).all()
+            near = np.linalg.norm(hits.points[i] - hits.points[i2]) <= cfg.link_distance
+            if near and not same:
+                marked |= segment_cells(g, g2, wid, hgt)
+    return marked, span_lo, span_hi
+
+
+def _reference_shadows(cfg: HmdSensorConfig, rs: list[dict], head_h: float) -> list[tuple]:
+    """The stretches of one set that none of its rays clears."""
+    shadows = [r["sh"] for r in rs if r["sh"][0] < r["sh"][1]]
+    shadows += [
+        (r["edge"], min(r["s"], cfg.max_distance))
+        for r in rs
+        if r["edge"] < min(r["s"], cfg.max_distance)
+    ]
+    # under the lowest ray and over the highest one the band is not looked at
+    low, top = rs[0], rs[-1]
+    shadows.append(
+        interval_where(cfg.z_min - head_h, -low["tan"], 0.0, min(low["s"], cfg.max_distance))
+    )
+    shadows.append(
+        interval_where(head_h - cfg.z_max, top["tan"], 0.0, min(top["s"], cfg.max_distance))
+    )
+    for n, r in enumerate(rs):  # a back face: from the farthest front face below, before it
+        if r["back"]:
+            before = [
+                q["s"]
+                for q in rs[:n]
+                if not q["back"] and q["hz"] >= cfg.z_min and q["s"] < r["s"] - 1e-3
+            ]
+            entry = max([0.0, *before])
+            if entry < min(r["s"], cfg.max_distance):
+                shadows.append((entry, min(r["s"], cfg.max_distance)))
+    return shadows
+
+
+def _reference_pieces(cfg: HmdSensorConfig, r: dict, zones: list[list[float]]) -> list[tuple]:
+    """A ray's clearing pieces: its stretch less the zones of the hits it flies past."""
+    pieces = [(r["a"], r["b"])]
+    for z in zones:
+        past = [s for s in z if s < r["b"] - 1e-3]  # hits this ray flies past
+        if past:
+            lo, hi = past[0] - cfg.hit_margin, past[-1] + cfg.hit_margin
+            pieces = [
+                q for a, b in pieces for q in ((a, min(b, lo)), (max(a, hi), b)) if q[0] < q[1]
+            ]
+    return pieces
+
+
+def _reference_clear_set(
+    lidar: VirtualLidar, rs: list[dict], head_h: float, s_in: np.ndarray, s_out: np.ndarray
+) -> np.ndarray:
+    """The cells one set of rays clears."""
+    cfg = lidar.config
+    shape = lidar.spec.shape
+    hit_s = sorted(r["s"] for r in rs if r["mark"]) if cfg.hit_margin > 0 else []
+    zones: list[list[float]] = []
+    for s in hit_s:  # hits closer than 2 margins (+1 mm) share a zone
+        if zones and s - cfg.hit_margin <= zones[-1][-1] + cfg.hit_margin + 1e-3:
+            zones[-1].append(s)
+        else:
+            zones.append([s])
+    shaded = np.zeros(shape, bool)
+    for q0, q1 in _reference_shadows(cfg, rs, head_h):
+        shaded |= (q0 < s_out) & (q1 > s_in)
+    crossed = np.zeros(shape, bool)
+    in_span = np.zeros(shape, bool)
+    for r in rs:
+        if r["a"] > r["b"]:
+            continue
+        for a, b in _reference_pieces(cfg, r, zones):
+            crossed |= np.maximum(a, s_in) < np.minimum(b, s_out)
+            u0, u1 = np.maximum(a, s_in), np.minimum(b, s_out)
+            h0, h1 = head_h + u0 * r["tan"], head_h + u1 * r["tan"]
+            with np.errstate(invalid="ignore"):
+                meets = (np.maximum(h0, h1) >= lidar.span_lo) & (
+                    np.minimum(h0, h1) <= lidar.span_hi
+                )
+            in_span |= (u0 <= u1) & meets
+    no_span = np.isnan(lidar.span_lo)
+    return np.asarray(crossed & ~shaded & (no_span | in_span))
+
+
+def reference_sweep(
+    lidar: VirtualLidar, head_pose: np.ndarray, frame_to_map: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(log-odds, span_lo, span_hi) after one sweep into copies of the lidar's state."""
+    cfg = lidar.config
+    spec = lidar.spec
+    hgt, wid = spec.shape
+    t = check_vertical_transform(frame_to_map)
+    p, d, idx = lidar.rays(head_pose)
+    hits = ENGINE.intersect(p, d)
+    n_pitch = len(cfg.pitches())
+    pitch = cfg.pitches()[idx % n_pitch]
+    sets = idx // n_pitch
+    head_h = p[2] - cfg.floor_z
+    tri = np.asarray(MESH.vertices)[np.asarray(MESH.faces)]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+
+    def to_cells(xy: np.ndarray) -> np.ndarray:
+        m = (t[:2, :2] @ np.asarray(xy, float).reshape(-1, 2).T).T + t[:2, 3]
+        return spec.world_to_grid(m)
+
+    o = to_cells(p[:2])[0]
+    rays = _reference_rays(cfg, p, d, hits, pitch, sets, head_h, normals)
+    marked, span_lo, span_hi = _reference_marks(lidar, rays, hits, idx, to_cells)
     # -- clearing, set by set
     cleared = np.zeros((hgt, wid), bool)
     heading = head_heading(head_pose)[2] + math.atan2(t[1, 0], t[0, 0]) - spec.origin[2]
     for k in sorted(set(sets.tolist())):
-        rs = [r for r in rays if r["set"] == k]
         yaw = heading + cfg.yaws()[k]
         ux, uy = math.cos(yaw) / spec.resolution, math.sin(yaw) / spec.resolution
         s_in, s_out = cell_spans(o[0], o[1], ux, uy, wid, hgt)
-        hit_s = sorted(r["s"] for r in rs if r["mark"]) if cfg.hit_margin > 0 else []
-        zones: list[list[float]] = []
-        for s in hit_s:  # hits closer than 2 margins (+1 mm) share a zone
-            if zones and s - cfg.hit_margin <= zones[-1][-1] + cfg.hit_margin + 1e-3:
-                zones[-1].append(s)
-            else:
-                zones.append([s])
-        shadows = [r["sh"] for r in rs if r["sh"][0] < r["sh"][1]]
-        shadows += [
-            (r["edge"], min(r["s"], cfg.max_distance))
-            for r in rs
-            if r["edge"] < min(r["s"], cfg.max_distance)
-        ]
-        # under the lowest ray and over the highest one the band is not looked at
-        low, top = rs[0], rs[-1]
-        shadows.append(
-            interval_where(cfg.z_min - head_h, -low["tan"], 0.0, min(low["s"], cfg.max_distance))
+        cleared |= _reference_clear_set(
+            lidar, [r for r in rays if r["set"] == k], head_h, s_in, s_out
         )
-        shadows.append(
-            interval_where(head_h - cfg.z_max, top["tan"], 0.0, min(top["s"], cfg.max_distance))
-        )
-        for n, r in enumerate(rs):  # a back face: from the farthest front face below, before it
-            if r["back"]:
-                before = [
-                    q["s"]
-                    for q in rs[:n]
-                    if not q["back"] and q["hz"] >= cfg.z_min and q["s"] < r["s"] - 1e-3
-                ]
-                entry = max([0.0, *before])
-                if entry < min(r["s"], cfg.max_distance):
-                    shadows.append((entry, min(r["s"], cfg.max_distance)))
-        shaded = np.zeros((hgt, wid), bool)
-        for q0, q1 in shadows:
-            shaded |= (q0 < s_out) & (q1 > s_in)
-        crossed = np.zeros((hgt, wid), bool)
-        in_span = np.zeros((hgt, wid), bool)
-        for r in rs:
-            if r["a"] > r["b"]:
-                continue
-            pieces = [(r["a"], r["b"])]
-            for z in zones:
-                past = [s for s in z if s < r["b"] - 1e-3]  # hits this ray flies past
-                if past:
-                    lo, hi = past[0] - cfg.hit_margin, past[-1] + cfg.hit_margin
-                    pieces = [
-                        q
-                        for a, b in pieces
-                        for q in ((a, min(b, lo)), (max(a, hi), b))
-                        if q[0] < q[1]
-                    ]
-            for a, b in pieces:
-                crossed |= np.maximum(a, s_in) < np.minimum(b, s_out)
-                u0, u1 = np.maximum(a, s_in), np.minimum(b, s_out)
-                h0, h1 = head_h + u0 * r["tan"], head_h + u1 * r["tan"]
-                with np.errstate(invalid="ignore"):
-                    meets = (np.maximum(h0, h1) >= lidar.span_lo) & (
-                        np.minimum(h0, h1) <= lidar.span_hi
-                    )
-                in_span |= (u0 <= u1) & meets
-        no_span = np.isnan(lidar.span_lo)
-        cleared |= crossed & ~shaded & (no_span | in_span)
     # -- one log-odds step per cell
     par = cfg.params
     lo = lidar.layer.logodds.astype(np.float64)

@@ -38,8 +38,7 @@ from scipy import ndimage
 
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec
-
-FloatArray = npt.NDArray[np.float64]
+from augmap.typing import FloatArray
 
 
 def mesh_slice_points(
