@@ -782,6 +782,9 @@ class HmdMapper:
         self.engines: list[RayEngine] = [] if engine is None else [engine]
         self.observations: list[HmdObservation] = []
         self._used: dict[int, int] = {}  # epoch -> alignment version the layer was built with
+        #: per observation (index): a 4x4 map-frame correction applied on top of its epoch's
+        #: alignment when the layer is rebuilt (sweeps riding the robot's pose graph)
+        self.corrections: dict[int, FloatArray] = {}
 
     @property
     def spec(self) -> GridSpec:
@@ -840,15 +843,27 @@ class HmdMapper:
             return Window(0, 0, 0, 0)
         return self.rebuild()
 
+    def correct(self, corrections: dict[int, FloatArray]) -> Window:
+        """Move recorded sweeps by map-frame corrections (observation index -> 4x4, replacing
+        earlier ones) and rebuild; the window that changed."""
+        n = len(self.observations)
+        for k, m in corrections.items():
+            if not 0 <= int(k) < n:
+                raise InputError(f"correction for sweep {k}: there are {n} sweeps")
+            self.corrections[int(k)] = check_vertical_transform(m)
+        return self.rebuild()
+
     def rebuild(self) -> Window:
         """Replay every recorded sweep with its epoch's current alignment."""
         before = self.lidar.layer.logodds.copy()
         self.lidar.reset()
         eps = self.alignment.epochs
-        for obs in self.observations:
-            self.lidar.observe(
-                self.engines[obs.engine], obs.matrix(), frame_to_map=eps[obs.epoch].matrix()
-            )
+        for k, obs in enumerate(self.observations):
+            to_map = eps[obs.epoch].matrix()
+            fix = self.corrections.get(k)
+            if fix is not None:
+                to_map = fix @ to_map
+            self.lidar.observe(self.engines[obs.engine], obs.matrix(), frame_to_map=to_map)
         self._used = {e: eps[e].version for e in {o.epoch for o in self.observations}}
         diff = np.argwhere(before != self.lidar.layer.logodds)
         if len(diff) == 0:

@@ -10,6 +10,14 @@ geometry the human drew stays in the edit log as it was accepted; the anchored g
 the session paints. An edit made where no node saw anything (open space far from every scan) is
 pinned in the map frame, as before.
 
+Headset sweeps ride the graph the same way (:class:`SweepAnchors`): each sweep the headset layer
+records is anchored by two points, the wearer's head and a point ahead along the heading, to the
+nodes whose scans saw the place the wearer stood. When the graph moves those nodes, the sweep's
+rigid planar motion (the one taking the old two-point figure onto the new) becomes a correction
+of that sweep's headset-to-map transform, and the headset layer is rebuilt from its recorded
+sweeps (:meth:`augmap.hmd.sensor.HmdMapper.correct`): what the wearer mapped near a wall moves
+with the wall.
+
 Edits are moved as wholes of their own kind: point lists (cells, strokes, polygons) point by point,
 lines by their ends, circles by their centre, axis-aligned rectangles become polygons of their
 moved corners.
@@ -18,6 +26,7 @@ moved corners.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -25,6 +34,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from augmap.edits.ops import (
+    Action,
     CellsEdit,
     CircleEdit,
     Edit,
@@ -184,3 +194,73 @@ __all__ = [
     "point_segment_distance",
     "with_points",
 ]
+
+
+def planar_motion(
+    a0: tuple[float, float],
+    b0: tuple[float, float],
+    a1: tuple[float, float],
+    b1: tuple[float, float],
+) -> FloatArray:
+    """The 4x4 rigid motion in the plane (rotation about z, translation) that takes the figure
+    a0-b0 to a1-b1: a0 onto a1, the direction a0->b0 onto a1->b1."""
+    th = math.atan2(b1[1] - a1[1], b1[0] - a1[0]) - math.atan2(b0[1] - a0[1], b0[0] - a0[0])
+    c, s = math.cos(th), math.sin(th)
+    m = np.eye(4)
+    m[:2, :2] = ((c, -s), (s, c))
+    m[0, 3] = a1[0] - (c * a0[0] - s * a0[1])
+    m[1, 3] = a1[1] - (s * a0[0] + c * a0[1])
+    return m
+
+
+class SweepAnchors:
+    """Headset sweeps riding the pose graph (see the module doc).
+
+    Args:
+        k, radius, tolerance: as :class:`AnchorSet` (radius around the wearer's position).
+        lever: the distance (m) of the second anchored point ahead of the head.
+    """
+
+    def __init__(
+        self, k: int = 4, radius: float = 3.0, tolerance: float = 0.025, lever: float = 1.5
+    ) -> None:
+        self.anchors = AnchorSet(k, radius, tolerance)
+        self.lever = float(lever)
+        self.seen = 0  # sweeps of the mapper looked at so far
+
+    def new_sweeps(self, mapper: Any) -> list[tuple[int, FloatArray]]:
+        """The sweeps ``mapper`` (an :class:`~augmap.hmd.sensor.HmdMapper`) recorded since the
+        last call: index and the 4x4 head pose in the map frame where the sweep is placed.
+        Call it where the mapper is changed (the session thread)."""
+        if mapper is None:
+            return []
+        eps = mapper.alignment.epochs
+        out = []
+        for k in range(self.seen, len(mapper.observations)):
+            o = mapper.observations[k]
+            m = eps[o.epoch].matrix() @ o.matrix()
+            fix = mapper.corrections.get(k)
+            out.append((k, m if fix is None else fix @ m))
+        self.seen = len(mapper.observations)
+        return out
+
+    def anchor(self, sweeps: Sequence[tuple[int, FloatArray]], source: NodeSource) -> int:
+        """Anchor sweeps (index, map-frame head pose); returns how many found nodes."""
+        n = 0
+        for k, m in sweeps:
+            h = (float(m[0, 3]), float(m[1, 3]))
+            fx, fy = float(m[0, 0]), float(m[1, 0])
+            yaw = math.atan2(fy, fx) if math.hypot(fx, fy) > 1e-6 else 0.0
+            q = (h[0] + self.lever * math.cos(yaw), h[1] + self.lever * math.sin(yaw))
+            fig = LineEdit(action=Action.OCCUPY, start=h, end=q)
+            n += self.anchors.anchor(int(k), fig, source) is not None
+        return n
+
+    def moved(self, source: NodeSource) -> dict[int, FloatArray]:
+        """Sweeps whose anchors moved beyond the tolerance: index -> map-frame correction."""
+        out: dict[int, FloatArray] = {}
+        for k, e in self.anchors.moved(source).items():
+            a = self.anchors.anchors[k].edit
+            assert isinstance(a, LineEdit) and isinstance(e, LineEdit)
+            out[k] = planar_motion(a.start, a.end, e.start, e.end)
+        return out

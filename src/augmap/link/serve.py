@@ -153,6 +153,8 @@ class _LinkApp:
             call=session_caller(self.app, loop),
         )
         self.link.scan_listeners = self.scan_listeners
+        server = getattr(self.state, "server", None)  # the HTTP server's state: its headset
+        self.link.hmd = getattr(server, "hmd", None)
         await loop.run_in_executor(None, self.link.start)
         where = "zenoh" if self.opts.zenoh else f"rosbridge client {self.opts.rosbridge_client}"
         print(

@@ -38,10 +38,11 @@ from augmap.errors import InputError
 from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec, Window
 from augmap.link import msgs
-from augmap.link.anchors import AnchorSet
+from augmap.link.anchors import AnchorSet, SweepAnchors
 from augmap.link.ingest import Frames, ScanIngest
 from augmap.link.live import LiveSlam, MapUpdate
 from augmap.slam.config import SlamConfig
+from augmap.typing import FloatArray
 
 
 class LinkPublisher(Protocol):
@@ -157,6 +158,10 @@ class RobotLink:
         self._lock = threading.Lock()
         self.anchors = AnchorSet()
         self._seen_edits: set[int] = set()
+        #: the server's headset (``.mapper``, an :class:`augmap.hmd.sensor.HmdMapper`): its
+        #: sweeps ride the pose graph as the edits do (set before ``start``; None: no headset)
+        self.hmd: Any = None
+        self.sweeps = SweepAnchors()
         if self.slam is not None:
             self.slam.on_render.append(self._place_anchored)
         self._grids: list[_Grid] = []
@@ -297,13 +302,32 @@ class RobotLink:
                 except TypeError:  # an edit kind without geometry: stays where it is
                     self.anchors.pinned.add(r.id)
 
+    def _anchor_new_sweeps(self) -> None:
+        """Anchor the headset sweeps recorded since the last look (see SweepAnchors)."""
+        assert self.slam is not None
+        new = self.call(self.sweeps.new_sweeps, getattr(self.hmd, "mapper", None))
+        if new:
+            with self.slam.lock:
+                self.sweeps.anchor(new, self.slam.mapper)
+
+    def _correct_sweeps(self, corrections: dict[int, FloatArray]) -> None:
+        """(session thread) Re-place moved sweeps and give the session the rebuilt layer."""
+        mapper = self.hmd.mapper
+        if not mapper.correct(corrections).empty:
+            self.session.set_hmd_layer(mapper.layer_int8())
+
     def _place_anchored(self, slam: LiveSlam) -> None:
-        """After a render (SLAM thread): move anchored edits with their optimised nodes."""
+        """After a render (SLAM thread): move anchored edits and headset sweeps with their
+        optimised nodes."""
         with slam.lock:
             moved = self.anchors.moved(slam.mapper)
+            swept = self.sweeps.moved(slam.mapper) if self.hmd is not None else {}
         if moved:
             self.call(self.session.place_edits, moved)
             self.counts["edits_moved"] = self.counts.get("edits_moved", 0) + len(moved)
+        if swept:
+            self.call(self._correct_sweeps, swept)
+            self.counts["hmd_sweeps_moved"] = self.counts.get("hmd_sweeps_moved", 0) + len(swept)
 
     def _robot_pose_from_tf(self) -> None:
         """Robot's own SLAM: map -> base_link from TF at the newest common stamp."""
@@ -342,6 +366,8 @@ class RobotLink:
                     self._robot_pose_from_tf()
                 if self.slam is not None:
                     self._anchor_new_edits()
+                    if self.hmd is not None:
+                        self._anchor_new_sweeps()
                 self.flush()
             except Exception as e:  # never let a publish error end the link
                 self._error(f"output: {e}")

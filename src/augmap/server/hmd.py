@@ -180,6 +180,7 @@ class HmdBridge:
             self.mapper = HmdMapper(spec, old.engines[0], self.alignment, self.config)
             self.mapper.engines = list(old.engines)
             self.mapper.observations = list(old.observations)
+            self.mapper.corrections = dict(old.corrections)
             self.mapper.rebuild()
         head_hmd = pose3_inverse(self.alignment.transform()) @ head_map
         win = self.mapper.observe(head_hmd)
