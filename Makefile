@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test demo bench lint clean
+.PHONY: install test demo bench lint clean measured
 
 install: $(STAMP)
 
@@ -28,5 +28,16 @@ demo: install
 bench: install
 	@set -e; for f in bench/*.py; do echo "== $$f" >&2; $(BIN)/python $$f; done
 
+# re-measure the README's table: every figure from bench/ and the demo (seeds 0-4) on this machine
+MEASURE_BENCH := slam hmd merge astar semantic viewer link
+measured: install
+	@mkdir -p bench-out
+	@set -e; for f in $(MEASURE_BENCH); do echo "== bench/$$f.py" >&2; \
+		$(BIN)/python bench/$$f.py > bench-out/$$f.jsonl; done
+	@set -e; for s in 0 1 2 3 4; do $(BIN)/augmap demo --seed $$s --out bench-out/demo-$$s; done
+	$(BIN)/python scripts/measured.py collect --bench-out bench-out \
+		$(foreach s,0 1 2 3 4,--demo bench-out/demo-$(s))
+	$(BIN)/python scripts/measured.py render --write
+
 clean:
-	rm -rf $(VENV) demo-out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) demo-out bench-out .pytest_cache .mypy_cache .ruff_cache

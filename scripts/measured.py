@@ -65,36 +65,56 @@ def _bench(doc: Doc, name: str) -> Doc | None:
 
 def _slam_row(log: str, label: str) -> Callable[[Doc], tuple[str, str, str] | None]:
     def row(doc: Doc) -> tuple[str, str, str] | None:
-        b = _bench(doc, f"slam.{log}")
+        b = _bench(doc, f"slam.{log}.trans_mean")
         if b is None:
             return None
         value = f"{_num(b.get('value'), 3)} m"
-        if b.get("rot_mean_deg") is not None:
-            value += f", {_num(b['rot_mean_deg'], 2)}°"
+        if b.get("rot_mean") is not None:
+            value += f", {_num(b['rot_mean'], 2)}°"
         if b.get("realtime_factor") is not None:
             value += f", {_num(b['realtime_factor'], 3)}x real time"
-        peer = b.get("peer") or ""
-        if b.get("peer_value") is not None:
-            peer = f"{peer} {_num(b['peer_value'], 3)} m"
-        return label, value, peer
+        peers = b.get("peers") or {}
+        parts = [
+            f"{name.replace('_', ' ')} {_num(p.get('trans_mean'), 3)} m"
+            for name, p in peers.items()
+            if isinstance(p, dict) and p.get("trans_mean") is not None
+        ]
+        return label, value, ", ".join(parts)
 
     return row
 
 
-def _line_row(name: str, label: str) -> Callable[[Doc], tuple[str, str, str] | None]:
+def _line_row(
+    name: str, label: str, unit: str | None = None
+) -> Callable[[Doc], tuple[str, str, str] | None]:
     def row(doc: Doc) -> tuple[str, str, str] | None:
         b = _bench(doc, name)
-        if b is None:
+        if b is None or b.get("value") is None:
             return None
-        value = f"{_num(b.get('value'))} {b.get('unit', '')}".strip()
+        u = unit if unit is not None else str(b.get("unit", ""))
+        value = f"{_num(b.get('value'))} {u}".strip()
+        load = b.get("load_avg")
+        if isinstance(load, list) and load:
+            value += f" (load {_num(load[0], 2)})"
         peer = str(b.get("peer") or "")
         if b.get("peer_value") is not None:
-            peer += f" {_num(b['peer_value'])} {b.get('unit', '')}".rstrip()
+            peer += f" {_num(b['peer_value'])} {u}".rstrip()
         if b.get("ratio") is not None:
             peer += f" (ratio {_num(b['ratio'])})"
         return label, value, peer.strip()
 
     return row
+
+
+def _latency_row(doc: Doc) -> tuple[str, str, str] | None:
+    b = _bench(doc, "link.latency")
+    if b is None:
+        return None
+    value = f"p50 {_num(b.get('p50'))} s, p99 {_num(b.get('p99'))} s"
+    load = b.get("load_avg")
+    if isinstance(load, list) and load:
+        value += f" (load {_num(load[0], 2)})"
+    return "live SLAM: a scan's arrival to the updated /map (10x replay)", value, "map period 1 s"
 
 
 def _demo_rows(doc: Doc) -> list[tuple[str, str, str]]:
@@ -134,7 +154,7 @@ def _demo_rows(doc: Doc) -> list[tuple[str, str, str]]:
 
     def patrol(m: Doc) -> str:
         nav = m.get("navigation", {})
-        enc = nav.get("encounters")
+        enc = nav.get("pedestrian_encounters", nav.get("encounters"))
         avoided = nav.get("encounters_avoided", nav.get("avoided"))
         text = f"{nav.get('reached_goal')}/{nav.get('trials')} reached, "
         text += f"{nav.get('collisions')} collisions"
@@ -151,11 +171,17 @@ ROWS: list[Callable[[Doc], tuple[str, str, str] | None]] = [
     _slam_row("aces", "SLAM, ACES relation error"),
     _slam_row("fr-clinic", "SLAM, Freiburg hospital (local relations)"),
     _slam_row("fr079", "SLAM, Freiburg building 079"),
-    _line_row("hmd.update_ms", "headset update, 360 x 90 rays"),
+    _line_row("link.replay.relation_error", "live SLAM over Zenoh, Intel bag at 10x"),
+    _latency_row,
+    _line_row("hmd_update_ms_embree", "headset update, 360 x 90 rays"),
+    _line_row("hmd_update_ms_cone60", "headset update, 60° cone"),
     _line_row("merge_full_4000", "full merge + inflation, 4000 x 4000"),
     _line_row("edit_1m2_latency", "1 m² edit, 4000 x 4000 session"),
-    _line_row("semantic.frame_ms", "semantic frame, 640 x 480"),
+    _line_row("astar_random1000_8conn", "A*, random 1000², 8-connected"),
+    _line_row("astar_random4000_8conn", "A*, random 4000², 8-connected"),
+    _line_row("semantic_frame_640x480_10_masks", "semantic frame, 640 x 480, 10 masks"),
     _line_row("foxglove.update_latency_4000", "map change -> Foxglove client, 4000 x 4000"),
+    _line_row("foxglove.update_latency_1000", "map change -> Foxglove client, 1000 x 1000"),
 ]
 
 
@@ -272,10 +298,11 @@ def collect(bench_out: Path, demos: list[Path]) -> int:
     for d in demos:
         m = json.loads((d / "metrics.json").read_text(encoding="utf-8"))
         demo[str(m.get("seed", _get(m, "config", "seed") or len(demo)))] = m
+    load = os.getloadavg()[0]
     doc = {
         "date": dt.date.today().isoformat(),
         "machine": f"{os.cpu_count()} cores, {platform.machine()}, "
-        f"Python {platform.python_version()}",
+        f"Python {platform.python_version()}, load average {load:.1f} when collected",
         "bench": bench,
         "demo": demo,
     }
@@ -293,7 +320,15 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--demo", type=Path, action="append", default=[])
     r = sub.add_parser("render", help="docs/measured.json -> README table and docs/measured.md")
     r.add_argument("--write", action="store_true")
+    for p in (c, r):
+        p.add_argument("--root", type=Path, default=ROOT, help="the project (default: this one)")
     a = ap.parse_args(argv)
+    global MEASURED, README, DETAIL
+    MEASURED, README, DETAIL = (
+        a.root / "docs" / "measured.json",
+        a.root / "README.md",
+        a.root / "docs" / "measured.md",
+    )
     if a.cmd == "collect":
         return collect(a.bench_out, a.demo)
     return render(a.write)

@@ -7,6 +7,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -131,3 +132,25 @@ def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
     with Session.open(tmp_path / "session.sqlite") as s:
         assert np.array_equal(s.layer("augmented"), res.mapping.session.layer("augmented"))
     assert math.isfinite(res.wall_time)
+    _check_run_mcap(tmp_path / "run.mcap", res)
+
+
+def _check_run_mcap(path: Path, res: Any) -> None:
+    """run.mcap decodes with its own schemas and holds the run: maps, scans, plans, people, log."""
+    from tests.viewer.test_record import read_mcap
+
+    topics = read_mcap(path)
+    spec = res.mapping.spec
+    _, grid = topics["/augmap/map"][-1]
+    assert grid.column_count == spec.width
+    assert len(grid.data) // (grid.cell_stride * grid.column_count) == spec.height
+    assert len(topics["/augmap/map"]) >= 2  # the map as it grows, not only at the end
+    scans = topics["/scan"]
+    assert len(scans) >= 10 and all(len(s.ranges) == len(scans[0][1].ranges) for _, s in scans)
+    t_end = (res.mapping.sim_time + res.patrol.sim_time) * 1e9
+    times = [t for _, msgs in topics.items() for t, _ in msgs]
+    assert min(times) >= 0 and max(times) <= t_end + 1e9  # simulated time, not wall time
+    ids = {e.id for _, sc in topics["/augmap/scene"] for e in sc.entities}
+    assert any(i.startswith("plan/") for i in ids), sorted(ids)[:20]  # the robot's plan
+    assert any(i.startswith("object/") for i in ids), sorted(ids)[:20]
+    assert "/augmap/metrics" in topics and "/tf" in topics

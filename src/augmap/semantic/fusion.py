@@ -1,5 +1,9 @@
 """Multi-view semantic fusion: each detected instance becomes one map object, fused over frames.
 
+(Over 800 lines on purpose: :class:`SemanticFusion` is one state machine, hypotheses,
+association, evidence and object life cycle over shared per-object grids, and splitting it would
+only pass those grids between modules.)
+
 Each frame's depth is projected into the map (:mod:`augmap.semantic.projection`) and the
 detections' masks label the points. Per frame:
 

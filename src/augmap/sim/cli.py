@@ -20,11 +20,16 @@ def register(app: typer.Typer) -> None:
         trials: Annotated[int, typer.Option(min=0, help="patrol trials (legs of the loop)")] = 20,
         out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-out"),
         quiet: Annotated[bool, typer.Option("--quiet", help="no progress display")] = False,
+        mcap: Annotated[
+            bool, typer.Option("--mcap/--no-mcap", help="write DIR/run.mcap (open in Foxglove)")
+        ] = True,
     ) -> None:
         """Run robot SLAM + headset + human edits + semantics + patrol in a simulated world.
 
         Writes DIR/report.html, DIR/metrics.json, the maps (nav2 YAML + PGM), PNG pictures,
-        DIR/objects.geojson, DIR/events.jsonl and DIR/session.sqlite.
+        DIR/objects.geojson, DIR/events.jsonl, DIR/session.sqlite and DIR/run.mcap (the whole
+        run for Foxglove: scans, poses, the maps as they grow, objects, edits, people, plans,
+        events).
         """
         import json
 
@@ -38,7 +43,7 @@ def register(app: typer.Typer) -> None:
         if not 0 <= seed < 2**63:
             raise InputError(f"--seed must be a whole number from 0 to 2^63 - 1, got {seed}")
         w = resolve_world(world)
-        cfg = DemoConfig(world=world, seed=seed, trials=trials, out=out)
+        cfg = DemoConfig(world=world, seed=seed, trials=trials, out=out, mcap=mcap)
         console = Console(stderr=True)
         if quiet:
             result = run_demo(w, cfg)

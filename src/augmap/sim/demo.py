@@ -29,6 +29,7 @@ import numpy.typing as npt
 
 from augmap.errors import AugmapError, InputError
 from augmap.grid.resample import rehome_layer
+from augmap.grid.spec import GridSpec
 from augmap.sim.mapping import (
     MappingConfig,
     MappingResult,
@@ -98,6 +99,7 @@ class DemoConfig:
     mapping: MappingConfig = field(default_factory=MappingConfig)
     patrol: PatrolConfig = field(default_factory=PatrolConfig)
     session_db: bool = True
+    mcap: bool = True  # write run.mcap (the whole run for Foxglove)
 
 
 @dataclass
@@ -270,6 +272,28 @@ def write_json(path: Path, doc: Any) -> Path:
     return path
 
 
+def _record_outcome(rec: Any, mres: MappingResult, pres: PatrolResult, metrics: Any) -> None:
+    """The run's events (at their own times) and final figures into its recording."""
+    t0 = mres.sim_time
+    for ev in pres.events:
+        what = " ".join(str(ev.get(k)) for k in ("kind", "class", "id") if ev.get(k) is not None)
+        rec(
+            "event",
+            t0 + float(ev.get("t", 0.0)),
+            (f"{what} at ({ev.get('x')}, {ev.get('y')})", "info"),
+        )
+    for c in pres.collision_log:
+        text = f"collision with {c['with']} at ({c['x']}, {c['y']}), trial {c['trial']}"
+        rec("event", t0 + float(c["t"]), (text, "error"))
+    for t, robot_iou, all_iou in mres.iou_timeline:
+        rec("metrics", float(t), {"map_iou.robot_only": robot_iou, "map_iou.all": all_iou})
+    ious = metrics.get("map_iou", {})
+    nav = metrics.get("navigation", {})
+    figures = {f"map_iou.{k}": v for k, v in ious.items() if isinstance(v, int | float)}
+    figures.update({f"navigation.{k}": nav[k] for k in ("reached_goal", "collisions") if k in nav})
+    rec("metrics", t0 + pres.sim_time, figures)
+
+
 def run_demo(
     world: World, cfg: DemoConfig, progress: Callable[[str, float, float, str], None] | None = None
 ) -> DemoResult:
@@ -304,32 +328,46 @@ def run_demo(
         if progress is not None:
             progress("mapping", min(t, est_total), est_total, msg)
 
-    mres = run_mapping(
-        world,
-        cfg.mapping,
-        cfg.seed,
-        map_prog,
-        lambda spec: make_session(
+    rec = None
+    if cfg.mcap:
+        from augmap.sim.runmcap import DemoRecording
+
+        rec = DemoRecording(out / "run.mcap")
+
+    def new_session(spec: GridSpec) -> Any:
+        session = make_session(
             world, spec, db if cfg.session_db else None, cfg.patrol.inflation_radius
-        ),
-    )
-    if progress is not None:
-        progress("mapping", est_total, est_total, f"mapped {mres.sim_time:.0f} s")
-    pcfg = PatrolConfig(**{**cfg.patrol.__dict__, "trials": cfg.trials})
-    patrol_total = pcfg.trials * 15.0
+        )
+        return rec.follow(session) if rec is not None else session
 
-    def patrol_prog(t: float, msg: str) -> None:
+    try:
+        mres = run_mapping(world, cfg.mapping, cfg.seed, map_prog, new_session, observe=rec)
         if progress is not None:
-            progress("patrol", min(t, patrol_total), patrol_total, msg)
+            progress("mapping", est_total, est_total, f"mapped {mres.sim_time:.0f} s")
+        pcfg = PatrolConfig(**{**cfg.patrol.__dict__, "trials": cfg.trials})
+        patrol_total = pcfg.trials * 15.0
 
-    pres = run_patrol(world, mres, mres.session, cfg.mapping, pcfg, cfg.seed, patrol_prog)
-    if progress is not None:
-        progress("patrol", patrol_total, patrol_total, "patrol done")
-    metrics, extra = compute_metrics(world, mres, pres, cfg)
+        def patrol_prog(t: float, msg: str) -> None:
+            if progress is not None:
+                progress("patrol", min(t, patrol_total), patrol_total, msg)
+
+        pres = run_patrol(
+            world, mres, mres.session, cfg.mapping, pcfg, cfg.seed, patrol_prog, observe=rec
+        )
+        if progress is not None:
+            progress("patrol", patrol_total, patrol_total, "patrol done")
+        metrics, extra = compute_metrics(world, mres, pres, cfg)
+        if rec is not None:
+            _record_outcome(rec, mres, pres, metrics)
+    finally:
+        if rec is not None:
+            rec.close()
     files = write_outputs(
         out, world, mres, pres, metrics, extra, seed=cfg.seed, iou_target=cfg.mapping.iou_target
     )
     files["metrics"] = write_json(out / "metrics.json", metrics)
+    if rec is not None:
+        files["mcap"] = rec.path
     mres.session.close()
     result = DemoResult(metrics, mres, pres, files, time.perf_counter() - wall0)
     nav = metrics["navigation"]

@@ -168,8 +168,14 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
     pcfg: PatrolConfig,
     seed: int = 0,
     progress: Callable[[float, str], None] | None = None,
+    observe: Callable[..., None] | None = None,
 ) -> PatrolResult:
-    """Run the patrol trials on the session's costmap (see the module docstring)."""
+    """Run the patrol trials on the session's costmap (see the module docstring).
+
+    ``observe(kind, t, payload)``, when given, is told at run time (mapping time plus patrol
+    time) the clock (``"tick"``), each laser scan (``"scan"``), the tracked people
+    (``"people"``) and each new plan (``"plan"``, its points), e.g. to record the run.
+    """
     from augmap.nav.astar import AStarConfig, NoPathError
     from augmap.nav.fuzzy import FuzzyController, bearing_to_angle
     from augmap.nav.replan import ReplanConfig, Replanner, obstacles_from_tracker
@@ -248,6 +254,8 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
         follower: PathFollower | None = None
         try:
             cur = replanner.set_goal((est.x, est.y), goal, t)
+            if observe is not None:
+                observe("plan", t_slam + t, cur.points)
             follower = PathFollower(
                 Polyline(cur.points), v_max=pcfg.speed, goal_tolerance=rcfg.goal_tolerance * 0.8
             )
@@ -263,6 +271,9 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
             crowd = Crowd.of_states(world.people, people_now, labels)
             # -- sense
             scan = lidar.scan(scene, robot.pose, crowd, rng=rng, stamp=t_slam + t)
+            if observe is not None:
+                observe("tick", t_slam + t)
+                observe("scan", t_slam + t, scan)
             est = mapper.add_scan(
                 scan_record(scan, t_slam + t, odom0 @ robot.odom, mcfg.lidar.mount_x)
             )
@@ -288,6 +299,8 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
                     blobs = blobs[near > 0.5]
                 meas = np.vstack([cam_people, blobs])
             tracks = tracker.update(t, meas)
+            if observe is not None:
+                observe("people", t_slam + t, tracks)
             for tr in tracks:  # a person is reported when the camera has seen the track
                 if len(cam_people) and np.min(np.hypot(*(cam_people - tr.position).T)) < 0.7:
                     person_hits[tr.id] = person_hits.get(tr.id, 0) + 1
@@ -340,6 +353,8 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
                 trial.replans += 1
             if dec.path is not None and dec.path is not cur:
                 cur = dec.path
+                if observe is not None:
+                    observe("plan", t_slam + t, cur.points)
                 follower = PathFollower(
                     Polyline(cur.points), v_max=pcfg.speed, goal_tolerance=rcfg.goal_tolerance * 0.8
                 )

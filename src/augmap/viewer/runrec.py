@@ -96,14 +96,28 @@ class RunRecording:
             self.publisher.set_people(people)
 
     def event(self, t: float, text: str, level: str = "info", name: str = "augmap") -> None:
-        """A line for the log panel (a change seen, a collision, a loop closure)."""
-        self._at(t)
-        self.rec.log_event(text, level, name)
+        """A line for the log panel (a change seen, a collision, a loop closure).
+
+        An event told after the clock passed its time is written at its own time (MCAP readers
+        order messages by log time through the file's index) without moving the clock back.
+        """
+        if t >= self._t:
+            self._at(t)
+            self.rec.log_event(text, level, name)
+            return
+        t_ns = int(round(float(t) * 1e9))
+        msg = m.log_message(text, t_ns, level, name)
+        self.rec.channels.log.log(msg, log_time=t_ns)
 
     def metrics(self, t: float, values: dict[str, float]) -> None:
-        """Figures for the plot panel at time ``t``."""
-        self._at(t)
-        self.rec.log_metrics(values)
+        """Figures for the plot panel at time ``t`` (a past ``t`` is written at its own time,
+        as :meth:`event`)."""
+        if t >= self._t:
+            self._at(t)
+            self.rec.log_metrics(values)
+            return
+        t_ns = int(round(float(t) * 1e9))
+        self.rec.channels.metrics.log({k: float(v) for k, v in values.items()}, log_time=t_ns)
 
     def mesh(self, t: float, vertices: Any, faces: Any, transform: Any) -> None:
         """The headset's spatial mesh placed in the map."""
