@@ -63,6 +63,14 @@ def _bench(doc: Doc, name: str) -> Doc | None:
     return b if isinstance(b, dict) else None
 
 
+def _load(b: Doc) -> str:
+    """`` (load L)`` when the benchmark line says the machine's load average as it ran."""
+    load = b.get("load_avg")
+    if isinstance(load, list) and load:
+        load = load[0]
+    return f" (load {_num(load, 2)})" if isinstance(load, int | float) else ""
+
+
 def _slam_row(log: str, label: str) -> Callable[[Doc], tuple[str, str, str] | None]:
     def row(doc: Doc) -> tuple[str, str, str] | None:
         b = _bench(doc, f"slam.{log}.trans_mean")
@@ -93,9 +101,7 @@ def _line_row(
             return None
         u = unit if unit is not None else str(b.get("unit", ""))
         value = f"{_num(b.get('value'))} {u}".strip()
-        load = b.get("load_avg")
-        if isinstance(load, list) and load:
-            value += f" (load {_num(load[0], 2)})"
+        value += _load(b)
         peer = str(b.get("peer") or "")
         if b.get("peer_value") is not None:
             peer += f" {_num(b['peer_value'])} {u}".rstrip()
@@ -111,9 +117,7 @@ def _latency_row(doc: Doc) -> tuple[str, str, str] | None:
     if b is None:
         return None
     value = f"p50 {_num(b.get('p50'))} s, p99 {_num(b.get('p99'))} s"
-    load = b.get("load_avg")
-    if isinstance(load, list) and load:
-        value += f" (load {_num(load[0], 2)})"
+    value += _load(b)
     return "live SLAM: a scan's arrival to the updated /map (10x replay)", value, "map period 1 s"
 
 
@@ -256,6 +260,7 @@ def _splice(text: str, table: str) -> str:
 
 
 def render(write: bool) -> int:
+    """Rewrite (``write``) or check the README table and docs/measured.md; 1 when stale."""
     doc = json.loads(MEASURED.read_text(encoding="utf-8"))
     readme = README.read_text(encoding="utf-8")
     new_readme = _splice(readme, readme_table(doc))
@@ -282,6 +287,7 @@ def render(write: bool) -> int:
 
 
 def collect(bench_out: Path, demos: list[Path]) -> int:
+    """Benchmark JSON lines (``bench_out/*.jsonl``) and demo metrics -> docs/measured.json."""
     bench: dict[str, Doc] = {}
     for f in sorted(bench_out.glob("*.jsonl")):
         for k, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1):
@@ -313,6 +319,7 @@ def collect(bench_out: Path, demos: list[Path]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line (see the module doc)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("collect", help="bench/demo output -> docs/measured.json")
