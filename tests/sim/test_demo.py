@@ -100,6 +100,13 @@ def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
     assert m["timing"]["loop_hz"] == pytest.approx(10.0)
     assert m["timing"]["realtime_factor"] > 0
     assert set(m["mapping_time_s"]) == {"robot_only", "collaborative"}
+    # every null figure says why it is null
+    nulls = [
+        f"{a}.{b}" for a, sec in m.items() if isinstance(sec, dict) and a != "null_reasons"
+        for b, v in sec.items() if v is None
+    ]  # fmt: skip
+    assert set(nulls) <= set(m["null_reasons"]), (nulls, m["null_reasons"])
+    assert all(isinstance(r, str) and len(r) > 10 for r in m["null_reasons"].values())
     assert m["events"]["scripted_changes"] == 3
     for name in (
         "report.html",

@@ -63,6 +63,7 @@ METRIC_KEYS: dict[str, tuple[str, ...]] = {
     "timing": ("loop_hz", "realtime_factor"),
     "mapping_time_s": ("robot_only", "collaborative"),
     "events": ("by_kind", "scripted_changes", "scripted_reported"),
+    "null_reasons": (),  # "section.key" -> why that figure is null in this run
 }
 
 #: The papers' figures, printed beside ours.
@@ -230,6 +231,7 @@ def compute_metrics(
             "scripted_reported": int(sum(s["reported"] for s in scripted)),
         },
     }
+    metrics["null_reasons"] = null_reasons(metrics, mres, cfg)
     extra = {
         "ious": ious,
         "object_reports": obj["_reports"],
@@ -243,6 +245,40 @@ def compute_metrics(
         "variants": variants,
     }
     return metrics, extra
+
+
+def null_reasons(metrics: dict[str, Any], mres: MappingResult, cfg: DemoConfig) -> dict[str, str]:
+    """Why each figure of ``metrics`` that is null (None or NaN) is null, by its dotted key."""
+
+    def why(key: str) -> str:
+        head, _, rest = key.partition(".")
+        if head == "mapping_time_s":
+            who = "robot-only" if rest == "robot_only" else "collaborative"
+            return (
+                f"the {who} map never reached the free-space IoU target "
+                f"{cfg.mapping.iou_target} in the {mres.sim_time:.0f} s of mapping"
+            )
+        if head == "object_position_error_m":
+            return "no object of the ground truth was fused from the camera's detections"
+        if head == "object_iou":
+            return "the object was never fused from the camera's detections"
+        if key.startswith("navigation.replan_time_s"):
+            return "the robot never replanned (no trial met an obstacle on its plan)"
+        if head == "timing":
+            return "no simulated time passed"
+        return "not measured in this run"
+
+    out: dict[str, str] = {}
+
+    def walk(v: Any, key: str) -> None:
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(x, f"{key}.{k}" if key else str(k))
+        elif v is None or (isinstance(v, float) and not math.isfinite(v)):
+            out[key] = why(key)
+
+    walk(metrics, "")
+    return out
 
 
 def _json_default(o: Any) -> Any:

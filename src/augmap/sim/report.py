@@ -70,40 +70,68 @@ def _ablation_png(
     ious: dict[str, float],
     truth: npt.NDArray[np.int8],
 ) -> Path:
+    """The map variants side by side at the size of the room, with metre axes, a scale bar, the
+    colour legend and their IoU as bars."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    from augmap.grid.occupancy import int8_to_trinary
+    from augmap.grid.render import nice_length
 
     names = ["robot_only", "rgbd_only", "hmd_only", "robot_hmd", "robot_hmd_edits", "all"]
-    fig, axes = plt.subplots(2, 4, figsize=(16, 6.2))
     x0, y0, x1, y1 = spec.bbox()
-    from augmap.grid.occupancy import int8_to_trinary
-
-    for ax, name in zip(axes.ravel()[:6], names, strict=True):
-        ax.imshow(
-            layer_rgb(int8_to_trinary(variants[name])), origin="lower", extent=(x0, x1, y0, y1)
+    aspect = (y1 - y0) / max(x1 - x0, 1e-9)
+    panel_w = 4.0
+    panel_h = panel_w * aspect + 0.55  # the map and its two-line title
+    fig = plt.figure(figsize=(4 * panel_w, 2 * panel_h + 0.7), layout="constrained")
+    grid = fig.add_gridspec(2, 4)
+    first = None
+    panels: list[tuple[str, npt.NDArray[np.int8], float | None]] = [
+        (VARIANT_TITLES[n], int8_to_trinary(variants[n]), ious[n]) for n in names
+    ]
+    panels.append(("ground truth (0.05-1.3 m)", truth, None))
+    for k, (title, data, iou) in enumerate(panels):
+        ax = fig.add_subplot(grid[k // 4, k % 4], sharex=first, sharey=first)
+        first = first or ax
+        ax.imshow(layer_rgb(data), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+        ax.set_title(
+            title + (f"\nfree-space IoU {iou:.3f}" if iou is not None else "\n"), fontsize=10
         )
-        ax.set_title(f"{VARIANT_TITLES[name]}\nfree-space IoU {ious[name]:.3f}", fontsize=10)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    ax = axes.ravel()[6]
-    ax.imshow(layer_rgb(truth), origin="lower", extent=(x0, x1, y0, y1))
-    ax.set_title("ground truth (0.05-1.3 m)", fontsize=10)
-    ax.set_xticks([])
-    ax.set_yticks([])
-    ax = axes.ravel()[7]
+        ax.tick_params(labelsize=7)
+        if k % 4 == 0:
+            ax.set_ylabel("y (m)", fontsize=8)
+        if k // 4 == 1 or k == 3:
+            ax.set_xlabel("x (m)", fontsize=8)
+        ax.plot([0.0], [0.0], marker="+", color="red", ms=8, mew=1.5)  # the map origin
+    assert first is not None
+    bar = nice_length(x1 - x0)
+    bx, by = x1 - 0.06 * (x1 - x0) - bar, y0 + 0.2 * (y1 - y0)
+    first.plot([bx, bx + bar], [by, by], color="black", lw=3, solid_capstyle="butt")
+    first.text(bx + bar / 2, by + 0.03 * (y1 - y0), f"{bar:g} m", ha="center", fontsize=8)
+    legend: list[Any] = [
+        Patch(facecolor="#{:02x}{:02x}{:02x}".format(*it.colour), edgecolor="0.4", label=it.label)
+        for it in OCCUPANCY_LEGEND
+    ]
+    legend.append(plt.Line2D([], [], marker="+", color="red", ls="", label="map origin"))
+    fig.legend(handles=legend, loc="outside lower center", ncol=len(legend), fontsize=9)
+    ax = fig.add_subplot(grid[1, 3])
     vals = [ious[n] for n in names]
     ax.barh(range(len(names)), vals, color=["#666", "#2a8", "#38f", "#36c", "#e80", "#a3c"])
     ax.set_yticks(range(len(names)))
     ax.set_yticklabels([VARIANT_TITLES[n] for n in names], fontsize=8)
     ax.axvline(0.97, color="k", ls="--", lw=1)
     ax.text(0.97, len(names) - 0.5, " paper 97%", fontsize=8)
+    for i, v in enumerate(vals):
+        ax.text(v, i, f" {v:.3f}", va="center", fontsize=7)
     ax.set_xlim(min(0.5, min(vals) - 0.05), 1.0)
     ax.invert_yaxis()
+    ax.set_xlabel("free-space IoU", fontsize=8)
     ax.set_title("map IoU against the ground truth", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.suptitle("What each source adds: map variants against the ground truth", fontsize=12)
+    fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
 
