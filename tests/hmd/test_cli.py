@@ -50,7 +50,7 @@ def test_full_projection_covering_the_mesh(tmp_path: Path, yup_mesh: Path) -> No
         ],
     )
     assert r.exit_code == 0, r.output
-    info = json.loads(r.output)
+    info = json.loads(r.stdout)
     assert info["mode"] == "full" and info["floor_z"] == pytest.approx(0.0, abs=1e-6)
     m = read_map(out)
     assert m.spec.resolution == 0.1
@@ -93,7 +93,7 @@ def test_rays_with_map_and_tum_poses(tmp_path: Path, yup_mesh: Path) -> None:
         ],
     )
     assert r.exit_code == 0, r.output
-    info = json.loads(r.output.strip().splitlines()[-1])
+    info = json.loads(r.stdout.strip().splitlines()[-1])
     assert info["mode"] == "rays" and info["sweeps"] == 2 and info["skipped_poses"] == 1
     m = read_map(out)
     assert m.spec == spec  # exactly the robot map's grid

@@ -153,7 +153,7 @@ def test_cli_on_the_real_path(
         ],
     )
     assert r.exit_code == 0, r.output
-    info = json.loads(r.output.strip().splitlines()[-1])
+    info = json.loads(r.stdout.strip().splitlines()[-1])
     assert info["skipped_poses"] == 1 and info["sweeps"] == 45
     m = read_map(out)
     assert m.counts()["occupied"] > 1500 and m.counts()["free"] > 1000

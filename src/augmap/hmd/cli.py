@@ -38,7 +38,12 @@ def project(
         Optional[float],  # noqa: UP045
         typer.Option("--resolution", help="cell size (m) of a grid covering the mesh [0.05]"),
     ] = None,
-    up: Annotated[str, typer.Option("--up", help="mesh up axis: x, y, z, -x, -y, -z")] = "z",
+    up: Annotated[
+        str,
+        typer.Option(
+            "--up", help="mesh up axis: x, y, z, -x, -y, -z, or auto (the floor's normal)"
+        ),
+    ] = "z",
     left_handed: Annotated[
         bool, typer.Option("--left-handed", help="mesh is left-handed (Unity): mirror Z")
     ] = False,
@@ -80,7 +85,7 @@ def project(
         str, typer.Option("--map-mode", help="map_server mode: trinary | scale | raw")
     ] = "trinary",
     as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", help="no progress bar")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="no progress (stderr)")] = False,
 ) -> None:
     """Project a headset mesh into a 2D layer and write it as a nav2 map (+ PNG)."""
     import numpy as np
@@ -105,8 +110,14 @@ def project(
         raise InputError(f"--mode must be rays or full, got {chosen!r}")
     if chosen == "rays" and poses is None:
         raise InputError("--mode rays needs --poses")
+    series = read_poses(poses) if chosen == "rays" and poses is not None else None
+    up_near = None
+    if up == "auto" and series is not None and len(series):
+        # the heads are upright on average: head z, or the optical frame's -y
+        col = series.poses[:, :3, 2] if pose_frame == "head" else -series.poses[:, :3, 1]
+        up_near = col.mean(axis=0)
     mesh, report = load_mesh_with_report(
-        mesh_path, up=up, left_handed=left_handed, transform=transform
+        mesh_path, up=up, left_handed=left_handed, transform=transform, up_near=up_near
     )
     if report.dropped:
         from augmap.hmd.mesh import drop_summary
@@ -120,6 +131,11 @@ def project(
             + ")",
             err=True,
         )
+    from augmap.hmd.upaxis import up_warning
+
+    warn = up_warning(mesh, "--transform" if transform is not None else f"--up {up}")
+    if warn:
+        typer.echo(f"warning: {warn}", err=True)
     if map_yaml is not None:
         spec = read_map(map_yaml).spec
     else:
@@ -133,8 +149,7 @@ def project(
     )
     heads = None
     skipped = 0
-    if chosen == "rays" and poses is not None:
-        series = read_poses(poses)
+    if series is not None and poses is not None:
         skipped = len(series.skipped)
         first = series.skipped[0] if skipped else ("", "")
         if skipped:
@@ -151,34 +166,33 @@ def project(
         heads = transform_poses(m, series.poses)
         if pose_frame == "optical":
             heads = optical_to_head(heads)
-    if chosen == "rays" and not quiet and heads is not None:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+    from augmap.progress import Progress
 
-        with Progress(
-            "[progress.description]{task.description}",
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeRemainingColumn(),
-            transient=True,
-        ) as bar:
-            task = bar.add_task("casting sweeps", total=len(heads))
-            result = project_mesh(
-                mesh,
-                spec,
-                chosen,
-                cfg,
-                heads,
-                backend,
-                progress=lambda done, _total: bar.update(task, completed=done),
-            )
-    else:
-        result = project_mesh(mesh, spec, chosen, cfg, heads, backend)
+    rays = chosen == "rays" and heads is not None
+    with Progress(
+        "hmd project",
+        total=len(heads) if rays and heads is not None else None,
+        unit="sweeps" if rays else "",
+        enabled=not quiet,
+    ) as prog:
+        result = project_mesh(
+            mesh,
+            spec,
+            chosen,
+            cfg,
+            heads,
+            backend,
+            progress=(lambda done, _total: prog.update(done)) if rays else None,
+        )
     yaml_path, png = write_result(
         result, out, map_mode=map_mode, title=f"hmd {chosen}: {mesh_path.name}"
     )
     info = summary(result, report, skipped)
     info["yaml"] = str(yaml_path)
     info["png"] = str(png)
+    est = mesh.metadata.get("up_estimate")
+    if est is not None:
+        info["up_found"] = list(est.up)
     if as_json:
         typer.echo(json.dumps(info))
     else:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
 import struct
 import warnings
 from dataclasses import dataclass, field
@@ -68,6 +69,29 @@ def up_transform(up: str = "z", left_handed: bool = False) -> FloatArray:
     if left_handed:
         m[:3, :3] = m[:3, :3] @ np.diag([1.0, 1.0, -1.0])
     return m
+
+
+def rotation_to_up(up: npt.ArrayLike) -> FloatArray:
+    """3 x 3 rotation taking ``up`` to +z that keeps the heading of the nearest axis convention.
+
+    The mesh is first turned by the fixed rotation of the axis nearest ``up`` (as ``--up``
+    would), then by the smallest rotation taking the remaining tilt out, so a mesh that is
+    exactly y-up gets exactly the ``--up y`` frame.
+    """
+    u = np.asarray(up, dtype=np.float64).reshape(3)
+    u = u / np.linalg.norm(u)
+    axes = {"x": 0, "y": 1, "z": 2}
+    name = max(UP_AXES, key=lambda a: (-1.0 if a[0] == "-" else 1.0) * u[axes[a[-1]]])
+    r0 = up_transform(name)[:3, :3]
+    v = r0 @ u
+    z = np.array([0.0, 0.0, 1.0])
+    w = np.cross(v, z)
+    s, c = float(np.linalg.norm(w)), float(v @ z)
+    if s < 1e-12:
+        return np.asarray(r0, dtype=np.float64)
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    r1 = np.eye(3) + k + k @ k * ((1 - c) / s**2)
+    return np.asarray(r1 @ r0, dtype=np.float64)
 
 
 def read_transform(path: str | Path) -> FloatArray:
@@ -543,12 +567,19 @@ def load_mesh_with_report(
     up: str = "z",
     left_handed: bool = False,
     transform: npt.ArrayLike | str | Path | None = None,
+    up_near: npt.ArrayLike | None = None,
 ) -> tuple[trimesh.Trimesh, LoadReport]:
     """Load a mesh into a z-up right-handed frame and report what was dropped.
 
     Args:
         path: OBJ, PLY, GLB/GLTF or STL file (metres).
-        up: the file's up axis (``x, y, z, -x, -y, -z``); ``y`` for HoloLens / WMR / glTF exports.
+        up: the file's up axis (``x, y, z, -x, -y, -z``); ``y`` for HoloLens / WMR / glTF exports;
+            ``auto``: the normal of the floor found in the mesh
+            (:func:`augmap.hmd.upaxis.estimate_up`, kept in ``mesh.metadata["up_estimate"]``,
+            in the file's frame), turned to +z.
+        up_near: with ``up="auto"``, the floor normal is looked for within 35 degrees of this
+            direction (file frame): the mean up vector of the head poses, which are upright on
+            average (a camera pitched down at a counter stays within about 25 degrees).
         left_handed: the file is left-handed (Unity): Z is mirrored first.
         transform: a 4x4 matrix (or a file holding one) applied instead of ``up``/``left_handed``.
 
@@ -565,8 +596,9 @@ def load_mesh_with_report(
         )
     if transform is not None and (up != "z" or left_handed):
         raise InputError("give either a transform or up/left_handed, not both")
+    auto = up == "auto"
     if transform is None:
-        m = up_transform(up, left_handed)
+        m = up_transform("z" if auto else up, left_handed)
     elif isinstance(transform, str | Path):
         m = read_transform(transform)
     else:
@@ -578,6 +610,26 @@ def load_mesh_with_report(
     if np.linalg.det(m[:3, :3]) < 0:
         f = np.ascontiguousarray(f[:, ::-1])
     mesh, report = clean_mesh(v, f, where=str(p))
+    est = None
+    if auto:  # the floor's normal, found in the (mirrored) file frame, becomes +z
+        from augmap.hmd.upaxis import estimate_up
+
+        mesh.metadata["file_name"] = p.name
+        near = None if up_near is None else m[:3, :3] @ np.asarray(up_near, dtype=np.float64)
+        est = estimate_up(mesh, near=near, max_angle=math.radians(35.0))
+        if est is None:
+            raise InputError(
+                f"{p}: no floor faces within 35 deg of the head poses' up direction: give --up"
+            )
+        r = np.eye(4)
+        r[:3, :3] = rotation_to_up(est.up)  # a rotation: the winding stays
+        mesh = trimesh.Trimesh(
+            vertices=np.asarray(mesh.vertices) @ r[:3, :3].T,
+            faces=mesh.faces,
+            process=False,
+            validate=False,
+        )
+        m = r @ m
     report = LoadReport(
         path=str(p),
         vertices=report.vertices,
@@ -589,6 +641,8 @@ def load_mesh_with_report(
     )
     mesh.metadata["load_report"] = report
     mesh.metadata["file_name"] = p.name
+    if est is not None:
+        mesh.metadata["up_estimate"] = est
     return mesh, report
 
 

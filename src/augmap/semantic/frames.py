@@ -470,7 +470,7 @@ def project_folder(  # noqa: C901 - one pass per frame: read, align, detect, pro
         detector: an optional :class:`~augmap.semantic.detectors.Detector` run on each frame
             (with ``masks``, the frame carries the instance image, so
             :class:`~augmap.semantic.detectors.GroundTruthDetector` works on labelled data).
-        progress: show a rich progress bar (stderr).
+        progress: show progress on stderr (:class:`augmap.progress.Progress`).
         color_intrinsics, color_from_depth: when the colour camera differs from the depth
             camera (its intrinsics, and the 4x4 colour <- depth extrinsics), each depth image
             is aligned to colour (:func:`~augmap.semantic.camera.align_depth_to_color`) before
@@ -567,14 +567,10 @@ def project_folder(  # noqa: C901 - one pass per frame: read, align, detect, pro
     )
     fusion = SemanticFusion(spec, fparams, actions=actions, shapes=shapes)
     total = 0
-    prog = None
-    if progress:
-        from rich.console import Console
-        from rich.progress import Progress
+    from augmap.progress import Progress
 
-        prog = Progress(transient=True, console=Console(stderr=True))
-        prog.start()
-        task = prog.add_task("projecting frames", total=len(files))
+    prog = Progress("semantic project", total=len(files), unit="frames", enabled=progress)
+    prog.start()
     align = color_intrinsics is not None or color_from_depth is not None
     ck = color_intrinsics or intrinsics
     cfd = np.eye(4) if color_from_depth is None else np.asarray(color_from_depth, dtype=np.float64)
@@ -615,11 +611,11 @@ def project_folder(  # noqa: C901 - one pass per frame: read, align, detect, pro
                 dets = fm.detections
             upd = fusion.integrate(dep, dets, ck, pose_c, None, stamp=float(take[i]))
             total += upd.points
-            if prog is not None:
-                prog.advance(task)
-    finally:
-        if prog is not None:
-            prog.stop()
+            prog.update(i + 1)
+    except BaseException:
+        prog.close(failed=True)
+        raise
+    prog.close()
     if masks is not None and n_masks == 0:
         raise InputError(
             f"{d}: the masks match none of the {len(files)} frames (names like "

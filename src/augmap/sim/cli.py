@@ -34,7 +34,6 @@ def register(app: typer.Typer) -> None:
         import json
 
         from rich.console import Console
-        from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
         from augmap.errors import InputError
         from augmap.sim.demo import DemoConfig, run_demo
@@ -45,24 +44,15 @@ def register(app: typer.Typer) -> None:
         w = resolve_world(world)
         cfg = DemoConfig(world=world, seed=seed, trials=trials, out=out, mcap=mcap)
         console = Console(stderr=True)
+        from augmap.progress import Progress
+
         if quiet:
             result = run_demo(w, cfg)
         else:
-            with Progress(
-                TextColumn("[bold]{task.fields[phase]:8}"),
-                BarColumn(),
-                TextColumn("{task.description}"),
-                TimeElapsedColumn(),
-                console=console,
-                refresh_per_second=4,
-            ) as prog:
-                tasks: dict[str, int] = {}  # phase -> rich TaskID
+            with Progress("demo", unit="s") as prog:  # simulated seconds
 
                 def update(phase: str, done: float, total: float, msg: str) -> None:
-                    if phase not in tasks:
-                        tasks[phase] = int(prog.add_task(msg, total=total, phase=phase))
-                    task = TaskID(tasks[phase])
-                    prog.update(task, completed=done, total=total, description=msg)
+                    prog.update(done, total, msg, phase=phase)
 
                 result = run_demo(w, cfg, update)
         m = result.metrics

@@ -75,36 +75,12 @@ def slam(
 
         rec = SlamRecording(mcap)
     on_scan = rec.on_scan if rec is not None else None
-    if quiet:
-        mapper, stats = run_mapper(scans, cfg, on_scan=on_scan)
-    else:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeRemainingColumn,
+    from augmap.progress import Progress
+
+    with Progress("slam", total=len(scans), unit="scans", enabled=not quiet) as prog:
+        mapper, stats = run_mapper(
+            scans, cfg, progress=None if quiet else prog.update, on_scan=on_scan
         )
-
-        with Progress(
-            TextColumn("slam"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TimeRemainingColumn(),
-            transient=False,
-        ) as prog:
-            task = prog.add_task("slam", total=len(scans), rate="")
-            import time
-
-            t0 = time.perf_counter()
-
-            def tick(i: int) -> None:
-                if i % 25 == 0 or i == len(scans):
-                    dt = max(time.perf_counter() - t0, 1e-9)
-                    prog.update(task, completed=i, rate=f"{i / dt:7.0f} scans/s")
-
-            mapper, stats = run_mapper(scans, cfg, progress=tick, on_scan=on_scan)
     if rec is not None:
         typer.echo(f"wrote {rec.finish(mapper)}", err=True)
     stats["input"] = str(log)
