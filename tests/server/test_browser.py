@@ -89,9 +89,13 @@ def test_draw_polygon_undo_reload(server: ServerProcess) -> None:
             assert server_cell(server, "edits", ix, iy) == 100
             edits = httpx.get(server.url + "/api/edits").json()["edits"]
             assert edits[-1]["op"] == "polygon" and edits[-1]["author"] == "web"
-            # the canvas shows it: the human obstacle in the edit colour (orange)
+            # the canvas shows it: the human obstacle in the human source's colour (orange, as
+            # in merged.png), drawn at alpha 220 over the black of the occupied augmented cell
+            from augmap.merge.policy import SOURCE_COLOURS, Source
+
             px = pixel()
-            assert px[0] > 200 and 90 < px[1] < 170 and px[2] < 60, px
+            want = [c * 220 / 255 for c in SOURCE_COLOURS[Source.HUMAN]]
+            assert all(abs(p - w) <= 3 for p, w in zip(px[:3], want, strict=True)), px
             page.uncheck("#layers input[data-layer='edits']")
             assert max(pixel()[:3]) < 60  # underneath, the augmented map is black (occupied)
             page.check("#layers input[data-layer='edits']")

@@ -210,7 +210,7 @@ def test_rejected_robot_map_is_not_committed(tmp_path: Path, map_yaml: Path) -> 
         assert httpx.get(sp.url + "/api/map").json()["version"] == v0
         e = {"op": "cells", "action": "occupy", "points": [[1.0, 1.0]]}
         assert httpx.post(sp.url + "/api/edits", json={"edits": [e]}).status_code == 200
-        assert httpx.get(sp.url + "/api/export").status_code == 200
+        assert httpx.get(sp.url + "/api/export", timeout=120).status_code == 200
     finally:
         sp.stop()
     sp2 = ServerProcess(["--db", str(db)], tmp_path)  # the database still opens

@@ -35,9 +35,12 @@ Validation happens in two steps, both before any cell is computed:
    visited, :func:`raster_work`) must stay under :data:`MAX_RASTER_WORK`.
 
 Edits partly outside a map are clipped to it (only cells inside are written); an edit that covers
-no cell of the map is rejected by :func:`check_inside`. Edits stay in metres, so a map that grows
-or is re-optimised re-rasterises them; an edit accepted on an earlier, larger map that now reaches
-beyond the edit bound is kept in the log but draws nothing on the current grid.
+no cell of the map is rejected by :func:`check_inside`, and so is a degenerate shape
+(:func:`check_shape`: a zero-length line, a zero-area rectangle or polygon). Edits read back from
+a session's database are not checked for shape, so a log written before that rule still opens.
+Edits stay in metres, so a map that grows or is re-optimised re-rasterises them; an edit
+accepted on an earlier, larger map that now reaches beyond the edit bound is kept in the log but
+draws nothing on the current grid.
 
 The gaze helper :func:`gaze_cell` intersects the AR wearer's heading ray with the floor plane.
 """
@@ -683,9 +686,56 @@ def check_bounds(edit: Edit, spec: GridSpec, where: str = "edit") -> None:
         )
 
 
+#: Lengths (m) at or below this are zero: far below any grid, above float rounding of metres.
+ZERO_LENGTH_M = 1e-9
+
+
+def _polygon_area(pts: Sequence[Point]) -> float:
+    a = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    a = a - a.mean(axis=0)  # centred: no cancellation far from the origin
+    x, y = a[:, 0], a[:, 1]
+    return float(abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2.0)
+
+
+def check_shape(edit: Edit, where: str = "edit") -> None:
+    """Refuse a degenerate shape: a line of zero length, a rectangle or polygon of zero area, a
+    circle of zero radius (each would draw nothing a person meant, or one stray cell).
+
+    Raises:
+        InputError: naming the edit and what is degenerate about it.
+    """
+    z = ZERO_LENGTH_M
+    if isinstance(edit, LineEdit):
+        (x0, y0), (x1, y1) = edit.start, edit.end
+        if math.hypot(x1 - x0, y1 - y0) <= z:
+            raise InputError(
+                f"{where}: the line has zero length (both ends at ({x0:.6g}, {y0:.6g}) m): "
+                "give two different points"
+            )
+    elif isinstance(edit, RectangleEdit):
+        (x0, y0), (x1, y1) = edit.corner0, edit.corner1
+        if abs(x1 - x0) <= z or abs(y1 - y0) <= z:
+            raise InputError(
+                f"{where}: the rectangle has zero area (corners ({x0:.6g}, {y0:.6g}) and "
+                f"({x1:.6g}, {y1:.6g}) m share an x or a y): give two opposite corners"
+            )
+    elif isinstance(edit, PolygonEdit):
+        x0, y0, x1, y1 = _pts_bbox(edit.points)
+        extent = max(x1 - x0, y1 - y0)
+        if extent <= z or _polygon_area(edit.points) <= z * extent:
+            raise InputError(
+                f"{where}: the polygon of {len(edit.points)} points has zero area (its points "
+                "lie on one line or on one point): give at least 3 points around an area"
+            )
+    elif isinstance(edit, CircleEdit) and not edit.radius > 0.0:
+        raise InputError(f"{where}: the circle has radius {edit.radius!r} m: give a radius > 0")
+
+
 def check_inside(edit: Edit, spec: GridSpec, where: str = "edit") -> Window:
-    """The edit's window on ``spec``; InputError when it is out of bounds (:func:`check_bounds`)
-    or covers no cell of the map."""
+    """The edit's window on ``spec``; InputError when its shape is degenerate
+    (:func:`check_shape`), it is out of bounds (:func:`check_bounds`) or it covers no cell of
+    the map."""
+    check_shape(edit, where)
     x0, y0, x1, y1 = edit.bbox()
     mx0, my0, mx1, my1 = spec.bbox()
     apart = x1 < mx0 or x0 > mx1 or y1 < my0 or y0 > my1

@@ -36,6 +36,7 @@ FREE_RGB: RGB = (255, 255, 255)
 OCCUPIED_RGB: RGB = (0, 0, 0)
 UNKNOWN_RGB: RGB = (176, 190, 208)  # blue-grey: not on the free-occupied grey ramp
 INSCRIBED_RGB: RGB = (120, 0, 140)
+KEEPOUT_RGB: RGB = (200, 0, 200)  # the tint of keep-out zones
 PICTURE_SUFFIXES = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".pdf": "PDF", ".svg": "SVG"}
 
 

@@ -6,7 +6,8 @@ edits, robot, hmd, nav, export, sockets), the exception-handler table
 worker thread (:mod:`augmap.server.runner`), the ``/ws`` frames (:mod:`augmap.server.frames`)
 and the rosbridge topics (:mod:`augmap.server.topics`); :mod:`augmap.server.rosbridge`,
 :mod:`augmap.server.rosmsg` and :mod:`augmap.server.ws` are the protocols. The routes are listed
-at ``/docs`` and ``/openapi.json``.
+at ``/docs`` (Swagger UI), ``/redoc`` and ``/openapi.json``; the documentation pages load only
+files the server itself serves (:mod:`augmap.server.docs`), so they work without internet.
 
 Security: a token (``ServerConfig.token``) makes every write require ``Authorization: Bearer
 <token>`` (or ``?token=`` for websockets and links); reads stay open. The CLI refuses a
@@ -28,6 +29,7 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.cors import CORSMiddleware
 
+from augmap.server import docs
 from augmap.server.config import STATIC_DIR, ServerConfig
 from augmap.server.errors import EXCEPTION_HANDLERS
 from augmap.server.hmd import HmdBridge
@@ -88,11 +90,15 @@ def create_app(session: Session, config: ServerConfig | None = None) -> FastAPI:
         lifespan=lifespan,
         description="Live collaborative map session: REST, /ws deltas, rosbridge v2.",
         exception_handlers=dict(EXCEPTION_HANDLERS),
+        docs_url=None,  # served from the package's own files below (no CDN): works offline
+        redoc_url=None,
     )
     app.state.server = st
     app.state.runner = runner  # the robot link and the viewers reach the session thread here
     for router in ROUTERS:
         app.include_router(router)
+    app.include_router(docs.router)
+    app.mount("/static/docs", StaticFiles(directory=docs.ASSETS), name="docs-assets")
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     if cfg.allow_origins:
         app.add_middleware(

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import errno
 import ipaddress
 import os
+import socket
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Optional
 
@@ -19,6 +22,8 @@ from augmap.merge.costmap import DEFAULT_INFLATION_RADIUS, DEFAULT_ROBOT_RADIUS
 
 if TYPE_CHECKING:
     from augmap.merge.costmap import CostmapParams
+    from augmap.grid.mapio import MapFile
+    from augmap.grid.spec import GridSpec
     from augmap.session import Session
 
 
@@ -30,6 +35,48 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
+
+
+def describe_grid(spec: GridSpec) -> str:
+    """A grid in one phrase: ``80 x 60 cells of 0.05 m, origin (-1, -0.5, 0)``."""
+    ox, oy, yaw = spec.origin
+    return (
+        f"{spec.width} x {spec.height} cells of {spec.resolution:g} m, origin "
+        f"({ox:g}, {oy:g}, {yaw:g})"
+    )
+
+
+def bind_listener(host: str, port: int, option: str = "--port") -> socket.socket:
+    """A TCP socket bound to ``host:port`` (not yet listening), for the server to serve on.
+
+    Raises:
+        InputError: the port is in use (or cannot be bound), naming the option and address.
+    """
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as e:
+        raise InputError(f"--host {host}: not an address of this machine ({e.strerror})") from None
+    family, kind, proto, _, addr = infos[0]
+    sock = socket.socket(family, kind, proto)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn does
+    try:
+        sock.bind(addr)
+    except OSError as e:
+        sock.close()
+        where = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+        if e.errno == errno.EADDRINUSE:
+            raise InputError(
+                f"{option} {port}: {where} is already in use (another augmap serve or another "
+                f"program listens there): stop it or give another {option}"
+            ) from None
+        raise InputError(f"{option} {port}: cannot listen on {where} ({e.strerror})") from None
+    sock.set_inheritable(True)
+    return sock
+
+
+def check_port_free(host: str, port: int, option: str) -> None:
+    """Refuse a port another program listens on (checked by binding it for a moment)."""
+    bind_listener(host, port, option).close()
 
 
 def register(app: typer.Typer) -> None:
@@ -45,6 +92,14 @@ def register(app: typer.Typer) -> None:
             Optional[Path],  # noqa: UP045
             typer.Option("--db", help="session SQLite file (resumed if it exists)"),
         ] = None,
+        rehome: Annotated[
+            bool,
+            typer.Option(
+                "--rehome",
+                help="resume a --db session on a different --map: its edits and objects move "
+                "onto the new map (they keep their map-frame metres)",
+            ),
+        ] = False,
         host: Annotated[
             str, typer.Option(help="interface; non-loopback needs --token")
         ] = "127.0.0.1",
@@ -192,8 +247,29 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--foxglove-port {foxglove_port} is the HTTP --port too")
         if record is not None and record.suffix.lower() != ".mcap":
             raise InputError(f"--record {record}: the recording must be an .mcap file")
+        if rehome and (map_yaml is None or db is None):
+            raise InputError(
+                "--rehome moves a --db session onto a new --map: give both (or leave out --rehome)"
+            )
         params = costmap_params(robot_radius, inflation_radius)
-        session = open_session(map_yaml, db, size, resolution, policy, params, sync.upper())
+        if foxglove:
+            check_port_free(host, foxglove_port, "--foxglove-port")
+        session = open_session(
+            map_yaml,
+            db,
+            size,
+            resolution,
+            policy,
+            params,
+            sync.upper(),
+            rehome=rehome,
+            say=lambda line: typer.echo(f"augmap serve: {line}", err=True),
+        )
+        try:
+            listener = bind_listener(host, port)
+        except InputError:
+            session.close()
+            raise
         cfg = ServerConfig(
             token=tok,
             rosbridge_dialect=dialect,  # type: ignore[arg-type]
@@ -230,7 +306,7 @@ def register(app: typer.Typer) -> None:
         )
         if foxglove:
             typer.echo(f"augmap serve: Foxglove ws://{url_host}:{foxglove_port}", err=True)
-        uvicorn.run(
+        config = uvicorn.Config(
             app_,
             host=host,
             port=port,
@@ -243,6 +319,11 @@ def register(app: typer.Typer) -> None:
             # more CPU than the bandwidth it saves on a LAN
             ws_per_message_deflate=False,
         )
+        # served on the socket bound above: the port was checked before the banner
+        uv = uvicorn.Server(config)
+        uv.run(sockets=[listener])
+        if not uv.started:
+            raise typer.Exit(3)
 
 
 def _parse_size(size: str) -> tuple[float, float]:
@@ -263,10 +344,15 @@ def open_session(
     policy: str,
     costmap: CostmapParams,
     synchronous: str = "FULL",
+    rehome: bool = False,
+    say: Callable[[str], None] | None = None,
 ) -> Session:
     """Resume ``db`` if it holds a session, else start one from ``map_yaml`` or an empty map.
 
-    A ``--map`` given with an existing session replaces its robot map (a new version); a
+    A ``--map`` given with an existing session must be the session's own robot map (same grid,
+    same cells), else it is refused naming both grids: its edits were drawn on the map it has.
+    With ``rehome`` the session moves onto the new map on purpose (edits and objects keep their
+    map-frame metres and are drawn again on the new grid), and ``say`` tells what happened. A
     resumed session keeps its stored settings (``costmap`` applies to a new one).
     """
     from augmap.grid.mapio import read_map
@@ -276,9 +362,15 @@ def open_session(
     m = read_map(map_yaml) if map_yaml is not None else None
     if db is not None and db.is_file() and db.stat().st_size > 0:
         s = Session.open(db, synchronous=synchronous)
-        if m is not None:
-            s.set_robot_map(m.data, m.spec)
+        if m is not None and map_yaml is not None:
+            try:
+                resume_on_map(s, m, map_yaml, db, rehome, say)
+            except BaseException:
+                s.close()
+                raise
         return s
+    if rehome:
+        raise InputError(f"--rehome: {db} holds no session yet (nothing to move onto --map)")
     if m is not None:
         spec = m.spec
     else:
@@ -296,3 +388,64 @@ def open_session(
     if m is not None:
         s.set_robot_map(m.data, m.spec)
     return s
+
+
+def resume_on_map(
+    s: Session,
+    m: MapFile,
+    map_yaml: Path,
+    db: Path,
+    rehome: bool,
+    say: Callable[[str], None] | None = None,
+) -> None:
+    """Check a resumed session against the ``--map`` given; move it there only with ``rehome``.
+
+    Raises:
+        InputError: the map is another grid, or other cells on the same grid, and ``rehome``
+            is off (one sentence naming both grids and the way out).
+    """
+    import numpy as np
+
+    old = s.spec
+    n_edits = len(s.edits())
+    robot = s.layer("robot")
+    same_grid = m.spec == old
+    n_diff = int(np.count_nonzero(robot != m.data)) if same_grid else -1
+    if same_grid and n_diff == 0:
+        return  # the session's own map: resumed as it is
+    if not rehome:
+        if not same_grid:
+            raise InputError(
+                f"--map {map_yaml} is another grid ({describe_grid(m.spec)}) than the session "
+                f"in {db} ({describe_grid(old)}), whose {n_edits} edit(s) were drawn on its own "
+                "map: give --rehome to move the session onto this map, leave out --map to "
+                "resume it as it is, or give another --db"
+            )
+        raise InputError(
+            f"--map {map_yaml} differs from the robot map of the session in {db} in {n_diff} of "
+            f"{old.width * old.height} cells (same grid: {describe_grid(old)}), whose "
+            f"{n_edits} edit(s) were drawn on its own map: give --rehome to put this map under "
+            "them, leave out --map to resume the session as it is, or give another --db"
+        )
+    s.set_robot_map(m.data, m.spec)
+    if say is None:
+        return
+    if same_grid:
+        say(
+            f"--rehome: the robot map of {db} replaced by {map_yaml} ({n_diff} cells changed, "
+            f"same grid); {n_edits} edit(s) kept where they were"
+        )
+        return
+    rec = {r.id: r for r in s.edit_records()}
+    active = [r for r in rec.values() if r.active]
+    off = 0
+    for r in active:
+        x0, y0, x1, y1 = r.edit.bbox()
+        mx0, my0, mx1, my1 = s.spec.bbox()
+        if x1 < mx0 or x0 > mx1 or y1 < my0 or y0 > my1:
+            off += 1
+    say(
+        f"--rehome: the session in {db} moved from {describe_grid(old)} onto {map_yaml} "
+        f"({describe_grid(s.spec)}); {n_edits} edit(s) kept in map-frame metres"
+        + (f", {off} of them now outside the map (kept in the log, drawing nothing)" if off else "")
+    )

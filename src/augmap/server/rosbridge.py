@@ -548,6 +548,7 @@ class _Service:
     type: str | None
     handler: ServiceHandler | None = None
     provider: Connection | None = None
+    read_only: bool = False  # a query (rosapi): callable without the token
 
 
 @dataclass
@@ -624,10 +625,13 @@ class RosbridgeHub:
         t.server = True
         return t
 
-    def add_service(self, name: str, type_: str, handler: ServiceHandler) -> None:
-        """Declare a service that clients may call."""
+    def add_service(
+        self, name: str, type_: str, handler: ServiceHandler, read_only: bool = False
+    ) -> None:
+        """Offer a service the server answers; ``read_only`` ones (queries that change
+        nothing) may be called without the token, as reads stay open."""
         n = normalise_name(name, "service")
-        self.services[n] = _Service(n, normalise_type(type_), handler=handler)
+        self.services[n] = _Service(n, normalise_type(type_), handler=handler, read_only=read_only)
 
     def publish(self, name: str, msg: TopicMessage) -> None:
         """Send a message to every subscriber of a topic (and latch it if the topic latches)."""
@@ -952,7 +956,7 @@ class RosbridgeHub:
         if s is None:
             await fail(f"Service {target} does not exist")
             return
-        if not conn.can_write:
+        if not conn.can_write and not s.read_only:
             await fail(f"Service {target}: refused, this connection has no valid token")
             return
         if s.handler is not None:

@@ -6,7 +6,8 @@ Published (latched): ``/map`` (robot layer), ``/hmd_map``, ``/augmented_map`` an
 ``/costmap_filter_info`` (``nav2_msgs/CostmapFilterInfo``), ``/augmap/objects`` (GeoJSON in a
 ``std_msgs/String``), ``/robot/pose`` and ``/hmd/pose`` (``geometry_msgs/PoseStamped``).
 Consumed: clients publish ``/map``, ``/augmap/edits`` (EDITS.json text), ``/robot/pose`` and
-``/hmd/pose``, and call ``/augmap/undo`` and ``/augmap/redo`` (``std_srvs/Trigger``).
+``/hmd/pose``, and call ``/augmap/undo`` and ``/augmap/redo`` (``std_srvs/Trigger``); the
+rosapi services (``/rosapi/topics``, ...: :mod:`augmap.server.rosapi`) list all of them.
 Messages are rendered lazily, once per dialect, only when someone subscribes.
 """
 
@@ -25,6 +26,7 @@ from augmap.merge.costmap import costmap_to_occupancy_grid
 from augmap.server import actions, rosmsg
 from augmap.server.bodies import PoseIn, parse_json
 from augmap.server.errors import ApiError
+from augmap.server.rosapi import add_rosapi
 from augmap.server.rosbridge import Connection, TopicMessage
 from augmap.server.rosmsg import Dialect
 from augmap.server.runner import PoseState, Snapshot
@@ -173,4 +175,5 @@ def setup_topics(st: ServerState) -> SessionTopics:
 
     bridge.add_service("/augmap/undo", rosmsg.TRIGGER, trigger("undo"))
     bridge.add_service("/augmap/redo", rosmsg.TRIGGER, trigger("redo"))
+    add_rosapi(bridge)
     return SessionTopics(st)

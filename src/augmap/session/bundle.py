@@ -94,7 +94,7 @@ def write_nav2_bundle(
         file name -> path of every file written.
     """
     from augmap.grid.mapio import write_map
-    from augmap.grid.render import MapPicture
+    from augmap.grid.render import KEEPOUT_RGB, MapPicture
     from augmap.merge.costmap import costmap_to_occupancy_grid, write_keepout_mask
     from augmap.merge.policy import merged_legend, merged_rgb, provenance_rgb, source_legend
 
@@ -114,7 +114,7 @@ def write_nav2_bundle(
         d / "keepout.yaml", keep == 100, spec
     )
     pic = MapPicture(spec, merged_rgb(aug, prov), legend=merged_legend())
-    pic.tint(keep == 100, (200, 0, 200), 0.45, label="keep-out zone")
+    pic.tint(keep == 100, KEEPOUT_RGB, 0.45, label="keep-out zone")
     pic.title("augmented map, occupied cells coloured by the source that decided them")
     files["merged.png"] = pic.save(d / "merged.png")
     pic = MapPicture(spec, provenance_rgb(prov), legend=source_legend())

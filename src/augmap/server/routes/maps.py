@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -14,7 +15,7 @@ from starlette.responses import Response
 
 from augmap.grid.spec import GridSpec
 from augmap.merge.costmap import costmap_to_occupancy_grid
-from augmap.server import frames, rosmsg
+from augmap.server import explain, frames, legend, rosmsg
 from augmap.server.bodies import BoundedRoute
 from augmap.server.errors import ApiError
 from augmap.server.frames import LAYERS
@@ -160,3 +161,25 @@ async def get_edits(request: Request) -> dict[str, Any]:
     return await st.runner.call(
         lambda: {"version": int(s.version), "edits": list(s.edits(include_undone=True))}
     )
+
+
+@router.get("/api/cell", tags=["map"])
+async def get_cell(request: Request, x: float, y: float) -> dict[str, Any]:
+    """Why the cell under map-frame point (x, y) m is what it is: every layer's value, the
+    source that decided the augmented map (provenance), the human edit in force (id, author,
+    time), keep-out zones and objects covering it, and the costmap's reason, as a chain."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ApiError(422, f"query 'x', 'y': coordinates must be finite, got {x}, {y}")
+    st = server(request)
+    return await st.runner.call(explain.explain_cell, st.session, x, y)
+
+
+@router.get("/api/legend", tags=["map"])
+async def get_legend(request: Request) -> dict[str, Any]:
+    """The colours the editor draws with, the same as the pictures' (occupancy and costmap
+    lookup tables, a colour per source, the keep-out tint, the classes of the current objects)
+    and the legend rows it shows."""
+    st = server(request)
+    s = st.session
+    names = await st.runner.call(lambda: sorted({o.class_name for o in s.objects()}))
+    return legend.legend(names)

@@ -23,8 +23,15 @@
     tool: "pan",
     draft: null,           // shape being drawn: {tool, points: [[x, y] world], cursor}
     deltas: 0,
+    legend: null,          // /api/legend: the pictures' colours
+    cursor: null,          // [x, y] world under the mouse
+    start: null,           // [x, y]: where the Goal tool plans from (else the robot's pose)
+    goal: null,            // {x, y, ok}: the last goal asked for (ok false: refused)
+    measure: null,         // {a: [x, y], b: [x, y] | null}
+    inspected: null,       // the /api/cell answer shown in the inspector
+    overlay: {},           // what the last draw put on the canvas (scale bar, grid step, ...)
   };
-  window.augmapUI = { state, reload: loadAll, cellAt, worldToScreen: (x, y) => worldToScreen(x, y), worldToCell: (x, y) => worldToGrid(x, y).map(Math.floor) };
+  window.augmapUI = { state, reload: loadAll, cellAt, worldToScreen: (x, y) => worldToScreen(x, y), worldToCell: (x, y) => worldToGrid(x, y).map(Math.floor), screenToWorld: (x, y) => screenToWorld(x, y) };
 
   const canvas = document.getElementById("map");
   const ctx = canvas.getContext("2d");
@@ -81,26 +88,54 @@
     return L.data[iy * state.spec.width + ix];
   }
 
-  // -- colours per layer -------------------------------------------------------------------------
+  // -- colours per layer: the pictures' colours, from /api/legend ------------------------------
+  let C = null;  // {occ: [[r,g,b] x 101], unknown, cost: [[r,g,b] x 256], overlays, keepout}
+  function setLegend(j) {
+    state.legend = j;
+    C = { occ: j.occupancy.lut, unknown: j.occupancy.unknown, cost: j.costmap.lut, ov: j.overlays, keepout: j.keepout };
+    renderLegend();
+  }
+
   function colour(name, v, out, o) {
-    let r = 0, g = 0, b = 0, a = 0;
+    let c = null, a = 0;
     if (name === "augmented" || name === "robot") {
-      if (v < 0) { r = g = b = 205; a = 255; } else { r = g = b = Math.round(254 - v * 2.54); a = 255; }
-    } else if (name === "hmd") {
-      if (v >= 65) { r = 0; g = 151; b = 167; a = 210; } else if (v >= 0 && v <= 25) { r = 128; g = 222; b = 234; a = 70; }
-    } else if (name === "edits") {
-      if (v >= 65) { r = 255; g = 143; b = 0; a = 230; } else if (v >= 0 && v <= 25) { r = 102; g = 187; b = 106; a = 150; }
+      c = v < 0 || v > 100 ? C.unknown : C.occ[v]; a = 255;
+    } else if (name === "hmd" || name === "edits" || name === "objects" || name === "dynamic") {
+      const ov = C.ov[name];
+      if (v >= 65) { c = ov.occupied; a = name === "objects" ? 170 : 220; }
+      else if (v >= 0 && v <= 25 && (name === "hmd" || name === "edits")) { c = ov.free; a = name === "edits" ? 190 : 120; }
     } else if (name === "keepout") {
-      if (v > 0) { r = 229; g = 57; b = 53; a = 110; }
-    } else if (name === "objects") {
-      if (v > 0) { r = 216; g = 27; b = 96; a = 170; }
-    } else if (name === "dynamic") {
-      if (v > 0) { r = 253; g = 216; b = 53; a = 210; }
+      if (v > 0) { c = C.keepout; a = 115; }
     } else if (name === "costmap") {
-      if (v === 254) { r = 106; g = 27; b = 154; a = 170; } else if (v === 253) { r = 0; g = 131; b = 143; a = 110; }
-      else if (v >= 1 && v <= 252) { const t = v / 252; r = 255; g = Math.round(200 * (1 - t)); b = 0; a = 30 + Math.round(90 * t); }
+      // free and unknown stay transparent (the map shows them); the rest in the picture's shades
+      if (v >= 1 && v <= 252) { c = C.cost[v]; a = 60 + Math.round(120 * v / 252); }
+      else if (v === 253 || v === 254) { c = C.cost[v]; a = 190; }
     }
-    out[o] = r; out[o + 1] = g; out[o + 2] = b; out[o + 3] = a;
+    if (c) { out[o] = c[0]; out[o + 1] = c[1]; out[o + 2] = c[2]; out[o + 3] = a; }
+    else { out[o] = out[o + 1] = out[o + 2] = out[o + 3] = 0; }
+  }
+
+  const css = (c, a) => a === undefined ? `rgb(${c[0]},${c[1]},${c[2]})` : `rgba(${c[0]},${c[1]},${c[2]},${a})`;
+  function renderLegend() {
+    const box = $("legend-items");
+    if (!box || !state.legend) return;
+    box.textContent = "";
+    for (const it of state.legend.items) {
+      const row = document.createElement("div");
+      row.className = "legend-row";
+      row.dataset.group = it.group;
+      const sw = document.createElement("span");
+      sw.className = "swatch";
+      sw.style.background = typeof it.colour === "string" ? it.colour : css(it.colour);
+      row.appendChild(sw);
+      row.appendChild(document.createTextNode(" " + it.label));
+      if (it.group !== "map" && state.visible[it.group] === false) row.classList.add("hidden-layer");
+      box.appendChild(row);
+    }
+  }
+
+  async function loadLegend() {
+    setLegend(await api("GET", "/api/legend"));
   }
 
   function paint(name, ix0, iy0, ix1, iy1) {
@@ -149,6 +184,7 @@
     state.poses.hmd = info.hmd_pose;
     $("size").textContent = `${info.spec.width} × ${info.spec.height} cells, ${info.spec.resolution} m`;
     const names = LAYER_ORDER.filter((n) => info.layers.includes(n));
+    await loadLegend();
     await Promise.all(names.map(loadLayer));
     await Promise.all([loadObjects(), loadEdits()]);
     state.version = info.version;
@@ -255,7 +291,7 @@
     requestAnimationFrame(() => {
       drawPending = false;
       if (editsDirty) { editsDirty = false; loadEdits().catch(() => {}); }
-      if (objectsDirty) { objectsDirty = false; loadObjects().then(scheduleDraw).catch(() => {}); }
+      if (objectsDirty) { objectsDirty = false; Promise.all([loadObjects(), loadLegend()]).then(scheduleDraw).catch(() => {}); }
       draw();
     });
   }
@@ -301,7 +337,162 @@
       if (state.poses.robot) drawPose(state.poses.robot, "#d50000", "robot");
       if (state.poses.hmd) drawPose(state.poses.hmd, "#00838f", "headset");
     }
+    if (state.visible.grid) drawGrid(); else state.overlay.grid = null;
+    drawOrigin();
+    drawMarkers();
     drawDraft();
+    drawMeasure();
+    drawScaleBar();
+    drawReadout();
+  }
+
+  // -- scale bar, metre grid, origin, readout ------------------------------------------------------
+  const pxPerMetre = () => state.view.scale / state.spec.resolution;
+  function niceStep(metres) {
+    // the smallest 1, 2 or 5 x 10^k m not below ``metres``
+    const k = Math.floor(Math.log10(Math.max(metres, 1e-9)));
+    for (const m of [1, 2, 5, 10]) if (m * Math.pow(10, k) >= metres - 1e-12) return m * Math.pow(10, k);
+    return 10 * Math.pow(10, k);
+  }
+  const fmtM = (m) => (m >= 1 ? String(+m.toFixed(2)) : String(+m.toPrecision(2))) + " m";
+
+  function mapCorners() {
+    const W = state.spec.width, H = state.spec.height;
+    return [[0, 0], [W, 0], [W, H], [0, H]].map(([gx, gy]) => gridToWorld(gx, gy));
+  }
+
+  function box(x, y, w, h) {
+    ctx.fillStyle = "rgba(255,255,255,0.85)";
+    ctx.fillRect(x, y, w, h);
+    ctx.strokeStyle = "rgba(0,0,0,0.35)";
+    ctx.lineWidth = 1;
+    ctx.strokeRect(x + 0.5, y + 0.5, w - 1, h - 1);
+  }
+
+  function drawScaleBar() {
+    const len = niceStep(90 / pxPerMetre()), px = len * pxPerMetre();
+    const x = 12, y = canvas.height - 14;
+    box(x - 6, y - 26, px + 12 + 44, 34);
+    ctx.fillStyle = "#111";
+    ctx.fillRect(x, y - 6, px, 6);
+    ctx.fillStyle = "#fff";
+    ctx.fillRect(x + px / 2, y - 5, px / 2 - 1, 4);  // alternating halves, as on a map
+    ctx.fillStyle = "#111";
+    ctx.font = "12px sans-serif";
+    ctx.fillText("0", x - 3, y - 10);
+    ctx.fillText(fmtM(len), x + px - 8, y - 10);
+    state.overlay.scaleBar = { metres: len, px };
+  }
+
+  function drawGrid() {
+    const step = niceStep(48 / pxPerMetre());
+    const cs = mapCorners(), xs = cs.map((c) => c[0]), ys = cs.map((c) => c[1]);
+    const x0 = Math.ceil(Math.min(...xs) / step), x1 = Math.floor(Math.max(...xs) / step);
+    const y0 = Math.ceil(Math.min(...ys) / step), y1 = Math.floor(Math.max(...ys) / step);
+    const [lo, hi] = [[Math.min(...xs), Math.min(...ys)], [Math.max(...xs), Math.max(...ys)]];
+    ctx.lineWidth = 1;
+    ctx.font = "10px sans-serif";
+    let n = 0;
+    const line = (a, b, label, at) => {
+      const [ax, ay] = worldToScreen(...a), [bx, by] = worldToScreen(...b);
+      ctx.strokeStyle = label === "0" ? "rgba(21,101,192,0.55)" : "rgba(38,50,56,0.22)";
+      ctx.beginPath(); ctx.moveTo(ax, ay); ctx.lineTo(bx, by); ctx.stroke();
+      // labels along the visible edges of the view (clamped inside the canvas), on white
+      let [lx, ly] = worldToScreen(...at);
+      lx = Math.min(Math.max(lx, 4), canvas.width - 40);
+      ly = Math.min(Math.max(ly, 14), canvas.height - 44);
+      const w = ctx.measureText(label).width + 4;
+      ctx.fillStyle = "rgba(255,255,255,0.8)";
+      ctx.fillRect(lx, ly - 11, w, 13);
+      ctx.fillStyle = "rgba(38,50,56,0.95)";
+      ctx.fillText(label, lx + 2, ly - 1);
+      n++;
+    };
+    if (x1 - x0 < 400 && y1 - y0 < 400) {
+      for (let i = x0; i <= x1; i++) { const x = i * step; line([x, lo[1]], [x, hi[1]], fmtNum(x), [x, lo[1]]); }
+      for (let j = y0; j <= y1; j++) { const y = j * step; line([lo[0], y], [hi[0], y], fmtNum(y), [lo[0], y]); }
+    }
+    state.overlay.grid = { step, lines: n };
+  }
+  const fmtNum = (v) => String(+v.toFixed(6));
+
+  function drawOrigin() {
+    // the map frame's origin (0, 0) with its x (red) and y (green) axes, as RViz and Foxglove draw
+    const [sx, sy] = worldToScreen(0, 0);
+    if (sx < -40 || sy < -40 || sx > canvas.width + 40 || sy > canvas.height + 40) return;
+    const L = 28;
+    const [ex, ey] = worldToScreen(L / pxPerMetre(), 0), [nx, ny] = worldToScreen(0, L / pxPerMetre());
+    ctx.lineWidth = 2;
+    for (const [tx, ty, col] of [[ex, ey, "#d32f2f"], [nx, ny, "#388e3c"]]) {
+      ctx.strokeStyle = col;
+      ctx.beginPath(); ctx.moveTo(sx, sy); ctx.lineTo(tx, ty); ctx.stroke();
+    }
+    ctx.fillStyle = "#263238";
+    ctx.font = "10px sans-serif";
+    ctx.fillText("origin", sx + 3, sy + 12);
+  }
+
+  function drawReadout() {
+    const c = state.cursor;
+    let text = "move over the map";
+    if (c) {
+      const [gx, gy] = worldToGrid(c[0], c[1]);
+      text = `x ${c[0].toFixed(2)} m  y ${c[1].toFixed(2)} m  cell (${Math.floor(gx)}, ${Math.floor(gy)})`;
+    }
+    ctx.font = "12px monospace";
+    const w = ctx.measureText(text).width + 12;
+    box(canvas.width - w - 8, canvas.height - 28, w, 22);
+    ctx.fillStyle = "#111";
+    ctx.fillText(text, canvas.width - w - 2, canvas.height - 12);
+    state.overlay.readout = text;
+  }
+
+  function marker(x, y, col, label, cross) {
+    const [sx, sy] = worldToScreen(x, y);
+    ctx.strokeStyle = col;
+    ctx.fillStyle = col;
+    ctx.lineWidth = 3;
+    ctx.beginPath();
+    if (cross) { ctx.moveTo(sx - 7, sy - 7); ctx.lineTo(sx + 7, sy + 7); ctx.moveTo(sx + 7, sy - 7); ctx.lineTo(sx - 7, sy + 7); }
+    else ctx.arc(sx, sy, 6, 0, 2 * Math.PI);
+    ctx.stroke();
+    ctx.font = "bold 12px sans-serif";
+    ctx.fillText(label, sx + 9, sy - 8);
+  }
+
+  function drawMarkers() {
+    if (state.start) marker(state.start[0], state.start[1], "#2e7d32", "start");
+    const g = state.goal;
+    if (g) marker(g.x, g.y, g.ok ? "#1565c0" : "#c62828", g.ok ? "goal" : "refused", !g.ok);
+    const q = state.inspected;
+    if (q && q.inside) {
+      const [ix, iy] = q.cell, v = state.view;
+      const [sx, sy] = gridToScreen(ix, iy + 1);
+      ctx.strokeStyle = "#6a1b9a";
+      ctx.lineWidth = 2;
+      ctx.strokeRect(sx - 2, sy - 2, v.scale + 4, v.scale + 4);
+    }
+  }
+
+  function drawMeasure() {
+    const m = state.measure;
+    if (!m) return;
+    const b = m.b || state.cursor;
+    if (!b) return;
+    const [ax, ay] = worldToScreen(...m.a), [bx, by] = worldToScreen(...b);
+    ctx.strokeStyle = "#6a1b9a";
+    ctx.lineWidth = 2;
+    ctx.setLineDash(m.b ? [] : [5, 4]);
+    ctx.beginPath(); ctx.moveTo(ax, ay); ctx.lineTo(bx, by); ctx.stroke();
+    ctx.setLineDash([]);
+    for (const [x, y] of [[ax, ay], [bx, by]]) { ctx.beginPath(); ctx.arc(x, y, 3, 0, 2 * Math.PI); ctx.fill(); }
+    const d = Math.hypot(b[0] - m.a[0], b[1] - m.a[1]);
+    const text = `${d.toFixed(2)} m`;
+    ctx.font = "bold 13px sans-serif";
+    const w = ctx.measureText(text).width + 8;
+    box((ax + bx) / 2 + 6, (ay + by) / 2 - 20, w, 18);
+    ctx.fillStyle = "#4a148c";
+    ctx.fillText(text, (ax + bx) / 2 + 10, (ay + by) / 2 - 7);
   }
 
   function drawPose(p, col, label) {
@@ -329,7 +520,9 @@
       let rings = [];
       if (g.type === "Polygon") rings = g.coordinates;
       else if (g.type === "MultiPolygon") rings = g.coordinates.flat();
-      ctx.strokeStyle = "#ad1457";
+      const cls = props.class || props.label || "";
+      const colHex = (state.legend && state.legend.classes[cls]) || "#ad1457";
+      ctx.strokeStyle = colHex;
       let lx = null, ly = null;
       for (const ring of rings) {
         ctx.beginPath();
@@ -337,7 +530,7 @@
         ctx.closePath();
         ctx.stroke();
       }
-      if (g.type === "Point") { [lx, ly] = worldToScreen(...g.coordinates); ctx.fillStyle = "#ad1457"; ctx.fillRect(lx - 3, ly - 3, 6, 6); }
+      if (g.type === "Point") { [lx, ly] = worldToScreen(...g.coordinates); ctx.fillStyle = colHex; ctx.fillRect(lx - 3, ly - 3, 6, 6); }
       const c = props.centroid;
       if (c) [lx, ly] = worldToScreen(c[0], c[1]);
       if (label && lx !== null) {
@@ -359,6 +552,9 @@
     ctx.lineWidth = 2;
     ctx.setLineDash([6, 4]);
     ctx.beginPath();
+    if (d.tool === "robot") {
+      ctx.strokeStyle = "#d50000";
+    }
     if (d.tool === "rectangle" || d.tool === "clear") {
       const [a, b] = [pts[0], pts[pts.length - 1]];
       ctx.rect(a[0], a[1], b[0] - a[0], b[1] - a[1]);
@@ -414,20 +610,86 @@
     }
   }
 
+  const NO_POSE_HINT = "set a start with the Start tool [S], or the robot's pose with the Robot tool [O]";
   async function planTo(x, y) {
+    const body = { goal: [x, y] };
+    if (state.start) body.start = state.start;
     try {
-      const r = await api("POST", "/api/plan", { goal: [x, y] });
+      const r = await api("POST", "/api/plan", body);
       state.path = r.path;
-      say(`path: ${r.length_m.toFixed(2)} m, ${r.path.length} points`, true);
+      state.goal = { x, y, ok: true };
+      say(`path: ${r.length_m.toFixed(2)} m, ${r.path.length} points` + (state.start ? " (from the start you set)" : ""), true);
     } catch (e) {
       state.path = null;
-      say("no path: " + e.message);
+      state.goal = { x, y, ok: false, why: e.message };
+      const hint = /no robot pose/.test(e.message) ? ": " + NO_POSE_HINT : "";
+      say("no path: " + e.message + hint);
     }
     draw();
   }
 
+  function setStart(w) {
+    state.start = [Math.round(w[0] * 1e4) / 1e4, Math.round(w[1] * 1e4) / 1e4];
+    say(`start set at ${w[0].toFixed(2)}, ${w[1].toFixed(2)} m: the Goal tool [N] plans from here (Esc clears it)`, true);
+    draw();
+  }
+
+  async function setRobotPose(a, b) {
+    // the drag from a to b gives the heading; a click keeps the current heading (or 0)
+    const moved = b && Math.hypot(b[0] - a[0], b[1] - a[1]) > 1e-6;
+    const yaw = moved ? Math.atan2(b[1] - a[1], b[0] - a[0]) : (state.poses.robot ? state.poses.robot.yaw : 0);
+    try {
+      const r = await api("POST", "/api/robot/pose", { x: a[0], y: a[1], yaw });
+      state.start = null;  // the Goal tool plans from the robot again
+      say(`robot pose set: ${a[0].toFixed(2)}, ${a[1].toFixed(2)} m, heading ${(yaw * 180 / Math.PI).toFixed(0)}° (version ${r.version})`, true);
+      if (r.version > state.version) bump(r.version);
+    } catch (e) {
+      say("robot pose refused: " + e.message);
+    }
+    draw();
+  }
+
+  function measureAt(w) {
+    const m = state.measure;
+    if (!m || m.b) state.measure = { a: w, b: null };
+    else {
+      m.b = w;
+      const d = Math.hypot(w[0] - m.a[0], w[1] - m.a[1]);
+      $("measured").textContent = `${d.toFixed(3)} m`;
+      say(`distance ${d.toFixed(3)} m (dx ${(w[0] - m.a[0]).toFixed(3)}, dy ${(w[1] - m.a[1]).toFixed(3)})`, true);
+    }
+    draw();
+  }
+
+  async function inspectAt(w) {
+    try {
+      const q = await api("GET", `/api/cell?x=${encodeURIComponent(w[0])}&y=${encodeURIComponent(w[1])}`);
+      state.inspected = q;
+      showInspector(q);
+    } catch (e) {
+      say("inspect failed: " + e.message);
+    }
+    draw();
+  }
+
+  function showInspector(q) {
+    const el = $("inspector");
+    el.textContent = "";
+    const add = (tag, text, cls) => { const n = document.createElement(tag); n.textContent = text; if (cls) n.className = cls; el.appendChild(n); return n; };
+    add("div", `cell (${q.cell[0]}, ${q.cell[1]})` + (q.centre ? ` at ${q.centre[0].toFixed(2)}, ${q.centre[1].toFixed(2)} m` : ""), "cell");
+    add("div", q.why, "why");
+    if (!q.inside) return;
+    add("div", `source: ${q.source.name}`, "source");
+    const e = q.edit || q.keepout_edit;
+    if (e) add("div", `edit #${e.id} (${e.op} ${e.action}) by ${e.author}`, "edit");
+    const ol = add("ol", "");
+    for (const step of q.chain) { const li = document.createElement("li"); li.textContent = step; ol.appendChild(li); }
+  }
+
   // -- input ---------------------------------------------------------------------------------------
   let panning = null;
+  const TWO_POINT = new Set(["line", "rectangle", "clear"]);  // drag, or click start then end
+  const CLICK_PX = 4;  // a press and release closer than this (screen px) is a click
   function pos(ev) {
     const r = canvas.getBoundingClientRect();
     return [ev.clientX - r.left, ev.clientY - r.top];
@@ -445,12 +707,24 @@
     }
     const t = state.tool;
     if (t === "goal") { planTo(w[0], w[1]); return; }
+    if (t === "start") { setStart(w); return; }
+    if (t === "measure") { measureAt(w); return; }
+    if (t === "inspect") { inspectAt(w); return; }
+    if (t === "robot") { state.draft = { tool: t, points: [w], down: [sx, sy] }; draw(); return; }
+    const d = state.draft;
+    if (TWO_POINT.has(t) && d && d.tool === t && d.waiting) {
+      // click, click: this press is the second point
+      d.points.push(w);
+      d.cursor = null;
+      finishDraft();
+      return;
+    }
     if (t === "polygon" || t === "keepout") {
       if (!state.draft) state.draft = { tool: t, points: [] };
       state.draft.points.push(w);
       canvas.classList.add("drawing");
     } else {
-      state.draft = { tool: t, points: [w] };
+      state.draft = { tool: t, points: [w], down: [sx, sy] };
       canvas.classList.add("drawing");
     }
     draw();
@@ -461,6 +735,7 @@
     const w = screenToWorld(sx, sy);
     const [gx, gy] = screenToGrid(sx, sy);
     $("cursor").textContent = `${w[0].toFixed(2)}, ${w[1].toFixed(2)} m  [${Math.floor(gx)}, ${Math.floor(gy)}]`;
+    state.cursor = w;
     if (panning) {
       state.view.ox = panning.ox + sx - panning.sx;
       state.view.oy = panning.oy + sy - panning.sy;
@@ -468,19 +743,34 @@
       return;
     }
     const d = state.draft;
-    if (!d) return;
+    if (!d) { scheduleDraw(); return; }  // the readout and the measure line follow the cursor
     if ((d.tool === "brush" || d.tool === "erase") && (ev.buttons & 1)) d.points.push(w);
     else d.cursor = w;
     draw();
   });
+  canvas.addEventListener("mouseleave", () => { state.cursor = null; scheduleDraw(); });
   window.addEventListener("mouseup", (ev) => {
     if (panning) { panning = null; return; }
     const d = state.draft;
     if (!d || !state.spec) return;
     const [sx, sy] = pos(ev);
     const w = screenToWorld(sx, sy);
+    if (d.tool === "robot") {
+      state.draft = null;
+      const dragged = d.down && Math.hypot(sx - d.down[0], sy - d.down[1]) >= CLICK_PX;
+      setRobotPose(d.points[0], dragged ? w : null);
+      return;
+    }
     if (d.tool === "brush" || d.tool === "erase") finishDraft();
-    else if (d.tool === "line" || d.tool === "rectangle" || d.tool === "clear") {
+    else if (TWO_POINT.has(d.tool) && !d.waiting) {
+      if (d.down && Math.hypot(sx - d.down[0], sy - d.down[1]) < CLICK_PX) {
+        // a click, not a drag: wait for the second point (the cursor shows the shape)
+        d.waiting = true;
+        d.cursor = w;
+        say(d.tool === "line" ? "wall: click the end point (Esc cancels)" : "click the opposite corner (Esc cancels)", true);
+        draw();
+        return;
+      }
       d.points.push(w);
       finishDraft();
     }
@@ -510,13 +800,17 @@
     draw();
   }, { passive: false });
 
-  const KEYS = { p: "pan", b: "brush", l: "line", g: "polygon", r: "rectangle", e: "erase", k: "keepout", c: "clear", n: "goal" };
+  const KEYS = { p: "pan", b: "brush", l: "line", g: "polygon", r: "rectangle", e: "erase", k: "keepout", c: "clear", n: "goal", s: "start", o: "robot", m: "measure", i: "inspect" };
   window.addEventListener("keydown", (ev) => {
     if (ev.target instanceof HTMLInputElement) return;
     if ((ev.ctrlKey || ev.metaKey) && ev.key.toLowerCase() === "z") { ev.preventDefault(); undoRedo(ev.shiftKey ? "redo" : "undo"); return; }
     if ((ev.ctrlKey || ev.metaKey) && ev.key.toLowerCase() === "y") { ev.preventDefault(); undoRedo("redo"); return; }
     if (ev.key === "Enter") { finishDraft(); return; }
-    if (ev.key === "Escape") { state.draft = null; canvas.classList.remove("drawing"); draw(); return; }
+    if (ev.key === "Escape") {
+      if (!state.draft && state.tool === "start" && state.start) { state.start = null; say("start cleared: the Goal tool plans from the robot", true); }
+      state.draft = null; state.measure = null;
+      canvas.classList.remove("drawing"); draw(); return;
+    }
     const t = KEYS[ev.key.toLowerCase()];
     if (t && !ev.ctrlKey && !ev.metaKey) selectTool(t);
   });
@@ -531,7 +825,7 @@
   for (const b of document.querySelectorAll("#tools button")) b.addEventListener("click", () => selectTool(b.dataset.tool));
   for (const cb of document.querySelectorAll("#layers input")) {
     state.visible[cb.dataset.layer] = cb.checked;
-    cb.addEventListener("change", () => { state.visible[cb.dataset.layer] = cb.checked; draw(); });
+    cb.addEventListener("change", () => { state.visible[cb.dataset.layer] = cb.checked; renderLegend(); draw(); });
   }
   $("undo").addEventListener("click", () => undoRedo("undo"));
   $("redo").addEventListener("click", () => undoRedo("redo"));
