@@ -21,9 +21,9 @@ from augmap.merge.cli import (
 from augmap.merge.costmap import DEFAULT_INFLATION_RADIUS, DEFAULT_ROBOT_RADIUS
 
 if TYPE_CHECKING:
-    from augmap.merge.costmap import CostmapParams
     from augmap.grid.mapio import MapFile
     from augmap.grid.spec import GridSpec
+    from augmap.merge.costmap import CostmapParams
     from augmap.session import Session
 
 
