@@ -27,7 +27,8 @@ out = {}
 
 def call(name, type_, args):
     try:
-        return dict(roslibpy.Service(ros, name, type_).call(roslibpy.ServiceRequest(args), timeout=10))
+        service = roslibpy.Service(ros, name, type_)
+        return dict(service.call(roslibpy.ServiceRequest(args), timeout=10))
     except roslibpy.core.ServiceException as e:
         return {"failed": str(e)}
 
