@@ -8,6 +8,7 @@ The command tests run the real console script in a subprocess with stdout and st
 from __future__ import annotations
 
 import io
+import json
 import os
 import re
 import subprocess
@@ -231,3 +232,36 @@ def test_on_a_terminal_the_bar_is_on_stderr_and_stdout_stays_clean(
     assert "\x1b[" in tty and "/400" in tty  # a drawn bar
     assert "slam: done" not in tty and "elapsed" not in tty  # not the plain lines
     assert not ESCAPES.search(stdout) and stdout.startswith("400 scans")
+
+
+TINY_WORLD = """\
+format: 1
+name: tiny
+room: {size: [3.0, 2.5], height: 2.5, wall_thickness: 0.15}
+objects:
+  - {id: table_1, class: table, shape: table, pose: [1.8, 1.3, 0.0], size: [0.8, 0.5, 0.75]}
+  - {id: bin_1, class: bin, shape: cylinder, pose: [0.4, 2.1, 0], size: [0.3, 0.3, 0.5]}
+robot:
+  start: [0.5, 0.5, 0.0]
+  radius: 0.2
+  explore: [[2.5, 0.5], [2.5, 2.0], [0.5, 2.0], [0.5, 0.5]]
+  patrol: [[2.5, 0.5], [0.6, 1.9]]
+hmd: {path: [[0.4, 1.2], [2.6, 1.2]], speed: 0.7, start: 0.0}
+"""
+
+
+def test_demo_progress_goes_to_stderr_as_plain_lines_by_phase(tmp_path: Path) -> None:
+    world = tmp_path / "tiny.yaml"
+    world.write_text(TINY_WORLD)
+    r = run(
+        ["demo", "--world", str(world), "--trials", "0", "--out", str(tmp_path / "d")],
+        period=0.5,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert not ESCAPES.search(r.stdout) and not ESCAPES.search(r.stderr)
+    out = r.stdout.strip().splitlines()
+    assert len(out) == 1 and set(json.loads(out[0])) == {"report", "metrics"}
+    mapping = [ln for ln in r.stderr.splitlines() if ln.startswith("demo mapping: ")]
+    assert any(re.match(r"demo mapping: [\d.]+/[\d.]+ s \(\d+%\)", ln) for ln in mapping)
+    assert "demo mapping: done in" in r.stderr and "demo: done in" in r.stderr
+    assert (tmp_path / "d" / "report.html").exists()
