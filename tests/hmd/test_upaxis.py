@@ -256,3 +256,24 @@ def test_real_depth_frames_floor_normal_with_the_cameras_as_prior(
     msg = up_warning(mesh, "--up auto")
     if angle(np.array(alone.up), -gravity) > 2.5:
         assert msg is not None and "uncertain" in msg
+
+
+def test_exact_normals_of_larger_walls_do_not_hide_the_floor() -> None:
+    # a noise-free 3 x 3 x 3.2 m room: each wall (9.6 m^2) holds more area than the floor and
+    # the tops (9.5 m^2); exact normals fill one direction bin that every cone around it sees,
+    # so each wall is a plateau of equal peaks that must count once, not crowd the floor out
+    h = 3.2
+    parts = [
+        quad([(0, 0, 0), (3, 0, 0), (3, 3, 0), (0, 3, 0)]),
+        quad([(0, 0, 0), (0, 0, h), (3, 0, h), (3, 0, 0)]),
+        quad([(0, 3, 0), (3, 3, 0), (3, 3, h), (0, 3, h)]),
+        quad([(0, 0, 0), (0, 3, 0), (0, 3, h), (0, 0, h)]),
+        quad([(3, 0, 0), (3, 0, h), (3, 3, h), (3, 3, 0)]),
+        quad([(0, 0, h), (0, 0.9, h), (3, 0.9, h), (3, 0, h)]),  # 30 % of the ceiling
+        quad([(1, 1, 0.7), (2, 1, 0.7), (2, 1.5, 0.7), (1, 1.5, 0.7)]),  # a 0.5 m^2 top
+    ]
+    to_file = rot((1, 2, 0), 17.0)
+    mesh = trimesh.util.concatenate(parts).apply_transform(to_file)
+    est = estimate_up(mesh)
+    assert est is not None
+    assert angle(np.array(est.up), to_file[:3, :3] @ [0.0, 0, 1]) < 0.01

@@ -178,8 +178,19 @@ def estimate_up(
         allowed = dirs @ axis >= math.cos(max_angle)
     else:
         allowed = np.ones(len(dirs), dtype=bool)
-    peaks = np.flatnonzero(peak)[np.argsort(-cone[peak])]
-    top = list(peaks[:12]) + [j for j in peaks[allowed[peaks]][:4] if j not in peaks[:12]]
+    # the best peaks, one per direction: a plateau (exact normals fill one bin, seen by every
+    # cone around it) must not fill the list with copies of one direction
+    sep = math.cos(math.radians(1.5 * cone_deg))
+    top: list[int] = []
+    n_allowed = 0
+    for j in np.flatnonzero(peak)[np.argsort(-cone[peak], kind="stable")]:
+        if len(top) >= 12 and (n_allowed >= 4 or not allowed[j]):
+            continue
+        if all(float(dirs[j] @ dirs[k]) < sep for k in top):
+            top.append(int(j))
+            n_allowed += bool(allowed[j])
+        if len(top) >= 16:
+            break
     cands: list[tuple[float, float, FloatArray]] = []  # (score, area facing d, d)
     for j in top:
         d = dirs[j]
