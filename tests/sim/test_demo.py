@@ -161,3 +161,8 @@ def _check_run_mcap(path: Path, res: Any) -> None:
     assert any(i.startswith("plan/") for i in ids), sorted(ids)[:20]  # the robot's plan
     assert any(i.startswith("object/") for i in ids), sorted(ids)[:20]
     assert "/augmap/metrics" in topics and "/tf" in topics
+    # the robot moves on /robot/pose through both phases, not only when the session is told
+    poses = topics["/robot/pose"]
+    assert len(poses) >= len(scans) // 3  # scans at 5 Hz, poses with each 0.5 s flush
+    xs = {round(p.pose.position.x, 2) for _, p in poses}
+    assert len(xs) > 5

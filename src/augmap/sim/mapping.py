@@ -271,8 +271,9 @@ def run_mapping(
 ) -> MappingResult:
     """Run the collaborative mapping phase (see the module docstring).
 
-    ``observe(kind, t, payload)``, when given, is told each step's laser scan (``"scan"``) and
-    the clock (``"tick"``), e.g. to record the run (:mod:`augmap.sim.runmcap`).
+    ``observe(kind, t, payload)``, when given, is told each step's laser scan with the SLAM
+    pose (``"scan"``, ``(scan, pose)``) and the clock (``"tick"``), e.g. to record the run
+    (:mod:`augmap.sim.runmcap`).
 
     The layers live in a :class:`augmap.session.Session` (made by ``session_factory``, in memory
     by default): the robot map, the HMD layer and the objects are pushed to it every
@@ -371,10 +372,10 @@ def run_mapping(
         t += cfg.dt
         steps += 1
         scan = lidar.scan(scene, robot.pose, rng=rng, stamp=t)
+        est = mapper.add_scan(scan_record(scan, t, odom0 @ robot.odom, cfg.lidar.mount_x))
         if observe is not None:
             observe("tick", t)
-            observe("scan", t, scan)
-        est = mapper.add_scan(scan_record(scan, t, odom0 @ robot.odom, cfg.lidar.mount_x))
+            observe("scan", t, (scan, est))
         true_path.append((t, robot.pose.x, robot.pose.y))
         est_path.append((t, est.x, est.y))
         # -- headset: the spatial mesh grows, the virtual LiDAR projects what the wearer sees

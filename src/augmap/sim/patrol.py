@@ -173,8 +173,8 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
     """Run the patrol trials on the session's costmap (see the module docstring).
 
     ``observe(kind, t, payload)``, when given, is told at run time (mapping time plus patrol
-    time) the clock (``"tick"``), each laser scan (``"scan"``), the tracked people
-    (``"people"``) and each new plan (``"plan"``, its points), e.g. to record the run.
+    time) the clock (``"tick"``), each laser scan with the SLAM pose (``"scan"``), the tracked
+    people (``"people"``) and each new plan (``"plan"``, its points), e.g. to record the run.
     """
     from augmap.nav.astar import AStarConfig, NoPathError
     from augmap.nav.fuzzy import FuzzyController, bearing_to_angle
@@ -271,12 +271,12 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
             crowd = Crowd.of_states(world.people, people_now, labels)
             # -- sense
             scan = lidar.scan(scene, robot.pose, crowd, rng=rng, stamp=t_slam + t)
-            if observe is not None:
-                observe("tick", t_slam + t)
-                observe("scan", t_slam + t, scan)
             est = mapper.add_scan(
                 scan_record(scan, t_slam + t, odom0 @ robot.odom, mcfg.lidar.mount_x)
             )
+            if observe is not None:
+                observe("tick", t_slam + t)
+                observe("scan", t_slam + t, (scan, est))
             frame = camera.capture(scene, robot.pose, crowd, rng=rng, stamp=t, colour=False)
             dets = detector.detect(detector_frame(frame, labels))
             people_xy: list[npt.NDArray[np.float64]] = []

@@ -4,8 +4,9 @@
 decide (``observe(kind, t, payload)`` at simulated time ``t``); it follows the run's session
 through :class:`augmap.viewer.runrec.RunRecording` (the maps as they grow, objects, edits, robot
 and headset poses) and adds, from the loops: laser scans (``/scan``, at most ``scan_hz``), the
-robot's plan, the tracked people with their covariance (at most ``people_hz``), collisions and
-the change monitor's reports on the log panel, and the figures for the plot panel.
+robot's pose (the SLAM estimate) and plan, the tracked people with their covariance (at most
+``people_hz``), collisions and the change monitor's reports on the log panel, and the figures
+for the plot panel.
 """
 
 from __future__ import annotations
@@ -45,7 +46,9 @@ class DemoRecording:
         elif kind == "scan":
             if t >= self._next_scan:
                 self._next_scan = t + self.scan_period
-                s = payload
+                s, est = payload if isinstance(payload, tuple) else (payload, None)
+                if est is not None:
+                    self.run.robot(t, est)
                 self.run.scan(t, s.ranges, s.angle_min, s.angle_increment, s.range_max)
         elif kind == "plan":
             self.run.plan(t, [(float(p[0]), float(p[1])) for p in payload])

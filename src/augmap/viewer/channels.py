@@ -124,6 +124,7 @@ class SessionPublisher:
         self._last_full_ns: int | None = None
         self._path: list[tuple[float, float]] = []
         self._people: list[m.PersonState] = []
+        self._robot: Pose2 | None = None
         self._class_table: dict[str, int] = {}
         self._class_layer: npt.NDArray[np.uint8] | None = None
         self._odom: Pose2 | None = None
@@ -179,6 +180,13 @@ class SessionPublisher:
         with self._lock:
             self._people = list(people)
             self._scene_due = True
+
+    def set_robot(self, pose: Pose2 | None) -> None:
+        """The robot's pose as the run knows it now (shown instead of the session's, which a
+        simulated run updates less often); None: the session's again."""
+        with self._lock:
+            self._robot = pose
+            self._poses_due = True
 
     def set_odom(self, map_to_odom: Pose2 | None) -> None:
         """map -> odom (from SLAM); without it, odom is the map frame."""
@@ -340,7 +348,7 @@ class SessionPublisher:
         s = self.session
         frame = s.spec.frame_id
         tfs = []
-        robot = s.robot_pose
+        robot = self._robot or s.robot_pose
         if robot is not None:
             map_odom = odom or Pose2(0.0, 0.0, 0.0)
             tfs.append(m.frame_transform(frame, "odom", map_odom, t))

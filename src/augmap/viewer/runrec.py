@@ -83,6 +83,12 @@ class RunRecording:
         self._at(t)
         self.rec.log_scan(ranges, angle_min, angle_increment, max_range)
 
+    def robot(self, t: float, pose: Pose2) -> None:
+        """The robot's pose (map frame) at time ``t``."""
+        self._at(t)
+        if self.publisher is not None:
+            self.publisher.set_robot(pose)
+
     def plan(self, t: float, points: Sequence[Sequence[float]]) -> None:
         """The robot's current plan (map-frame metres)."""
         self._at(t)
