@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -57,9 +58,9 @@ def bench(n: int, repeats: int) -> list[dict[str, object]]:
             t0 = time.perf_counter()
             s.apply_edits([edit])
             t1 = time.perf_counter()
-            c.wait_message(usub, timeout=60)
+            c.wait_message(usub, timeout=300)
             t2 = time.perf_counter()
-            g = c.wait_message(gsub, timeout=60)
+            g = c.wait_message(gsub, timeout=600)  # whole maps are duty-bounded
             t3 = time.perf_counter()
             size = len(g.data)
             sess.append(t1 - t0)
@@ -84,6 +85,7 @@ def bench(n: int, repeats: int) -> list[dict[str, object]]:
             "peer_value": round(med_s * 1e3, 2),
             "ratio": round(statistics.median(lat) / med_s, 2),
             "target_ms": 100 if n >= 4000 else None,
+            "load_avg": [round(v, 1) for v in os.getloadavg()],
         },
         {
             "bench": f"foxglove.full_grid_{n}",
@@ -102,7 +104,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     a = ap.parse_args()
     for n in a.sizes:
-        for row in bench(n, a.repeats):
+        try:
+            rows = bench(n, a.repeats)
+        except AssertionError as e:  # a client that never got its message: say so, go on
+            rows = [{"bench": f"foxglove.update_latency_{n}", "value": None, "error": str(e),
+                     "load_avg": [round(v, 1) for v in os.getloadavg()]}]  # fmt: skip
+        for row in rows:
             print(json.dumps(row), flush=True)
 
 
