@@ -30,7 +30,7 @@ map_app = typer.Typer(help="Inspect, convert and draw nav2 map_server maps.", no
 app.add_typer(map_app, name="map")
 
 #: The packages with a ``cli`` module whose ``register(app)`` adds their commands.
-AREAS = ("slam", "hmd", "merge", "semantic", "nav", "sim", "server", "link", "session")
+AREAS = ("slam", "hmd", "merge", "semantic", "nav", "sim", "server", "link", "session", "fleet")
 
 
 def _version(value: bool) -> None:

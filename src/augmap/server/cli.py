@@ -280,6 +280,9 @@ def register(app: typer.Typer) -> None:
             max_map_pixels=max_map_pixels,
         )
         app_ = attach(create_app(session, cfg), session, link)
+        from augmap.fleet.serve import attach as attach_fleet
+
+        app_ = attach_fleet(app_, session, link)  # agents (augmap agent ...) over the same Zenoh
         if foxglove or record is not None:
             from augmap.viewer.live import WithViewers, start_viewers
 

@@ -1,0 +1,82 @@
+"""Agents as processes: ``augmap serve --zenoh`` consumes robot and headset agents over real
+Zenoh on loopback; an agent killed with SIGKILL is seen through its liveliness token and its
+layer stays in the session, marked stale."""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.hmd.test_copyroom import UP, up_to_z
+
+from .conftest import Agents, ServeProcess, ZenohClient, free_port, layer
+
+SCANS = 300
+
+
+@pytest.mark.slow
+def test_robot_and_headset_agents_then_kill(
+    tmp_path: Path, dataset: Callable[..., Path], agents: Agents
+) -> None:
+    log = dataset("slam", "intel", "intel.clf.bz2")
+    mesh = dataset("meshes", "copyroom", "copyroom_c2000_opt.ply")
+    poses = dataset("meshes", "copyroom", "copyroom_gt_poses.zip")
+    up = tmp_path / "up.txt"
+    np.savetxt(up, up_to_z(UP))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    serve = ServeProcess(["--zenoh", "--zenoh-listen", endpoint, "--size", "10x10"], tmp_path)
+    z = ZenohClient(endpoint)
+    try:
+        agents.start(
+            "r1", "robot", "--id", "R1", "--zenoh-connect", endpoint, "--bag", str(log),
+            "--scans", f"0:{SCANS}", "--rate", "0", "--map-period", "0.3", "--hold", "-1",
+        )  # fmt: skip
+        agents.start(
+            "h1", "hmd", "--id", "H1", "--zenoh-connect", endpoint, "--mesh", str(mesh),
+            "--poses", str(poses), "--transform", str(up), "--pose-frame", "optical",
+            "--every", "150", "--rate", "0", "--alignment", "0,0,0", "--hold", "-1",
+        )  # fmt: skip
+        assert z.wait(
+            lambda s: "robot/R1" in s and "hmd/H1" in s and s["hmd/H1"]["counts"]["updates"] > 0,
+            120,
+        ), agents.log("r1") + agents.log("h1")
+
+        # the robot's log is mapped to its end: its final map is in the session
+        def robot_done(s: dict) -> bool:
+            r = s.get("robot/R1")
+            return (
+                r is not None
+                and '"scans": 300' in agents.log("r1")
+                and r["composed_version"] == r["map_version"]
+            )
+
+        assert z.wait(robot_done, 180), agents.log("r1")
+        time.sleep(1.0)
+        assert robot_done(z.status())
+        st = z.status()
+        r1, h1 = st["robot/R1"], st["hmd/H1"]
+        assert r1["state"] == "live" and r1["placed_by"] == "reference"
+        assert h1["state"] == "live" and h1["tracking"] == "tracking"
+        assert h1["placed_by"] == "manual" and h1["placement"] == [0.0, 0.0, 0.0]
+        robot = layer(serve.url, "robot")
+        assert (robot >= 65).sum() > 200 and ((robot >= 0) & (robot <= 25)).sum() > 5000
+        assert r1["owned_cells"] == int((robot >= 0).sum())
+        hmd = layer(serve.url, "hmd")
+        assert (hmd >= 0).sum() > 500
+
+        # kill -9 the robot: its token goes, it is stale, and its map stays as it was
+        agents.procs["r1"].send_signal(signal.SIGKILL)
+        assert z.wait(lambda s: s["robot/R1"]["state"] == "stale", 30), z.status()
+        st = z.status()
+        assert st["robot/R1"]["stale_since"] is not None
+        assert st["hmd/H1"]["state"] == "live"
+        after = layer(serve.url, "robot")
+        assert np.array_equal(after, robot)
+    finally:
+        z.close()
+        serve.stop()
