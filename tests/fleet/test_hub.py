@@ -3,6 +3,7 @@ process tests in test_agents.py run the same code over Zenoh)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 
@@ -13,7 +14,6 @@ from hypothesis import strategies as st
 
 from augmap.errors import InputError
 from augmap.fleet.hub import FleetHub
-from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec
 from augmap.link import msgs
 from augmap.merge.policy import Source
@@ -62,7 +62,8 @@ def test_headsets_placed_fused_with_provenance_and_undo() -> None:
 
     # H1 clears a strip of its wall (an update), then that change is undone: only H1's layer
     # goes back, H2's block is untouched
-    hub.handle("hmd", "H1", "map_updates", msgs.occupancy_grid_update(np.zeros((1, 4), np.int8), 5, 10, "H1/world", 2.0))  # fmt: skip
+    clear = msgs.occupancy_grid_update(np.zeros((1, 4), np.int8), 5, 10, "H1/world", 2.0)
+    hub.handle("hmd", "H1", "map_updates", clear)
     hub.compose()
     assert (s.layer("hmd")[30, 25:29] == 0).all()
     out = hub.undo("hmd", "H1")
@@ -131,7 +132,7 @@ def test_robots_by_start_pose_fused_and_stale_kept() -> None:
 
 
 def test_update_outside_the_grid_is_refused_and_nothing_changes() -> None:
-    s, hub = _hub()
+    _, hub = _hub()
     hub.handle("hmd", "H1", "info", _info("hmd", "H1", alignment=[0.0, 0.0, 0.0]))
     g, d = _grid("H1", 10, 10)
     hub.handle("hmd", "H1", "map", msgs.occupancy_grid(d, g, 1.0))
@@ -148,7 +149,5 @@ def test_update_outside_the_grid_is_refused_and_nothing_changes() -> None:
 )
 def test_fuzz_messages(leaf: str, data: bytes) -> None:
     _, hub = _hub(20)
-    try:
+    with contextlib.suppress(InputError, ValueError):
         hub.handle("hmd", "H1", leaf, data)
-    except (InputError, ValueError):
-        pass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 
@@ -62,7 +63,5 @@ def test_fuzz_info(text: str) -> None:
 @given(st.text(max_size=80))
 def test_fuzz_keys_and_poses(text: str) -> None:
     for f in (wire.parse_agent_key, lambda t: wire.parse_pose_arg(t, "--x")):
-        try:
+        with contextlib.suppress(InputError):
             f(text)
-        except InputError:
-            pass
