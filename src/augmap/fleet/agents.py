@@ -35,8 +35,8 @@ from augmap.geometry import Pose2, pose3_to_pose2
 from augmap.grid.spec import GridSpec, Window
 from augmap.link import msgs
 from augmap.link.zenoh_link import ZenohLink, ZenohOptions
+from augmap.typing import I8Array
 
-I8Array = npt.NDArray[np.int8]
 Progress = Callable[[str], None]
 
 
@@ -100,6 +100,7 @@ class LayerSender:
             self.counts["cells"] += int(part.size)
 
     def close(self) -> None:
+        """Stop answering snapshot queries."""
         with contextlib.suppress(Exception):
             self._snap.undeclare()
 
@@ -143,6 +144,7 @@ class AgentLink:
         )
 
     def close(self) -> None:
+        """Withdraw the token and the queryables, close the Zenoh session."""
         for h in (self._token, self._info_q):
             with contextlib.suppress(Exception):
                 h.undeclare()
@@ -324,7 +326,11 @@ def live_robot(
     z.subscribe(
         "/tf_static", msgs.TF_MESSAGE, lambda t, d: ingest.add_tf_cdr(d, t, static=True), True
     )
-    z.subscribe(scan_topic, msgs.LASER_SCAN, lambda t, d: ingest.add_scan_cdr(d, t))
+
+    def on_scan(t: str, d: bytes) -> None:
+        ingest.add_scan_cdr(d, t)
+
+    z.subscribe(scan_topic, msgs.LASER_SCAN, on_scan)
     slam.start()
     ev = stop or threading.Event()
     try:

@@ -42,10 +42,7 @@ import numpy.typing as npt
 from augmap.fleet.compose import sample_into
 from augmap.geometry import Pose2, wrap_angle
 from augmap.grid.spec import GridSpec
-
-I8Array = npt.NDArray[np.int8]
-F32Array = npt.NDArray[np.float32]
-F64Array = npt.NDArray[np.float64]
+from augmap.typing import F32Array, FloatArray, I8Array
 
 OCC, FREE = 65, 25  # ROS occupancy thresholds (map_server's defaults)
 
@@ -92,9 +89,11 @@ class AlignResult:
 
     @property
     def ambiguity(self) -> float:
+        """Second-best distinct score over the best (1 = two poses explain the maps alike)."""
         return self.second / self.score if self.score > 0 else 1.0
 
     def report(self) -> dict[str, Any]:
+        """The result as JSON-ready values (the fleet status shows it)."""
         v = self.verification
         return {
             "accepted": self.accepted,
@@ -108,14 +107,14 @@ class AlignResult:
         }
 
 
-def _cells_world(spec: GridSpec, mask: npt.NDArray[np.bool_]) -> F64Array:
+def _cells_world(spec: GridSpec, mask: npt.NDArray[np.bool_]) -> FloatArray:
     idx = np.argwhere(mask)
     if len(idx) == 0:
         return np.zeros((0, 2))
     return spec.grid_to_world(idx[:, ::-1].astype(np.float64) + 0.5)
 
 
-def _thin(points: F64Array, cell: float, limit: int) -> F64Array:
+def _thin(points: FloatArray, cell: float, limit: int) -> FloatArray:
     """One point per ``cell`` square (the first), at most ``limit`` (evenly strided)."""
     if len(points) == 0:
         return points
@@ -187,7 +186,7 @@ def _search(
     field_: F32Array,
     origin: tuple[float, float],
     res: float,
-    pts: F64Array,
+    pts: FloatArray,
     params: AlignParams,
 ) -> tuple[list[tuple[float, float, float, float]], int]:
     """Candidates (score, x, y, yaw) of the global search; pts are centred query walls."""

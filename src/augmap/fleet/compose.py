@@ -20,8 +20,8 @@ import numpy.typing as npt
 from augmap.geometry import Pose2
 from augmap.grid.occupancy import int8_to_logodds, logodds_to_int8
 from augmap.grid.spec import GridSpec, Window
+from augmap.typing import I8Array
 
-I8Array = npt.NDArray[np.int8]
 I16Array = npt.NDArray[np.int16]
 BBox = tuple[float, float, float, float]
 

@@ -50,8 +50,8 @@ from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec, Window
 from augmap.hmd.alignment import HmdAlignment
 from augmap.link import msgs
+from augmap.typing import I8Array
 
-I8Array = npt.NDArray[np.int8]
 I16Array = npt.NDArray[np.int16]
 Call = Callable[..., Any]
 
@@ -94,6 +94,7 @@ class AgentState:
 
     @property
     def name(self) -> str:
+        """``kind/id``."""
         return f"{self.kind}/{self.id}"
 
     def place(self) -> Pose2 | None:
@@ -107,6 +108,7 @@ class AgentState:
         return Pose2(c.x, c.y, c.yaw)
 
     def status(self) -> dict[str, Any]:
+        """The agent's status (JSON-ready; see ``fleet/session/status``)."""
         p = self.place()
         out: dict[str, Any] = {
             "kind": self.kind,
