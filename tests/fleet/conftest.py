@@ -25,9 +25,11 @@ class Agents:
     def __init__(self, cwd: Path) -> None:
         self.cwd = cwd
         self.procs: dict[str, subprocess.Popen[str]] = {}
+        self._logs: list[Any] = []
 
     def start(self, name: str, *args: str) -> subprocess.Popen[str]:
         log = (self.cwd / f"agent-{name}.log").open("w")
+        self._logs.append(log)
         p = subprocess.Popen(
             [sys.executable, "-m", "augmap.cli", "agent", *args, "--quiet"],
             cwd=self.cwd,
@@ -47,6 +49,8 @@ class Agents:
             if p.poll() is None:
                 p.kill()
             p.wait(10)
+        for f in self._logs:
+            f.close()
 
 
 @pytest.fixture

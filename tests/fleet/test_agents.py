@@ -42,8 +42,8 @@ def test_robot_and_headset_agents_then_kill(
             "--every", "150", "--rate", "0", "--alignment", "0,0,0", "--hold", "-1",
         )  # fmt: skip
         assert z.wait(
-            lambda s: "robot/R1" in s and "hmd/H1" in s and s["hmd/H1"]["counts"]["updates"] > 0,
-            120,
+            lambda s: "robot/R1" in s and "hmd/H1" in s and s["hmd/H1"]["observed_cells"] > 500,
+            180,
         ), agents.log("r1") + agents.log("h1")
 
         # the robot's log is mapped to its end: its final map is in the session

@@ -9,10 +9,13 @@ session frame is searched globally and then checked:
    become a likelihood field (a Gaussian of the distance to the nearest wall, one coarse cell
    wide) minus a penalty on confidently free space far from any wall; the query's wall cells,
    rotated by each candidate heading, are correlated with it for all translations at once by
-   FFT (``scipy.signal.correlate``). Heading steps move the query's far walls by about one
-   coarse cell. Every heading keeps its best few distinct peaks.
-2. **Refinement** at the map resolution around the best peak (the SLAM's own correlative
-   matcher, :func:`augmap.slam.matching.correlative_match`, with no motion prior).
+   FFT (``scipy.fft``; the field's transform is computed once). Heading steps move the
+   query's far walls by 1.5 coarse cells at most. Every heading keeps its best few distinct
+   peaks.
+2. **Refinement** at the map resolution around the best peak: the SLAM's own correlative
+   matcher (:func:`augmap.slam.matching.correlative_match`) and then its least-squares
+   refinement on the bicubic field (:func:`augmap.slam.matching.refine_pose`), both without a
+   motion prior, on a likelihood field two cells wide.
 3. **Verification** at the map resolution, with the query map carried into the session grid:
    enough walls seen by both maps (``min_overlap`` cells), most of the query's walls on or next
    to the session's walls (``min_agreement``), few of them in space the session map saw free and
@@ -190,15 +193,19 @@ def _search(
     params: AlignParams,
 ) -> tuple[list[tuple[float, float, float, float]], int]:
     """Candidates (score, x, y, yaw) of the global search; pts are centred query walls."""
+    from scipy import fft
     from scipy.ndimage import maximum_filter
-    from scipy.signal import correlate
 
     r = float(np.percentile(np.hypot(pts[:, 0], pts[:, 1]), 95)) if len(pts) else 1.0
-    step = min(math.radians(5.0), res / max(r, res))
+    step = min(math.radians(5.0), 1.5 * res / max(r, res))
     n_ang = max(1, math.ceil(2 * math.pi / step))
     half = math.ceil(float(np.hypot(pts[:, 0], pts[:, 1]).max()) / res) + 1 if len(pts) else 1
     size = 2 * half + 1
     sep = max(1, round(params.distinct_m / res))
+    hf, wf = field_.shape
+    full = (hf + size - 1, wf + size - 1)
+    shape = (fft.next_fast_len(full[0], real=True), fft.next_fast_len(full[1], real=True))
+    f_hat = fft.rfft2(field_, shape)
     cands: list[tuple[float, float, float, float]] = []
     n = len(pts)
     for i in range(n_ang):
@@ -208,8 +215,10 @@ def _search(
         u = np.floor(rp / res).astype(np.int64) + half
         q = np.zeros((size, size), dtype=np.float32)
         np.add.at(q, (u[:, 1], u[:, 0]), 1.0)
-        sc = correlate(field_, q, mode="full", method="fft") / n
-        peaks = (sc == maximum_filter(sc, size=2 * sep + 1)) & (sc > 0)
+        # correlation = convolution with the flipped raster, all lags at once
+        sc = fft.irfft2(f_hat * fft.rfft2(q[::-1, ::-1], shape), shape)[: full[0], : full[1]]
+        sc /= n
+        peaks = (sc == maximum_filter(sc, size=2 * sep + 1)) & (sc > 0.05)
         idx = np.argwhere(peaks)
         if len(idx) == 0:
             continue
@@ -235,7 +244,7 @@ def align_maps(
 
     ``ref_spec`` must be axis-aligned (the session grid is).
     """
-    from augmap.slam.matching import correlative_match
+    from augmap.slam.matching import correlative_match, refine_pose
 
     p = params or AlignParams()
     res = ref_spec.resolution
@@ -270,7 +279,7 @@ def align_maps(
     coarse_pose = Pose2(best[1] - rc[0], best[2] - rc[1], th)
     # refinement at the map resolution: the likelihood field as a probability grid
     occ_f, free_f = ref >= OCC, (ref >= 0) & (ref <= FREE)
-    fine = np.clip(_field(occ_f, free_f & ~occ_f, res, res, 0.0), 0.0, 1.0)
+    fine = np.clip(_field(occ_f, free_f & ~occ_f, res, 2 * res, 0.0), 0.0, 1.0)
     fine_pts = _thin(walls_q, res, p.max_points)
     step_f = math.radians(360.0) / n_ang / 4
     m = correlative_match(
@@ -286,7 +295,18 @@ def align_maps(
         rotation_cost=0.0,
         p_min=0.0,
     )
-    pose = Pose2(m.x, m.y, m.yaw)
+    rf = refine_pose(
+        fine,
+        org,
+        res,
+        fine_pts,
+        (m.x, m.y, m.yaw),
+        translation_weight=0.0,
+        rotation_weight=0.0,
+        max_iterations=50,
+        p_min=0.0,
+    )
+    pose = Pose2(rf.x, rf.y, rf.yaw)
     v = verify(ref_spec, ref, q_spec, query, pose, p)
     reasons = list(v.reasons)
     amb = second / best[0] if best[0] > 0 else 1.0

@@ -91,6 +91,7 @@ class AgentState:
     map_version: int = 0  # layer messages applied
     composed_version: int = -1  # the map_version the session holds
     aligned_version: int = -1
+    resync: bool = False
 
     @property
     def name(self) -> str:
@@ -269,6 +270,10 @@ class FleetHub:
                     self.handle(*item)
                 except Exception as e:  # one bad message never stops the hub
                     self._error(self.agents.get(item[:2]), f"{'/'.join(item[:3])}: {e}")
+                a = self.agents.get(item[:2])
+                if a is not None and a.resync and a.live and self.z is not None:
+                    a.resync = False
+                    self._fetch(a, ("snapshot",))
             now = time.monotonic()
             if (self._dirty["robot"] or self._dirty["hmd"]) and (
                 now - self._last_compose >= self.compose_period
@@ -304,7 +309,8 @@ class FleetHub:
             return
         if leaf == "alive":
             a.live, a.stale_since = True, None
-            self._fetch(a)
+            if self.z is not None:
+                self._fetch(a)
             return
         if leaf == "info":
             self._set_info(a, wire.parse_info(msgs.deserialize(payload, msgs.STRING).data))
@@ -323,9 +329,9 @@ class FleetHub:
         elif leaf == "marker" and kind == "hmd":
             self._marker(a, msgs.deserialize(payload, msgs.STRING).data)
 
-    def _fetch(self, a: AgentState) -> None:
+    def _fetch(self, a: AgentState, leaves: tuple[str, ...] = ("info", "snapshot")) -> None:
         """Ask a (re)appearing agent for its info and its whole current layer."""
-        for leaf in ("info", "snapshot"):
+        for leaf in leaves:
             try:
                 replies = self.z.get(wire.key(a.kind, a.id, leaf), timeout=3.0)
                 for r in replies:
@@ -392,7 +398,10 @@ class FleetHub:
         m = msgs.deserialize(payload, msgs.OCCUPANCY_GRID_UPDATE, wire.topic(a.kind, a.id, "u"))
         with self._lock:
             if a.spec is None or a.data is None:
-                a.counts["rejected"] += 1  # before its first full grid: the snapshot has it
+                # before its first full grid: ask for the whole layer again (the reply is made
+                # after this update was sent, so it holds it)
+                a.counts["early"] = a.counts.get("early", 0) + 1
+                a.resync = True
                 return
             x, y, w, h = int(m.x), int(m.y), int(m.width), int(m.height)
             if x < 0 or y < 0 or x + w > a.spec.width or y + h > a.spec.height:
