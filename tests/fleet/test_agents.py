@@ -56,8 +56,8 @@ def test_robot_and_headset_agents_then_kill(
             )
 
         assert z.wait(robot_done, 180), agents.log("r1")
-        time.sleep(1.0)
-        assert robot_done(z.status())
+        time.sleep(1.0)  # the last map may still have been on its way: let it be composed
+        assert z.wait(robot_done, 60), z.status()
         st = z.status()
         r1, h1 = st["robot/R1"], st["hmd/H1"]
         assert r1["state"] == "live" and r1["placed_by"] == "reference"

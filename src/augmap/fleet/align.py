@@ -28,9 +28,13 @@ session frame is searched globally and then checked:
 The checks have a physical reading rather than values fitted to one log: the tolerance is the
 distance a wall may move between two maps of the same building (``tolerance`` = 2 cells), the
 conflict is the share of walls standing where a laser passed through, which a true alignment
-only sees for what moved (doors, people), and the ambiguity says whether the building itself
-tells the two poses apart. ``tests/fleet/test_align.py`` exercises them on the Intel log cut
-into two robots, on deliberately wrong poses, and on a map of another building.
+only sees for what moved (doors, people) and for the maps' own distortions, and the ambiguity
+says whether the building itself tells the two poses apart. Measured: true alignments of two
+halves of the Intel log (cut at two places) give conflicts of 0.03 and 0.11 and agreements of
+0.94 and 0.77; poses 0.5-3 m or 15-90 degrees off give conflicts 0.55-0.86, and the Willow
+Garage and H-BRS maps placed in the Intel map 0.60-0.89, so ``max_conflict`` 0.25 leaves about
+a factor of two on either side. ``tests/fleet/test_align.py`` exercises the checks on the Intel
+log cut into two robots, on deliberately wrong poses, and on a map of another building.
 """
 
 from __future__ import annotations
@@ -63,7 +67,7 @@ class AlignParams:
     tolerance_cells: int = 2
     min_overlap: int = 200
     min_agreement: float = 0.5
-    max_conflict: float = 0.1
+    max_conflict: float = 0.25
     max_ambiguity: float = 0.9
 
 
