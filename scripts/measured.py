@@ -156,6 +156,22 @@ def _demo_rows(doc: Doc) -> list[tuple[str, str, str]]:
         )
     )
 
+    def objects(m: Doc) -> str:
+        pe = _get(m, "object_position_error_m", "pinhole", "mean")
+        chairs = [v for k, v in (m.get("object_iou") or {}).items() if k.startswith("chair")]
+        text = f"{_num(pe)} m"
+        if chairs:
+            text += f", chair IoU {_num(min(chairs))}-{_num(max(chairs))}"
+        return text
+
+    rows.append(
+        (
+            f"demo objects: pinhole position error, chair footprint IoU ({tag})",
+            per_seed(objects),
+            "paper 0.031 m, chair 0.973",
+        )
+    )
+
     def patrol(m: Doc) -> str:
         nav = m.get("navigation", {})
         enc = nav.get("pedestrian_encounters", nav.get("encounters"))
