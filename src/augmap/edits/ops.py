@@ -1,5 +1,8 @@
 """Human edits as frozen values in map-frame metres, their JSON form, and their rasterisation.
 
+(About 800 lines on purpose: every edit kind is a frozen value with its JSON form, its range
+checks and its rasteriser side by side, so a new kind is one class in one place.)
+
 An edit is a shape plus an action:
 
 - shapes: ``cells`` (points: the cell under each point), ``stroke`` (a polyline with a width),

@@ -1,5 +1,9 @@
 """Headset meshes: loading, frame conversion to REP 103, validation, and ray casting.
 
+(Over 800 lines on purpose: the mesh boundary in one place: every format's pre-checks against
+the limits, the strict readers, cleaning and the frame conversion, then the ray engines built on
+the cleaned arrays; the two halves are marked.)
+
 A headset's spatial mesh (HoloLens / Windows Mixed Reality, Unity, Magic Leap, a phone scanner)
 arrives as OBJ, PLY, GLB/GLTF or STL in the device's own conventions, mostly y-up. It is converted
 once, here, into a right-handed z-up frame (REP 103) so that everything downstream measures

@@ -1,5 +1,8 @@
 """The virtual 3D LiDAR: a headset mesh seen from the wearer's head, projected to a 2D layer.
 
+(Over 800 lines on purpose: Algorithm 1 end to end, ray sets, casting, classification, the
+update, and the mapper's sweep log with its replay, reads in the paper's order.)
+
 This is Algorithm 1 of the collaborative human-augmented SLAM paper. Rays leave the head in
 *sets*: set k is rotated by ``yaw_k`` about the vertical through the head (relative to the
 wearer's heading); ray j of a set is tilted by ``pitch_j`` (up positive). Each ray is cast into

@@ -1,5 +1,8 @@
 """The steps of one virtual-LiDAR sweep after casting, as numba kernels.
 
+(Over 800 lines on purpose: the sweep's numba kernels, each step beside the contract its
+numpy reference in the tests checks, compiled and read together.)
+
 :class:`augmap.hmd.sensor.VirtualLidar` runs a sweep in four named steps:
 
 1. **ray generation** (``VirtualLidar.rays``): the yaw sets x pitches about the head;

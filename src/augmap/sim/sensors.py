@@ -1,5 +1,8 @@
 """Simulated sensors, by ray casting on the world's mesh: 2D LiDAR, RGB-D camera, HMD mesh.
 
+(Over 800 lines on purpose: every simulated sensor casts into one scene through one ray
+caster, and the LiDAR, the RGB-D camera and the headset mesh must agree on it.)
+
 All poses are in the ``map`` frame (REP 103: x forward, y left, z up). Rays are cast in batches
 on an Embree BVH (trimesh + embreex); pedestrians are vertical cylinders intersected
 analytically, so a moving crowd never forces a BVH rebuild.

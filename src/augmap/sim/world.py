@@ -1,5 +1,9 @@
 """Simulated 3D worlds with ground truth: rooms, labelled objects, materials, people, changes.
 
+(Over 800 lines on purpose: the world file format is one schema, every field's reader, check
+and default beside the world model it fills and its ground truth, so the format reads from one
+place; docs/world-format.md describes it.)
+
 A world is a rectangular room (walls with door gaps, floor, ceiling) holding labelled objects
 made of boxes, cylinders and meshes. Everything is in the ``map`` frame of REP 103 (x, y on the
 floor, z up, metres, radians); the room's interior spans ``[0, size_x] x [0, size_y]``.
