@@ -302,9 +302,14 @@ def render(write: bool) -> int:
     return 1 if stale else 0
 
 
-def collect(bench_out: Path, demos: list[Path]) -> int:
-    """Benchmark JSON lines (``bench_out/*.jsonl``) and demo metrics -> docs/measured.json."""
+def collect(bench_out: Path, demos: list[Path], merge: bool = False) -> int:
+    """Benchmark JSON lines (``bench_out/*.jsonl``) and demo metrics -> docs/measured.json;
+    with ``merge`` the figures already there that were not measured again are kept."""
     bench: dict[str, Doc] = {}
+    old: Doc = {}
+    if merge and MEASURED.exists():
+        old = json.loads(MEASURED.read_text(encoding="utf-8"))
+        bench.update(old.get("bench", {}))
     for f in sorted(bench_out.glob("*.jsonl")):
         for k, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1):
             line = line.strip()
@@ -316,10 +321,14 @@ def collect(bench_out: Path, demos: list[Path]) -> int:
                 raise SystemExit(f"{f}:{k}: not a JSON line: {e}") from None
             if isinstance(row, dict) and "bench" in row:
                 bench[str(row["bench"])] = {**row, "_source": f.stem}
-    demo: dict[str, Doc] = {}
+    demo: dict[str, Doc] = dict(old.get("demo", {}))
     for d in demos:
         m = json.loads((d / "metrics.json").read_text(encoding="utf-8"))
-        demo[str(m.get("seed", _get(m, "config", "seed") or len(demo)))] = m
+        seed = m.get("seed", _get(m, "config", "seed"))
+        if seed is None:  # metrics.json does not carry it: the folder's trailing number
+            digits = "".join(ch for ch in reversed(d.name) if ch.isdigit())[::-1]
+            seed = int(digits) if digits else d.name
+        demo[str(seed)] = m
     load = os.getloadavg()[0]
     doc = {
         "date": dt.date.today().isoformat(),
@@ -341,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("collect", help="bench/demo output -> docs/measured.json")
     c.add_argument("--bench-out", type=Path, required=True)
     c.add_argument("--demo", type=Path, action="append", default=[])
+    c.add_argument("--merge", action="store_true", help="keep figures not measured again")
     r = sub.add_parser("render", help="docs/measured.json -> README table and docs/measured.md")
     r.add_argument("--write", action="store_true")
     for p in (c, r):
@@ -353,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
         a.root / "docs" / "measured.md",
     )
     if a.cmd == "collect":
-        return collect(a.bench_out, a.demo)
+        return collect(a.bench_out, a.demo, a.merge)
     return render(a.write)
 
 

@@ -67,3 +67,19 @@ def test_collect_then_render_puts_new_figures_in_the_table(tmp_path: Path) -> No
     assert "17/20 reached, 1 collisions, 8/9 encounters avoided" in text
     assert "SLAM, Intel" not in text.split("<!-- measured:begin", 1)[1]  # not measured this time
     assert _run("render", "--root", str(root)).returncode == 0
+    # --merge keeps what was not measured again; a plain collect replaces everything
+    more = tmp_path / "more"
+    more.mkdir()
+    line2 = {"bench": "edit_1m2_latency", "value": 0.5, "unit": "ms", "peer": "full"}
+    (more / "merge.jsonl").write_text(json.dumps(line2) + "\n", encoding="utf-8")
+    args = ("collect", "--root", str(root), "--bench-out", str(more))
+    assert _run(*args, "--merge").returncode == 0
+    assert _run("render", "--root", str(root), "--write").returncode == 0
+    text = (root / "README.md").read_text(encoding="utf-8")
+    assert "| 12.3 ms |" in text and "| 1 m² edit, 4000 x 4000 session | 0.5 ms |" in text
+    assert "17/20 reached" in text
+    assert (
+        _run(*args).returncode == 0
+        and _run("render", "--root", str(root), "--write").returncode == 0
+    )
+    assert "12.3 ms" not in (root / "README.md").read_text(encoding="utf-8")
