@@ -10,27 +10,22 @@ is written to ``FILE`` with ``.fleet.json`` in place of the suffix.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import sys
-from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 from augmap.fleet.hub import FleetHub
+from augmap.lifespan import LifespanHooks
 from augmap.link.serve import ServeLinkOptions, session_caller
 
 
-class _FleetApp:
+class _FleetApp(LifespanHooks):
     def __init__(self, app: Any, session: Any, opts: ServeLinkOptions) -> None:
-        self.app = app
+        super().__init__(app)
         self.session = session
         self.opts = opts
         self.hub: FleetHub | None = None
-        self.state = getattr(app, "state", None)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.app, name)
 
     async def _start(self) -> None:
         link = getattr(self.app, "link", None)
@@ -52,34 +47,6 @@ class _FleetApp:
         if self.opts.stats_file:
             p = Path(self.opts.stats_file)
             p.with_suffix(".fleet.json").write_text(json.dumps(hub.status()), encoding="utf-8")
-
-    async def __call__(
-        self,
-        scope: dict[str, Any],
-        receive: Callable[[], Awaitable[dict[str, Any]]],
-        send: Callable[[dict[str, Any]], Awaitable[None]],
-    ) -> None:
-        if scope["type"] != "lifespan":
-            await self.app(scope, receive, send)
-            return
-
-        async def send2(msg: dict[str, Any]) -> None:
-            if msg["type"] == "lifespan.startup.complete":
-                try:
-                    await self._start()
-                except Exception as e:
-                    await send({"type": "lifespan.startup.failed", "message": str(e)})
-                    return
-            await send(msg)
-
-        async def receive2() -> dict[str, Any]:
-            msg = await receive()
-            if msg["type"] == "lifespan.shutdown":
-                with contextlib.suppress(Exception):
-                    await self._stop()
-            return msg
-
-        await self.app(scope, receive2, send2)
 
 
 def attach(app: Any, session: Any, opts: ServeLinkOptions) -> Any:

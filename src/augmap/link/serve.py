@@ -10,13 +10,13 @@ clients exactly as any other update.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import sys
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from augmap.errors import InputError
+from augmap.lifespan import LifespanHooks
 from augmap.link.ingest import Frames
 from augmap.link.service import LinkConfig, RobotLink, Transport
 
@@ -127,20 +127,16 @@ def session_caller(app: Any, loop: asyncio.AbstractEventLoop) -> Callable[..., A
     return call
 
 
-class _LinkApp:
+class _LinkApp(LifespanHooks):
     """ASGI wrapper: start the link after the app's start-up, stop it before its shutdown."""
 
     def __init__(self, app: Any, session: Any, opts: ServeLinkOptions) -> None:
-        self.app = app
+        super().__init__(app)
         self.session = session
         self.opts = opts
         self.link: RobotLink | None = None
-        self.state = getattr(app, "state", None)
         #: called with each scan the robot link receives (shared with the link once started)
         self.scan_listeners: list[Callable[[Any], None]] = []
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.app, name)
 
     async def _start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -182,34 +178,6 @@ class _LinkApp:
         if link.slam is not None:
             out["trajectory"] = [[t, p.x, p.y, p.yaw] for t, p in link.slam.trajectory()]
         Path(self.opts.stats_file).write_text(json.dumps(out), encoding="utf-8")
-
-    async def __call__(
-        self,
-        scope: dict[str, Any],
-        receive: Callable[[], Awaitable[dict[str, Any]]],
-        send: Callable[[dict[str, Any]], Awaitable[None]],
-    ) -> None:
-        if scope["type"] != "lifespan":
-            await self.app(scope, receive, send)
-            return
-
-        async def send2(msg: dict[str, Any]) -> None:
-            if msg["type"] == "lifespan.startup.complete":
-                try:
-                    await self._start()
-                except Exception as e:
-                    await send({"type": "lifespan.startup.failed", "message": str(e)})
-                    return
-            await send(msg)
-
-        async def receive2() -> dict[str, Any]:
-            msg = await receive()
-            if msg["type"] == "lifespan.shutdown":
-                with contextlib.suppress(Exception):
-                    await self._stop()
-            return msg
-
-        await self.app(scope, receive2, send2)
 
 
 def attach(app: Any, session: Any, opts: ServeLinkOptions) -> Any:

@@ -42,6 +42,7 @@ from foxglove.websocket import Client, ClientChannel, ServerListener, StatusLeve
 from augmap.errors import AugmapError, InputError
 from augmap.geometry import Pose2, quat_to_yaw
 from augmap.jsonio import loads_bounded
+from augmap.lifespan import LifespanHooks
 from augmap.viewer import messages as m
 from augmap.viewer.channels import Channels, SessionPublisher
 
@@ -517,45 +518,24 @@ def start_viewers(
     return rec.close
 
 
-class WithViewers:
-    """ASGI wrapper: start the viewers after the app's start-up, stop them before its shutdown.
-
-    (uvicorn re-raises SIGTERM once it has shut down, so anything stopped after ``uvicorn.run``
-    returns would never be stopped: an MCAP file would be left without its summary.)
-    """
+class WithViewers(LifespanHooks):
+    """ASGI wrapper: start the viewers after the app's start-up, stop them before its shutdown
+    (see :mod:`augmap.lifespan`). ``start`` (run off the event loop) returns the stop function."""
 
     def __init__(self, app: Any, start: Callable[[], Callable[[], None]]) -> None:
-        self.app = app
-        self._start = start
-        self._stop: Callable[[], None] | None = None
-        self.state = getattr(app, "state", None)
+        super().__init__(app)
+        self._start_viewers = start
+        self._stop_viewers: Callable[[], None] | None = None
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.app, name)
-
-    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
-        """Run the Foxglove start and stop hooks around the app's lifespan; pass the rest on."""
-        if scope["type"] != "lifespan":
-            await self.app(scope, receive, send)
-            return
+    async def _start(self) -> None:
         import asyncio
 
         loop = asyncio.get_running_loop()
+        self._stop_viewers = await loop.run_in_executor(None, self._start_viewers)
 
-        async def send2(msg: dict[str, Any]) -> None:
-            if msg["type"] == "lifespan.startup.complete":
-                try:
-                    self._stop = await loop.run_in_executor(None, self._start)
-                except AugmapError as e:
-                    await send({"type": "lifespan.startup.failed", "message": str(e)})
-                    return
-            await send(msg)
+    async def _stop(self) -> None:
+        import asyncio
 
-        async def receive2() -> Any:
-            msg = await receive()
-            if msg["type"] == "lifespan.shutdown" and self._stop is not None:
-                stop, self._stop = self._stop, None
-                await loop.run_in_executor(None, stop)
-            return msg
-
-        await self.app(scope, receive2, send2)
+        stop, self._stop_viewers = self._stop_viewers, None
+        if stop is not None:
+            await asyncio.get_running_loop().run_in_executor(None, stop)
