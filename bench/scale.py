@@ -170,7 +170,13 @@ def main() -> None:
         )
     procs = {"serve": psutil.Process(serve.pid)}
     procs.update({k: psutil.Process(p.pid) for k, p in agents.items()})
-    time.sleep(20.0)  # start-up: load the log / mesh, join, first maps
+    # start-up: every agent has loaded its log or mesh, joined, and had a layer composed
+    end = time.monotonic() + 300.0
+    while time.monotonic() < end:
+        st = {f"{a['kind']}/{a['id']}": a for a in _status(endpoint)["agents"]}
+        if all(st.get(k, {}).get("composed_version", -1) >= 0 for k in agents):
+            break
+        time.sleep(2.0)
     c0, t0 = _cpu(procs), time.monotonic()
     s0 = _status(endpoint)
     time.sleep(args.seconds)

@@ -41,10 +41,33 @@ def test_robot_and_headset_agents_then_kill(
             "--poses", str(poses), "--transform", str(up), "--pose-frame", "optical",
             "--every", "150", "--rate", "0", "--alignment", "0,0,0", "--hold", "-1",
         )  # fmt: skip
+        agents.start(
+            "h2", "hmd", "--id", "H2", "--zenoh-connect", endpoint, "--mesh", str(mesh),
+            "--poses", str(poses), "--transform", str(up), "--pose-frame", "optical",
+            "--every", "150", "--rate", "5", "--alignment", "3,-2,90", "--hold", "-1",
+        )  # fmt: skip
         assert z.wait(
             lambda s: "robot/R1" in s and "hmd/H1" in s and s["hmd/H1"]["observed_cells"] > 500,
             180,
         ), agents.log("r1") + agents.log("h1")
+        # the second headset: its own alignment, its own cells, its own undo history
+        assert z.wait(lambda s: '"sweeps"' in agents.log("h2") and s["hmd/H2"]["undo_steps"] > 1
+                      and s["hmd/H2"]["composed_version"] == s["hmd/H2"]["map_version"], 120
+                      ), agents.log("h2")  # fmt: skip
+        st = z.status()
+        h2 = st["hmd/H2"]
+        assert h2["placement"] == pytest.approx([3.0, -2.0, np.pi / 2])
+        assert h2["owned_cells"] > 20 and st["hmd/H1"]["owned_cells"] > 20
+        before = layer(serve.url, "hmd")
+        out = z.get("fleet/session/undo/hmd/H2")
+        assert out is not None and out["ok"] and out["undone"] == 1, out
+        assert z.wait(lambda s: s["hmd/H2"]["undo_steps"] == h2["undo_steps"] - 1, 10)
+        end = time.monotonic() + 20
+        while np.array_equal(layer(serve.url, "hmd"), before) and time.monotonic() < end:
+            time.sleep(0.3)
+        assert not np.array_equal(layer(serve.url, "hmd"), before)
+        bad = z.get("fleet/session/undo/robot/R1")
+        assert bad is not None and not bad["ok"] and "undo history" in bad["error"]
 
         # the robot's log is mapped to its end: its final map is in the session
         def robot_done(s: dict) -> bool:

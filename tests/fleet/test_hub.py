@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from augmap.errors import InputError
 from augmap.fleet.hub import FleetHub
+from augmap.geometry import Pose2
 from augmap.grid.spec import GridSpec
 from augmap.link import msgs
 from augmap.merge.policy import Source
@@ -59,6 +60,9 @@ def test_headsets_placed_fused_with_provenance_and_undo() -> None:
     assert (own[prov != Source.HMD] == -1).all()
     st_ = {a["id"]: a for a in hub.status()["agents"]}
     assert st_["H1"]["owned_cells"] == 100 and st_["H2"]["owned_cells"] == 32
+    assert st_["H1"]["counts"]["bytes"] > 1600  # its 40 x 40 grid came in
+    # each layer message's latency (its header stamp to the session holding it) is counted
+    assert hub.status()["latency"]["hmd"]["n"] == 2
 
     # H1 clears a strip of its wall (an update), then that change is undone: only H1's layer
     # goes back, H2's block is untouched
@@ -151,3 +155,25 @@ def test_fuzz_messages(leaf: str, data: bytes) -> None:
     _, hub = _hub(20)
     with contextlib.suppress(InputError, ValueError):
         hub.handle("hmd", "H1", leaf, data)
+
+
+def test_headset_aligned_by_a_marker_on_a_robot() -> None:
+    _, hub = _hub()
+    hub.handle("robot", "R", "info", _info("robot", "R"))
+    gr = GridSpec(0.05, 100, 100, (0.0, 0.0, 0.0), "R/map")
+    hub.handle("robot", "R", "map", msgs.occupancy_grid(np.zeros((100, 100), np.int8), gr, 1.0))
+    hub.handle("robot", "R", "pose", msgs.pose_stamped(Pose2(2.0, 1.0, math.pi / 2), "R/map", 1))
+    hub.handle("hmd", "H", "info", _info("hmd", "H"))
+    assert hub.status()["agents"][0]["tracking"] == "uninitialised"
+    # the headset sees the marker (on the robot's base) 1 m ahead of its own origin
+    sighting = np.eye(4)
+    sighting[0, 3] = 1.0
+    seen = {"robot": "R", "T_hmd_marker": sighting.tolist()}
+    hub.handle("hmd", "H", "marker", msgs.string(json.dumps(seen)))
+    st = {a["id"]: a for a in hub.status()["agents"]}
+    assert st["H"]["tracking"] == "tracking" and st["H"]["placed_by"] == "marker"
+    x, y, yaw = st["H"]["placement"]
+    # map <- hmd = robot pose @ inv(sighting): the headset stands 1 m behind the robot
+    assert (x, y) == pytest.approx((2.0, 0.0), abs=1e-9) and yaw == pytest.approx(math.pi / 2)
+    with pytest.raises(InputError, match="no pose in the session"):
+        hub.handle("hmd", "H", "marker", msgs.string(json.dumps({**seen, "robot": "Q"})))

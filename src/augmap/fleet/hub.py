@@ -36,6 +36,7 @@ import json
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -85,13 +86,14 @@ class AgentState:
     last_seen: float = field(default_factory=time.time)
     stale_since: float | None = None
     counts: dict[str, int] = field(
-        default_factory=lambda: {"full": 0, "updates": 0, "poses": 0, "rejected": 0}
+        default_factory=lambda: {"full": 0, "updates": 0, "poses": 0, "rejected": 0, "bytes": 0}
     )
     errors: list[str] = field(default_factory=list)
     map_version: int = 0  # layer messages applied
     composed_version: int = -1  # the map_version the session holds
     aligned_version: int = -1
     resync: bool = False
+    stamps: list[float] = field(default_factory=list)  # layer messages not yet composed
 
     @property
     def name(self) -> str:
@@ -188,6 +190,7 @@ class FleetHub:
         self._status_pub: Any = None
         self._status_dirty = True
         self.compositions = {"robot": 0, "hmd": 0}
+        self.latency: dict[str, deque[float]] = {k: deque(maxlen=20_000) for k in wire.KINDS}
         self.errors: list[str] = []
 
     # ------------------------------------------------------------------------------------------
@@ -303,6 +306,7 @@ class FleetHub:
         """Apply one message of agent ``kind/aid`` (the worker thread calls it)."""
         a = self._agent(kind, aid)
         a.last_seen = time.time()
+        a.counts["bytes"] += len(payload)
         self._status_dirty = True
         if leaf == "gone":
             a.live, a.stale_since = False, time.time()
@@ -315,8 +319,9 @@ class FleetHub:
         if leaf == "info":
             self._set_info(a, wire.parse_info(msgs.deserialize(payload, msgs.STRING).data))
         elif leaf == "map":
-            spec, data, _ = msgs.parse_occupancy_grid(payload, wire.topic(kind, aid, "map"))
+            spec, data, stamp = msgs.parse_occupancy_grid(payload, wire.topic(kind, aid, "map"))
             self._set_grid(a, spec, data)
+            self._stamp(a, stamp)
         elif leaf == "map_updates":
             self._apply_update(a, payload)
         elif leaf == "pose":
@@ -417,6 +422,7 @@ class FleetHub:
             a.data[win.slices] = part.reshape(h, w)
             a.counts["updates"] += 1
             a.map_version += 1
+            self._stamp(a, msgs.stamp_seconds(m.header.stamp))
             self._dirty[a.kind] = True
 
     def _marker(self, a: AgentState, text: str) -> None:
@@ -471,11 +477,18 @@ class FleetHub:
     def _versions(self, kind: str) -> dict[str, int]:
         return {a.name: a.map_version for a in self.agents.values() if a.kind == kind}
 
+    def _stamp(self, a: AgentState, stamp: float) -> None:
+        if stamp > 0 and len(a.stamps) < 10_000:
+            a.stamps.append(stamp)
+
     def _mark_composed(self, kind: str, versions: dict[str, int]) -> None:
+        now = time.time()
         with self._lock:
             for a in self.agents.values():
                 if a.kind == kind and a.name in versions and a.place() is not None:
                     a.composed_version = versions[a.name]
+                    self.latency[kind].extend(now - t for t in a.stamps)
+                    a.stamps.clear()
 
     def compose(self) -> None:
         """Fuse the placed layers into the session's robot and HMD layers (what changed)."""
@@ -679,8 +692,16 @@ class FleetHub:
                 cells.update({nm: int(c) for nm, c in zip(n, counts, strict=False)})
         for s in agents:
             s["owned_cells"] = cells.get(f"{s['kind']}/{s['id']}", 0)
+        lat: dict[str, Any] = {}
+        for k, v in self.latency.items():
+            arr = np.asarray(v, dtype=np.float64)
+            lat[k] = {"n": int(arr.size)}
+            if arr.size:
+                lat[k]["p50"] = round(float(np.percentile(arr, 50)), 4)
+                lat[k]["p99"] = round(float(np.percentile(arr, 99)), 4)
         return {
             "agents": agents,
+            "latency": lat,
             "compositions": dict(self.compositions),
             "errors": self.errors[-5:],
             "time": time.time(),
