@@ -17,6 +17,7 @@ example each); progress on stderr. ``--save DIR`` keeps one input per failure si
 
     python bench/fuzz.py                      # 20,000 inputs per reader
     python bench/fuzz.py --n 500 --targets map,mesh --save /tmp/fuzz-found
+    python bench/fuzz.py --max-seconds 600 --jobs 2  # at most 10 minutes per reader
 """
 
 from __future__ import annotations
@@ -141,6 +142,7 @@ def fuzz_target(
     mem_bytes: int,
     save: Path | None,
     scratch: str,
+    max_seconds: float | None = None,
 ) -> dict[str, Any]:
     t = TARGETS[name]
     rng = random.Random(f"{seed}:{name}")
@@ -149,8 +151,12 @@ def fuzz_target(
     w = Worker(name, mem_bytes, warm, scratch)
     t0 = time.perf_counter()
     last = t0
+    stopped = ""
     try:
         for i in range(n):
+            if max_seconds is not None and time.perf_counter() - t0 > max_seconds:
+                stopped = f"time budget of {max_seconds:g} s reached after {i} of {n} inputs"
+                break
             case = mutate(rng.choice(seeds), rng, t.weight_text)
             kind, sig, message = w.run(case, timeout)
             if kind in ("hang", "died", "memory") and not w.proc.is_alive():
@@ -185,6 +191,8 @@ def fuzz_target(
         "reader": name,
         "entry": t.note,
         "inputs": tally.inputs,
+        "inputs_asked": n,
+        **({"stopped": stopped} if stopped else {}),
         "ok": tally.ok,
         "refused": tally.refused,
         "crashes": tally.crashes,
@@ -231,6 +239,13 @@ def main() -> None:
     ap.add_argument("--mem-mb", type=int, default=3072, help="address space per worker [3072]")
     ap.add_argument("--save", type=Path, default=None, help="keep one input per signature here")
     ap.add_argument("--jobs", type=int, default=1, help="readers fuzzed at the same time [1]")
+    ap.add_argument(
+        "--max-seconds",
+        type=float,
+        default=None,
+        help="stop a reader after this many seconds even if --n is not reached (the JSON line "
+        "says how many inputs ran)",
+    )
     args = ap.parse_args()
     names = [s.strip() for s in args.targets.split(",") if s.strip()]
     unknown = [s for s in names if s not in TARGETS]
@@ -250,6 +265,7 @@ def main() -> None:
             args.mem_mb * 2**20,
             args.save,
             scratch,
+            args.max_seconds,
         )
         for name in names
     ]
