@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import bz2
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from augmap.datasets import dataset_path
 from augmap.grid.mapio import write_map
 from augmap.grid.spec import GridSpec
 from tests.fuzz.cli import run_cli
@@ -571,3 +573,163 @@ def test_valid_files_are_accepted(good: dict[str, Path], tmp_path: Path) -> None
         ]
     )
     assert e.code == 0, e.describe()
+
+
+#: text of a Python exception, a repr or an operator where a user expects a sentence
+UNREADABLE = (
+    "Traceback",
+    "Error:",  # "ValueError: ..." or "[ONNXRuntimeError] : 7 : ..." passed through
+    "Error -",  # zlib's "Error -3 while decompressing data"
+    "codec can't",
+    " != ",
+    "field fields",
+    "config: config",
+    "<class ",
+    "object at 0x",
+    "(s) ",
+)
+
+
+#: an exception's class name ("[ONNXRuntimeError]"), "a" before a vowel ("a extrinsics file")
+UNREADABLE_RE = re.compile(r"\w(Error|Exception)\b|\ba [aeio]\w")
+
+
+def reads_as_a_sentence(msg: str) -> bool:
+    """An ``error:`` line a user understands: no exception text, reprs or operators."""
+    return (
+        not any(u in msg for u in UNREADABLE)
+        and UNREADABLE_RE.search(msg) is None
+        and len(msg) < 500
+    )
+
+
+def test_table_messages_read_as_sentences(good: dict[str, Path], tmp_path: Path) -> None:
+    """Every in-process row of the table, its message read once: no exception text passed on."""
+    odd = []
+    for i, (rid, argv, slot, sub, variant) in enumerate(CASES):
+        if sub:
+            continue
+        d = tmp_path / str(i)
+        d.mkdir()
+        bad = KINDS[slot].bad[variant](good[slot], d)
+        values = {k: str(v) for k, v in good.items()} | {slot: str(bad), "out": str(d / "o")}
+        e = run_cli([a.format(**values) for a in argv], cwd=d)
+        msg = e.error_lines[0] if e.error_lines else e.stderr
+        if not reads_as_a_sentence(msg):
+            odd.append(f"{rid}-{variant}: {msg}")
+    assert not odd, "\n".join(odd)
+
+
+def test_the_messages_that_read_oddly_now_read_as_sentences(tmp_path: Path) -> None:
+    # a FLASER line whose reading count does not match its fields
+    log = tmp_path / "log.clf"
+    log.write_text("FLASER 188 1.0 2.0 3.0 0 0 0 0 0 0 1.000000 h 0\n")
+    e = run_cli(["slam", str(log), "--out", str(tmp_path / "o"), "--quiet"])
+    assert e.one_clear_error(), e.describe()
+    assert "log.clf:1: the FLASER line ends after" in e.error_lines[0], e.error_lines[0]
+    assert "its reading count says 188" in e.error_lines[0]
+    # a SLAM config field of the wrong type
+    cfg = tmp_path / "slam.yaml"
+    cfg.write_text("resolution: fine\n")
+    e = run_cli(["slam", str(log), "--out", str(tmp_path / "o"), "--config", str(cfg)])
+    assert e.one_clear_error(), e.describe()
+    assert e.error_lines[0] == f"error: {cfg}: SLAM setting resolution = 'fine' must be a number"
+    # one malformed pose among good ones: a warning in the singular, naming the file
+    zp = tmp_path / "poses.zip"
+    with zipfile.ZipFile(zp, "w") as z:
+        for i in range(3):
+            z.writestr(f"frame-{i:06d}.pose.txt", POSE)
+        z.writestr("frame-000003.pose.txt", b"1 0 0\n")
+    mesh = _mesh(tmp_path)
+    e = run_cli(
+        [
+            *["hmd", "project", str(mesh), "--out", str(tmp_path / "h.yaml"), "--quiet"],
+            *["--poses", str(zp), "--max-distance", "3"],
+        ]
+    )
+    assert e.code == 0, e.describe()
+    warnings = [ln for ln in e.stderr.splitlines() if ln.startswith("warning:")]
+    assert any(f"{zp}: skipped 1 malformed pose " in w for w in warnings), e.stderr
+    for w in warnings:
+        assert reads_as_a_sentence(w), w
+
+
+def test_demo_refuses_a_negative_seed(tmp_path: Path) -> None:
+    for seed in ("-1", str(2**63)):
+        e = run_cli(["demo", "--seed", seed, "--out", str(tmp_path / "d"), "--quiet"])
+        assert e.one_clear_error(), e.describe()
+        assert "--seed" in e.error_lines[0] and seed in e.error_lines[0], e.error_lines[0]
+    assert not (tmp_path / "d").exists()  # refused before anything was written
+
+
+def _count_in(text: str, pattern: str) -> int:
+    m = re.search(pattern, text)
+    assert m is not None, (pattern, text)
+    return int(m.group(1).replace(",", ""))
+
+
+def _cut_bz2_log(tmp_path: Path, scans: int) -> tuple[Path, int]:
+    """A CARMEN log of several bzip2 blocks cut inside its last block; (file, lines in full)."""
+    text = _synthetic_log(scans)
+    p = tmp_path / "t.clf.bz2"
+    data = bz2.compress(text, compresslevel=1)  # 100 kB blocks: the early ones stay readable
+    p.write_bytes(data[: int(len(data) * 0.8)])
+    return p, text.count(b"\n")
+
+
+def test_truncated_bz2_log_names_the_file_and_the_cause(tmp_path: Path) -> None:
+    log, _ = _cut_bz2_log(tmp_path, 300)
+    size = log.stat().st_size
+    for extra in ([], ["--max-scans", "5"]):
+        e = run_cli(["slam", str(log), "--out", str(tmp_path / "o"), "--quiet", *extra])
+        assert e.one_clear_error(), e.describe()
+        msg = e.error_lines[0]
+        assert msg.startswith(f"error: {log}: corrupt or truncated .bz2 at byte {size:,}"), msg
+        assert "ends before the end-of-stream marker" in msg and "complete lines" in msg, msg
+    assert not (tmp_path / "o" / "map.yaml").exists()
+
+
+def test_truncated_bz2_log_with_skip_bad_lines_uses_what_was_read(tmp_path: Path) -> None:
+    log, full_lines = _cut_bz2_log(tmp_path, 300)
+    out = tmp_path / "o"
+    e = run_cli(["slam", str(log), "--out", str(out), "--quiet", "--skip-bad-lines"])
+    assert e.code == 0 and not e.error_lines and "Traceback" not in e.stderr, e.describe()
+    warnings = [ln for ln in e.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warnings) == 1, e.stderr
+    w = warnings[0]
+    assert f"{log}: corrupt or truncated .bz2 at byte" in w and "reading stopped there" in w, w
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["stopped"] in w
+    # where it stopped: a line count short of the whole log, and the scans before it mapped
+    lines = _count_in(w, r"after ([\d,]+) complete lines")
+    assert 0 < lines < full_lines
+    used = _count_in(w, r"the ([\d,]+) scans before it")
+    assert stats["scans"] == used and 0 < used < 300
+    assert used in (lines // 2, (lines - 1) // 2)  # PARAM, then ODOM + FLASER per scan
+    assert (out / "map.yaml").is_file() and (out / "trajectory.txt").is_file()
+    assert len((out / "trajectory.txt").read_text().splitlines()) == used
+
+
+@pytest.mark.skipif(
+    dataset_path("slam", "aces", "aces.clf.bz2") is None, reason="../shared/datasets is absent"
+)
+def test_the_first_200_kb_of_aces(tmp_path: Path) -> None:
+    """``head -c 200000 aces.clf.bz2 > t.clf.bz2``: one error line; with --skip-bad-lines the
+    scans before the cut are mapped."""
+    src = dataset_path("slam", "aces", "aces.clf.bz2")
+    assert src is not None
+    log = tmp_path / "t.clf.bz2"
+    with open(src, "rb") as f:
+        log.write_bytes(f.read(200_000))
+    e = run_cli(["slam", str(log), "--out", str(tmp_path / "a"), "--quiet", "--max-scans", "20"])
+    assert e.one_clear_error(), e.describe()
+    assert f"{log}: corrupt or truncated .bz2 at byte 200,000" in e.error_lines[0]
+    e = run_cli(
+        [
+            *["slam", str(log), "--out", str(tmp_path / "b"), "--quiet", "--max-scans", "20"],
+            *["--skip-bad-lines", "--no-loop-closure"],
+        ]
+    )
+    assert e.code == 0, e.describe()
+    assert "reading stopped there and the 1,632 scans before it are used" in e.stderr
+    assert json.loads((tmp_path / "b" / "stats.json").read_text())["scans"] == 20

@@ -152,8 +152,10 @@ def loads_bounded(
         try:
             text = raw.decode("utf-8")
         except UnicodeDecodeError as e:
+            line = raw.count(b"\n", 0, e.start) + 1
             raise JsonSyntaxError(
-                f"{where}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start})"
+                f"{where}: byte {e.start:,} (0x{raw[e.start]:02x}, on line {line}) is not UTF-8 "
+                "text; JSON must be UTF-8 text"
             ) from None
     else:
         text = data

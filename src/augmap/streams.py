@@ -255,6 +255,67 @@ def check_text_head(path: Path, head: bytes, what: str) -> None:
         raise InputError(f"{path}: this is {kind}, not {what}")
 
 
+def check_text_file(path: Path, what: str) -> None:
+    """Refuse a binary file (a known format or NUL bytes) where the text ``what`` is expected.
+
+    A gzip or bzip2 file passes: line readers decompress it (see :func:`iter_lines`).
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1024)
+    except OSError:
+        return  # the reader reports it with its own wording
+    if compression_of(path):
+        return
+    check_text_head(path, head, what)
+
+
+def shown_bytes(data: bytes, limit: int = 12) -> str:
+    """Bytes for a message: quoted text when printable ASCII, else hex ("the bytes a9 7f (hex)")."""
+    part = data[:limit]
+    more = "..." if len(data) > limit else ""
+    if part and all(32 <= b < 127 for b in part):
+        return f"'{part.decode('ascii')}{more}'"
+    if not part:
+        return "nothing"
+    return f"the bytes {part.hex(' ')}{more} (hex)"
+
+
+def exception_text(e: BaseException, limit: int = 160) -> str:
+    """A third-party exception's message as plain text: bytes decoded, whitespace folded."""
+    arg = e.args[0] if len(e.args) == 1 else None
+    if isinstance(arg, bytes | bytearray):
+        text = bytes(arg).decode("ascii", errors="replace")
+        text = "".join(c if c.isprintable() and c != "\ufffd" else "?" for c in text)
+    else:
+        text = str(e)
+    text = " ".join(text.split())
+    if len(text) > limit:
+        text = text[: limit - 3] + "..."
+    return text or type(e).__name__
+
+
+def decode_text(path: Path, raw: bytes, what: str) -> str:
+    """The UTF-8 text of a file that must be text (``what``, e.g. "a SLAM config (YAML)").
+
+    A leading byte-order mark is dropped. A known binary format is named ("this is a PNG
+    image, not a SLAM config (YAML)"); other undecodable bytes are located by offset and line.
+
+    Raises:
+        InputError: the file is binary or not UTF-8.
+    """
+    check_text_head(path, raw[:1024], what)
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        start = e.start + (3 if raw.startswith(b"\xef\xbb\xbf") else 0)
+        line = raw.count(b"\n", 0, start) + 1
+        raise InputError(
+            f"{path}: byte {start:,} (0x{raw[start]:02x}, on line {line}) is not UTF-8 text; "
+            f"{what} must be UTF-8 text"
+        ) from None
+
+
 def yaml_problem(e: BaseException) -> str:
     """A YAML parser error as one short sentence with its line and column."""
     problem = getattr(e, "problem", None) or getattr(e, "context", None)

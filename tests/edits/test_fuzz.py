@@ -178,7 +178,7 @@ def test_edit_objects_end_in_input_error(edit: dict[str, Any]) -> None:
 def test_bounded_json_limits() -> None:
     with pytest.raises(InputError, match="nested deeper than 64"):
         loads_bounded(b"[" * 100_000 + b"]" * 100_000, "f")
-    with pytest.raises(InputError, match=r"not UTF-8 text \(byte 0x85 at offset 3\)"):
+    with pytest.raises(InputError, match=r"byte 3 \(0x85, on line 1\) is not UTF-8 text"):
         loads_bounded(b"[1,\x85]", "f")
     with pytest.raises(InputError, match=r"field 'a\.1'.*too large"):
         loads_bounded(b'{"a": [0, 1e400]}', "f")

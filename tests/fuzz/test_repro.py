@@ -2,16 +2,20 @@
 
 Each folder holds an input that once crashed, hung or exhausted memory, and the command that
 reproduced it (``SIGNATURE.txt``). Run as written, in a copy of the folder, the command must end
-with exit code 2 and exactly one ``error:`` line naming the file, never a traceback. They are
-examples of families: tests/fuzz/test_readers.py and bench/fuzz.py cover the families.
+with exit code 2 and exactly one ``error:`` line naming the file, never a traceback. The damaged
+session databases of ``corrupt-db/`` go through ``augmap serve --db`` the same way. They are
+examples of families: tests/fuzz/test_readers.py and bench/fuzz.py cover the families;
+``server/`` (requests to a running server) is tests/server/test_hardening.py's.
 """
 
 from __future__ import annotations
 
 import shlex
 import shutil
+import socket
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,7 +23,18 @@ import pytest
 from augmap.datasets import datasets_dir
 from tests.fuzz.cli import run_cli
 
-READER_FAMILIES = ("carmen", "carmen_slam", "map", "mesh", "poses", "relations", "world")
+READER_FAMILIES = (
+    "carmen",
+    "carmen_slam",
+    "map",
+    "mesh",
+    "poses",
+    "relations",
+    "world",
+    "edits",
+)
+#: folders of ../shared/repro and the test that runs them
+COVERED = {*READER_FAMILIES, "corrupt-db", "server"}
 
 
 def _repro_root() -> Path | None:
@@ -36,6 +51,7 @@ FOLDERS = (
     if ROOT is not None
     else []
 )
+DATABASES = sorted((ROOT / "corrupt-db").glob("*.sqlite")) if ROOT is not None else []
 
 
 def _command(folder: Path) -> list[str]:
@@ -87,3 +103,35 @@ def test_repro_through_the_console_script(family: str, tmp_path: Path) -> None:
     assert r.returncode == 2 and len(errors) == 1 and "Traceback" not in r.stderr, r.stderr
     names = [p.name for p in work.iterdir() if p.name != "SIGNATURE.txt"]
     assert any(n in errors[0] for n in names), errors[0]
+
+
+@pytest.mark.skipif(ROOT is None, reason="../shared/repro is absent on this machine")
+def test_every_repro_folder_is_run() -> None:
+    """A new family of recorded failures is not silently left out of these tests."""
+    assert ROOT is not None
+    found = {p.name for p in ROOT.iterdir() if p.is_dir()}
+    assert found <= COVERED, f"repro folders no test runs: {sorted(found - COVERED)}"
+    assert FOLDERS and DATABASES
+
+
+@pytest.fixture
+def taken_port() -> Iterator[int]:
+    """A loopback port held open: a server that got past the database could not start on it."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        yield int(s.getsockname()[1])
+
+
+@pytest.mark.skipif(ROOT is None, reason="../shared/repro is absent on this machine")
+@pytest.mark.parametrize("db", DATABASES, ids=[p.stem for p in DATABASES])
+def test_damaged_database_ends_in_one_error_line(db: Path, tmp_path: Path, taken_port: int) -> None:
+    work = tmp_path / db.name
+    shutil.copy(db, work)
+    work.chmod(0o644)
+    before = work.read_bytes()
+    ended = run_cli(["serve", "--db", work.name, "--port", str(taken_port)], cwd=tmp_path)
+    assert ended.one_clear_error(), ended.describe()
+    msg = ended.error_lines[0]
+    assert work.name in msg and "damaged session database" in msg, msg
+    assert work.read_bytes() == before, "a failed open changed the database"

@@ -225,7 +225,13 @@ def test_onnx_errors(tmp_path: Path) -> None:
         OnnxSegmentationDetector(tmp_path / "missing.onnx")
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not a model")
-    with pytest.raises(InputError, match="cannot load ONNX model"):
+    with pytest.raises(InputError, match="cannot load the ONNX model: the file is damaged"):
+        OnnxSegmentationDetector(bad)
+    bad.write_bytes(b"")
+    with pytest.raises(InputError, match=r"bad\.onnx: the ONNX model file is empty"):
+        OnnxSegmentationDetector(bad)
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(40))
+    with pytest.raises(InputError, match=r"bad\.onnx: this is a PNG image, not an ONNX model"):
         OnnxSegmentationDetector(bad)
     out0, out1 = known_outputs()
     nonames = build_model(tmp_path / "n.onnx", out0, out1, None)

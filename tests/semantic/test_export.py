@@ -205,5 +205,7 @@ def test_read_objects_takes_both_formats_and_names_bad_ones(tmp_path: Path) -> N
         read_objects(bad)
     img = tmp_path / "b.png"
     img.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
-    with pytest.raises(InputError, match=r"b\.png: not a text file"):
+    with pytest.raises(
+        InputError, match=r"b\.png: this is a PNG image, not an objects file \(JSON\)"
+    ):
         read_objects(img)

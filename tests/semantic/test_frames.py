@@ -465,7 +465,7 @@ def test_bad_trajectory_files_are_named(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="not a proper rotation"):
         read_trajectory(p)
     p.write_bytes(b"\xff\xfe\x00")
-    with pytest.raises(InputError, match="not a text file"):
+    with pytest.raises(InputError, match="this is binary data, not a poses file"):
         read_trajectory(p)
     poses = read_trajectory(_write(tmp_path / "k.txt", "1 0 0 1 0 1 0 2 0 0 1 3\n"))
     np.testing.assert_allclose(poses[0][:3, 3], [1, 2, 3])

@@ -181,3 +181,56 @@ def test_object_footprint_rotates_with_pose() -> None:
     minx, miny, maxx, maxy = o.footprint().bounds
     assert (maxx - minx, maxy - miny) == pytest.approx((0.5, 2.0))
     assert np.allclose([(minx + maxx) / 2, (miny + maxy) / 2], [1.0, 2.0])
+
+
+def _centre_test(spec: GridSpec, shape: object) -> np.ndarray:
+    """Cells whose centres the shape contains (edges included), by testing every centre."""
+    import shapely
+
+    ix, iy = np.meshgrid(np.arange(spec.width), np.arange(spec.height))
+    c = spec.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
+    return shapely.intersects_xy(shape, c[:, 0], c[:, 1]).reshape(ix.shape)
+
+
+def test_axis_aligned_boxes_rasterise_like_the_centre_test() -> None:
+    """Rooms, walls and unrotated boxes take one row and one column of centres, not all."""
+    from shapely.geometry import box
+
+    from augmap.sim.world import rasterize
+
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        res = float(rng.choice([0.03, 0.05, 0.1, 0.25]))
+        spec = GridSpec(
+            res,
+            int(rng.integers(5, 60)),
+            int(rng.integers(5, 60)),
+            (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)), 0.0),
+        )
+        if k % 2:  # corners exactly on cell centres: the closed edges count
+            cells = np.stack([rng.integers(0, spec.width, 2), rng.integers(0, spec.height, 2)], 1)
+            c = spec.cell_to_world(cells)
+            b = box(c[:, 0].min(), c[:, 1].min(), c[:, 0].max() + res, c[:, 1].max() + res)
+        else:
+            x, y = rng.uniform(-3, 5, 2), rng.uniform(-3, 5, 2)
+            b = box(x.min(), y.min(), x.max() + 0.01, y.max() + 0.01)
+        grow = float(rng.choice([0.0, res / 2]))
+        want = _centre_test(spec, b.buffer(grow, join_style="mitre") if grow else b)
+        np.testing.assert_array_equal(rasterize(spec, [b], grow=grow), want, err_msg=str(k))
+
+
+def test_a_long_room_has_its_ground_truth(tmp_path: Path) -> None:
+    """A 1000 m x 3 m corridor (1.7 M cells): the room and walls without a test per cell."""
+    w = load_world(write(tmp_path, MINIMAL.replace("[4.0, 3.0]", "[1000.0, 3.0]")))
+    spec = w.grid_spec(0.05)
+    gt = w.ground_truth(spec)
+    assert gt.region.sum() == 20000 * 60  # 1000 m x 3 m at 5 cm (no centre on the outline)
+    assert (gt.occupancy[gt.region] == 100).sum() > 0  # the table
+
+
+def test_objects_covering_the_grid_many_times_are_refused(tmp_path: Path) -> None:
+    big = "  - {id: b%d, class: box, shape: box, pose: [47, 47, 0.5], size: [90, 90, 1]}\n"
+    text = MINIMAL.replace("[4.0, 3.0]", "[95.0, 95.0]") + "".join(big % i for i in range(8))
+    with pytest.raises(InputError, match=r"9 objects whose footprints cover .* grid cells"):
+        load_world(write(tmp_path, text))
+    assert load_world(write(tmp_path, text.replace("[90, 90, 1]", "[9, 9, 1]")))

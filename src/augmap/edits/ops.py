@@ -598,6 +598,9 @@ def load_edits_file(path: str | Path, max_bytes: int = MAX_JSON_BYTES) -> list[P
         raw = p.read_bytes()
     except OSError as e:
         raise InputError(f"{p}: cannot read edits file ({e.strerror})") from e
+    from augmap.streams import check_text_head
+
+    check_text_head(p, raw[:1024], "an edits file (JSON)")
     # non-finite numbers decode, to be refused below naming the edit and field
     doc = loads_bounded(raw, str(p), max_bytes, allow_overflow=True, allow_constants=True)
     return parse_edits(doc, source=str(p))

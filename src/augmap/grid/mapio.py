@@ -36,7 +36,7 @@ from PIL import Image, UnidentifiedImageError
 from augmap import limits
 from augmap.errors import InputError
 from augmap.grid.spec import GridSpec
-from augmap.streams import sniff_binary, yaml_problem
+from augmap.streams import decode_text, exception_text, shown_bytes, sniff_binary, yaml_problem
 from augmap.typing import I8Array
 
 MapMode = Literal["trinary", "scale", "raw"]
@@ -158,12 +158,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         )
     if not raw.strip():
         raise InputError(f"{p}: the map YAML is empty")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise InputError(
-            f"{p}: not a text file (byte {e.start} is not UTF-8); a map YAML is text"
-        ) from None
+    text = decode_text(p, raw, "a map YAML")
     try:
         doc = yaml.load(text, Loader=_YamlLoader)
     except yaml.YAMLError as e:
@@ -266,7 +261,7 @@ def _pnm_header(head: bytes, image: Path, where: str) -> tuple[int, int, int, in
                 )
             raise InputError(
                 f"{where}: {image}: the {magic.decode()} header's {name} field is "
-                f"{head[i : i + 12]!r}, not a whole number"
+                f"{shown_bytes(head[i : i + 12])}, not a whole number"
             )
         if j - i > 10:
             raise InputError(
@@ -283,7 +278,7 @@ def _pnm_header(head: bytes, image: Path, where: str) -> tuple[int, int, int, in
     if not head[i : i + 1].isspace():
         raise InputError(
             f"{where}: {image}: the {magic.decode()} header's {names[-1]} field runs into "
-            f"{head[i : i + 8]!r}"
+            f"{shown_bytes(head[i : i + 8])} (a whitespace must follow it)"
         )
     w, h = vals[0], vals[1]
     maxval = vals[2] if len(vals) > 2 else 1
@@ -422,7 +417,7 @@ def _load_channels(
     except MemoryError:
         raise InputError(f"{yaml_path}: image {image} does not fit in memory") from None
     except Exception as e:  # the image library raises many kinds for damaged files
-        why = " ".join(str(e).split())[:160] or type(e).__name__
+        why = exception_text(e)
         raise InputError(
             f"{yaml_path}: field 'image': cannot decode {image}: it is damaged or truncated ({why})"
         ) from None

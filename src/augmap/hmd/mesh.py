@@ -247,12 +247,19 @@ def _read_geometry(p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
 def _arrays(g: trimesh.Trimesh, p: Path) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     v = np.asarray(g.vertices)
     f = np.asarray(g.faces)
-    if v.ndim != 2 or v.shape[1] != 3 or (f.size and (f.ndim != 2 or f.shape[1] != 3)):
-        raise InputError(f"{p}: not a 3D triangle mesh (vertices {v.shape}, faces {f.shape})")
+    if v.ndim != 2 or v.shape[1] != 3:
+        per = f"{v.shape[1]} coordinates each" if v.ndim == 2 else f"the shape {list(v.shape)}"
+        raise InputError(f"{p}: not a 3D triangle mesh: its vertices have {per}, not x y z")
+    if f.size and (f.ndim != 2 or f.shape[1] != 3):
+        per = f"{f.shape[1]} corners each" if f.ndim == 2 else f"the shape {list(f.shape)}"
+        raise InputError(f"{p}: not a triangle mesh: its faces have {per}, not 3")
     if not (
         np.issubdtype(v.dtype, np.number) and (f.size == 0 or np.issubdtype(f.dtype, np.integer))
     ):
-        raise InputError(f"{p}: not a triangle mesh (vertex type {v.dtype}, face type {f.dtype})")
+        raise InputError(
+            f"{p}: not a triangle mesh: its vertices are not numbers or its faces not vertex "
+            f"indices (types {v.dtype} and {f.dtype})"
+        )
     return v.astype(np.float64, copy=False), f.astype(np.int64, copy=False).reshape(-1, 3)
 
 
@@ -331,8 +338,13 @@ def _precheck_ply(p: Path, head: bytes, size: int) -> None:
             elements.append((tok[1], n, 0))
         elif tok[0] == "property" and elements and len(tok) >= 3:
             name, n, rec = elements[-1]
-            kind = tok[2] if tok[1] == "list" else tok[1]
-            elements[-1] = (name, n, rec + _PLY_SIZES.get(kind, 1))
+            if tok[1] == "list" and len(tok) >= 4:
+                # a face lists >= 3 vertex indices (fewer is no face); other lists may be empty
+                items = 3 if name == "face" else 0
+                rec += _PLY_SIZES.get(tok[2], 1) + items * _PLY_SIZES.get(tok[3], 1)
+            else:
+                rec += _PLY_SIZES.get(tok[1], 1)
+            elements[-1] = (name, n, rec)
     counts = {name: n for name, n, _ in elements}
     _check_counts(p, counts.get("vertex", 0), counts.get("face", 0), "the PLY header declares it")
     for name, n, rec in elements:

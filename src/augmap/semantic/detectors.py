@@ -371,6 +371,28 @@ def parse_names(value: str) -> list[str]:
     raise InputError(f"model metadata 'names' must be a dict or list, got {type(d).__name__}")
 
 
+def _onnx_load_problem(p: Path, e: BaseException) -> str:
+    """Why onnxruntime could not load ``p``, as a sentence (its own text kept short, at the end)."""
+    from augmap.streams import sniff_binary
+
+    try:
+        with open(p, "rb") as f:
+            head = f.read(1024)
+    except OSError as err:
+        return f"cannot read the ONNX model ({err.strerror})"
+    if not head:
+        return "the ONNX model file is empty"
+    kind = sniff_binary(head)
+    if kind is not None and kind != "binary data":
+        return f"this is {kind}, not an ONNX model"
+    text = " ".join(str(e).split())
+    text = text.split(" failed:", 1)[-1] if " failed:" in text else text  # drop the path
+    return (
+        "cannot load the ONNX model: the file is damaged, truncated or not an ONNX model "
+        f"(onnxruntime: {text[:160]})"
+    )
+
+
 class OnnxSegmentationDetector:
     """A YOLO-seg ONNX model (ultralytics export layout) run with onnxruntime.
 
@@ -417,7 +439,7 @@ class OnnxSegmentationDetector:
                 str(p), sess_options=opts, providers=list(providers)
             )
         except Exception as e:
-            raise InputError(f"{p}: cannot load ONNX model: {e}") from e
+            raise InputError(f"{p}: {_onnx_load_problem(p, e)}") from e
         inputs = self.session.get_inputs()
         outputs = self.session.get_outputs()
         if len(inputs) != 1 or len(outputs) < 2:

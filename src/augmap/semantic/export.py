@@ -143,11 +143,14 @@ def _load_json(path: str | Path, what: str) -> Any:
     if not p.is_file():
         raise InputError(f"{p}: {what} file does not exist")
     try:
-        text = p.read_bytes().decode("utf-8")
+        raw = p.read_bytes()
     except OSError as e:
         raise InputError(f"{p}: cannot read {what} file ({e.strerror})") from e
-    except UnicodeDecodeError as e:
-        raise InputError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from e
+    from augmap.streams import decode_text
+
+    text = decode_text(
+        p, raw, f"an {what} file (JSON)" if what[0] in "aeiou" else f"a {what} file (JSON)"
+    )
     from augmap.jsonio import loads_bounded
 
     # bounded: size, nesting depth (a deep document would exhaust the recursion), long integers

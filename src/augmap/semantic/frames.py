@@ -29,7 +29,7 @@ from augmap.semantic.camera import Intrinsics, depth_from_millimetres
 from augmap.semantic.fusion import FusionParams, SemanticFusion
 from augmap.semantic.masks import MaskSource
 from augmap.semantic.projection import MapPoints, Model, project
-from augmap.streams import check_text_head
+from augmap.streams import check_text_head, decode_text
 from augmap.typing import FloatArray
 
 _NAME = re.compile(r"^(frame-\d+)\.depth\.png$")
@@ -54,7 +54,8 @@ def _small_text(p: Path, what: str) -> str:
         if size > SMALL_TEXT_MAX_BYTES:
             raise InputError(f"{p}: {size:,} bytes, too large to be a {what} file")
         raw = p.read_bytes()
-        check_text_head(p, raw, f"a {what} file (text)")
+        article = "an" if what[:1] in "aeiou" else "a"
+        check_text_head(p, raw, f"{article} {what} file (text)")
         return raw.decode("utf-8", errors="replace")
     except OSError as e:
         raise InputError(f"{p}: cannot read the {what} file ({e.strerror})") from e
@@ -183,9 +184,10 @@ def read_trajectory(path: str | Path) -> list[FloatArray]:
     if not p.is_file():
         raise InputError(f"{p}: poses file does not exist")
     try:
-        text = p.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise InputError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from e
+        raw = p.read_bytes()
+    except OSError as e:
+        raise InputError(f"{p}: cannot read the poses file ({e.strerror})") from e
+    text = decode_text(p, raw, "a poses file (text)")
     out: list[FloatArray] = []
     for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()

@@ -76,11 +76,12 @@ class MaskSource(Protocol):
 
 def _load_json(path: Path) -> Any:
     try:
-        text = path.read_bytes().decode("utf-8")
+        raw = path.read_bytes()
     except OSError as e:
         raise InputError(f"{path}: cannot read ({e.strerror})") from e
-    except UnicodeDecodeError as e:
-        raise InputError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from e
+    from augmap.streams import decode_text
+
+    text = decode_text(path, raw, "a JSON file")
     from augmap.jsonio import loads_bounded
 
     # bounded: size, nesting depth (a deep document would exhaust the recursion), long integers

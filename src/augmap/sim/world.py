@@ -518,6 +518,15 @@ def _rect(pose: Pose2, length: float, width: float) -> Any:
     return Polygon(corners)
 
 
+def _is_axis_box(s: Any) -> bool:
+    """Whether a shapely geometry is an axis-aligned rectangle (a polygon filling its bounds)."""
+    if s.geom_type != "Polygon" or len(s.interiors) > 0:
+        return False
+    x0, y0, x1, y1 = s.bounds
+    area = (x1 - x0) * (y1 - y0)
+    return area > 0 and abs(float(s.area) - area) <= 1e-9 * area
+
+
 def rasterize(spec: GridSpec, shapes: Iterable[Any], grow: float = 0.0) -> npt.NDArray[np.bool_]:
     """Cells whose centres lie inside any of the shapely polygons (optionally grown), ``[iy, ix]``.
 
@@ -533,6 +542,17 @@ def rasterize(spec: GridSpec, shapes: Iterable[Any], grow: float = 0.0) -> npt.N
             continue
         win = spec.window(tuple(s.bounds))  # type: ignore[arg-type]
         if win.empty:
+            continue
+        if spec.origin[2] == 0.0 and _is_axis_box(s):
+            # the room, its walls, unrotated boxes: a centre is inside when each coordinate is
+            # (the same centres as below, one row and one column of them)
+            x0, y0, x1, y1 = s.bounds
+            cols, rows = np.arange(win.ix0, win.ix1), np.arange(win.iy0, win.iy1)
+            xs = spec.cell_to_world(np.column_stack([cols, np.full_like(cols, win.iy0)]))[:, 0]
+            ys = spec.cell_to_world(np.column_stack([np.full_like(rows, win.ix0), rows]))[:, 1]
+            in_x = (xs >= x0) & (xs <= x1)
+            in_y = (ys >= y0) & (ys <= y1)
+            mask[win.slices] |= in_y[:, None] & in_x[None, :]
             continue
         ix, iy = np.meshgrid(np.arange(win.ix0, win.ix1), np.arange(win.iy0, win.iy1))
         c = spec.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
@@ -1021,6 +1041,7 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
         src_path,
     )
     _check_inside(ctx, doc, world)
+    _check_raster_work(ctx, doc, world)
     return world
 
 
@@ -1037,6 +1058,36 @@ def _plain(v: Any, budget: list[int] | None = None) -> Any:
     if isinstance(v, list):
         return [_plain(x, budget) for x in v]
     return v
+
+
+def _check_raster_work(ctx: _Ctx, doc: Any, w: World) -> None:
+    """Refuse objects whose footprints together cover many times the world's grid.
+
+    The ground truth tests every cell centre of each object's bounding window (rotated and mesh
+    footprints; the room, walls and unrotated boxes take one row and one column), so its cost is
+    the sum of those windows: bounded here, before any of it runs, by four times the
+    ``max_world_cells`` limit.
+    """
+    res = WORLD_GRID_RESOLUTION
+    sx, sy = w.size
+    pad = 2 * (w.wall_thickness + 0.5)
+    gw, gh = (sx + pad) / res, (sy + pad) / res
+    total = 0.0
+    for o in w.all_objects():
+        side = math.hypot(o.size[0], o.size[1]) / res + 2  # the window of any rotation
+        total += min(gw, side) * min(gh, side)
+    cap = 4 * limits.current().max_world_cells
+    if total > cap:
+        n = len(w.all_objects())
+        raise ctx.fail(
+            doc,
+            "objects",
+            "objects",
+            f"{n:,} objects whose footprints cover {total:,.0f} grid cells at {res} m together, "
+            f"more than 4 x the limit of {limits.current().max_world_cells:,} (max_world_cells; "
+            f"{limits.how_to_raise('max_world_cells')})",
+            n,
+        )
 
 
 def _check_inside(ctx: _Ctx, doc: Any, w: World) -> None:
@@ -1084,12 +1135,9 @@ def load_world(path: str | Path) -> World:
         raw = p.read_bytes()
     except OSError as e:
         raise InputError(f"{p}: cannot read world file ({e.strerror})") from e
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise InputError(
-            f"{p}: not a text file (byte {e.start} is not UTF-8); a world file is YAML"
-        ) from None
+    from augmap.streams import decode_text
+
+    text = decode_text(p, raw, "a world file (YAML)")
     try:
         doc = yaml.load(text, Loader=_LineLoader)  # a SafeLoader subclass
     except yaml.YAMLError as e:

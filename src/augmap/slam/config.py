@@ -239,18 +239,23 @@ class SlamConfig:
         p = Path(path)
         if not p.is_file():
             raise InputError(f"{p}: no such config file")
+        from augmap import limits
+        from augmap.streams import decode_text, yaml_problem
+
         try:
-            doc = yaml.safe_load(p.read_text(encoding="utf-8"))
-        except UnicodeDecodeError as e:
-            raise InputError(
-                f"{p}: not a text file (byte {e.start} is not UTF-8); a SLAM config is YAML"
-            ) from None
+            size = p.stat().st_size
+            if size > limits.current().max_yaml_bytes:
+                raise limits.refuse(f"{p}: SLAM config", size, "max_yaml_bytes", "bytes")
+            raw = p.read_bytes()
         except OSError as e:
             raise InputError(f"{p}: cannot read the config file ({e.strerror})") from None
+        text = decode_text(p, raw, "a SLAM config (YAML)")
+        try:
+            doc = yaml.safe_load(text)
         except yaml.YAMLError as e:
-            from augmap.streams import yaml_problem
-
             raise InputError(f"{p}: not valid YAML at {yaml_problem(e)}") from None
+        except RecursionError:
+            raise InputError(f"{p}: not valid YAML (nested too deeply)") from None
         if doc is None:
             doc = {}
         if not isinstance(doc, dict):

@@ -24,7 +24,7 @@ import numpy.typing as npt
 from augmap import limits
 from augmap.errors import InputError
 from augmap.geometry import Pose2, quat_to_yaw, wrap_angles, yaw_to_quat
-from augmap.streams import iter_lines
+from augmap.streams import check_text_file, iter_lines
 from augmap.typing import FloatArray
 
 MAX_ABS_STAMP_S = 1e12  # beyond 30,000 years from the epoch is not a clock reading
@@ -109,6 +109,7 @@ def read_relations(path: str | Path) -> list[Relation]:
     out: list[Relation] = []
     names = ("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw")
     lim = limits.current().max_coordinate_m
+    check_text_file(p, "a relations file (text: t1 t2 x y z roll pitch yaw per line)")
     for lineno, line in iter_lines(p):
         if line is None:
             raise InputError(f"{p}:{lineno}: line is too long to be a relation")
@@ -146,6 +147,7 @@ def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
     out: list[tuple[str, Pose2]] = []
     names = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
     lim = limits.current().max_coordinate_m
+    check_text_file(p, "a TUM trajectory (text: t x y z qx qy qz qw per line)")
     for lineno, line in iter_lines(p):
         if line is None:
             raise InputError(f"{p}:{lineno}: line is too long to be a TUM pose")
