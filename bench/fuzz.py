@@ -8,8 +8,10 @@ duplicated or cut, compressed members re-packed) or generated junk. An input end
 * ``ok`` (read), ``refused`` (augmap's own error: the wanted outcome for bad input);
 * ``crash``: any other exception (its signature: type and the deepest augmap frame);
 * ``memory``: MemoryError under the address-space limit, or the worker killed while growing;
-* ``hang``: no answer within ``--timeout`` twice (the second time in a fresh worker with 3x
-  the time, so a loaded machine does not count as a hang);
+* ``hang``: more than ``--timeout`` seconds of CPU time on one input twice (the second time in
+  a fresh worker with 3x the time), or no answer in ``--wall-factor`` times that wall time (an
+  input that blocks). CPU time, not wall time, is the input's cost: on a shared machine the
+  wall time of the same work grows with the load;
 * ``died``: the worker process died (a signal, e.g. SIGSEGV in a native kernel).
 
 One JSON line per reader on stdout (inputs, outcomes, distinct signatures with counts and an
@@ -79,6 +81,15 @@ def _worker(conn: Any, target: str, mem_bytes: int, warm: Case | None, scratch: 
         conn.send((o.kind, o.signature, o.message))
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (all its threads), 0 when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _vm_size() -> int:
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
@@ -102,14 +113,22 @@ class Worker:
             raise RuntimeError(f"{target} worker did not start")
         self.conn.recv()
 
-    def run(self, case: Case, timeout: float) -> tuple[str, str, str]:
+    def run(self, case: Case, timeout: float, wall_factor: float = 10.0) -> tuple[str, str, str]:
+        pid = self.proc.pid or 0
+        cpu0 = _cpu_seconds(pid)
+        t0 = time.monotonic()
         try:
             self.conn.send(case)
         except (BrokenPipeError, OSError):
             return ("died", "died (worker gone)", "")
-        if not self.conn.poll(timeout):
-            self.kill()
-            return ("hang", f"hang (no answer in {timeout:g} s)", "")
+        while not self.conn.poll(0.2):
+            cpu = _cpu_seconds(pid) - cpu0
+            wall = time.monotonic() - t0
+            if cpu > timeout or wall > wall_factor * timeout:
+                self.kill()
+                if cpu > timeout:
+                    return ("hang", f"hang (more than {timeout:g} s of CPU)", "")
+                return ("hang", f"hang (no answer in {wall:.0f} s, {cpu:.1f} s of CPU)", "")
         try:
             return self.conn.recv()  # type: ignore[no-any-return]
         except (EOFError, OSError):
@@ -143,6 +162,7 @@ def fuzz_target(
     save: Path | None,
     scratch: str,
     max_seconds: float | None = None,
+    wall_factor: float = 10.0,
 ) -> dict[str, Any]:
     t = TARGETS[name]
     rng = random.Random(f"{seed}:{name}")
@@ -158,14 +178,14 @@ def fuzz_target(
                 stopped = f"time budget of {max_seconds:g} s reached after {i} of {n} inputs"
                 break
             case = mutate(rng.choice(seeds), rng, t.weight_text)
-            kind, sig, message = w.run(case, timeout)
+            kind, sig, message = w.run(case, timeout, wall_factor)
             if kind in ("hang", "died", "memory") and not w.proc.is_alive():
                 w = Worker(name, mem_bytes, warm, scratch)
             if kind == "hang":  # confirm in a fresh worker with more time
-                kind, sig2, message = w.run(case, 3 * timeout)
+                kind, sig2, message = w.run(case, 3 * timeout, wall_factor)
                 if kind == "hang":
                     w = Worker(name, mem_bytes, warm, scratch)
-                    sig = f"hang (no answer in {timeout:g} s, then {3 * timeout:g} s)"
+                    sig = f"hang (more than {timeout:g} s of CPU, then {3 * timeout:g} s)"
                 else:
                     sig = sig2
                     if not w.proc.is_alive():
@@ -203,6 +223,8 @@ def fuzz_target(
         "signatures": [{"signature": s, "count": c, "example": tally.examples[s]} for s, c in sigs],
         "seeds": len(seeds),
         "timeout_s": timeout,
+        "timeout_of": "CPU time",
+        "wall_factor": wall_factor,
         "memory_limit_mb": mem_bytes // 2**20,
         "wall_s": round(wall, 1),
         "inputs_per_s": round(tally.inputs / wall, 2) if wall > 0 else None,
@@ -235,7 +257,15 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20_000, help="inputs per reader [20000]")
     ap.add_argument("--targets", default=",".join(TARGETS), help="comma-separated readers")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--timeout", type=float, default=10.0, help="seconds per input [10]")
+    ap.add_argument(
+        "--timeout", type=float, default=10.0, help="CPU seconds per input before a hang [10]"
+    )
+    ap.add_argument(
+        "--wall-factor",
+        type=float,
+        default=10.0,
+        help="an input with no answer in this many times --timeout of wall time hangs [10]",
+    )
     ap.add_argument("--mem-mb", type=int, default=3072, help="address space per worker [3072]")
     ap.add_argument("--save", type=Path, default=None, help="keep one input per signature here")
     ap.add_argument("--jobs", type=int, default=1, help="readers fuzzed at the same time [1]")
@@ -266,6 +296,7 @@ def main() -> None:
             args.save,
             scratch,
             args.max_seconds,
+            args.wall_factor,
         )
         for name in names
     ]

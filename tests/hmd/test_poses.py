@@ -70,7 +70,7 @@ def test_tum_lines(tmp_path: Path) -> None:
 
 
 def test_missing_inputs(tmp_path: Path) -> None:
-    with pytest.raises(InputError, match="not found"):
+    with pytest.raises(InputError, match=r"none: no such pose file, folder or \.zip"):
         read_poses(tmp_path / "none")
     with pytest.raises(InputError, match=r"no \.pose\.txt"):
         read_pose_dir(tmp_path)

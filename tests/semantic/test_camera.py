@@ -67,7 +67,8 @@ def test_reads_json_and_ros_yaml(tmp_path) -> None:  # type: ignore[no-untyped-d
     [
         ("k.txt", "585 0 320\n0 x 240\n0 0 1\n", "k.txt:2: not a number"),
         ("k.txt", "585 0 320\n0 585 240\n", "3x3"),
-        ("k.json", '{"fx": 1, "fy": 1, "cx": 0}', "cy missing"),
+        ("k.json", '{"fx": 1, "fy": 1, "cx": 0}', "the intrinsics lack cy"),
+        ("k.txt", "-inf 0 320\n0 585 240\n0 0 1\n", "fx must be a positive number, got -inf"),
         ("k.json", '{"fx": -5, "fy": 1, "cx": 0, "cy": 0}', "fx must be a positive"),
         ("k.json", "{not json", "cannot parse"),
         ("k.yaml", "K: [1, 2, 3]\n", "9 numbers"),
@@ -76,8 +77,9 @@ def test_reads_json_and_ros_yaml(tmp_path) -> None:  # type: ignore[no-untyped-d
 def test_bad_intrinsics_files_name_the_problem(tmp_path, name: str, text: str, needle: str) -> None:  # type: ignore[no-untyped-def]
     p = tmp_path / name
     p.write_text(text)
-    with pytest.raises(InputError, match=needle):
+    with pytest.raises(InputError, match=needle) as e:
         Intrinsics.from_file(p)
+    assert str(e.value).startswith(str(p)) and str(e.value).count(str(p)) == 1, e.value
 
 
 def test_missing_intrinsics_file(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -135,7 +135,7 @@ def test_bad_relations_and_tum_files(tmp_path: Path) -> None:
     t.write_text("1.0 0 0 0 0 0 nan 1\n")
     with pytest.raises(InputError, match=r":1: field qz"):
         read_tum(t)
-    with pytest.raises(InputError, match="empty trajectory"):
+    with pytest.raises(InputError, match="the trajectory has no poses"):
         evaluate_relations([], [])
 
 

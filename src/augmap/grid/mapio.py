@@ -283,7 +283,10 @@ def _pnm_header(head: bytes, image: Path, where: str) -> tuple[int, int, int, in
     w, h = vals[0], vals[1]
     maxval = vals[2] if len(vals) > 2 else 1
     if w < 1 or h < 1:
-        raise InputError(f"{where}: {image}: the {magic.decode()} image is {w} x {h} pixels")
+        raise InputError(
+            f"{where}: {image}: the {magic.decode()} header says {w} x {h} pixels; a map has at "
+            "least one pixel"
+        )
     if not 1 <= maxval <= 65535:
         raise InputError(
             f"{where}: {image}: the {magic.decode()} maxval is {maxval}; it must be 1..65535"
@@ -299,7 +302,9 @@ def _png_size(head: bytes, image: Path, where: str) -> tuple[int, int]:
         )
     w, h = struct.unpack(">II", head[16:24])
     if w < 1 or h < 1:
-        raise InputError(f"{where}: {image}: the PNG header says {w} x {h} pixels")
+        raise InputError(
+            f"{where}: {image}: the PNG header says {w} x {h} pixels; a map has at least one pixel"
+        )
     return w, h
 
 

@@ -119,9 +119,14 @@ class GridSpec:
         if not (math.isfinite(self.resolution) and self.resolution > 0):
             raise InputError(f"resolution must be a positive number, got {self.resolution!r}")
         if int(self.width) != self.width or int(self.height) != self.height:
-            raise InputError(f"width/height must be integers, got {self.width!r}, {self.height!r}")
+            raise InputError(
+                f"a grid's width and height are whole numbers of cells, got {self.width!r} x "
+                f"{self.height!r}"
+            )
         if self.width < 0 or self.height < 0:
-            raise InputError(f"width/height must be >= 0, got {self.width}, {self.height}")
+            raise InputError(
+                f"a grid's width and height cannot be negative, got {self.width} x {self.height}"
+            )
         if len(self.origin) != 3 or not all(math.isfinite(float(v)) for v in self.origin):
             raise InputError(f"origin must be 3 finite numbers [x, y, yaw], got {self.origin!r}")
         object.__setattr__(self, "resolution", float(self.resolution))

@@ -348,7 +348,7 @@ def read_poses(path: str | Path) -> PoseSeries:
     """Head poses from a TUM file, a folder of ``*.pose.txt`` or a ``.zip`` of them."""
     p = Path(path)
     if not p.exists():
-        raise InputError(f"{p}: poses not found")
+        raise InputError(f"{p}: no such pose file, folder or .zip")
     if p.is_dir() or p.suffix.lower() == ".zip":
         return read_pose_dir(p)
     return read_tum(p)

@@ -153,7 +153,10 @@ class Intrinsics:
             raise InputError(
                 f"{p}: expected a 3x3 camera matrix, got rows of lengths {[len(r) for r in rows]}"
             )
-        return Intrinsics.from_matrix(rows, width, height)
+        try:
+            return Intrinsics.from_matrix(rows, width, height)
+        except InputError as e:  # a value out of range: the message names the file too
+            raise type(e)(f"{p}: {e}") from None
 
     # -- properties -------------------------------------------------------------------------------
     @property
@@ -227,7 +230,7 @@ def _intrinsics_from_mapping(doc: dict[str, Any], p: Path, width: int, height: i
             return Intrinsics(vals[0], vals[4], vals[2], vals[5], int(w), int(h))
         missing = [k for k in ("fx", "fy", "cx", "cy") if k not in doc]
         if missing:
-            raise InputError(f"{p}: intrinsics field(s) {', '.join(missing)} missing")
+            raise InputError(f"{p}: the intrinsics lack {', '.join(missing)}")
         return Intrinsics(
             float(doc["fx"]),
             float(doc["fy"]),
@@ -237,8 +240,9 @@ def _intrinsics_from_mapping(doc: dict[str, Any], p: Path, width: int, height: i
             int(h),
         )
     except (TypeError, ValueError, OverflowError) as e:
-        if isinstance(e, InputError):
-            raise InputError(f"{p}: {e}") from None
+        if isinstance(e, InputError):  # named here unless it names the file already
+            msg = str(e)
+            raise type(e)(msg if msg.startswith(f"{p}: ") else f"{p}: {msg}") from None
         raise InputError(f"{p}: an intrinsics value is not a number ({e})") from e
 
 

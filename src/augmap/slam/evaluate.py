@@ -218,7 +218,7 @@ def evaluate_relations(
     ``per_relation`` (translational error, NaN when missing).
     """
     if not trajectory:
-        raise InputError("empty trajectory")
+        raise InputError("the trajectory has no poses")
     keys = np.array([stamp_us(t) for t, _ in trajectory], dtype=np.int64)
     poses = np.array([[p.x, p.y, p.yaw] for _, p in trajectory], dtype=np.float64)
     q1 = np.array([stamp_us(r.t1) for r in relations], dtype=np.int64)
