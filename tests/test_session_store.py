@@ -316,3 +316,27 @@ def test_read_only_database_serves_reads_and_refuses_updates(tmp_path: Path) -> 
             r.close()
         finally:
             remount(disk, "rw")
+
+
+def test_bytes_that_are_not_utf8_are_damage_not_a_crash(tmp_path: Path) -> None:
+    """A damaged page can leave any bytes in a TEXT value or in the schema itself."""
+    p = tmp_path / "good.sqlite"
+    good_session(p).close()
+    values = tmp_path / "values.sqlite"
+    shutil.copy(p, values)
+    conn = sqlite3.connect(values)
+    conn.execute("UPDATE edits SET author = CAST(X'ff41' AS TEXT) WHERE id = 1")
+    conn.execute("UPDATE meta SET value = CAST(X'7bff7d' AS TEXT) WHERE key = 'spec'")
+    conn.commit()
+    conn.close()
+    assert_refused_unchanged(values, "meta 'spec': not valid JSON")
+    schema = tmp_path / "schema.sqlite"
+    data = p.read_bytes()
+    at = data.index(b"CREATE TABLE edits") + 7
+    schema.write_bytes(data[:at] + b"\xff" + data[at + 1 :])
+    before = digest(schema)
+    with pytest.raises(InputError, match="its schema holds bytes that are not UTF-8"):
+        Session.open(schema)
+    with pytest.raises(InputError, match=r"schema\.sqlite: not a usable SQLite database"):
+        check_database(schema)
+    assert digest(schema) == before and not sidecars(schema)

@@ -101,7 +101,15 @@ def connect_readonly(path: Path) -> sqlite3.Connection:
     name = str(path.resolve()).replace("?", "%3f").replace("#", "%23")
     wal = Path(str(path) + "-wal")
     mode = "mode=ro" if wal.exists() and wal.stat().st_size > 0 else "immutable=1"
-    return sqlite3.connect(f"file:{name}?{mode}", uri=True, check_same_thread=False, timeout=30.0)
+    conn = sqlite3.connect(f"file:{name}?{mode}", uri=True, check_same_thread=False, timeout=30.0)
+    conn.text_factory = lenient_text
+    return conn
+
+
+def lenient_text(data: bytes) -> str:
+    """SQLite TEXT as str; bytes that are not UTF-8 (a damaged page) become U+FFFD, so the damage
+    is reported by the check of the value (a name, JSON) instead of escaping as a decode error."""
+    return data.decode("utf-8", errors="replace")
 
 
 def _tables(conn: sqlite3.Connection) -> dict[str, set[str]]:
@@ -233,6 +241,11 @@ def read_contents(
         tables = _tables(conn)
     except sqlite3.DatabaseError as e:
         raise InputError(f"{path}: not a usable SQLite database ({e})") from None
+    except UnicodeDecodeError:  # SQLite's own message quotes the damaged schema's bytes
+        raise InputError(
+            f"{path}: not a usable SQLite database (its schema holds bytes that are not UTF-8: "
+            "a damaged page)"
+        ) from None
     if "meta" not in tables:
         raise InputError(f"{path}: not an augmap session database (no 'meta' table)")
     try:

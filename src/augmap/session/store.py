@@ -58,6 +58,7 @@ from augmap.session.contents import (
     Contents,
     DamagedDatabase,
     connect_readonly,
+    lenient_text,
     read_contents,
 )
 
@@ -167,6 +168,7 @@ class Store:
         conn = sqlite3.connect(
             str(path), isolation_level=None, check_same_thread=False, timeout=30.0
         )
+        conn.text_factory = lenient_text
         try:
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute(f"PRAGMA synchronous={synchronous.upper()}")
