@@ -116,6 +116,10 @@ def test_transform_file(tmp_path: Path) -> None:
         ("1 0 0 0\n0 1 0 0\n0 0 1 0\n", "16 numbers"),
         ("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 1 1\n", "last row"),
         ("0 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "singular"),
+        # a subnormal pivot: the determinant divides by zero (a warning, an error here)
+        ("0 -1 0 1.5\n1e-308 0 0 -0.25\n0 0 1 0\n0 0 0 1\n", "singular"),
+        ("1e300 0 0 0\n0 1e-300 0 0\n0 0 1 0\n0 0 0 1\n", "singular"),
+        ("1 0 0 0\n0 1 0 0\n0 0 1 nan\n0 0 0 1\n", "not finite"),
     ],
 )
 def test_bad_transform_files(tmp_path: Path, text: str, match: str) -> None:

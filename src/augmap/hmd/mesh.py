@@ -145,11 +145,15 @@ def validate_transform(m: npt.ArrayLike, where: str = "transform") -> FloatArray
     if a.shape != (4, 4):
         raise InputError(f"{where}: a transform must be 4x4, got shape {a.shape}")
     if not np.isfinite(a).all():
-        raise InputError(f"{where}: transform has non-finite entries")
+        raise InputError(f"{where}: the transform has entries that are not finite numbers")
     if not np.allclose(a[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
         raise InputError(f"{where}: last row must be 0 0 0 1, got {a[3].tolist()}")
-    if abs(np.linalg.det(a[:3, :3])) < 1e-12:
-        raise InputError(f"{where}: the 3x3 part is singular")
+    with np.errstate(all="ignore"):  # subnormal or huge entries: judged by the result below
+        s = np.linalg.svd(a[:3, :3], compute_uv=False)
+    if not np.isfinite(s).all() or s[-1] <= 1e-12 * max(1.0, float(s[0])):
+        raise InputError(
+            f"{where}: the transform's 3x3 part is singular (it would flatten the mesh)"
+        )
     return a
 
 
