@@ -250,3 +250,46 @@ test("invalid JSON, unknown ops and missing fields leave the socket open; no sta
   assert.ok(!ops.some((o) => o.op === "png" || o.op === "fragment"));
   ws.close();
 });
+
+// roslib's rosapi helpers, as topic browsers use them
+const promised = (f) => new Promise((resolve, reject) => f(resolve, (e) => reject(new Error(String(e)))));
+
+test("rosapi: getTopics, getTopicType, getServices, getServiceType, getNodes answer", async () => {
+  const ros = await connect();
+  const t = await promised((ok, bad) => ros.getTopics(ok, bad));
+  assert.equal(t.topics.length, t.types.length);
+  const types = Object.fromEntries(t.topics.map((n, i) => [n, t.types[i]]));
+  assert.equal(types["/augmented_map"], "nav_msgs/msg/OccupancyGrid");
+  assert.equal(types["/augmap/edits"], "std_msgs/msg/String");
+  assert.equal(await promised((ok, bad) => ros.getTopicType("/costmap", ok, bad)), "nav_msgs/msg/OccupancyGrid");
+  assert.equal(await promised((ok, bad) => ros.getTopicType("/no/such/topic", ok, bad)), "");
+  const grids = await promised((ok, bad) => ros.getTopicsForType("nav_msgs/msg/OccupancyGrid", ok, bad));
+  assert.ok(grids.includes("/map") && grids.includes("/augmented_map") && !grids.includes("/robot/pose"));
+  const services = await promised((ok, bad) => ros.getServices(ok, bad));
+  assert.ok(services.includes("/augmap/undo") && services.includes("/rosapi/topics"), services.join(" "));
+  assert.equal(await promised((ok, bad) => ros.getServiceType("/augmap/redo", ok, bad)), "std_srvs/srv/Trigger");
+  assert.deepEqual(await promised((ok, bad) => ros.getNodes(ok, bad)), ["/augmap_server"]);
+  const d = await promised((ok, bad) => ros.getNodeDetails("/augmap_server", ok, bad));
+  assert.ok(d.publishing.includes("/augmented_map") && d.subscribing.includes("/augmap/edits"));
+  // a topic this client advertises is listed with its type
+  const chatter = new ROSLIB.Topic({ ros, name: "/chatter", messageType: "std_msgs/msg/String" });
+  chatter.advertise();
+  let type = "";
+  for (let i = 0; i < 50 && !type; i++) {
+    type = await promised((ok, bad) => ros.getTopicType("/chatter", ok, bad));
+    if (!type) await sleep(50);
+  }
+  assert.equal(type, "std_msgs/msg/String");
+});
+
+test("rosapi: getTopicsAndRawTypes gives each type's full definition (ROS 1 Header with seq)", async () => {
+  const ros = await connect(URL_.replace(/\/rosbridge$/, "/rosbridge/ros1"));
+  const r = await promised((ok, bad) => ros.getTopicsAndRawTypes(ok, bad));
+  const i = r.topics.indexOf("/augmented_map");
+  assert.ok(i >= 0);
+  assert.equal(r.types[i], "nav_msgs/OccupancyGrid");
+  const text = r.typedefs_full_text[i];
+  assert.ok(text.startsWith("std_msgs/Header header\n"), text);
+  assert.ok(text.includes("MSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n"), text);
+  assert.ok(text.includes("MSG: nav_msgs/MapMetaData\n"), text);
+});

@@ -34,6 +34,7 @@ def call(name, type_, args):
 
 out["get_topics"] = ros.get_topics()
 out["topics"] = call("/rosapi/topics", "rosapi/Topics", {})
+out["raw"] = call("/rosapi/topics_and_raw_types", "rosapi/TopicsAndRawTypes", {})
 out["type_map"] = ros.get_topic_type("/augmented_map")
 out["type_none"] = ros.get_topic_type("/no/such/topic")
 out["for_type2"] = ros.get_topics_for_type("nav_msgs/msg/OccupancyGrid")
@@ -90,6 +91,16 @@ def test_roslibpy_lists_topics_types_and_services(server: ServerProcess) -> None
     for name, type_ in SERVER_TOPICS.items():
         assert listed.get(name) == type_, (name, listed)
     assert out["type_map"] == "nav_msgs/msg/OccupancyGrid"
+    # full definitions, as Foxglove's rosbridge source reads them (ROS 2: no Header seq)
+    raw = out["raw"]
+    assert raw["topics"] == t["topics"] and raw["types"] == t["types"]
+    defs = dict(zip(raw["topics"], raw["typedefs_full_text"], strict=True))
+    grid = defs["/augmented_map"]
+    assert grid.startswith("std_msgs/Header header\nnav_msgs/MapMetaData info\nint8[] data\n")
+    assert "MSG: nav_msgs/MapMetaData\n" in grid and "MSG: geometry_msgs/Pose\n" in grid
+    assert "uint32 nanosec" in grid and "seq" not in grid
+    assert "float32 multiplier" in defs["/costmap_filter_info"]
+    assert defs["/augmap/edits"] == "string data\n"
     assert out["type_none"] == ""
     assert "/augmented_map" in out["for_type2"] and "/augmented_map" in out["for_type1"]
     for name in ("/augmap/undo", "/augmap/redo", "/rosapi/topics", "/rosapi/services"):

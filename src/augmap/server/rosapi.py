@@ -8,12 +8,15 @@ spelled in the connection's dialect (``nav_msgs/msg/OccupancyGrid`` for ROS 2,
 need no token.
 
 Offered: ``/rosapi/topics``, ``/rosapi/topic_type``, ``/rosapi/topics_for_type``,
+``/rosapi/topics_and_raw_types`` (each type's full definition, as Foxglove's rosbridge source
+asks for it: the message and every type it uses, from rosbags' typestore),
 ``/rosapi/services``, ``/rosapi/service_type``, ``/rosapi/services_for_type``,
 ``/rosapi/nodes``, ``/rosapi/node_details`` and ``/rosapi/get_time``.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -32,6 +35,25 @@ def _spell(type_norm: str | None, conn: Connection, kind: str = "msg") -> str:
     if not type_norm:
         return ""
     return ros2_type(type_norm, kind) if conn.dialect == "ros2" else type_norm
+
+
+@functools.lru_cache(maxsize=256)
+def raw_definition(type_norm: str, dialect: str) -> str:
+    """The full text definition of a message type (``gendeps --cat``: the message, then each
+    type it uses after a line of ``=``), in the dialect's spelling; "" for a type not known."""
+    from augmap.link.msgs import typestore
+
+    store = typestore()
+    name = ros2_type(type_norm)
+    if name not in store.fielddefs:
+        return ""
+    if dialect == "ros2":
+        return str(store.generate_msgdef(name, ros_version=2)[0])
+    text = str(store.generate_msgdef(name, ros_version=1)[0])
+    # ROS 1's Header carries a sequence number (the ROS 2 one rosbags converts has none)
+    return text.replace(
+        "MSG: std_msgs/Header\ntime stamp", "MSG: std_msgs/Header\nuint32 seq\ntime stamp"
+    )
 
 
 def _arg(args: Any, key: str, service: str) -> str:
@@ -61,6 +83,14 @@ def add_rosapi(hub: RosbridgeHub) -> None:
     async def get_topics(conn: Connection, args: Any) -> tuple[bool, Any]:
         ts = topics()
         return True, {"topics": [n for n, _ in ts], "types": [_spell(t, conn) for _, t in ts]}
+
+    async def topics_and_raw_types(conn: Connection, args: Any) -> tuple[bool, Any]:
+        ts = topics()
+        return True, {
+            "topics": [n for n, _ in ts],
+            "types": [_spell(t, conn) for _, t in ts],
+            "typedefs_full_text": [raw_definition(t, conn.dialect) if t else "" for _, t in ts],
+        }
 
     async def topic_type(conn: Connection, args: Any) -> tuple[bool, Any]:
         name = normalise_name(_arg(args, "topic", "/rosapi/topic_type"))
@@ -107,6 +137,7 @@ def add_rosapi(hub: RosbridgeHub) -> None:
         "topics": ("rosapi/Topics", get_topics),
         "topic_type": ("rosapi/TopicType", topic_type),
         "topics_for_type": ("rosapi/TopicsForType", topics_for_type),
+        "topics_and_raw_types": ("rosapi/TopicsAndRawTypes", topics_and_raw_types),
         "services": ("rosapi/Services", get_services),
         "service_type": ("rosapi/ServiceType", service_type),
         "services_for_type": ("rosapi/ServicesForType", services_for_type),
