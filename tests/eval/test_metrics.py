@@ -240,3 +240,36 @@ def test_detection_map_input_errors() -> None:
         detection_map([[]], [[], []])
     with pytest.raises(InputError, match="iou_type"):
         detection_map([[]], [[]], iou_type="keypoints")  # type: ignore[arg-type]
+
+
+def test_change_reports_precision_and_recall() -> None:
+    from augmap.eval.metrics import TruthChange, change_scores
+
+    truth = [
+        TruthChange("added", "bag", 40.0, at=(4.0, 0.3)),
+        TruthChange("moved", "chair", 30.0, at=(5.4, 1.6), origin=(4.4, 1.5)),
+        TruthChange("removed", "bin", 60.0, origin=(0.3, 2.6)),
+    ]
+    reports = [
+        {"kind": "person", "class": "person", "t": 5.0, "x": 1.0, "y": 1.0},  # not a change
+        {"kind": "appeared", "class": "bag", "t": 41.0, "x": 4.2, "y": 0.4},  # true
+        {"kind": "appeared", "class": "bag", "t": 39.0, "x": 4.0, "y": 0.3},  # before: false
+        {"kind": "missing", "class": "chair", "t": 31.0, "x": 4.5, "y": 1.4},  # old place: true
+        {"kind": "missing", "class": "wall", "t": 31.0, "x": 2.0, "y": 0.0},  # false
+        {
+            "kind": "moved",
+            "class": "chair",
+            "t": 33.0,
+            "x": 9.0,
+            "y": 9.0,
+            "from_x": 4.4,
+            "from_y": 1.5,
+        },  # true by its origin
+    ]
+    s = change_scores(truth, reports)
+    assert (s.reports, s.true_reports, s.false_reports) == (5, 3, 2)
+    assert (s.changes, s.found) == (3, 2)
+    assert s.precision == pytest.approx(0.6) and s.recall == pytest.approx(2 / 3)
+    # no reports: precision undefined, recall 0
+    s = change_scores(truth, [])
+    assert math.isnan(s.precision) and s.recall == 0.0

@@ -82,6 +82,13 @@ def test_bad_intrinsics_files_name_the_problem(tmp_path, name: str, text: str, n
     assert str(e.value).startswith(str(p)) and str(e.value).count(str(p)) == 1, e.value
 
 
+def test_a_bad_matrix_value_names_the_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    p = tmp_path / "camera-intrinsics.txt"
+    p.write_text("0 0 320\n0 525 240\n0 0 1\n")
+    with pytest.raises(InputError, match=r"camera-intrinsics\.txt: intrinsics field fx"):
+        Intrinsics.from_file(p)
+
+
 def test_missing_intrinsics_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(InputError, match="does not exist"):
         Intrinsics.from_file(tmp_path / "nope.txt")

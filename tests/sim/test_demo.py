@@ -97,7 +97,10 @@ def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
     assert nav["trials"] == 1 and 0 <= nav["reached_goal"] <= 1
     assert nav["avoided"] <= nav["pedestrian_encounters"]
     assert set(nav["replan_time_s"]) == {"median", "p95"}
-    assert m["timing"]["loop_hz"] == pytest.approx(10.0)
+    # the robot's loop, measured (not 1 / dt)
+    assert m["timing"]["loop_hz"] > 0 and m["timing"]["loop_ms_p95"] > 0
+    assert 1000.0 / m["timing"]["loop_hz"] <= m["timing"]["loop_ms_p95"] * 1.5
+    assert nav["collisions"] == sum(nav["collisions_by_kind"].values())
     assert m["timing"]["realtime_factor"] > 0
     assert set(m["mapping_time_s"]) == {"robot_only", "collaborative"}
     # every null figure says why it is null
@@ -122,6 +125,7 @@ def test_short_demo_writes_sane_metrics_and_outputs(tmp_path: Path) -> None:
         "paths.png",
         "objects.geojson",
         "events.jsonl",
+        "collisions.jsonl",
         "session.sqlite",
     ):
         assert (tmp_path / name).exists(), name

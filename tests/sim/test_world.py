@@ -234,3 +234,139 @@ def test_objects_covering_the_grid_many_times_are_refused(tmp_path: Path) -> Non
     with pytest.raises(InputError, match=r"9 objects whose footprints cover .* grid cells"):
         load_world(write(tmp_path, text))
     assert load_world(write(tmp_path, text.replace("[90, 90, 1]", "[9, 9, 1]")))
+
+
+L_OFFICE = """\
+format: 1
+name: l_office
+room:
+  outline: [[0, 0], [10, 0], [10, 4], [4, 4], [4, 9], [0, 9]]
+  height: 2.6
+  doors:
+    - {at: [2.0, 4.0], width: 0.9}
+walls:
+  - {id: partition, from: [0, 4], to: [4, 4]}
+  - {id: glass, from: [7, 0], to: [7, 4], thickness: 0.02, material: glass}
+holes:
+  - {id: pit, outline: [[8, 1], [9, 1], [9, 2], [8, 2]], depth: 0.8}
+vehicles:
+  - {id: cart, class: cart, path: [[1, 1.5], [6, 1.5]], size: [1.2, 0.6, 1.0], speed: 0.8}
+people:
+  - {id: p1, path: [[1, 6], [1, 2]]}
+objects:
+  - {id: rack, class: rack, shape: shelf, pose: [2, 7.5, 0], size: [2.7, 1.0, 3.0],
+     levels: [1.0, 2.0, 2.9]}
+  - {id: duct, class: duct, shape: box, pose: [9, 3.7, 0], size: [1.5, 0.4, 0.3], z: 1.1}
+run: {mapping_time: 120, patrol_speed: 0.4, robot_height: 1.2, camera_mount: [0.1, 0, 0.9]}
+robot: {start: [1, 1, 0], patrol: [[1, 1], [2, 7]]}
+"""
+
+
+def test_l_shaped_room_with_interior_walls_doors_holes_and_vehicles(tmp_path: Path) -> None:
+    from scipy import ndimage
+
+    w = load_world(write(tmp_path, L_OFFICE))
+    assert w.size == (10.0, 9.0) and w.interior().area == pytest.approx(10 * 4 + 4 * 5)
+    spec = w.grid_spec(0.05)
+    gt = w.ground_truth(spec)
+    cell = spec.world_to_cell(
+        [[7.0, 4.5], [8.5, 1.5], [2.0, 4.0], [1.0, 4.0], [7.0, 2.0], [9.0, 3.7], [2.0, 7.5]]
+    )
+    occ = gt.occupancy[cell[:, 1], cell[:, 0]]
+    # the notch is outside; a hole is not free; the door is open, the partition beside it is
+    # not; the glass wall and a duct hanging in the band are obstacles, and so is a rack bay
+    # under its first beam (1.0 m)
+    assert occ.tolist() == [-1, 100, 0, 100, 100, 100, 100]
+    assert not gt.region[cell[0, 1], cell[0, 0]]
+    # the walls close the floor plan: free floor never touches the outside
+    free = gt.occupancy == 0
+    lab, _ = ndimage.label(free)
+    outside = lab[0, 0]
+    assert outside == 0 or not (lab[gt.region] == outside).any()
+    # the LiDAR does not see the glass; a downward ray over the pit hits its bottom
+    from augmap.sim.sensors import Scene
+
+    scene = Scene.build(w)
+    d, _ = scene.cast(np.array([[6.0, 2.0, 0.2]]), np.array([[1.0, 0.0, 0.0]]))
+    assert d[0] == pytest.approx(4.0, abs=0.05)  # the east wall at x = 10, not the glass
+    d, _ = scene.cast(np.array([[8.5, 1.5, 1.0]]), np.array([[0.0, 0.0, -1.0]]))
+    assert d[0] == pytest.approx(1.8, abs=1e-6)
+    d, _ = scene.cast(np.array([[5.0, 1.5, 1.0]]), np.array([[0.0, 0.0, -1.0]]))
+    assert d[0] == pytest.approx(1.0, abs=1e-6)
+    # the vehicle: its own class, a row of discs covering its box
+    cart = w.vehicles[0]
+    assert cart.kind == "vehicle" and cart.cls == "cart" and "cart" in w.classes()
+    discs = cart.discs(3.0, 1.5, 0.0)
+    assert len(discs) == 2 and cart.radius >= 0.3
+    box = cart.box(3.0, 1.5, 0.0)
+    from shapely.geometry import Point
+    from shapely.ops import unary_union
+
+    cover = unary_union([Point(*c).buffer(cart.radius) for c in discs])
+    assert cover.contains(box.buffer(-1e-6))
+    assert w.run.mapping_time == 120 and w.run.robot_height == 1.2
+    assert w.run.camera_mount == (0.1, 0.0, 0.9) and w.run.trials is None
+
+
+def test_run_settings_reach_the_demo(tmp_path: Path) -> None:
+    from augmap.sim.demo import DemoConfig, run_configs
+
+    w = load_world(write(tmp_path, L_OFFICE))
+    m, p = run_configs(w, DemoConfig())
+    assert m.max_time == 120 and m.band == (0.05, 1.2) and m.camera.mount == (0.1, 0.0, 0.9)
+    assert p.speed == 0.4 and p.trials == 20
+    # without a mapping time, it follows the routes
+    w2 = load_world(write(tmp_path, L_OFFICE.replace("mapping_time: 120, ", "")))
+    long = [(x, 0.5) for x in np.linspace(0.5, 9.5, 10)] * 12  # about 200 m
+    from dataclasses import replace
+
+    w3 = replace(w2, robot=replace(w2.robot, explore=tuple(long)))
+    m3, _ = run_configs(w3, DemoConfig())
+    assert m3.max_time > 240
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "needles"),
+    [
+        ("{at: [2.0, 4.0], width: 0.9}", "{at: [2.0, 5.0], width: 0.9}", ["doors[0].at", "wall"]),
+        ("{at: [2.0, 4.0], width: 0.9}", "{wall: south, at: 2.0}", ["doors[0].at", "point"]),
+        ("[4, 9], [0, 9]]", "[4, 9], [11, 9]]", ["room.outline"]),
+        ("material: glass}", "material: fog}", ["walls[1].material", "fog"]),
+        ("depth: 0.8}", "depth: -1}", ["holes[0].depth"]),
+        ("size: [1.2, 0.6, 1.0]", "size: [1.2, 0.6]", ["vehicles[0].size"]),
+        ("levels: [1.0, 2.0, 2.9]", "levels: [1.0, 4.0]", ["objects[0].levels"]),
+        ("patrol_speed: 0.4", "patrol_speed: fast", ["run.patrol_speed", "fast"]),
+        ("robot_height: 1.2", "robot_hieght: 1.2", ["run.robot_hieght", "unknown key"]),
+        ("id: cart,", "id: p1,", ["vehicles[0].id", "duplicate"]),
+        ("to: [4, 4]}", "to: [0, 4]}", ["walls[0].to", "length"]),
+    ],
+)
+def test_bad_new_fields_name_file_key_and_value(
+    tmp_path: Path, old: str, new: str, needles: list[str]
+) -> None:
+    assert old in L_OFFICE
+    p = write(tmp_path, L_OFFICE.replace(old, new))
+    with pytest.raises(InputError) as e:
+        load_world(p)
+    msg = str(e.value)
+    assert str(p) in msg
+    for n in needles:
+        assert n in msg, (n, msg)
+
+
+def test_edits_land_on_the_map_the_wearer_sees() -> None:
+    from augmap.sim.mapping import edit_on_map
+
+    # the SLAM map sits 0.1 m east of the world near the first pose, rotated 2 degrees at the
+    # second
+    pairs = [
+        (Pose2(1.0, 1.0, 0.0), Pose2(1.1, 1.0, 0.0)),
+        (Pose2(8.0, 1.0, 0.0), Pose2(8.0, 1.0, math.radians(2.0))),
+    ]
+    e = {"op": "line", "action": "occupy", "points": [[1.5, 2.0], [8.0, 3.0]], "time": 5.0}
+    m = edit_on_map(e, pairs)
+    assert m["points"][0] == pytest.approx([1.6, 2.0])
+    a = math.radians(2.0)
+    assert m["points"][1] == pytest.approx([8 - 2 * math.sin(a), 1 + 2 * math.cos(a)], abs=1e-4)
+    assert m["time"] == 5.0 and e["points"][0] == [1.5, 2.0]  # the world's edit is untouched
+    assert edit_on_map(e, []) is e

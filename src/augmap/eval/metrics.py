@@ -421,3 +421,100 @@ def evaluate_detector(
         dets.append(d)
         gts.append(g)
     return detection_map(dets, gts, iou_threshold, iou_type)
+
+
+# ---------------------------------------------------------------------------------------------
+# change reports (a patrol's "appeared / missing / moved" events against the scripted truth)
+
+#: report kinds that claim a change, and what each claims (older and newer spellings)
+CHANGE_KINDS: dict[str, str] = {
+    "appeared": "added",
+    "added": "added",
+    "missing": "removed",
+    "removed": "removed",
+    "moved": "moved",
+}
+
+
+@dataclass(frozen=True)
+class TruthChange:
+    """A change that really happened: ``kind`` added | moved | removed, the object's class,
+    where it is after the change (``at``; added, moved) and where it was (``origin``; moved,
+    removed), at ``time`` (s)."""
+
+    kind: str
+    class_name: str
+    time: float
+    at: tuple[float, float] | None = None
+    origin: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class ChangeScores:
+    """Precision and recall of change reports.
+
+    Attributes:
+        reports: change reports made (people are not changes).
+        true_reports: reports that match a real change (class, place, after its time).
+        false_reports: the others.
+        changes: real changes; ``found`` of them reported at least once.
+        precision, recall: true_reports / reports, found / changes (NaN when undefined).
+    """
+
+    reports: int
+    true_reports: int
+    false_reports: int
+    changes: int
+    found: int
+    precision: float
+    recall: float
+
+
+def _near(a: Sequence[float] | None, b: Sequence[float] | None, tol: float) -> bool:
+    return a is not None and b is not None and math.hypot(a[0] - b[0], a[1] - b[1]) <= tol
+
+
+def _report_matches(r: Mapping[str, Any], c: TruthChange, tolerance: float) -> bool:
+    claim = CHANGE_KINDS[r["kind"]]
+    if r.get("class") != c.class_name or float(r["t"]) < c.time:
+        return False
+    here = (float(r["x"]), float(r["y"]))
+    there = (float(r["from_x"]), float(r["from_y"])) if "from_x" in r and "from_y" in r else None
+    if claim == "added":  # something is here now
+        return _near(here, c.at, tolerance)
+    if claim == "removed":  # something that was here is gone
+        return _near(here, c.origin, tolerance)
+    # moved: from its old place to here (either end right is a true report of the change)
+    return _near(here, c.at, tolerance) or _near(there, c.origin, tolerance)
+
+
+def change_scores(
+    truth: Sequence[TruthChange], reports: Iterable[Mapping[str, Any]], tolerance: float = 0.8
+) -> ChangeScores:
+    """Score change reports (dicts with ``kind``, ``class``, ``t``, ``x``, ``y`` and, for a
+    move, ``from_x``/``from_y``) against the real changes.
+
+    A report is true when it matches a real change of its class, made no later than the
+    report, at the place it claims: an added or a moved object's new place (an "appeared"
+    report), a removed or a moved object's old place (a "missing" report), either end of a
+    move (a "moved" report). A real change counts as found when one report matches it. Reports
+    of other kinds (people) are not change reports.
+    """
+    rs = [r for r in reports if r.get("kind") in CHANGE_KINDS]
+    true = 0
+    found: set[int] = set()
+    for r in rs:
+        hit = [i for i, c in enumerate(truth) if _report_matches(r, c, tolerance)]
+        if hit:
+            true += 1
+            found.update(hit)
+    n, m = len(rs), len(truth)
+    return ChangeScores(
+        n,
+        true,
+        n - true,
+        m,
+        len(found),
+        true / n if n else math.nan,
+        len(found) / m if m else math.nan,
+    )

@@ -218,17 +218,23 @@ class ReplanConfig:
 
 
 def obstacles_from_tracker(
-    tracker: PeopleTracker, now: float, config: ReplanConfig | None = None
+    tracker: PeopleTracker,
+    now: float,
+    config: ReplanConfig | None = None,
+    radii: dict[int, float] | None = None,
 ) -> list[PredictedObstacle]:
-    """Predicted obstacles of the tracker's confirmed people, from ``now`` to the horizon."""
+    """Predicted obstacles of the tracker's confirmed people, from ``now`` to the horizon.
+
+    ``radii`` gives a track's own blocking radius (its body's measured size plus the
+    robot's), for the tracks it names; the others use ``config.person_radius``.
+    """
     cfg = config if config is not None else ReplanConfig()
     out = []
     times = np.linspace(0.0, cfg.horizon_s, cfg.steps + 1)
     for tid, means, covs in tracker.predictions(cfg.horizon_s, cfg.steps, t=now):
+        r = cfg.person_radius if radii is None else radii.get(tid, cfg.person_radius)
         out.append(
-            PredictedObstacle.from_gaussian(
-                tid, means, covs, times, cfg.person_radius, cfg.n_sigma, cfg.max_growth
-            )
+            PredictedObstacle.from_gaussian(tid, means, covs, times, r, cfg.n_sigma, cfg.max_growth)
         )
     return out
 
@@ -273,9 +279,36 @@ class DynamicLayer:
                 f = np.arange(1, n + 1, dtype=np.float64) / n
                 samples_p.append(pts[k] + f[:, None] * (pts[k + 1] - pts[k]))
                 samples_e.append(shp[k] + f[:, None, None] * (shp[k + 1] - shp[k]))
-            for m, e in zip(np.concatenate(samples_p), np.concatenate(samples_e), strict=True):
-                touched = touched.union(self._ellipse(m, e, until))
+            touched = touched.union(
+                self._ellipses(np.concatenate(samples_p), np.concatenate(samples_e), until)
+            )
         return touched
+
+    def _ellipses(self, ms: FloatArray, es: FloatArray, until: float) -> Window:
+        """Block the union of ellipses (S, 2) centres, (S, 2, 2) shapes: one window, one
+        vectorised test of every cell against every ellipse."""
+        r = np.sqrt(np.linalg.eigvalsh(es)[:, -1])
+        pad = r + self.spec.resolution
+        lo = (ms - pad[:, None]).min(axis=0)
+        hi = (ms + pad[:, None]).max(axis=0)
+        win = self.spec.window((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
+        if win.empty:
+            return win
+        iy, ix = np.mgrid[win.iy0 : win.iy1, win.ix0 : win.ix1]
+        xy = self.spec.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
+        inv = np.linalg.inv(es)
+        inside = np.zeros(len(xy), dtype=bool)
+        for k in range(len(ms)):  # a handful of samples; each a vectorised test of the cells
+            near = np.abs(xy - ms[k]).max(axis=1) <= pad[k]
+            d = xy[near] - ms[k]
+            q = np.einsum("ni,ij,nj->n", d, inv[k], d)
+            sub = inside[near]
+            sub |= q <= 1.0
+            inside[near] = sub
+        m = inside.reshape(iy.shape)
+        view = self.expiry[win.slices]
+        view[m] = np.maximum(view[m], until)
+        return win
 
     def _ellipse(self, m: FloatArray, e: FloatArray, until: float) -> Window:
         r = float(np.sqrt(np.linalg.eigvalsh(e)[-1]))

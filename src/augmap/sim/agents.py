@@ -8,7 +8,9 @@
   path points behind), the base controller the fuzzy avoidance corrects.
 - :class:`Wearer`: the headset wearer walking a path and looking around (head yaw sweeping around
   the walking direction, pitch looking down at furniture and up), eyes at about 1.6 m.
-- Pedestrians are :class:`augmap.sim.world.Person` (scripted paths at ~1.2 m/s).
+- :class:`Pedestrians`: the people (:class:`augmap.sim.world.Person`, social force with
+  anticipatory collision avoidance) and vehicles (:class:`augmap.sim.world.Vehicle`, drivers who
+  brake) moving along their scripted routes during the patrol.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 
 from augmap.geometry import Pose2, wrap_angle
 from augmap.sim.sensors import head_pose
-from augmap.sim.world import Person, WearerSetup
+from augmap.sim.world import Person, Vehicle, WearerSetup, World
 from augmap.typing import FloatArray
 
 
@@ -249,56 +251,445 @@ class Wearer:
         return head_pose(x, y, yaw, pitch, self.eye_height)
 
 
-class Pedestrians:
-    """People walking their scripted paths who give way to the robot, as people do.
+class ClearanceField:
+    """Distance (m) from any point of the room to the nearest static obstacle, and its gradient.
 
-    A person stops while the robot stands in their way (its footprint within ``clearance`` of
-    theirs, less than ``cone_deg`` off their walking direction) and walks on when it is clear or
-    after ``max_wait`` seconds. They do not dodge a robot that comes from the side or behind:
-    not driving into people stays the robot's job. With ``give_way=False`` people never stop.
+    Obstacles are what the ground truth marks occupied in the height band (walls, furniture,
+    glass, holes in the floor) and everything outside the room; the field is an exact
+    Euclidean distance transform at ``resolution``.
     """
 
     def __init__(
         self,
-        people: Sequence[Person],
-        give_way: bool = True,
-        clearance: float = 0.35,
-        cone_deg: float = 50.0,
-        max_wait: float = 10.0,
+        world: World,
+        t: float | None = 0.0,
+        band: tuple[float, float] = (0.05, 1.3),
+        resolution: float = 0.02,
     ) -> None:
-        self.people = tuple(people)
+        from scipy import ndimage
+
+        from augmap.grid.spec import GridSpec
+
+        self.spec = GridSpec.covering(world.bounds(0.3), resolution)
+        gt = world.ground_truth(self.spec, t, band)
+        blocked = (gt.occupancy == 100) | ~(gt.region | (gt.occupancy >= 0))
+        self.blocked = blocked
+        dist = ndimage.distance_transform_edt(~blocked)
+        self.dist = np.asarray(dist, dtype=np.float64) * resolution
+        gy, gx = np.gradient(self.dist, resolution)
+        self.grad = np.stack([gx, gy], axis=-1)
+
+    def _cell(self, x: float, y: float) -> tuple[int, int] | None:
+        c = self.spec.world_to_cell([[x, y]])[0]
+        if not self.spec.contains(c)[0]:
+            return None
+        return int(c[0]), int(c[1])
+
+    def at(self, x: float, y: float) -> float:
+        """Distance to the nearest obstacle (0 inside one or outside the grid)."""
+        c = self._cell(x, y)
+        return 0.0 if c is None else float(self.dist[c[1], c[0]])
+
+    def normal(self, x: float, y: float) -> tuple[float, float]:
+        """Unit direction away from the nearest obstacle ((0, 0) where undefined)."""
+        c = self._cell(x, y)
+        if c is None:
+            return 0.0, 0.0
+        g = self.grad[c[1], c[0]]
+        n = math.hypot(g[0], g[1])
+        return (float(g[0] / n), float(g[1] / n)) if n > 1e-9 else (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class CrowdConfig:
+    """Parameters of the people and vehicles model (SI units).
+
+    People follow the social-force model (Helbing & Molnar 1995) with the anticipatory
+    time-to-collision interaction of Karamouzas, Skinner & Guy (2014, "Universal power law
+    governing pedestrian interactions"): an interaction energy ``k / tau^2 exp(-tau / tau0)``
+    in the time to collision tau, whose gradient in velocity steers a walker around a body
+    (moving or standing) seconds before reaching it; walls and furniture push with an
+    exponential force ``wall_a exp((r - d) / wall_b)``. Bodies never interpenetrate by a
+    walker's own motion: a step that would overlap the robot, another person, a vehicle or an
+    obstacle slides along it instead. A walker who makes no progress for ``patience`` seconds
+    turns back along the path (nobody waits forever).
+
+    Vehicles follow their paths (turning at most ``vehicle_turn_rate``), brake at
+    ``vehicle_brake`` for anything in their swept lane within the stopping distance plus
+    ``vehicle_gap``, and do not swerve; after ``vehicle_patience`` seconds blocked they back
+    away along the path they came.
+
+    Attributes:
+        relax: relaxation time of the driving force (s).
+        ttc_k, ttc_tau0: strength (m^2/s^2) and horizon (s) of the anticipatory interaction.
+        ttc_range: bodies farther than this are ignored (m).
+        max_accel: cap on a walker's total acceleration (m/s^2).
+        max_speed_factor: a walker is never faster than this times its preferred speed.
+        wall_a, wall_b: wall force magnitude (m/s^2) and range (m).
+        waypoint_radius: a way point counts as reached within this distance (m).
+        patience: seconds without progress before a walker turns back.
+        vehicle_brake: deceleration of vehicles (m/s^2).
+        vehicle_gap: distance a vehicle keeps to what stands in its lane (m).
+        vehicle_turn_rate: steering limit of vehicles (rad/s).
+        vehicle_patience: seconds a blocked vehicle waits before backing off.
+    """
+
+    relax: float = 0.5
+    ttc_k: float = 1.5
+    ttc_tau0: float = 3.0
+    ttc_range: float = 5.0
+    max_accel: float = 4.0
+    max_speed_factor: float = 1.3
+    wall_a: float = 3.0
+    wall_b: float = 0.12
+    waypoint_radius: float = 0.4
+    patience: float = 8.0
+    vehicle_brake: float = 2.0
+    vehicle_gap: float = 0.8
+    vehicle_turn_rate: float = 1.0
+    vehicle_patience: float = 12.0
+
+
+def ttc_force(
+    w: FloatArray, v: FloatArray, r: float, k: float, tau0: float
+) -> tuple[FloatArray, float]:
+    """Anticipatory force on a body at relative position ``w`` (self - other) with relative
+    velocity ``v`` (self - other) and combined radius ``r``: ``-grad_v E(tau)`` with
+    ``E = k / tau^2 exp(-tau / tau0)`` (Karamouzas et al. 2014); returns (force (2,), tau).
+
+    Zero when no collision is predicted (tau = inf); overlapping bodies give tau = 0 and a
+    push straight apart.
+    """
+    c = float(w @ w) - r * r
+    if c < 0:
+        n = float(np.hypot(*w))
+        return (w / n if n > 1e-9 else np.zeros(2)) * k, 0.0
+    a = float(v @ v)
+    b = float(w @ v)
+    if a < 1e-9 or b >= 0:
+        return np.zeros(2), math.inf
+    disc = b * b - a * c
+    if disc <= 0:
+        return np.zeros(2), math.inf
+    sq = math.sqrt(disc)
+    tau = (-b - sq) / a
+    if tau <= 0:
+        return np.zeros(2), math.inf
+    mag = k * math.exp(-tau / tau0) * (2.0 / tau + 1.0 / tau0) / (tau * sq)
+    return mag * (w + v * tau), tau
+
+
+class _Walker:
+    """The state of one person or vehicle along its route."""
+
+    def __init__(self, agent: Person) -> None:
+        self.agent = agent
+        self.route = np.asarray(agent.path, dtype=np.float64)
+        self.pos = self.route[0].copy()
+        self.vel = np.zeros(2)
+        d = self.route[1] - self.route[0]
+        self.heading = math.atan2(d[1], d[0])
+        self.target = 1
+        self.step_dir = 1
+        self.active = False
+        self.gone = False
+        self.best = math.inf  # nearest approach to the current way point
+        self.stalled = 0.0
+
+    @property
+    def goal(self) -> FloatArray:
+        return self.route[self.target]  # type: ignore[no-any-return]
+
+    def advance(self) -> None:
+        """Head for the next way point of the route (turning at the ends of a pingpong route)."""
+        n = len(self.route)
+        mode = self.agent.mode
+        nxt = self.target + self.step_dir
+        if mode == "cycle":
+            nxt %= n
+        elif not 0 <= nxt < n:
+            if mode == "once":
+                self.gone = True
+                return
+            self.step_dir = -self.step_dir
+            nxt = self.target + self.step_dir
+        self.target = nxt
+        self.best = math.inf
+        self.stalled = 0.0
+
+    def turn_back(self) -> None:
+        """Give up on the current way point and walk back the way they came."""
+        n = len(self.route)
+        self.step_dir = -self.step_dir
+        nxt = self.target + self.step_dir
+        if self.agent.mode == "cycle":
+            nxt %= n
+        else:
+            nxt = min(max(nxt, 0), n - 1)
+        self.target = nxt
+        self.best = math.inf
+        self.stalled = 0.0
+
+    def discs(self) -> FloatArray:
+        return self.agent.discs(float(self.pos[0]), float(self.pos[1]), self.heading)
+
+
+class Pedestrians:
+    """People and vehicles moving through the world as people and drivers do.
+
+    People walk their scripted routes (way point to way point) under the social-force model
+    with anticipatory collision avoidance (:class:`CrowdConfig`): they steer around the robot,
+    standing or driving, around each other and around vehicles, keep off walls and furniture,
+    never walk through anything, and turn back when blocked for ``patience`` seconds. Vehicles
+    drive their routes and brake for what is in their lane. With ``give_way=False`` people and
+    vehicles ignore the robot (they still avoid each other): avoiding them is then the robot's
+    job alone.
+
+    Times are seconds after the patrol starts; ``agents`` are :class:`~augmap.sim.world.Person`
+    and :class:`~augmap.sim.world.Vehicle` (``world.agents``).
+    """
+
+    def __init__(
+        self,
+        agents: Sequence[Person],
+        give_way: bool = True,
+        field: ClearanceField | None = None,
+        config: CrowdConfig | None = None,
+    ) -> None:
+        self.people = tuple(agents)
         self.give_way = give_way
-        self.clearance = clearance
-        self.cone = math.radians(cone_deg)
-        self.max_wait = max_wait
-        self.walked = [0.0] * len(self.people)
-        self.waited = [0.0] * len(self.people)
+        self.field = field
+        self.config = config or CrowdConfig()
+        self.walkers = [_Walker(a) for a in self.people]
         self.t = 0.0
 
     def states(self) -> list[tuple[float, float, float, float] | None]:
-        """(x, y, vx, vy) of every person now (None when not in the room)."""
-        out: list[tuple[float, float, float, float] | None] = []
-        for p, s in zip(self.people, self.walked, strict=True):
-            out.append(None if self.t < p.start else p.state_at(s))
-        return out
+        """(x, y, vx, vy) of every agent now (None when not in the room)."""
+        return [
+            (float(w.pos[0]), float(w.pos[1]), float(w.vel[0]), float(w.vel[1]))
+            if w.active and not w.gone
+            else None
+            for w in self.walkers
+        ]
 
-    def step(self, dt: float, robot_xy: tuple[float, float], robot_radius: float) -> None:
-        """Advance dt seconds; people in the robot's way wait."""
+    def headings(self) -> list[float]:
+        """Heading (rad) of every agent's body now."""
+        return [w.heading for w in self.walkers]
+
+    def bodies(self) -> list[tuple[FloatArray, float] | None]:
+        """Disc centres (K, 2) and disc radius of every agent now (None when absent)."""
+        return [
+            (w.discs(), w.agent.radius) if w.active and not w.gone else None for w in self.walkers
+        ]
+
+    def step(
+        self,
+        dt: float,
+        robot_xy: tuple[float, float],
+        robot_radius: float,
+        robot_velocity: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        """Advance dt seconds with the robot (a disc) at ``robot_xy`` moving at
+        ``robot_velocity`` (map frame, m/s)."""
         self.t += dt
-        for i, p in enumerate(self.people):
-            if self.t < p.start:
+        for w in self.walkers:
+            if not w.active and not w.gone and self.t >= w.agent.start:
+                w.active = True
+        live = [w for w in self.walkers if w.active and not w.gone]
+        robot = np.asarray(robot_xy, dtype=np.float64)
+        rvel = np.asarray(robot_velocity, dtype=np.float64)
+        # everyone decides on the positions at the start of the tick, then all move
+        bodies = {id(w): w.discs() for w in live}
+        moves = []
+        for w in live:
+            if isinstance(w.agent, Vehicle):
+                moves.append(self._drive(w, live, bodies, robot, rvel, robot_radius, dt))
+            else:
+                moves.append(self._walk(w, live, bodies, robot, rvel, robot_radius, dt))
+        for w, (pos, vel, heading) in zip(live, moves, strict=True):
+            w.pos, w.vel, w.heading = pos, vel, heading
+            self._progress(w, dt)
+
+    # -- people -----------------------------------------------------------------------------
+    def _walk(
+        self,
+        w: _Walker,
+        live: list[_Walker],
+        bodies: dict[int, FloatArray],
+        robot: FloatArray,
+        rvel: FloatArray,
+        r_robot: float,
+        dt: float,
+    ) -> tuple[FloatArray, FloatArray, float]:
+        cfg = self.config
+        a = w.agent
+        to_goal = w.goal - w.pos
+        dist = float(np.hypot(*to_goal))
+        e = to_goal / dist if dist > 1e-9 else np.zeros(2)
+        force = (a.speed * e - w.vel) / cfg.relax
+        others: list[tuple[FloatArray, FloatArray, float]] = []  # (centre, velocity, radius)
+        for o in live:
+            if o is w:
                 continue
-            st = p.state_at(self.walked[i])
-            blocked = False
-            if st is not None and self.give_way:
-                dx, dy = robot_xy[0] - st[0], robot_xy[1] - st[1]
-                d = math.hypot(dx, dy)
-                heading = math.atan2(st[3], st[2])
-                ahead = abs(wrap_angle(math.atan2(dy, dx) - heading)) <= self.cone
-                blocked = ahead and d <= p.radius + robot_radius + self.clearance
-            if blocked and self.waited[i] < self.max_wait:
-                self.waited[i] += dt
+            for c in bodies[id(o)]:
+                others.append((c, o.vel, o.agent.radius))
+        if self.give_way:
+            others.append((robot, rvel, r_robot))
+        avoid = np.zeros(2)
+        for c, v, r in others:
+            rel = w.pos - c
+            if float(rel @ rel) > cfg.ttc_range**2:
                 continue
-            if not blocked:
-                self.waited[i] = 0.0
-            self.walked[i] += p.speed * dt
+            f, _ = ttc_force(rel, w.vel - v, a.radius + r, cfg.ttc_k, cfg.ttc_tau0)
+            n = float(np.hypot(*f))
+            if n > 0:
+                # nearly head-on: keep to the right, as walkers do, instead of braking only
+                side = np.array([e[1], -e[0]])
+                if abs(float(f @ side)) < 0.25 * n and float(f @ e) < 0:
+                    f = f + 0.5 * n * side
+            avoid += f
+        force = force + avoid
+        if self.field is not None:
+            d = self.field.at(*w.pos)
+            if d < a.radius + 4 * cfg.wall_b:
+                nx, ny = self.field.normal(*w.pos)
+                force = force + cfg.wall_a * math.exp((a.radius - d) / cfg.wall_b) * np.array(
+                    [nx, ny]
+                )
+        mag = float(np.hypot(*force))
+        if mag > cfg.max_accel:
+            force = force * (cfg.max_accel / mag)
+        vel = w.vel + force * dt
+        vmax = cfg.max_speed_factor * a.speed
+        sp = float(np.hypot(*vel))
+        if sp > vmax:
+            vel = vel * (vmax / sp)
+        obstacles = [(c, r) for c, _, r in others]
+        step = self._constrain(w.pos, vel * dt, a.radius, obstacles)
+        vel = step / dt
+        heading = math.atan2(vel[1], vel[0]) if float(np.hypot(*vel)) > 0.05 else w.heading
+        return w.pos + step, vel, heading
+
+    def _constrain(
+        self,
+        pos: FloatArray,
+        step: FloatArray,
+        radius: float,
+        obstacles: list[tuple[FloatArray, float]],
+    ) -> FloatArray:
+        """The part of a step that does not push the body into another one or an obstacle:
+        the approaching component is removed (the body slides along), twice at most."""
+        for _ in range(2):
+            new = pos + step
+            fixed = True
+            for c, r in obstacles:
+                rel = new - c
+                d = float(np.hypot(*rel))
+                if d < radius + r:
+                    n0 = pos - c
+                    d0 = float(np.hypot(*n0))
+                    if d0 < 1e-9 or d >= d0:
+                        continue  # already overlapping (the other one moved in): may leave
+                    nrm = n0 / d0
+                    along = float(step @ nrm)
+                    if along < 0:
+                        step = step - along * nrm
+                        fixed = False
+            if self.field is not None:
+                dn = self.field.at(*new)
+                d0 = self.field.at(*pos)
+                if dn < radius and dn < d0:
+                    nx, ny = self.field.normal(*pos)
+                    nrm = np.array([nx, ny])
+                    along = float(step @ nrm)
+                    if along < 0:
+                        step = step - along * nrm
+                        fixed = False
+            if fixed:
+                return step
+        new = pos + step
+        for c, r in obstacles:
+            d, d0 = float(np.hypot(*(new - c))), float(np.hypot(*(pos - c)))
+            if d < radius + r and d < d0:
+                return np.zeros(2)
+        if self.field is not None:
+            dn = self.field.at(*new)
+            if dn < radius and dn < self.field.at(*pos):
+                return np.zeros(2)
+        return step
+
+    # -- vehicles ---------------------------------------------------------------------------
+    def _drive(
+        self,
+        w: _Walker,
+        live: list[_Walker],
+        bodies: dict[int, FloatArray],
+        robot: FloatArray,
+        rvel: FloatArray,
+        r_robot: float,
+        dt: float,
+    ) -> tuple[FloatArray, FloatArray, float]:
+        cfg = self.config
+        a = w.agent
+        assert isinstance(a, Vehicle)
+        to_goal = w.goal - w.pos
+        want = math.atan2(to_goal[1], to_goal[0])
+        err = wrap_angle(want - w.heading)
+        turn = max(-cfg.vehicle_turn_rate * dt, min(cfg.vehicle_turn_rate * dt, err))
+        speed = float(np.hypot(*w.vel))
+        # a long body turning sweeps a circle around its centre: not while someone is in it
+        others_near = [(robot, r_robot)] if self.give_way else []
+        for o in live:
+            if o is not w:
+                others_near.extend((c, o.agent.radius) for c in bodies[id(o)])
+        sweep = a.reach + 0.3
+        if abs(turn) > 1e-9 and speed < 0.3:
+            for c, r in others_near:
+                if float(np.hypot(*(c - w.pos))) < sweep + r:
+                    turn = 0.0
+                    break
+        heading = wrap_angle(w.heading + turn)
+        target = a.speed * max(0.0, math.cos(err)) if abs(err) < math.radians(60) else 0.0
+        # what stands in the lane ahead (the robot, people, other vehicles)
+        fwd = np.array([math.cos(heading), math.sin(heading)])
+        lat = np.array([-fwd[1], fwd[0]])
+        stop = speed * speed / (2 * cfg.vehicle_brake) + cfg.vehicle_gap + a.size[0] / 2
+        look = stop + speed * dt
+        centres: list[tuple[FloatArray, float]] = []
+        if self.give_way:
+            centres.append((robot, r_robot))
+        for o in live:
+            if o is not w:
+                centres.extend((c, o.agent.radius) for c in bodies[id(o)])
+        free = math.inf
+        for c, r in centres:
+            rel = c - w.pos
+            ahead = float(rel @ fwd)
+            side = abs(float(rel @ lat))
+            if ahead > 0 and side < a.size[1] / 2 + r + 0.2 and ahead < look + r:
+                free = min(free, ahead - r - a.size[0] / 2)
+        if free < math.inf:
+            room = max(0.0, free - cfg.vehicle_gap)
+            target = min(target, math.sqrt(2 * cfg.vehicle_brake * room))
+        if target > speed:
+            speed = min(target, speed + 1.0 * dt)
+        else:
+            speed = max(target, speed - cfg.vehicle_brake * dt)
+        vel = speed * fwd
+        return w.pos + vel * dt, vel, heading
+
+    def _progress(self, w: _Walker, dt: float) -> None:
+        cfg = self.config
+        d = float(np.hypot(*(w.goal - w.pos)))
+        reach = cfg.waypoint_radius + (w.agent.size[0] / 4 if isinstance(w.agent, Vehicle) else 0.0)
+        if d <= reach:
+            w.advance()
+            return
+        if d < w.best - 0.05:
+            w.best = d
+            w.stalled = 0.0
+        else:
+            w.stalled += dt
+        patience = cfg.vehicle_patience if isinstance(w.agent, Vehicle) else cfg.patience
+        if w.stalled >= patience:
+            w.turn_back()

@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from augmap.errors import AugmapError, InputError
+from augmap.eval.metrics import change_scores
 from augmap.grid.resample import rehome_layer
 from augmap.grid.spec import GridSpec
 from augmap.sim.mapping import (
@@ -55,14 +56,24 @@ METRIC_KEYS: dict[str, tuple[str, ...]] = {
         "trials",
         "reached_goal",
         "collisions",
+        "collisions_by_kind",
         "pedestrian_encounters",
         "avoided",
         "replans",
         "replan_time_s",
+        "gave_way",
     ),
-    "timing": ("loop_hz", "realtime_factor"),
+    "timing": ("loop_hz", "loop_ms_p95", "realtime_factor"),
     "mapping_time_s": ("robot_only", "collaborative"),
-    "events": ("by_kind", "scripted_changes", "scripted_reported"),
+    "events": (
+        "by_kind",
+        "scripted_changes",
+        "scripted_reported",
+        "change_reports",
+        "false_reports",
+        "precision",
+        "recall",
+    ),
     "null_reasons": (),  # "section.key" -> why that figure is null in this run
 }
 
@@ -95,7 +106,7 @@ class DemoConfig:
 
     world: str = "classroom"
     seed: int = 0
-    trials: int = 20
+    trials: int | None = None  # None: the world's run.trials, or 20
     out: Path = Path("demo-out")
     mapping: MappingConfig = field(default_factory=MappingConfig)
     patrol: PatrolConfig = field(default_factory=PatrolConfig)
@@ -116,6 +127,75 @@ class DemoResult:
 
 class DemoFailedError(AugmapError):
     """The loop ran but did not complete (e.g. no trial reached its goal)."""
+
+
+def route_length(points: list[tuple[float, float]]) -> float:
+    """Length (m) of a polyline."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
+
+
+def run_configs(world: World, cfg: DemoConfig) -> tuple[MappingConfig, PatrolConfig]:
+    """The mapping and patrol parameters for a world: the demo's, overridden by the world's
+    ``run`` settings; the mapping time, unless the world fixes it, is long enough for the
+    robot to drive its exploration route and the wearer to walk theirs (their lengths at their
+    speeds, with a quarter more for the robot's turns), and at least ``cfg.mapping.max_time``.
+    """
+    from dataclasses import replace
+
+    run = world.run
+    m = cfg.mapping
+    if run.explore_speed is not None:
+        m = replace(m, explore_speed=run.explore_speed)
+    if run.robot_height is not None:
+        m = replace(m, band=(m.band[0], run.robot_height))
+    if run.camera_mount is not None:
+        m = replace(m, camera=replace(m.camera, mount=run.camera_mount))
+    if run.camera_pitch_deg is not None:
+        m = replace(m, camera=replace(m.camera, pitch_deg=run.camera_pitch_deg))
+    if run.lidar_height is not None:
+        m = replace(m, lidar=replace(m.lidar, height=run.lidar_height))
+    if run.mapping_time is not None:
+        m = replace(m, max_time=run.mapping_time)
+    else:
+        s = world.robot.start
+        robot_s = 1.25 * route_length([(s.x, s.y), *world.robot.explore]) / m.explore_speed
+        hmd = world.hmd
+        wearer_s = hmd.start + route_length(list(hmd.path)) / hmd.speed if hmd.path else 0.0
+        m = replace(m, max_time=max(m.max_time, robot_s + 20.0, wearer_s + 10.0))
+    p = cfg.patrol
+    trials = cfg.trials if cfg.trials is not None else (run.trials or p.trials)
+    p = replace(p, trials=trials)
+    if run.patrol_speed is not None:
+        p = replace(p, speed=run.patrol_speed)
+    if run.trial_timeout is not None:
+        p = replace(p, trial_timeout=run.trial_timeout)
+    return m, p
+
+
+def truth_changes(world: World) -> list[Any]:
+    """The world's scripted changes as the change metric's truth (class, places, time)."""
+    from augmap.eval.metrics import TruthChange
+
+    out = []
+    for ch in world.changes:
+        if ch.action == "add" and ch.obj is not None:
+            o = ch.obj
+            out.append(TruthChange("added", o.cls, ch.time, at=(o.pose.x, o.pose.y)))
+            continue
+        try:
+            o = world.object(ch.object_id)
+        except KeyError:
+            continue
+        if ch.action == "remove":
+            out.append(TruthChange("removed", o.cls, ch.time, origin=(o.pose.x, o.pose.y)))
+        elif ch.action == "move" and ch.pose is not None:
+            out.append(
+                TruthChange(
+                    "moved", o.cls, ch.time, at=(ch.pose.x, ch.pose.y), origin=(o.pose.x, o.pose.y)
+                )
+            )
+    return out
 
 
 def _ate(mres: MappingResult) -> float:
@@ -197,11 +277,13 @@ def compute_metrics(
     ious = {k: round(free_iou(v, mres.truth), 4) for k, v in variants.items()}
     obj = _object_metrics(world, mres)
     lat = np.asarray(pres.replan_latencies, dtype=np.float64)
+    tick = np.asarray(pres.tick_ms, dtype=np.float64)
     reached = sum(t.reached for t in pres.trials)
     sim = mres.sim_time + pres.sim_time
     wall = mres.wall_time + pres.wall_time
     steps = mres.steps + pres.steps
     scripted = pres.scripted
+    scores = change_scores(truth_changes(world), pres.events)
     metrics: dict[str, Any] = {
         "map_iou": {k: ious[k] for k in METRIC_KEYS["map_iou"]},
         "object_iou": obj["object_iou"],
@@ -212,6 +294,7 @@ def compute_metrics(
             "trials": len(pres.trials),
             "reached_goal": int(reached),
             "collisions": int(pres.collisions),
+            "collisions_by_kind": _by_kind(pres.collision_log),
             "pedestrian_encounters": int(pres.encounters),
             "avoided": int(pres.avoided),
             "replans": int(pres.replans),
@@ -219,9 +302,14 @@ def compute_metrics(
                 "median": round(float(np.median(lat)), 5) if lat.size else math.nan,
                 "p95": round(float(np.percentile(lat, 95)), 5) if lat.size else math.nan,
             },
+            "gave_way": int(pres.decisions.get("give_way", 0)),
         },
         "timing": {
-            "loop_hz": round(steps / sim, 3) if sim > 0 else math.nan,
+            # the robot's own loop (SLAM, detection, tracking, costmap, planning, control) per
+            # patrol tick, measured in wall time on this machine; the simulator's rendering of
+            # the sensors is not part of it
+            "loop_hz": round(1000.0 / float(np.mean(tick)), 2) if tick.size else math.nan,
+            "loop_ms_p95": round(float(np.percentile(tick, 95)), 2) if tick.size else math.nan,
             "realtime_factor": round(sim / wall, 3) if wall > 0 else math.nan,
         },
         "mapping_time_s": dict(mres.mapping_time_s),
@@ -229,6 +317,10 @@ def compute_metrics(
             "by_kind": pres.event_counts,
             "scripted_changes": len(scripted),
             "scripted_reported": int(sum(s["reported"] for s in scripted)),
+            "change_reports": scores.reports,
+            "false_reports": scores.false_reports,
+            "precision": round(scores.precision, 4),
+            "recall": round(scores.recall, 4),
         },
     }
     metrics["null_reasons"] = null_reasons(metrics, mres, cfg)
@@ -278,6 +370,13 @@ def null_reasons(metrics: dict[str, Any], mres: MappingResult, cfg: DemoConfig) 
             out[key] = why(key)
 
     walk(metrics, "")
+    return out
+
+
+def _by_kind(log: list[dict[str, Any]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in log:
+        out[c["kind"]] = out.get(c["kind"], 0) + 1
     return out
 
 
@@ -344,7 +443,8 @@ def run_demo(
     """
 
     where = world.source or world.name
-    if len(world.robot.patrol) < 2 and cfg.trials > 0:
+    mcfg, pcfg = run_configs(world, cfg)
+    if len(world.robot.patrol) < 2 and pcfg.trials > 0:
         raise InputError(
             f"{where}: robot.patrol: the demo needs at least 2 patrol way points, "
             f"got {len(world.robot.patrol)}"
@@ -358,7 +458,7 @@ def run_demo(
         p = Path(str(db) + suffix)
         if p.exists():
             p.unlink()
-    est_total = 120.0
+    est_total = mcfg.max_time
 
     def map_prog(t: float, msg: str) -> None:
         if progress is not None:
@@ -377,10 +477,9 @@ def run_demo(
         return rec.follow(session) if rec is not None else session
 
     try:
-        mres = run_mapping(world, cfg.mapping, cfg.seed, map_prog, new_session, observe=rec)
+        mres = run_mapping(world, mcfg, cfg.seed, map_prog, new_session, observe=rec)
         if progress is not None:
             progress("mapping", est_total, est_total, f"mapped {mres.sim_time:.0f} s")
-        pcfg = PatrolConfig(**{**cfg.patrol.__dict__, "trials": cfg.trials})
         patrol_total = pcfg.trials * 15.0
 
         def patrol_prog(t: float, msg: str) -> None:
@@ -388,7 +487,15 @@ def run_demo(
                 progress("patrol", min(t, patrol_total), patrol_total, msg)
 
         pres = run_patrol(
-            world, mres, mres.session, cfg.mapping, pcfg, cfg.seed, patrol_prog, observe=rec
+            world,
+            mres,
+            mres.session,
+            mcfg,
+            pcfg,
+            cfg.seed,
+            patrol_prog,
+            out_dir=out,
+            observe=rec,
         )
         if progress is not None:
             progress("patrol", patrol_total, patrol_total, "patrol done")

@@ -341,6 +341,7 @@ def run_mapping(
     session = (session_factory or (lambda s: make_session(world, s)))(spec)
     n_edits = 0
     pending = sorted(world.edits, key=lambda e: float(e.get("time", 0.0)))
+    pose_pairs: list[tuple[Pose2, Pose2]] = []  # (true, SLAM) robot poses, for the edits
     classes = object_classes(world)
     detector = make_detector(cfg.detector, classes, seed + 3)
     # objects are polygons in metres: fuse them on a finer grid than the map's
@@ -406,8 +407,10 @@ def run_mapping(
                     except InputError:
                         marker_counts["rejected"] += 1
         # -- the wearer's edits
+        if steps % 10 == 1:
+            pose_pairs.append((robot.pose, est))
         while pending and float(pending[0].get("time", 0.0)) <= t:
-            e = dict(pending.pop(0))
+            e = edit_on_map(dict(pending.pop(0)), pose_pairs)
             e.pop("time", None)
             parsed = parse_edit(e, n_edits, str(world.source or world.name))
             session.apply_edits([parsed], author=parsed.author or "wearer")
@@ -478,6 +481,29 @@ def run_mapping(
         labels,
         marker_counts,
     )
+
+
+def edit_on_map(edit: dict[str, Any], pose_pairs: list[tuple[Pose2, Pose2]]) -> dict[str, Any]:
+    """A scripted edit (world coordinates) as the wearer draws it: on the map they see.
+
+    The wearer draws relative to what the displayed map shows (this wall, that door); the map
+    is the robot's SLAM map, whose frame drifts from the world's. Each point is carried from
+    the true pose of the nearest robot pose sample to its SLAM estimate (``E T^-1 p``), so an
+    edit lands where the map holds the thing it outlines, not where the world does.
+    """
+    pts = edit.get("points")
+    if not pose_pairs or not isinstance(pts, list) or not pts:
+        return edit
+    true = np.array([[a.x, a.y] for a, _ in pose_pairs])
+    out = []
+    for q in pts:
+        if not (isinstance(q, list | tuple) and len(q) == 2):
+            return edit  # the edit's own validation names what is wrong
+        k = int(np.argmin(np.hypot(true[:, 0] - q[0], true[:, 1] - q[1])))
+        a, b = pose_pairs[k]
+        m = (b @ a.inverse()).apply(np.array([[float(q[0]), float(q[1])]]))[0]
+        out.append([round(float(m[0]), 4), round(float(m[1]), 4)])
+    return {**edit, "points": out}
 
 
 def _push(

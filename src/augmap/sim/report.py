@@ -346,9 +346,16 @@ def write_outputs(
     # events
     ev_path = out / "events.jsonl"
     with ev_path.open("w", encoding="utf-8") as f:
+        for c in pres.collision_log:  # collisions first: they are what must never happen
+            f.write(json.dumps({"kind": "collision", **c}) + "\n")
         for e in pres.events:
             f.write(json.dumps({k: v for k, v in e.items() if k != "paired"}) + "\n")
     files["events.jsonl"] = ev_path
+    col_path = out / "collisions.jsonl"
+    with col_path.open("w", encoding="utf-8") as f:
+        for c in pres.collision_log:
+            f.write(json.dumps(c) + "\n")
+    files["collisions.jsonl"] = col_path
     files["report.html"] = _write_html(
         out / "report.html", world, seed, mres, pres, metrics, extra, pngs
     )
@@ -368,6 +375,52 @@ def _table(rows: list[list[str]], head: list[str]) -> str:
     h = "".join(f"<th>{html.escape(c)}</th>" for c in head)
     b = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
     return f"<table><thead><tr>{h}</tr></thead><tbody>{b}</tbody></table>"
+
+
+def _collisions_html(out: Path, log: list[dict[str, Any]], pictures: int = 12) -> str:
+    """The collisions (ground truth), each with what was hit, the plan and decision of that
+    tick, and its picture; first in the report."""
+    if not log:
+        return "<h2>Collisions</h2><p>No collision.</p>"
+    rows = [
+        [
+            _fmt(c["t"], 1),
+            str(c["trial"]),
+            html.escape(str(c.get("kind", "-"))),
+            html.escape(f"{c['with']} ({c.get('class', '-')})"),
+            f"({c['x']:.2f}, {c['y']:.2f})",
+            _fmt(c["speed"], 2),
+            html.escape(str(c["decision"])),
+            html.escape(str(c.get("reason", "-"))),
+            _fmt(c["est_error_m"], 3),
+        ]
+        for c in log
+    ]
+    parts = [
+        f"<h2>Collisions: {len(log)}</h2>",
+        _table(
+            rows,
+            [
+                "t (s)",
+                "trial",
+                "hit",
+                "what",
+                "robot at (m)",
+                "speed (m/s)",
+                "decision",
+                "reason",
+                "SLAM error (m)",
+            ],
+        ),
+        "<p>Every collision is also in collisions.jsonl (with the plan of that tick) and as a "
+        "picture collision_N.png.</p><div class='grid'>",
+    ]
+    for c in log[:pictures]:
+        pic = c.get("picture")
+        if pic and (out / pic).exists():
+            parts.append(_img(out / pic, f"collision at t={c['t']:.1f} s: {c['kind']} {c['with']}"))
+    parts.append("</div>")
+    return "\n".join(parts)
 
 
 def _write_html(
@@ -550,6 +603,7 @@ def _write_html(
         f"(mapping {mres.sim_time:.0f} s, patrol {pres.sim_time:.0f} s) in "
         f"{extra['wall_time']:.0f} s of wall time. Every figure below is measured against the "
         "simulator's ground truth.</p>",
+        _collisions_html(path.parent, pres.collision_log),
         "<h2>Ours beside the papers</h2>",
         _table(comparison, ["figure", "ours", "paper", "notes"]),
         "<p>Map IoU is the IoU of the free (traversable) cells of a map and of the ground truth "
@@ -604,32 +658,6 @@ def _write_html(
         _table(trial_rows, ["trial", "goal", "reached", "time (s)", "collisions", "replans"]),
         f"<p>Replanner decisions per tick: {html.escape(json.dumps(pres.decisions))}; fuzzy "
         f"avoidance active in {pres.fuzzy_activations} ticks.</p>",
-        "<h3>Collisions (ground truth)</h3>",
-        _table(
-            [
-                [
-                    _fmt(c["t"], 1),
-                    str(c["trial"]),
-                    html.escape(str(c["with"])),
-                    f"({c['x']:.2f}, {c['y']:.2f})",
-                    _fmt(c["speed"], 2),
-                    html.escape(c["decision"]),
-                    _fmt(c["est_error_m"], 3),
-                ]
-                for c in pres.collision_log
-            ],
-            [
-                "t (s)",
-                "trial",
-                "with",
-                "robot at (m)",
-                "robot speed (m/s)",
-                "decision",
-                "SLAM error (m)",
-            ],
-        )
-        if pres.collision_log
-        else "<p>No collision.</p>",
         "<h3>Scripted changes and whether the patrol reported them</h3>",
         _table(scripted_rows, ["time (s)", "change", "object", "class", "reported"]),
         "<h3>Event log (events.jsonl)</h3>",

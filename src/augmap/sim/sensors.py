@@ -21,6 +21,7 @@ analytically, so a moving crowd never forces a BVH rebuild.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -77,6 +78,9 @@ class Labels:
         for o in world.all_objects():
             names.append(o.id)
             cls.append(cid[o.cls] if o.cls in cid else cid["none"])
+        for v in world.vehicles:
+            names.append(v.id)
+            cls.append(cid[v.cls] if v.cls in cid else cid["none"])
         for p in world.people:
             names.append(p.id)
             cls.append(cid["person"])
@@ -186,11 +190,27 @@ class Scene:
         sx, sy = world.size
         t = world.wall_thickness
         for w in world.walls():
+            if w.material == "glass" and not glass:
+                continue
             pose, size = w.box()
             add(_box_mesh((pose.x, pose.y, w.z + size[2] / 2), size, pose.yaw, max_edge), 1)
-        add(_plane_mesh((-t, -t), (sx + t, sy + t), 0.0, max_edge, up=True), 2)
+        if world.outline is None and not world.holes:
+            add(_plane_mesh((-t, -t), (sx + t, sy + t), 0.0, max_edge, up=True), 2)
+        else:
+            from shapely.ops import unary_union
+
+            plan = world.interior().buffer(t, join_style="mitre")
+            holes = unary_union([h.polygon() for h in world.holes]) if world.holes else None
+            floor = plan.difference(holes) if holes is not None else plan
+            add(_polygon_mesh(floor, 0.0, max_edge, up=True), 2)
+            for h in world.holes:
+                add(_pit_mesh(h.polygon(), h.depth, max_edge), 2)
         if ceiling:
-            add(_plane_mesh((-t, -t), (sx + t, sy + t), world.height, max_edge, up=False), 3)
+            if world.outline is None:
+                add(_plane_mesh((-t, -t), (sx + t, sy + t), world.height, max_edge, up=False), 3)
+            else:
+                plan = world.interior().buffer(t, join_style="mitre")
+                add(_polygon_mesh(plan, world.height, max_edge, up=False), 3)
         for o in objs:
             if o.material == "glass" and not glass:
                 continue
@@ -245,6 +265,52 @@ def _plane_mesh(
         flip=not up,
     )
     return trimesh.Trimesh(v, f, process=False)
+
+
+def _polygon_mesh(poly: Any, z: float, max_edge: float | None, up: bool) -> Any:
+    """A flat (multi)polygon with holes at height z, triangulated (constrained Delaunay) and
+    subdivided so no edge is longer than max_edge; faces up or down."""
+    import shapely
+    import trimesh
+
+    tris = shapely.constrained_delaunay_triangles(poly)
+    verts: list[FloatArray] = []
+    for tri in tris.geoms:
+        xy = np.asarray(tri.exterior.coords, dtype=np.float64)[:3]
+        verts.append(np.column_stack([xy, np.full(3, z)]))
+    if not verts:
+        return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), process=False)
+    v = np.vstack(verts)
+    f = np.arange(len(v)).reshape(-1, 3)
+    # orient every triangle: counter-clockwise seen from above faces up
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    flip = (cross < 0) if up else (cross > 0)
+    f[flip] = f[flip][:, ::-1]
+    if max_edge is not None:
+        v, f = trimesh.remesh.subdivide_to_size(v, f, max_edge)
+    return trimesh.Trimesh(v, f, process=False)
+
+
+def _pit_mesh(poly: Any, depth: float, max_edge: float | None) -> Any:
+    """The inside of a hole in the floor: its side walls (facing in) and its bottom."""
+    import trimesh
+
+    pts = np.asarray(poly.exterior.coords, dtype=np.float64)
+    if not poly.exterior.is_ccw:
+        pts = pts[::-1]
+    parts = [_polygon_mesh(poly, -depth, max_edge, up=True)]
+    for (x0, y0), (x1, y1) in itertools.pairwise(pts):
+        # walking counter-clockwise, the hole's inside is on the left: the face looks left
+        v, f = _patch(
+            np.array([x0, y0, -depth]),
+            np.array([x1 - x0, y1 - y0, 0.0]),
+            np.array([0.0, 0.0, depth]),
+            max_edge,
+            flip=True,
+        )
+        parts.append(trimesh.Trimesh(v, f, process=False))
+    return trimesh.util.concatenate(parts)
 
 
 def _box_mesh(
@@ -310,7 +376,9 @@ def object_mesh(o: WorldObject, max_edge: float | None = None) -> Any:
 
 @dataclass(frozen=True)
 class Crowd:
-    """Pedestrians at one instant: centres (P, 2), radii, heights and instance ids."""
+    """Moving bodies at one instant as vertical cylinders: centres (P, 2), radii, heights,
+    instance ids and velocities. A person is one cylinder; a vehicle a row of them (one
+    instance id)."""
 
     xy: FloatArray
     radius: FloatArray
@@ -326,43 +394,44 @@ class Crowd:
 
     @staticmethod
     def of_world(world: World, t: float, labels: Labels) -> Crowd:
-        """Where the world's people are ``t`` seconds after the patrol starts."""
-        xy, r, h, ids, vel = [], [], [], [], []
-        for p in world.people:
-            st = p.state(t)
-            if st is None:
-                continue
-            xy.append(st[:2])
-            vel.append(st[2:])
-            r.append(p.radius)
-            h.append(p.height)
-            ids.append(labels.instance(p.id))
-        if not xy:
-            return Crowd.empty()
-        return Crowd(
-            np.asarray(xy, dtype=np.float64),
-            np.asarray(r),
-            np.asarray(h),
-            np.asarray(ids, dtype=np.int32),
-            np.asarray(vel, dtype=np.float64),
-        )
+        """Where the world's people and vehicles are ``t`` seconds after the patrol starts
+        (walking their scripted paths without giving way)."""
+        agents = world.agents
+        return Crowd.of_states(agents, [a.state(t) for a in agents], labels)
 
     @staticmethod
     def of_states(
         people: Sequence[Any],
         states: Sequence[tuple[float, float, float, float] | None],
         labels: Labels,
+        headings: Sequence[float] | None = None,
     ) -> Crowd:
-        """The people at given states (x, y, vx, vy), None for those not in the room."""
-        keep = [(p, s) for p, s in zip(people, states, strict=True) if s is not None]
-        if not keep:
+        """The agents (people and vehicles) at given states (x, y, vx, vy), None for those not
+        in the room; a vehicle's body follows ``headings`` (default: its velocity's)."""
+        xy: list[FloatArray] = []
+        r: list[float] = []
+        h: list[float] = []
+        ids: list[int] = []
+        vel: list[tuple[float, float]] = []
+        for k, (p, st) in enumerate(zip(people, states, strict=True)):
+            if st is None:
+                continue
+            heading = headings[k] if headings is not None else math.atan2(st[3], st[2])
+            discs = p.discs(st[0], st[1], heading) if hasattr(p, "discs") else [st[:2]]
+            for c in np.asarray(discs, dtype=np.float64).reshape(-1, 2):
+                xy.append(c)
+                r.append(p.radius)
+                h.append(p.height)
+                ids.append(labels.instance(p.id))
+                vel.append((st[2], st[3]))
+        if not xy:
             return Crowd.empty()
         return Crowd(
-            np.array([[s[0], s[1]] for _, s in keep], dtype=np.float64),
-            np.array([p.radius for p, _ in keep]),
-            np.array([p.height for p, _ in keep]),
-            np.array([labels.instance(p.id) for p, _ in keep], dtype=np.int32),
-            np.array([[s[2], s[3]] for _, s in keep], dtype=np.float64),
+            np.asarray(xy, dtype=np.float64),
+            np.asarray(r, dtype=np.float64),
+            np.asarray(h, dtype=np.float64),
+            np.asarray(ids, dtype=np.int32),
+            np.asarray(vel, dtype=np.float64),
         )
 
     def __len__(self) -> int:

@@ -90,7 +90,7 @@ from augmap.typing import FloatArray, I8Array
 
 Material = Literal["opaque", "glass"]
 MATERIALS: tuple[str, ...] = ("opaque", "glass")
-SHAPES: tuple[str, ...] = ("box", "cylinder", "table", "chair", "mesh")
+SHAPES: tuple[str, ...] = ("box", "cylinder", "table", "chair", "shelf", "mesh")
 WALLS: tuple[str, ...] = ("south", "north", "west", "east")
 PERSON_MODES: tuple[str, ...] = ("pingpong", "cycle", "once")
 ACTIONS: tuple[str, ...] = ("add", "move", "remove")
@@ -151,6 +151,15 @@ class WorldObject:
     leg: float = 0.05
     mesh_vertices: FloatArray | None = field(default=None, repr=False, compare=False)
     mesh_faces: npt.NDArray[np.int64] | None = field(default=None, repr=False, compare=False)
+    levels: tuple[float, ...] = ()
+
+    def shelf_levels(self) -> tuple[float, ...]:
+        """A shelf's board heights (top surfaces above its base, m): ``levels`` or, by
+        default, four boards evenly up to the top."""
+        if self.levels:
+            return self.levels
+        h = self.size[2]
+        return tuple(h * k / 4 for k in (1, 2, 3, 4))
 
     def moved(self, pose: Pose2) -> WorldObject:
         """The object at another pose."""
@@ -170,6 +179,21 @@ class WorldObject:
             v[:, 2] += z0
             return [Part("mesh", (0.0, 0.0, z0), (sx, sy, sz), v, self.mesh_faces)]
         leg = self.leg
+        if self.shape == "shelf":
+            # pallet rack / shelving: uprights at the ends and at most every 2.8 m, boards
+            board = 0.05
+            n_bays = max(1, math.ceil(sx / 2.8 - 1e-9))
+            parts = []
+            for k in range(n_bays + 1):
+                cx = -sx / 2 + leg / 2 + k * (sx - leg) / n_bays
+                for ey in (-1, 1):
+                    cy = ey * (sy / 2 - leg / 2)
+                    parts.append(Part("box", (cx, cy, z0 + sz / 2), (leg, leg, sz)))
+            for lv in self.shelf_levels():
+                top = min(lv, sz)
+                b = min(board, top)
+                parts.append(Part("box", (0.0, 0.0, z0 + top - b / 2), (sx, sy, b)))
+            return parts
         if self.shape == "table":
             top = min(0.04, sz / 4)
             parts = [Part("box", (0.0, 0.0, z0 + sz - top / 2), (sx, sy, top))]
@@ -253,6 +277,7 @@ class Wall:
     thickness: float
     height: float
     z: float = 0.0
+    material: str = "opaque"
 
     def box(self) -> tuple[Pose2, tuple[float, float, float]]:
         """The wall as a box: centre pose and (length, thickness, height) in metres."""
@@ -264,12 +289,80 @@ class Wall:
 
 @dataclass(frozen=True, slots=True)
 class Door:
-    """A door in a wall: centre ``at`` metres along the wall, ``width``, ``height`` (m)."""
+    """A gap in a wall, ``width`` wide and ``height`` high (a lintel closes it above).
+
+    ``wall`` is ``south | north | west | east`` (a wall of the rectangular room, ``at`` along it)
+    or ``point``: the gap is cut in the wall nearest to ``point`` (outer or interior), centred on
+    the point's projection onto that wall's centre line.
+    """
 
     wall: str
     at: float
     width: float
     height: float = 2.1
+    point: Point | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class InnerWall:
+    """An interior wall: a straight slab from ``start`` to ``end`` (its centre line).
+
+    ``height`` None reaches the ceiling; ``material`` glass makes a glass partition (invisible to
+    the LiDAR, depth and the spatial mesh, real for collisions and the ground truth).
+    """
+
+    id: str
+    start: Point
+    end: Point
+    thickness: float = 0.12
+    height: float | None = None
+    material: str = "opaque"
+
+
+@dataclass(frozen=True)
+class Hole:
+    """A hole in the floor (a negative obstacle: a pit, a loading dock, an open hatch).
+
+    The floor is missing inside ``outline`` down to ``depth`` metres; the ground truth counts
+    the hole as not free and a robot whose footprint reaches over it has collided ("hole").
+    """
+
+    id: str
+    outline: tuple[Point, ...]
+    depth: float = 0.5
+
+    def polygon(self) -> Any:
+        """The outline as a shapely polygon."""
+        from shapely.geometry import Polygon
+
+        return Polygon(self.outline)
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Run settings a world may fix (None: the demo's defaults, or derived from the world).
+
+    Attributes:
+        mapping_time: simulated seconds the mapping phase may last at most (None: from the
+            length of the exploration route and the wearer's path at their speeds).
+        explore_speed, patrol_speed: the robot's cruise speed while mapping / patrolling (m/s).
+        trial_timeout: seconds a patrol trial may take (None: from the leg's length).
+        trials: patrol trials (legs of the loop).
+        robot_height: top of the robot (m): the ground truth's height band ends there.
+        camera_mount: (x, y, z) of the RGB-D camera on the robot (m).
+        camera_pitch_deg: its downward tilt (degrees).
+        lidar_height: height of the 2D LiDAR's scan plane (m).
+    """
+
+    mapping_time: float | None = None
+    explore_speed: float | None = None
+    patrol_speed: float | None = None
+    trial_timeout: float | None = None
+    trials: int | None = None
+    robot_height: float | None = None
+    camera_mount: tuple[float, float, float] | None = None
+    camera_pitch_deg: float | None = None
+    lidar_height: float | None = None
 
 
 @dataclass(frozen=True)
@@ -319,6 +412,86 @@ class Person:
         p = pts[i] + u * seg[i]
         v = direction * self.speed * seg[i] / max(lens[i], 1e-9)
         return float(p[0]), float(p[1]), float(v[0]), float(v[1])
+
+    @property
+    def kind(self) -> str:
+        """``person`` or ``vehicle``."""
+        return "person"
+
+    @property
+    def cls(self) -> str:
+        """The semantic class the detector reports."""
+        return "person"
+
+    @property
+    def reach(self) -> float:
+        """Radius of the smallest circle around the body's centre that holds it (m)."""
+        return self.radius
+
+    def discs(self, x: float, y: float, heading: float) -> FloatArray:
+        """Centres (K, 2) of the vertical cylinders of radius ``radius`` that make the body."""
+        return np.array([[x, y]], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class Vehicle(Person):
+    """A vehicle (forklift, cart, tug) driven along a scripted path by a driver.
+
+    Its body is a box ``size`` = (length, width, height) along its heading, covered by
+    ``ceil(length / width)`` vertical cylinders of radius ``radius`` (set from the size) in a
+    row, so that sensors and collisions see a box-like body. The driver brakes for anything
+    ahead and does not swerve (:class:`augmap.sim.agents.Pedestrians`).
+    """
+
+    size: tuple[float, float, float] = (2.2, 1.1, 2.1)
+    vclass: str = "vehicle"
+
+    @staticmethod
+    def make(
+        id: str,
+        path: tuple[Point, ...],
+        size: tuple[float, float, float] = (2.2, 1.1, 2.1),
+        speed: float = 1.5,
+        start: float = 0.0,
+        mode: str = "pingpong",
+        vclass: str = "vehicle",
+    ) -> Vehicle:
+        """A vehicle whose radius is that of the discs covering its body."""
+        length, width, height = size
+        n = max(1, math.ceil(length / width - 1e-9))
+        radius = math.hypot(width / 2, length / (2 * n))
+        return Vehicle(id, path, speed, start, mode, radius, height, size, vclass)
+
+    @property
+    def kind(self) -> str:
+        """Agent kind: ``vehicle``."""
+        return "vehicle"
+
+    @property
+    def cls(self) -> str:
+        """Object class (``forklift``, ``cart``...)."""
+        return self.vclass
+
+    @property
+    def n_discs(self) -> int:
+        """Discs along the body that cover it."""
+        return max(1, math.ceil(self.size[0] / self.size[1] - 1e-9))
+
+    @property
+    def reach(self) -> float:
+        """Distance from the centre to a corner (m)."""
+        return math.hypot(self.size[0] / 2, self.size[1] / 2)
+
+    def discs(self, x: float, y: float, heading: float) -> FloatArray:
+        """Centres (n, 2) of the covering discs at pose (x, y, heading)."""
+        n = self.n_discs
+        step = self.size[0] / n
+        u = (np.arange(n) - (n - 1) / 2) * step
+        return np.stack([x + u * math.cos(heading), y + u * math.sin(heading)], axis=1)
+
+    def box(self, x: float, y: float, heading: float) -> Any:
+        """The body's footprint (shapely polygon) at a pose."""
+        return _rect(Pose2(x, y, heading), self.size[0], self.size[1])
 
 
 @dataclass(frozen=True)
@@ -391,6 +564,11 @@ class World:
     hmd: WearerSetup = field(default_factory=lambda: WearerSetup(()))
     edits: tuple[dict[str, Any], ...] = ()
     source: Path | None = None
+    outline: tuple[Point, ...] | None = None
+    inner_walls: tuple[InnerWall, ...] = ()
+    holes: tuple[Hole, ...] = ()
+    vehicles: tuple[Vehicle, ...] = ()
+    run: RunSettings = field(default_factory=RunSettings)
 
     # -- contents over time -----------------------------------------------------------------
     def objects_at(self, t: float | None) -> tuple[WorldObject, ...]:
@@ -415,59 +593,129 @@ class World:
         return self.objects + extra
 
     def classes(self) -> tuple[str, ...]:
-        """Class names by class id: 0 is ``none``, then structure, objects (sorted), ``person``."""
-        obj = sorted({o.cls for o in self.all_objects()} - set(STRUCTURE_CLASSES) - {"person"})
+        """Class names by class id: 0 is ``none``, then structure, objects and vehicles (sorted),
+        ``person``."""
+        names = {o.cls for o in self.all_objects()} | {v.cls for v in self.vehicles}
+        obj = sorted(names - set(STRUCTURE_CLASSES) - {"person"})
         return ("none", *STRUCTURE_CLASSES, *obj, "person")
 
-    def walls(self) -> tuple[Wall, ...]:
-        """Wall segments (outside the interior) with gaps for the doors, plus lintels."""
-        sx, sy = self.size
+    @property
+    def agents(self) -> tuple[Person, ...]:
+        """Everything that moves on its own: the vehicles, then the people."""
+        return (*self.vehicles, *self.people)
+
+    def interior(self) -> Any:
+        """The room's floor plan (shapely polygon): ``room.outline``, or the size's rectangle."""
+        from shapely.geometry import Polygon, box
+
+        if self.outline is None:
+            return box(0.0, 0.0, self.size[0], self.size[1])
+        poly = Polygon(self.outline)
+        return poly if poly.exterior.is_ccw else Polygon(self.outline[::-1])
+
+    def _wall_lines(self) -> list[tuple[str, Point, Point, float, float, str]]:
+        """(id, start, end, thickness, height, material) of every wall's centre line, no gaps.
+
+        Outer walls run along the outline's edges, outside the interior; at convex corners they
+        are extended by their thickness so the corner is closed.
+        """
         t = self.wall_thickness
-        h = self.height
-        sides = {
-            "south": ((-t, -t / 2), (sx + t, -t / 2)),
-            "north": ((-t, sy + t / 2), (sx + t, sy + t / 2)),
-            "west": ((-t / 2, -t), (-t / 2, sy + t)),
-            "east": ((sx + t / 2, -t), (sx + t / 2, sy + t)),
-        }
+        pts = list(self.interior().exterior.coords)[:-1]
+        n = len(pts)
+        dirs = []
+        for i in range(n):
+            (x0, y0), (x1, y1) = pts[i], pts[(i + 1) % n]
+            ln = math.hypot(x1 - x0, y1 - y0)
+            dirs.append(((x1 - x0) / ln, (y1 - y0) / ln))
+        out: list[tuple[str, Point, Point, float, float, str]] = []
+        for i in range(n):
+            (ax, ay), (bx, by) = pts[i], pts[(i + 1) % n]
+            dx, dy = dirs[i]
+            px, py = dirs[i - 1]
+            qx, qy = dirs[(i + 1) % n]
+            e0 = t if px * dy - py * dx > 1e-9 else 0.0  # convex corner at the start
+            e1 = t if dx * qy - dy * qx > 1e-9 else 0.0
+            nx, ny = dy, -dx  # outward normal of a counter-clockwise outline
+            start = (ax + nx * t / 2 - dx * e0, ay + ny * t / 2 - dy * e0)
+            end = (bx + nx * t / 2 + dx * e1, by + ny * t / 2 + dy * e1)
+            out.append((f"outer_{i}", start, end, t, self.height, "opaque"))
+        for w in self.inner_walls:
+            h = self.height if w.height is None else min(w.height, self.height)
+            out.append((w.id, w.start, w.end, w.thickness, h, w.material))
+        return out
+
+    def door_point(self, d: Door) -> Point:
+        """A door's centre on the floor plan (a legacy door: on the interior's boundary)."""
+        if d.point is not None:
+            return d.point
+        sx, sy = self.size
+        return {
+            "south": (d.at, 0.0),
+            "north": (d.at, sy),
+            "west": (0.0, d.at),
+            "east": (sx, d.at),
+        }[d.wall]
+
+    def door_wall(self, d: Door) -> tuple[int, float, float]:
+        """(index into the wall lines, distance along that wall's centre line, distance from
+        it) of the wall a door is cut in: the one whose centre line passes nearest."""
+        px, py = self.door_point(d)
+        best = (0, 0.0, math.inf)
+        for k, (_, (x0, y0), (x1, y1), _, _, _) in enumerate(self._wall_lines()):
+            ln = math.hypot(x1 - x0, y1 - y0)
+            ux, uy = (x1 - x0) / ln, (y1 - y0) / ln
+            u = min(max((px - x0) * ux + (py - y0) * uy, 0.0), ln)
+            dist = math.hypot(x0 + u * ux - px, y0 + u * uy - py)
+            if dist < best[2] - 1e-9:
+                best = (k, u, dist)
+        return best
+
+    def walls(self) -> tuple[Wall, ...]:
+        """Wall segments with gaps for the doors, plus lintels: the outer walls (outside the
+        interior) and the interior walls."""
+        lines = self._wall_lines()
+        gaps: dict[int, list[tuple[float, float, float]]] = {}
+        for d in self.doors:
+            k, u, _ = self.door_wall(d)
+            gaps.setdefault(k, []).append((u - d.width / 2, u + d.width / 2, d.height))
         out: list[Wall] = []
-        for name, (a, b) in sides.items():
-            horizontal = name in ("south", "north")
-            lo, hi = (a[0], b[0]) if horizontal else (a[1], b[1])
-            fixed = a[1] if horizontal else a[0]
-            gaps = sorted(
-                (d.at - d.width / 2, d.at + d.width / 2, d.height)
-                for d in self.doors
-                if d.wall == name
-            )
+        for k, (_, (x0, y0), (x1, y1), t, h, material) in enumerate(lines):
+            ln = math.hypot(x1 - x0, y1 - y0)
+            ux, uy = (x1 - x0) / ln, (y1 - y0) / ln
 
             def seg(
                 u0: float,
                 u1: float,
                 z: float,
                 height: float,
-                horizontal: bool = horizontal,
-                fixed: float = fixed,
+                x0: float = x0,
+                y0: float = y0,
+                ux: float = ux,
+                uy: float = uy,
+                t: float = t,
+                material: str = material,
             ) -> Wall:
-                if horizontal:
-                    return Wall((u0, fixed), (u1, fixed), t, height, z)
-                return Wall((fixed, u0), (fixed, u1), t, height, z)
+                a = (x0 + u0 * ux, y0 + u0 * uy)
+                b = (x0 + u1 * ux, y0 + u1 * uy)
+                return Wall(a, b, t, height, z, material)
 
-            cur = lo
-            for g0, g1, gh in gaps:
+            cur = 0.0
+            for g0, g1, gh in sorted(gaps.get(k, [])):
+                g0, g1 = max(g0, 0.0), min(g1, ln)
                 if g0 > cur:
                     out.append(seg(cur, g0, 0.0, h))
-                if gh < h:
+                if gh < h and g1 > g0:
                     out.append(seg(g0, g1, gh, h - gh))
                 cur = max(cur, g1)
-            if cur < hi:
-                out.append(seg(cur, hi, 0.0, h))
+            if cur < ln:
+                out.append(seg(cur, ln, 0.0, h))
         return tuple(out)
 
     def bounds(self, margin: float = 0.0) -> tuple[float, float, float, float]:
         """The room with its walls (+ margin), map frame (xmin, ymin, xmax, ymax)."""
         t = self.wall_thickness + margin
-        return (-t, -t, self.size[0] + t, self.size[1] + t)
+        x0, y0, x1, y1 = self.interior().bounds
+        return (x0 - t, y0 - t, x1 + t, y1 + t)
 
     def grid_spec(self, resolution: float = 0.05, margin: float = 0.5) -> GridSpec:
         """A grid covering the room and its walls."""
@@ -493,10 +741,15 @@ class World:
                 continue
             pose, size = w.box()
             walls.append(_rect(pose, size[0], size[1]))
-        shapes = [p for _, p in footprints.values() if not p.is_empty] + walls
+        holes = [h.polygon() for h in self.holes]
+        shapes = [p for _, p in footprints.values() if not p.is_empty] + walls + holes
         occ = rasterize(spec, shapes, grow=spec.resolution / 2)
-        region = rasterize(spec, [box(0.0, 0.0, self.size[0], self.size[1])])
-        outer = rasterize(spec, [box(*self.bounds())])
+        inside = self.interior()
+        region = rasterize(spec, [inside])
+        if self.outline is None:
+            outer = rasterize(spec, [box(*self.bounds())])
+        else:
+            outer = rasterize(spec, [inside.buffer(self.wall_thickness, join_style="mitre")])
         data = np.full(spec.shape, -1, dtype=np.int8)
         data[outer | region] = 0
         data[occ & (outer | region)] = 100
@@ -774,11 +1027,51 @@ def _items(ctx: _Ctx, doc: Any, key: str) -> list[Any]:
 # key is one entry in its set and one read in its function, a new section one function and one
 # entry in TOP_KEYS (and a field of World).
 
-TOP_KEYS = ("format", "name", "room", "objects", "people", "changes", "robot", "hmd", "edits")
-ROOM_KEYS = ("size", "height", "wall_thickness", "doors")
+TOP_KEYS = (
+    "format",
+    "name",
+    "room",
+    "walls",
+    "holes",
+    "objects",
+    "people",
+    "vehicles",
+    "changes",
+    "robot",
+    "hmd",
+    "edits",
+    "run",
+)
+ROOM_KEYS = ("size", "outline", "height", "wall_thickness", "doors")
 DOOR_KEYS = ("wall", "at", "width", "height")
-OBJECT_KEYS = ("id", "class", "shape", "pose", "size", "leg", "z", "material", "file", "scale")
+WALL_KEYS = ("id", "from", "to", "thickness", "height", "material")
+HOLE_KEYS = ("id", "outline", "depth")
+OBJECT_KEYS = (
+    "id",
+    "class",
+    "shape",
+    "pose",
+    "size",
+    "leg",
+    "z",
+    "material",
+    "file",
+    "scale",
+    "levels",
+)
 PERSON_KEYS = ("id", "path", "speed", "start", "mode", "radius", "height")
+VEHICLE_KEYS = ("id", "class", "path", "speed", "start", "mode", "size")
+RUN_KEYS = (
+    "mapping_time",
+    "explore_speed",
+    "patrol_speed",
+    "trial_timeout",
+    "trials",
+    "robot_height",
+    "camera_mount",
+    "camera_pitch_deg",
+    "lidar_height",
+)
 CHANGE_KEYS = ("time", "action", "object", "pose")
 ROBOT_KEYS = ("start", "radius", "explore", "patrol")
 HMD_KEYS = ("path", "speed", "start")
@@ -794,17 +1087,30 @@ class _Room:
     height: float
     wall_thickness: float
     doors: tuple[Door, ...]
+    outline: tuple[Point, ...] | None
+    node: Any  # the room section as read (for error lines)
 
 
 def _parse_room(ctx: _Ctx, doc: Any) -> _Room:
     room = _mapping(ctx, _get(ctx, doc, "room", ""), "room", ROOM_KEYS)
-    sx, sy = _vector(ctx, room, "size", "room", 2, positive=True)
+    outline = _outline(ctx, room)
+    if outline is not None and "size" not in room:
+        sx = max(x for x, _ in outline)
+        sy = max(y for _, y in outline)
+    else:
+        sx, sy = _vector(ctx, room, "size", "room", 2, positive=True)
     if min(sx, sy) < MIN_ROOM_SIDE_M:
         raise ctx.fail(
             room, "size", "room.size", f"each side must be >= {MIN_ROOM_SIDE_M} m", [sx, sy]
         )
     height = _number(ctx, room, "height", "room", 2.8, positive=True, maximum=MAX_SIZE_M)
     wall_t = _number(ctx, room, "wall_thickness", "room", 0.15, positive=True, maximum=MAX_SIZE_M)
+    if outline is not None:
+        for j, (x, y) in enumerate(outline):
+            if not (-1e-9 <= x <= sx + 1e-9 and -1e-9 <= y <= sy + 1e-9):
+                raise ctx.fail(
+                    room, "outline", f"room.outline[{j}]", f"outside [0, {sx}] x [0, {sy}]", [x, y]
+                )
     # the simulator rasterises the whole room (walls and margin included) at 5 cm and finer
     _check_world_grid(ctx, room, sx, sy, wall_t)
     doors: list[Door] = []
@@ -814,17 +1120,25 @@ def _parse_room(ctx: _Ctx, doc: Any) -> _Room:
     for i, d in enumerate(raw):
         p = f"room.doors[{i}]"
         d = _mapping(ctx, d, p, DOOR_KEYS)
-        wall = _string(ctx, d, "wall", p, choices=WALLS)
-        at = _number(ctx, d, "at", p)
         width = _number(ctx, d, "width", p, 0.9, positive=True, maximum=MAX_SIZE_M)
         dh = _number(ctx, d, "height", p, min(2.1, height), positive=True, maximum=MAX_SIZE_M)
+        if isinstance(_get(ctx, d, "at", p), list):
+            px, py = _vector(ctx, d, "at", p, 2)
+            doors.append(Door("point", 0.0, width, dh, (px, py)))
+            continue
+        if outline is not None:
+            raise ctx.fail(
+                d, "at", f"{p}.at", "with room.outline, a door is a point: at: [x, y]", d.get("at")
+            )
+        wall = _string(ctx, d, "wall", p, choices=WALLS)
+        at = _number(ctx, d, "at", p)
         extent = sx if wall in ("south", "north") else sy
         if at - width / 2 < 0 or at + width / 2 > extent:
             raise ctx.fail(
                 d, "at", f"{p}.at", f"door does not fit in the {wall} wall (0..{extent})", at
             )
         doors.append(Door(wall, at, width, dh))
-    return _Room((sx, sy), height, wall_t, tuple(doors))
+    return _Room((sx, sy), height, wall_t, tuple(doors), outline, room)
 
 
 WORLD_GRID_RESOLUTION = 0.05  # the finest grid the simulator lays over a world (m)
@@ -855,7 +1169,7 @@ def _parse_object(ctx: _Ctx, node: Any, path: str, base: Path | None) -> WorldOb
     x, y, yaw = _vector(ctx, node, "pose", path, 3)
     material = _string(ctx, node, "material", path, "opaque", MATERIALS)
     z = _number(ctx, node, "z", path, 0.0, nonneg=True, maximum=MAX_SIZE_M)
-    leg_default = 0.03 if shape == "chair" else 0.05
+    leg_default = {"chair": 0.03, "shelf": 0.08}.get(shape, 0.05)
     leg = _number(ctx, node, "leg", path, leg_default, positive=True, maximum=MAX_SIZE_M)
     verts = faces = None
     if shape == "mesh":
@@ -881,9 +1195,32 @@ def _parse_object(ctx: _Ctx, node: Any, path: str, base: Path | None) -> WorldOb
         size = _vector(ctx, node, "size", path, 3, positive=True)  # type: ignore[assignment]
         if max(size) > MAX_SIZE_M:
             raise ctx.fail(node, "size", f"{path}.size", f"must be within {MAX_SIZE_M:g} m", size)
-        if shape in ("table", "chair") and 2 * leg >= min(size[0], size[1]):
+        if shape in ("table", "chair", "shelf") and 2 * leg >= min(size[0], size[1]):
             raise ctx.fail(node, "leg", f"{path}.leg", "legs wider than the object", leg)
-    return WorldObject(oid, cls, shape, Pose2(x, y, yaw), size, material, z, leg, verts, faces)
+    levels: tuple[float, ...] = ()
+    if "levels" in node:
+        raw = node["levels"]
+        ok = (
+            shape == "shelf"
+            and isinstance(raw, list)
+            and len(raw) > 0
+            and all(
+                not isinstance(v, bool) and isinstance(v, int | float) and 0 < v <= size[2]
+                for v in raw
+            )
+        )
+        if not ok:
+            raise ctx.fail(
+                node,
+                "levels",
+                f"{path}.levels",
+                "a shelf's board heights: a list of numbers in (0, height]",
+                raw,
+            )
+        levels = tuple(sorted(float(v) for v in raw))
+    return WorldObject(
+        oid, cls, shape, Pose2(x, y, yaw), size, material, z, leg, verts, faces, levels
+    )
 
 
 def _load_mesh(
@@ -914,23 +1251,49 @@ def _parse_objects(ctx: _Ctx, doc: Any, base: Path | None, ids: set[str]) -> lis
     return objects
 
 
-def _parse_people(ctx: _Ctx, doc: Any) -> list[Person]:
+def _parse_people(ctx: _Ctx, doc: Any, ids: set[str], agent_ids: set[str]) -> list[Person]:
     people: list[Person] = []
     for i, q in enumerate(_items(ctx, doc, "people")):
         p = f"people[{i}]"
         q = _mapping(ctx, q, p, PERSON_KEYS)
-        people.append(
-            Person(
-                _string(ctx, q, "id", p),
-                _points(ctx, q, "path", p, 2),
-                _number(ctx, q, "speed", p, 1.2, positive=True, maximum=MAX_SPEED_M_S),
-                _number(ctx, q, "start", p, 0.0, nonneg=True, maximum=MAX_TIME_S),
-                _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
-                _number(ctx, q, "radius", p, 0.22, positive=True, maximum=MAX_SIZE_M),
-                _number(ctx, q, "height", p, 1.7, positive=True, maximum=MAX_SIZE_M),
-            )
+        person = Person(
+            _string(ctx, q, "id", p),
+            _points(ctx, q, "path", p, 2),
+            _number(ctx, q, "speed", p, 1.2, positive=True, maximum=MAX_SPEED_M_S),
+            _number(ctx, q, "start", p, 0.0, nonneg=True, maximum=MAX_TIME_S),
+            _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
+            _number(ctx, q, "radius", p, 0.22, positive=True, maximum=MAX_SIZE_M),
+            _number(ctx, q, "height", p, 1.7, positive=True, maximum=MAX_SIZE_M),
         )
+        if person.id in agent_ids or person.id in ids:
+            raise ctx.fail(q, "id", f"{p}.id", "duplicate id", person.id)
+        agent_ids.add(person.id)
+        people.append(person)
     return people
+
+
+def _parse_vehicles(ctx: _Ctx, doc: Any, ids: set[str], agent_ids: set[str]) -> list[Vehicle]:
+    vehicles: list[Vehicle] = []
+    for i, q in enumerate(_items(ctx, doc, "vehicles")):
+        p = f"vehicles[{i}]"
+        q = _mapping(ctx, q, p, VEHICLE_KEYS)
+        size = _vector(ctx, q, "size", p, 3, [2.2, 1.1, 2.1], positive=True)
+        if max(size) > MAX_SIZE_M:
+            raise ctx.fail(q, "size", f"{p}.size", f"must be within {MAX_SIZE_M:g} m", size)
+        vehicle = Vehicle.make(
+            _string(ctx, q, "id", p),
+            _points(ctx, q, "path", p, 2),
+            (size[0], size[1], size[2]),
+            _number(ctx, q, "speed", p, 1.5, positive=True, maximum=MAX_SPEED_M_S),
+            _number(ctx, q, "start", p, 0.0, nonneg=True, maximum=MAX_TIME_S),
+            _string(ctx, q, "mode", p, "pingpong", PERSON_MODES),
+            _string(ctx, q, "class", p, "vehicle"),
+        )
+        if vehicle.id in agent_ids or vehicle.id in ids:
+            raise ctx.fail(q, "id", f"{p}.id", "duplicate id", vehicle.id)
+        agent_ids.add(vehicle.id)
+        vehicles.append(vehicle)
+    return vehicles
 
 
 def _parse_changes(ctx: _Ctx, doc: Any, base: Path | None, ids: set[str]) -> list[Change]:
@@ -1019,9 +1382,14 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
         )
     name = _string(ctx, doc, "name", "", src_path.stem if src_path else "world")
     room = _parse_room(ctx, doc)
+    outline = room.outline
+    inner = _inner_walls(ctx, doc, room.height)
     ids: set[str] = set()
     objects = _parse_objects(ctx, doc, base, ids)
-    people = _parse_people(ctx, doc)
+    agent_ids: set[str] = set()
+    people = _parse_people(ctx, doc, ids, agent_ids)
+    vehicles = _parse_vehicles(ctx, doc, ids, agent_ids)
+    holes = _holes(ctx, doc)
     changes = _parse_changes(ctx, doc, base, ids)
     robot = _parse_robot(ctx, doc)
     hmd = _parse_hmd(ctx, doc)
@@ -1039,10 +1407,149 @@ def parse_world(doc: Any, source: str | Path = "<world>") -> World:
         hmd,
         tuple(edits),
         src_path,
+        outline,
+        inner,
+        holes,
+        tuple(vehicles),
+        _run(ctx, doc),
     )
     _check_inside(ctx, doc, world)
+    _check_doors(ctx, room, world)
     _check_raster_work(ctx, doc, world)
     return world
+
+
+def _outline(ctx: _Ctx, room: Any) -> tuple[Point, ...] | None:
+    """``room.outline``: a simple polygon of at least 3 corners (m), or None."""
+    from shapely.geometry import Polygon
+
+    if not isinstance(room, dict) or "outline" not in room:
+        return None
+    pts = _points(ctx, room, "outline", "room", 3)
+    poly = Polygon(pts)
+    if not poly.is_valid or poly.area <= 0:
+        raise ctx.fail(
+            room,
+            "outline",
+            "room.outline",
+            "not a simple polygon with an area",
+            [list(q) for q in pts],
+        )
+    return pts
+
+
+def _inner_walls(ctx: _Ctx, doc: Any, height: float) -> tuple[InnerWall, ...]:
+    raw = _items(ctx, doc, "walls")
+    out: list[InnerWall] = []
+    ids: set[str] = set()
+    for i, w in enumerate(raw):
+        p = f"walls[{i}]"
+        w = _mapping(ctx, w, p, WALL_KEYS)
+        wid = _string(ctx, w, "id", p, f"wall_{i}")
+        if wid in ids:
+            raise ctx.fail(w, "id", f"{p}.id", "duplicate wall id", wid)
+        ids.add(wid)
+        a = _vector(ctx, w, "from", p, 2)
+        b = _vector(ctx, w, "to", p, 2)
+        if math.hypot(b[0] - a[0], b[1] - a[1]) < 1e-3:
+            raise ctx.fail(w, "to", f"{p}.to", "a wall needs a length", list(b))
+        wh = (
+            _number(ctx, w, "height", p, height, positive=True, maximum=MAX_SIZE_M)
+            if "height" in w
+            else None
+        )
+        out.append(
+            InnerWall(
+                wid,
+                (a[0], a[1]),
+                (b[0], b[1]),
+                _number(ctx, w, "thickness", p, 0.12, positive=True, maximum=MAX_SIZE_M),
+                wh,
+                _string(ctx, w, "material", p, "opaque", MATERIALS),
+            )
+        )
+    return tuple(out)
+
+
+def _holes(ctx: _Ctx, doc: Any) -> tuple[Hole, ...]:
+    from shapely.geometry import Polygon
+
+    raw = _items(ctx, doc, "holes")
+    out: list[Hole] = []
+    for i, h in enumerate(raw):
+        p = f"holes[{i}]"
+        h = _mapping(ctx, h, p, HOLE_KEYS)
+        pts = _points(ctx, h, "outline", p, 3)
+        poly = Polygon(pts)
+        if not poly.is_valid or poly.area <= 0:
+            raise ctx.fail(h, "outline", f"{p}.outline", "not a simple polygon with an area", pts)
+        out.append(
+            Hole(
+                _string(ctx, h, "id", p, f"hole_{i}"),
+                pts,
+                _number(ctx, h, "depth", p, 0.5, positive=True, maximum=MAX_SIZE_M),
+            )
+        )
+    return tuple(out)
+
+
+def _run(ctx: _Ctx, doc: Any) -> RunSettings:
+    node = _get(ctx, doc, "run", "", None)
+    if node is None:
+        return RunSettings()
+    node = _mapping(ctx, node, "run", RUN_KEYS)
+
+    def num(key: str) -> float | None:
+        return _number(ctx, node, key, "run", positive=True) if key in node else None
+
+    trials = None
+    if "trials" in node:
+        v = node["trials"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ctx.fail(node, "trials", "run.trials", "expected an integer >= 0", v)
+        trials = int(v)
+    mount = None
+    if "camera_mount" in node:
+        mx, my, mz = _vector(ctx, node, "camera_mount", "run", 3)
+        if mz <= 0:
+            raise ctx.fail(node, "camera_mount", "run.camera_mount", "z must be > 0", [mx, my, mz])
+        mount = (mx, my, mz)
+    pitch = None
+    if "camera_pitch_deg" in node:
+        pitch = _number(ctx, node, "camera_pitch_deg", "run")
+        if not -90.0 < pitch < 90.0:
+            raise ctx.fail(
+                node, "camera_pitch_deg", "run.camera_pitch_deg", "must be in (-90, 90)", pitch
+            )
+    return RunSettings(
+        num("mapping_time"),
+        num("explore_speed"),
+        num("patrol_speed"),
+        num("trial_timeout"),
+        trials,
+        num("robot_height"),
+        mount,
+        pitch,
+        num("lidar_height"),
+    )
+
+
+def _check_doors(ctx: _Ctx, room: _Room, w: World) -> None:
+    """A door must lie on a wall and fit in it."""
+    for i, d in enumerate(w.doors):
+        if d.point is None:
+            continue
+        k, u, dist = w.door_wall(d)
+        _, (x0, y0), (x1, y1), t, _, _ = w._wall_lines()[k]
+        ln = math.hypot(x1 - x0, y1 - y0)
+        p = f"room.doors[{i}].at"
+        node = room.node["doors"][i]
+        if dist > t / 2 + 0.02:
+            raise ctx.fail(
+                node, "at", p, f"not on a wall (nearest {dist - t / 2:.2f} m away)", list(d.point)
+            )
+        if u - d.width / 2 < -1e-6 or u + d.width / 2 > ln + 1e-6:
+            raise ctx.fail(node, "at", p, "the door does not fit in its wall", list(d.point))
 
 
 _PLAIN_BUDGET = 1_000_000  # values copied out of one section (YAML aliases can nest exponentially)
@@ -1093,9 +1600,13 @@ def _check_raster_work(ctx: _Ctx, doc: Any, w: World) -> None:
 def _check_inside(ctx: _Ctx, doc: Any, w: World) -> None:
     """Objects, routes and paths must lie inside the room."""
     sx, sy = w.size
+    import shapely
+
+    interior = w.interior().buffer(1e-6)
+    shapely.prepare(interior)
 
     def inside(x: float, y: float) -> bool:
-        return -1e-9 <= x <= sx + 1e-9 and -1e-9 <= y <= sy + 1e-9
+        return bool(shapely.intersects_xy(interior, x, y))
 
     for i, o in enumerate(w.objects):
         if not inside(o.pose.x, o.pose.y):
