@@ -135,6 +135,22 @@ def test_a_person_steps_around_a_standing_robot(tmp_path: object) -> None:
     assert np.abs(xy[:, 1] - 3.0).max() > 0.3  # by stepping aside
 
 
+def test_a_person_enters_only_where_there_is_room(tmp_path: object) -> None:
+    from augmap.sim.agents import ClearanceField, Pedestrians
+    from augmap.sim.world import Person
+
+    w = _hall(tmp_path)
+    p = Person("p", ((3.0, 3.0), (9.0, 3.0)), speed=1.2, start=0.5, mode="once", radius=0.25)
+    walkers = Pedestrians([p], field=ClearanceField(w))  # type: ignore[arg-type]
+    # the robot stands on the person's start point: they wait to come in
+    states = _run(walkers, (3.1, 3.0), 0.2, 3.0)
+    assert all(s[0] is None for s in states)
+    # once it has moved off, they enter and walk
+    states = _run(walkers, (3.0, 1.0), 0.2, 2.0)
+    xy = np.array([s[0][:2] for s in states if s[0] is not None])
+    assert len(xy) > 10 and xy[:, 0].max() > 4.0
+
+
 def test_a_person_never_walks_through_a_robot_in_a_doorway_and_turns_back(
     tmp_path: object,
 ) -> None:

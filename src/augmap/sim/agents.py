@@ -492,11 +492,12 @@ class Pedestrians:
         """Advance dt seconds with the robot (a disc) at ``robot_xy`` moving at
         ``robot_velocity`` (map frame, m/s)."""
         self.t += dt
+        robot = np.asarray(robot_xy, dtype=np.float64)
         for w in self.walkers:
             if not w.active and not w.gone and self.t >= w.agent.start:
-                w.active = True
+                # someone enters where there is room: not onto the robot or another body
+                w.active = self._room_to_enter(w, robot, robot_radius)
         live = [w for w in self.walkers if w.active and not w.gone]
-        robot = np.asarray(robot_xy, dtype=np.float64)
         rvel = np.asarray(robot_velocity, dtype=np.float64)
         # everyone decides on the positions at the start of the tick, then all move
         bodies = {id(w): w.discs() for w in live}
@@ -509,6 +510,26 @@ class Pedestrians:
         for w, (pos, vel, heading) in zip(live, moves, strict=True):
             w.pos, w.vel, w.heading = pos, vel, heading
             self._progress(w, dt)
+
+    def _room_to_enter(self, w: _Walker, robot: FloatArray, robot_radius: float) -> bool:
+        """Whether the agent's first body fits at its start point (clear of the robot and of
+        everyone already in the room, by a step's margin)."""
+        margin = 0.1
+        mine = w.discs()
+        r = w.agent.radius
+        gap = np.hypot(mine[:, 0] - robot[0], mine[:, 1] - robot[1]).min()
+        if gap < r + robot_radius + margin:
+            return False
+        for o in self.walkers:
+            if o is w or not o.active or o.gone:
+                continue
+            theirs = o.discs()
+            d = np.hypot(
+                mine[:, None, 0] - theirs[None, :, 0], mine[:, None, 1] - theirs[None, :, 1]
+            )
+            if float(d.min()) < r + o.agent.radius + margin:
+                return False
+        return True
 
     # -- people -----------------------------------------------------------------------------
     def _walk(

@@ -62,6 +62,8 @@ from augmap.sim.mapping import (
 from augmap.sim.sensors import CameraConfig, Crowd, Lidar2D, RgbdCamera, Scene
 from augmap.sim.world import World
 
+PERSON_MAX_RADIUS = 0.35  # m: a broad adult with a bag or a coat (shoulder width ~0.5 m)
+
 
 @dataclass(frozen=True)
 class PatrolConfig:
@@ -325,6 +327,7 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
     person_hits: dict[int, int] = {}
     person_seen: dict[int, float] = {}
     track_radius: dict[int, float] = {}
+    track_cls: dict[int, str] = {}  # the class the camera last gave a track
     track_heading: dict[int, float] = {}
     tracker = PeopleTracker()
     fuzzy = FuzzyController()
@@ -463,10 +466,13 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
                     dd = np.hypot(*(meas - tr.position).T)
                     j = int(np.argmin(dd))
                     if dd[j] < 0.8 + meas_r[j]:
-                        r_old = track_radius.get(tr.id, meas_r[j])
-                        track_radius[tr.id] = (
-                            meas_r[j] if meas_r[j] > r_old else 0.9 * r_old + 0.1 * meas_r[j]
-                        )
+                        m_r = meas_r[j]
+                        if track_cls.get(tr.id) == "person":
+                            # a body the camera saw as a person is a person's size, whatever a
+                            # LiDAR group around it (a person beside a chair, two people) spans
+                            m_r = min(m_r, PERSON_MAX_RADIUS)
+                        r_old = track_radius.get(tr.id, m_r)
+                        track_radius[tr.id] = m_r if m_r > r_old else 0.9 * r_old + 0.1 * m_r
                 if tr.speed > 0.3:
                     track_heading[tr.id] = math.atan2(tr.velocity[1], tr.velocity[0])
                 if len(cam_people):
@@ -475,6 +481,11 @@ def run_patrol(  # noqa: C901 - one simulated time step per pass: sense, track, 
                     if dc[j] < 0.7 + movers_r[j]:
                         person_hits[tr.id] = person_hits.get(tr.id, 0) + 1
                         person_seen[tr.id] = t
+                        track_cls[tr.id] = movers_cls[j]
+                        if movers_cls[j] == "person":
+                            track_radius[tr.id] = min(
+                                track_radius.get(tr.id, r_person), PERSON_MAX_RADIUS
+                            )
                         if person_hits[tr.id] >= 3 and movers_cls[j] == "person":
                             monitor.person(t, tr.id, tr.position)
             # people and vehicles (seen as such lately, or moving) are predicted
