@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -11,10 +13,14 @@ from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
+from typer.testing import CliRunner
 
+from augmap.cli import app
 from augmap.errors import InputError
 from augmap.geometry import Pose2, yaw_to_quat
 from augmap.slam.bags import read_bag
+from augmap.slam.evaluate import read_tum
+from augmap.slam.logs import read_carmen
 from augmap.slam.run import is_bag, load_scans
 from tests.slam.synthetic import loop_path, make_scans
 
@@ -189,3 +195,61 @@ def test_bag_errors(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="cannot read bag"):
         read_bag(junk)
     assert math.isfinite(read_bag(p).scans[0].timestamp)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["intel", "aces"])
+def test_real_bag_maps_like_its_carmen_log(
+    tmp_path: Path, dataset: Callable[..., Path], name: str
+) -> None:
+    """The benchmark's ROS 1 bag (stamps rewritten as t0 + i / rate) and the CARMEN log it was
+    converted from give the same scans and the same trajectory; relations score the bag's
+    trajectory through --stamps-from (scan index)."""
+    bag = dataset("slam", "bags", f"{name}.clf2bag.bag")
+    log = dataset("slam", name, f"{name}.clf.bz2")
+    rel = dataset("slam", name, f"{name}.relations")
+    n = 400
+    b = read_bag(bag).scans
+    c = read_carmen(log).scans
+    assert len(b) == len(c)
+    for sb, sc in zip(b[:n], c[:n], strict=True):
+        assert np.array_equal(sb.ranges, sc.ranges)
+        assert sb.odom is not None and sc.odom is not None
+        assert sb.odom.between(sc.odom).translation_norm() < 1e-9
+        assert sb.angle_increment == pytest.approx(sc.angle_increment, rel=1e-6)
+    outs = {}
+    for kind, path in (("bag", bag), ("log", log)):
+        out = tmp_path / kind
+        r = CliRunner().invoke(
+            app, ["slam", str(path), "--out", str(out), "--quiet", "--max-scans", str(n)]
+        )
+        assert r.exit_code == 0, r.output
+        outs[kind] = out / "trajectory.txt"
+    tb, tl = read_tum(outs["bag"]), read_tum(outs["log"])
+    assert len(tb) == len(tl) == n
+    worst = max(pb.between(pl).translation_norm() for (_, pb), (_, pl) in zip(tb, tl, strict=True))
+    assert worst < 1e-3, worst
+    # the bag's stamps are not the log's: scoring needs the log's stamps by scan index
+    want = CliRunner().invoke(
+        app, ["eval", "relations", str(outs["log"]), str(rel), "--json", "--max-missing", "1"]
+    )
+    got = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "relations",
+            str(outs["bag"]),
+            str(rel),
+            "--json",
+            "--max-missing",
+            "1",
+            "--stamps-from",
+            str(log),
+        ],
+    )
+    assert want.exit_code == 0 and got.exit_code == 0, got.output
+    a, g = json.loads(want.output), json.loads(got.output)
+    assert a["n"] == g["n"] > 20
+    assert g["trans_mean"] == pytest.approx(a["trans_mean"], abs=1e-3)
+    plain = CliRunner().invoke(app, ["eval", "relations", str(outs["bag"]), str(rel)])
+    assert isinstance(plain.exception, InputError) and "--stamps-from" in str(plain.exception)

@@ -161,3 +161,79 @@ def test_skip_bad_lines(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     assert json.loads((out / "stats.json").read_text())["bad_lines"] == 1
     assert np.isfinite(len((out / "trajectory.txt").read_text().splitlines()))
+
+
+def _relations_for(scans: list, path: Path, every: int = 5) -> Path:  # type: ignore[type-arg]
+    truth = loop_path(laps=0.15)[: len(scans)]
+    path.write_text(
+        "\n".join(
+            f"{scans[i].timestamp_text} {scans[i + every].timestamp_text} "
+            f"{d.x:.6f} {d.y:.6f} 0 0 0 {d.yaw:.6f}"
+            for i in range(0, len(scans) - every, every)
+            for d in [truth[i].between(truth[i + every])]
+        )
+        + "\n"
+    )
+    return path
+
+
+def test_eval_relations_refuses_to_score_nothing(tmp_path: Path) -> None:
+    """No matched relation, swapped arguments or many missing relations: exit 2 with the cause."""
+    log = tmp_path / "loop.clf"
+    scans = _write_log(log, n=60)
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    traj = out / "trajectory.txt"
+    rel = _relations_for(scans, tmp_path / "t.relations")
+    # relations of another log (timestamps an hour later)
+    other = tmp_path / "other.relations"
+    other.write_text(
+        "\n".join(
+            f"{float(a) + 3600:.6f} {float(b) + 3600:.6f} " + " ".join(rest)
+            for a, b, *rest in (ln.split() for ln in rel.read_text().splitlines())
+        )
+        + "\n"
+    )
+    r = _cli("eval", "relations", str(traj), str(other), "--json")
+    assert r.returncode == 2 and r.stdout == "", r.stdout
+    assert r.stderr.count("error:") == 1 and "0 of 11 relations" in r.stderr
+    assert "do not overlap" in r.stderr and "--stamps-from" in r.stderr
+    # swapped arguments
+    r = _cli("eval", "relations", str(rel), str(traj))
+    assert r.returncode == 2 and "swapped" in r.stderr, r.stderr
+    # a trajectory over part of the log: most relations missing
+    short = tmp_path / "short.txt"
+    short.write_text("\n".join(traj.read_text().splitlines()[:20]) + "\n")
+    r = _cli("eval", "relations", str(short), str(rel))
+    assert r.returncode == 2 and "part of the log" in r.stderr, r.stderr
+    r = _cli("eval", "relations", str(short), str(rel), "--max-missing", "1", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["n"] == 3
+    r = _cli("eval", "relations", str(traj), str(rel), "--max-missing", "2")
+    assert r.returncode == 2 and "--max-missing" in r.stderr
+
+
+def test_eval_relations_stamps_from_a_log(tmp_path: Path) -> None:
+    """A trajectory with rewritten stamps (t0 + i / rate) scores by scan index."""
+    log = tmp_path / "loop.clf"
+    scans = _write_log(log, n=60)
+    out = tmp_path / "o"
+    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    rel = _relations_for(scans, tmp_path / "t.relations")
+    lines = (out / "trajectory.txt").read_text().splitlines()
+    rewritten = tmp_path / "rewritten.txt"
+    rewritten.write_text(
+        "\n".join(f"{5e8 + i / 10:.6f} {ln.split(' ', 1)[1]}" for i, ln in enumerate(lines)) + "\n"
+    )
+    r = _cli("eval", "relations", str(rewritten), str(rel), "--json")
+    assert r.returncode == 2 and "--stamps-from" in r.stderr
+    want = _cli("eval", "relations", str(out / "trajectory.txt"), str(rel), "--json")
+    got = _cli("eval", "relations", str(rewritten), str(rel), "--json", "--stamps-from", str(log))
+    assert got.returncode == 0, got.stderr
+    assert json.loads(got.stdout) == json.loads(want.stdout)
+    # a trajectory longer than the log cannot come from it
+    longer = tmp_path / "longer.txt"
+    longer.write_text(rewritten.read_text() + lines[-1] + "\n")
+    r = _cli("eval", "relations", str(longer), str(rel), "--stamps-from", str(log))
+    assert r.returncode == 2 and "has 60 scans but the trajectory has 61 poses" in r.stderr

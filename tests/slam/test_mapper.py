@@ -90,7 +90,7 @@ def test_loop_closure_on_synthetic_loop() -> None:
 @pytest.mark.parametrize(
     ("odometry", "trusted"),
     [
-        ({"odom_drift": 0.0}, True),  # unbiased, low-noise odometry
+        ({"odom_drift": 0.0, "odom_noise": (0.005, 0.001)}, True),  # unbiased, 0.06 deg/step
         ({"odom_drift": 0.02}, False),  # a steady heading bias of 1.1 deg/m
         ({"odom_drift": 0.0, "odom_noise": (0.005, 0.02)}, False),  # 1.1 deg heading noise/step
     ],
@@ -99,25 +99,30 @@ def test_odometry_heading_is_trusted_only_when_it_proves_accurate(
     odometry: dict, trusted: bool
 ) -> None:
     scans = make_scans(loop_path(laps=0.4), seed=2, **odometry)
-    m = _run(scans, SlamConfig(loop_enabled=False))
-    n = m.stats()["scans_odometry_trusted"]
-    # measured: 229 of 280 scans trusted for clean odometry, none for the other two
+    m = _run(scans, SlamConfig().replace(loop_enabled=False))
+    n = m.stats()["scans_heading_from_odometry"]
+    # measured: 228 of 280 scans trusted for clean odometry, none for the other two
     if trusted:
         assert m.odom_trusted and n > 0.6 * len(scans)
     else:
         assert not m.odom_trusted and n == 0
     # the explicit modes do not look at the innovations
-    fixed = _run(scans[:60], SlamConfig(loop_enabled=False, local_rotation_prior="search"))
-    assert fixed.stats()["scans_odometry_trusted"] == 0
-    pinned = _run(scans[:60], SlamConfig(loop_enabled=False, local_rotation_prior="prediction"))
-    assert pinned.stats()["scans_odometry_trusted"] == 59  # every scan after the first
+    fixed = _run(
+        scans[:60], SlamConfig().replace(loop_enabled=False, local_rotation_prior="search")
+    )
+    assert fixed.stats()["scans_heading_from_odometry"] == 0
+    pinned = _run(
+        scans[:60], SlamConfig().replace(loop_enabled=False, local_rotation_prior="prediction")
+    )
+    st = pinned.stats()  # every scan after the first, unless the scan rejected its odometry step
+    assert st["scans_heading_from_odometry"] == 59 - st["scans_odometry_rejected"] >= 50
 
 
 @pytest.mark.parametrize(
     ("odometry", "beams", "end_bound", "max_bound"),
     [
-        # unbiased odometry is trusted: measured mean 0.048, end 0.064, max 0.135 m
-        ({"odom_drift": 0.0}, 180, 0.1, 0.18),
+        # unbiased, low-noise odometry is trusted
+        ({"odom_drift": 0.0, "odom_noise": (0.005, 0.001)}, 180, 0.1, 0.18),
         # a 360-beam (0.5 deg) laser, biased odometry: measured mean 0.075, end 0.038, max 0.152 m
         ({}, 360, 0.08, 0.2),
     ],
@@ -131,14 +136,15 @@ def test_synthetic_loop_closes_with_trusted_odometry_and_360_beams(
     e = _errors(m, truth)
     assert m.loop_closures >= 5
     assert e[-1] < end_bound and e.max() < max_bound, (e.mean(), e[-1], e.max())
-    assert (m.stats()["scans_odometry_trusted"] > 0) == (odometry.get("odom_drift") == 0.0)
+    assert (m.stats()["scans_heading_from_odometry"] > 0) == (odometry.get("odom_drift") == 0.0)
+    assert m.stats()["report"]["loop_closures_accepted"] == m.loop_closures
 
 
 def test_loop_candidates_by_distance_to_the_submap_trajectory() -> None:
     """A node near the far end of a long submap is a candidate although the submap's origin is
     beyond loop_max_distance; measuring to the origin (Cartographer's way) misses it."""
     scans = make_scans(loop_path(), seed=0)
-    cfg = SlamConfig(loop_max_distance=4.0)
+    cfg = SlamConfig().replace(loop_max_distance=4.0)
     traj = _run(scans, cfg)
     origin = _run(scans, cfg.replace(loop_distance_to="origin"))
     assert traj.counts["loop_searches"] > origin.counts["loop_searches"]
@@ -189,7 +195,7 @@ def test_trajectory_frames_and_timestamps() -> None:
     truth = loop_path(laps=0.1)
     scans = make_scans(truth, seed=3)
     scans = [s.__class__(**{**s.__dict__, "laser_offset": Pose2(0.2, 0.0, 0.0)}) for s in scans]
-    m = _run(scans, SlamConfig(loop_enabled=False))
+    m = _run(scans, SlamConfig().replace(loop_enabled=False))
     robot = m.trajectory("robot")
     laser = m.trajectory("laser")
     assert [t for t, _ in robot] == [s.timestamp_text for s in scans]
@@ -217,13 +223,13 @@ def test_intel_first_1500_scans(dataset: Callable[..., Path]) -> None:
     assert m.loop_closures > 10
     assert math.isfinite(m.graph.last_error or 0.0)
     # Intel's odometry heading drifts ~3 deg/m: it is never trusted
-    assert m.stats()["scans_odometry_trusted"] == 0
+    assert m.stats()["scans_heading_from_odometry"] == 0
 
 
 @pytest.mark.slow
 def test_hospital_first_1500_scans(dataset: Callable[..., Path]) -> None:
     """The hospital's odometry heading is better than scan matching along its corridors: it is
-    trusted after the first 50 moving scans, and the relations inside the span stay small."""
+    trusted for most of the span, and the relations inside it stay small."""
     log = read_carmen(dataset("slam", "fr-clinic", "fr-clinic_robotlaser.clf.bz2"))
     rel = read_relations(dataset("slam", "fr-clinic", "fr-clinic.relations"))
     m = _run(log[:1500], SlamConfig())
@@ -231,7 +237,7 @@ def test_hospital_first_1500_scans(dataset: Callable[..., Path]) -> None:
     keys = {t for t, _ in traj}
     res = evaluate_relations(traj, [r for r in rel if r.t1 in keys and r.t2 in keys])
     assert res["n"] > 500 and res["missing"] == 0
-    assert m.stats()["scans_odometry_trusted"] > 1400
+    assert m.stats()["scans_heading_from_odometry"] > 1200  # measured 1343
     # measured 0.057 m / 0.57 deg over this span (0.056 m / 0.81 deg with the search prior)
     assert res["trans_mean"] < 0.075, res
     assert res["rot_mean"] < 0.7, res

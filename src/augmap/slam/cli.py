@@ -88,11 +88,24 @@ def slam(
     if loaded.stopped:
         stats["stopped"] = loaded.stopped
     paths = write_outputs(mapper, out, stats, frame=frame, resolution=resolution)
+    rep = stats["report"]
+    big = rep["largest_correction"]
     typer.echo(
-        f"{stats['scans']} scans, {stats['inserted']} inserted, {stats['loop_closures']} "
-        f"loop closures, {stats['wall_s']:.1f} s wall, real-time factor "
-        f"{stats['realtime_factor']}"
+        f"{stats['scans']} scans, {stats['inserted']} inserted, {stats['wall_s']:.1f} s wall, "
+        f"real-time factor {stats['realtime_factor']}"
     )
+    typer.echo(
+        f"loop closures: {rep['loop_closures_accepted']} kept, {rep['loop_closures_removed']} "
+        f"removed as inconsistent ({rep['loop_searches']} searches); largest correction "
+        f"{big['m']:.3f} m / {big['deg']:.2f} deg"
+        + (f" at scan {big['scan']}" if big["scan"] is not None else "")
+    )
+    typer.echo(
+        f"weak matches: {rep['weak_matches']['count']} scans; odometry steps rejected: "
+        f"{rep['odometry_rejected']['count']}"
+    )
+    for w in rep["warnings"]:
+        typer.echo(f"warning: {w}", err=True)
     typer.echo(f"wrote {paths['map']}, {paths['trajectory']}, {paths['png']}")
 
 
@@ -101,24 +114,66 @@ def eval_relations(
     trajectory: Annotated[Path, typer.Argument(help="TUM trajectory (t x y z qx qy qz qw)")],
     relations: Annotated[Path, typer.Argument(help="relations file (t1 t2 x y z roll pitch yaw)")],
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+    stamps_from: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            "--stamps-from",
+            help="CARMEN log or bag whose i-th scan's timestamp replaces the trajectory's i-th "
+            "(to score a trajectory whose stamps were rewritten, e.g. from a converted bag)",
+        ),
+    ] = None,
+    max_missing: Annotated[
+        float,
+        typer.Option(help="largest share of relations allowed without a matching pose (0..1)"),
+    ] = 0.01,
 ) -> None:
-    """Relation error of a trajectory (Kuemmerle et al. 2009): mean/std translation and rotation."""
-    from augmap.slam.evaluate import evaluate_relations, read_relations, read_tum, relation_report
+    """Relation error of a trajectory (Kuemmerle et al. 2009): mean/std translation and rotation.
 
-    res = relation_report(evaluate_relations(read_tum(trajectory), read_relations(relations)))
+    Exits with status 2 when no relation, or more than --max-missing of them, finds its two
+    poses in the trajectory (wrong log, swapped arguments, or rewritten timestamps)."""
+    from augmap.slam.evaluate import (
+        evaluate_relations,
+        looks_like_tum,
+        read_relations,
+        read_tum,
+        relation_report,
+        restamp,
+        unmatched_cause,
+    )
+
+    if not 0.0 <= max_missing <= 1.0:
+        raise InputError(f"--max-missing must be in [0, 1], got {max_missing}")
+    if looks_like_tum(relations) and not looks_like_tum(trajectory):
+        raise InputError(
+            f"{relations} looks like a TUM trajectory and {trajectory} does not: the arguments "
+            "seem swapped (TRAJECTORY first, RELATIONS second)"
+        )
+    traj = read_tum(trajectory)
+    rel = read_relations(relations)
+    if stamps_from is not None:
+        from augmap.slam.run import load_scans
+
+        traj = restamp(traj, [s.timestamp_text for s in load_scans(stamps_from).scans], stamps_from)
+    res = relation_report(evaluate_relations(traj, rel))
+    total = res["n"] + res["missing"]
+    if res["n"] == 0 or res["missing"] > max_missing * total:
+        cause = unmatched_cause(traj, rel, trajectory, relations)
+        raise InputError(
+            f"{res['n']} of {total} relations of {relations} found both poses in {trajectory} "
+            f"({res['missing']} missing, at most {max_missing:.0%} allowed): {cause}"
+        )
     if as_json:
         typer.echo(json.dumps(res))
         return
     typer.echo(f"relations: {res['n']} matched, {res['missing']} missing")
-    if res["n"]:
-        typer.echo(
-            f"translation: {res['trans_mean']:.4f} +- {res['trans_std']:.4f} m "
-            f"(squared {res['trans2_mean']:.6f} m^2)"
-        )
-        typer.echo(
-            f"rotation:    {res['rot_mean']:.3f} +- {res['rot_std']:.3f} deg "
-            f"(squared {res['rot2_mean']:.4f} deg^2)"
-        )
+    typer.echo(
+        f"translation: {res['trans_mean']:.4f} +- {res['trans_std']:.4f} m "
+        f"(squared {res['trans2_mean']:.6f} m^2)"
+    )
+    typer.echo(
+        f"rotation:    {res['rot_mean']:.3f} +- {res['rot_std']:.3f} deg "
+        f"(squared {res['rot2_mean']:.4f} deg^2)"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -161,7 +161,10 @@ def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
             )
         vals = _numbers(p, lineno, tok, names, 1, lim)
         if vals[4] == vals[5] == vals[6] == vals[7] == 0.0:
-            raise InputError(f"{p}:{lineno}: the quaternion qx qy qz qw is all zeros")
+            raise InputError(
+                f"{p}:{lineno}: the orientation quaternion qx qy qz qw is all zeros; a TUM "
+                "trajectory has t x y z qx qy qz qw (is this a relations file?)"
+            )
         out.append((tok[0], Pose2(vals[1], vals[2], quat_to_yaw(vals[4:8]))))
     if not out:
         raise InputError(f"{p}: no poses found")
@@ -253,6 +256,78 @@ def evaluate_relations(
             res[k] = float("nan")
     res["per_relation"] = per
     return res
+
+
+def restamp(
+    trajectory: list[tuple[str, Pose2]], stamps: list[str], source: str | Path = "log"
+) -> list[tuple[str, Pose2]]:
+    """The trajectory with its i-th pose stamped ``stamps[i]`` (scan index matching).
+
+    For a trajectory from a bag whose stamps were rewritten (e.g. t0 + i / rate by a converter)
+    scored against relations that refer to the original log's timestamps. The trajectory may be
+    a prefix of the log (a run over its first scans), never longer.
+    """
+    if len(trajectory) > len(stamps):
+        raise InputError(
+            f"{source}: has {len(stamps)} scans but the trajectory has {len(trajectory)} poses; "
+            "--stamps-from needs the log the trajectory was made from"
+        )
+    return [(stamps[i], p) for i, (_, p) in enumerate(trajectory)]
+
+
+def _span(stamps: list[str]) -> tuple[float, float]:
+    v = [float(t) for t in stamps]
+    return min(v), max(v)
+
+
+def unmatched_cause(
+    trajectory: list[tuple[str, Pose2]],
+    relations: list[Relation],
+    trajectory_path: str | Path = "trajectory",
+    relations_path: str | Path = "relations",
+) -> str:
+    """A sentence naming the likely reason relations found no poses in a trajectory."""
+    t0, t1 = _span([t for t, _ in trajectory])
+    r0, r1 = _span([r.t1 for r in relations] + [r.t2 for r in relations])
+    # a TUM file read as relations: columns 4-7 are a unit quaternion, column 2 a coordinate
+    if looks_like_tum(relations_path):
+        return (
+            f"{relations_path} looks like a TUM trajectory (its last four columns are unit "
+            "quaternions): the arguments may be swapped (TRAJECTORY first, RELATIONS second)"
+        )
+    if r1 < t0 or r0 > t1:
+        return (
+            f"the trajectory's timestamps ({t0:.3f} .. {t1:.3f} s) do not overlap the "
+            f"relations' ({r0:.3f} .. {r1:.3f} s): a trajectory of another log, or one whose "
+            "timestamps were rewritten (a converted bag: score it with --stamps-from LOG)"
+        )
+    if r0 < t0 or r1 > t1:
+        return (
+            f"the relations span {r0:.3f} .. {r1:.3f} s but the trajectory only "
+            f"{t0:.3f} .. {t1:.3f} s: a run over part of the log (raise --max-missing to score "
+            "the part), or a trajectory of another log"
+        )
+    return (
+        "the timestamps overlap but do not match (within 1 ms): a trajectory of another log, "
+        "one resampled in time, or written with fewer than 6 decimals"
+    )
+
+
+def looks_like_tum(path: str | Path) -> bool:
+    """Whether the first rows of a file end in unit quaternions (a TUM trajectory)."""
+    try:
+        with open_text(path) as f:
+            rows = []
+            for line in f:
+                tok = line.split()
+                if tok and not tok[0].startswith("#"):
+                    rows.append(tok)
+                if len(rows) >= 20:
+                    break
+        q = np.array([[float(v) for v in r[4:8]] for r in rows if len(r) >= 8])
+    except (OSError, ValueError, InputError):
+        return False
+    return bool(len(q)) and bool(np.all(np.abs(np.linalg.norm(q, axis=1) - 1.0) < 1e-3))
 
 
 def relation_report(res: dict[str, Any]) -> dict[str, Any]:

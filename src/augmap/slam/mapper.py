@@ -38,14 +38,19 @@ from augmap.grid.spec import GridSpec
 from augmap.slam.config import SlamConfig
 from augmap.slam.logs import ScanRecord
 from augmap.slam.matching import (
+    MatchResult,
     angular_step,
     branch_and_bound,
     correlative_match,
+    paired_z,
     refine_pose,
 )
+from augmap.slam.odometry import TrustTest
 from augmap.slam.posegraph import Constraint, PoseGraph
 from augmap.slam.submaps import ProbabilityParams, Submap
 from augmap.typing import FloatArray
+
+CHI2_3_MEDIAN = 2.365974  # median of the chi-square distribution with 3 degrees of freedom
 
 __all__ = ["Mapper", "Node", "SlamConfig", "voxel_filter"]
 
@@ -54,10 +59,48 @@ def voxel_filter(points: FloatArray, size: float) -> FloatArray:
     """Keep the first point (in beam order) of each ``size`` voxel; order preserved."""
     if size <= 0 or len(points) < 2:
         return points
-    keys = np.floor(points / size).astype(np.int64)
-    k = keys[:, 0] * 73856093 ^ keys[:, 1] * 19349663
+    keys = np.floor(points / size).astype(np.int64) + (1 << 31)
+    k = (keys[:, 0] << 32) | keys[:, 1]
     _, first = np.unique(k, return_index=True)
     return points[np.sort(first)]
+
+
+def _ranges(idx: list[int], limit: int = 12) -> str:
+    """'3-7, 12, 40-41' (at most ``limit`` runs, then '...')."""
+    runs: list[tuple[int, int]] = []
+    for i in sorted(idx):
+        if runs and i <= runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], i)
+        else:
+            runs.append((i, i))
+    txt = [f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:limit]]
+    return ", ".join(txt) + (", ..." if len(runs) > limit else "")
+
+
+def adaptive_voxel_filter(points: FloatArray, max_length: float, min_points: int) -> FloatArray:
+    """The coarsest voxel filter (edge <= ``max_length``) that keeps >= ``min_points`` points
+    (Cartographer's ``AdaptiveVoxelFilter``): a scan's point count then follows the scene, not
+    the laser's beam count. Scans with at most ``min_points`` points pass unchanged."""
+    if max_length <= 0 or len(points) <= min_points:
+        return points
+    out = voxel_filter(points, max_length)
+    if len(out) >= min_points:
+        return out
+    high = max_length
+    while high > 1e-2 * max_length:
+        low = high / 2.0
+        out = voxel_filter(points, low)
+        if len(out) >= min_points:
+            while high / low > 1.1:
+                mid = 0.5 * (low + high)
+                cand = voxel_filter(points, mid)
+                if len(cand) >= min_points:
+                    low, out = mid, cand
+                else:
+                    high = mid
+            return out
+        high = low
+    return out
 
 
 @dataclass
@@ -115,7 +158,9 @@ class Mapper:
     def __init__(self, config: SlamConfig | None = None) -> None:
         self.config = config or SlamConfig()
         c = self.config
-        self._pparams = ProbabilityParams(c.p_hit, c.p_miss, c.p_min, c.p_max)
+        self._pparams = ProbabilityParams(
+            c.local.p_hit, c.local.p_miss, c.local.p_min, c.local.p_max
+        )
         self.graph = PoseGraph()
         self.submaps: list[Submap] = []
         self.active: list[Submap] = []
@@ -133,10 +178,16 @@ class Mapper:
         self._finished = False
         self._prev_node_odom: Pose2 | None = None
         self._want_opt = False
-        self._innov_ms = 0.0  # running mean square of the odometry heading innovation (rad^2)
-        self._innov_n = 0
-        self._innov_mean = 0.0  # running mean of the innovation (rad)
-        self._odom_trusted = False
+        self._odom_fault = False  # an odometry step since the last node was rejected
+        self._trust = TrustTest(
+            c.motion.odom_trust_rms,
+            c.motion.odom_trust_bias,
+            c.motion.odom_trust_window,
+            c.motion.odom_trust_min_scans,
+        )
+        self._match_score = math.nan
+        self.match_scores: list[float] = []  # local match score per scan (NaN: not matched)
+        self.rejected_odometry: list[int] = []  # scans whose odometry step was rejected
         self._xy: FloatArray | None = None  # node positions cache (see _node_positions)
         self._xy_opt = -1
         # finished submaps' trajectories, sampled: node ids, start offset per submap, submap ids
@@ -147,9 +198,14 @@ class Mapper:
         self.counts: dict[str, int] = {
             "loop_searches": 0,
             "loop_closures": 0,
+            "loop_removed": 0,
+            "loop_ambiguous": 0,
+            "loop_inconsistent": 0,
             "csm": 0,
             "no_points": 0,
-            "odom_trusted": 0,
+            "heading_from_odometry": 0,
+            "odom_rejected": 0,
+            "csm_wide": 0,
         }
 
     # ------------------------------------------------------------------------------------------
@@ -161,17 +217,17 @@ class Mapper:
         a = scan.angles()
         with np.errstate(invalid="ignore"):
             finite = np.isfinite(r)
-            lo = max(c.min_range, scan.range_min)
-            nor_thr = scan.range_max - c.no_return_margin
-            hit = finite & (r > lo) & (r < nor_thr) & (r <= c.max_range)
-            nor = np.isposinf(r) | (finite & ((r >= nor_thr) | (r > c.max_range)))
+            lo = max(c.range.min_range, scan.range_min)
+            nor_thr = scan.range_max - c.range.no_return_margin
+            hit = finite & (r > lo) & (r < nor_thr) & (r <= c.range.max_range)
+            nor = np.isposinf(r) | (finite & ((r >= nor_thr) | (r > c.range.max_range)))
         cs, sn = np.cos(a), np.sin(a)
         hp = np.stack([r[hit] * cs[hit], r[hit] * sn[hit]], axis=1)
         off = scan.laser_offset
         hp = off.apply(hp) if len(hp) else np.zeros((0, 2))
-        hp = voxel_filter(hp, c.voxel_filter_size)
-        if c.missing_data_ray_length > 0 and nor.any():
-            L = c.missing_data_ray_length
+        hp = voxel_filter(hp, c.range.voxel_filter_size)
+        if c.range.missing_data_ray_length > 0 and nor.any():
+            L = c.range.missing_data_ray_length
             fp = off.apply(np.stack([L * cs[nor], L * sn[nor]], axis=1))
         else:
             fp = np.zeros((0, 2))
@@ -192,9 +248,9 @@ class Mapper:
             default=-math.inf,
         )
 
-    def _pair_window(self, n: Node, sm: Submap) -> tuple[float, float]:
-        """Search window for a node/submap pair: grows with the path travelled since the two
-        were last tied together (the submap was built, or a loop closed near either)."""
+    def _pair_travel(self, n: Node, sm: Submap) -> float:
+        """Path travelled since a node and a submap were last tied together (the submap was
+        built, or a loop closed near either): how far local SLAM may have drifted between them."""
         s_travel = self.nodes[sm.node_ids[-1]].travel
         if n.travel >= s_travel:  # node after the submap
             base = max(s_travel, self._recent_closure(sm.index))
@@ -202,14 +258,18 @@ class Mapper:
         else:  # an older node against a newly finished submap
             base = max([n.travel] + [self._recent_closure(k) for k in n.submaps])
             d = s_travel - base
-        return self._loop_window(max(d, 0.0))
+        return max(d, 0.0)
+
+    def _pair_window(self, n: Node, sm: Submap) -> tuple[float, float]:
+        """Search window for a node/submap pair: grows with the travel since they were tied."""
+        return self._loop_window(self._pair_travel(n, sm))
 
     def _loop_window(self, travel: float) -> tuple[float, float]:
         c = self.config
-        lin = min(c.loop_linear_window, c.loop_min_linear_window + c.loop_window_growth * travel)
-        span = max(c.loop_linear_window - c.loop_min_linear_window, 1e-9)
-        frac = (lin - c.loop_min_linear_window) / span
-        ang = c.loop_min_angular_window + frac * (c.loop_angular_window - c.loop_min_angular_window)
+        lin = min(c.loop.linear_window, c.loop.min_linear_window + c.loop.window_growth * travel)
+        span = max(c.loop.linear_window - c.loop.min_linear_window, 1e-9)
+        frac = (lin - c.loop.min_linear_window) / span
+        ang = c.loop.min_angular_window + frac * (c.loop.angular_window - c.loop.min_angular_window)
         return lin, math.radians(ang)
 
     # ------------------------------------------------------------------------------------------
@@ -221,6 +281,7 @@ class Mapper:
         t0 = time.perf_counter()
         pts, frees = self._points(scan)
         odom = scan.odom
+        self._match_score = math.nan
         # -- prediction
         if self._last_local is None:
             local = odom if odom is not None else Pose2()
@@ -233,15 +294,22 @@ class Mapper:
             pred = self._last_local @ delta
             local = pred
             matching = self.active[0] if self.active else None
+            # standing still, odometry and scans agree trivially: only moving scans count
+            moving = delta.translation_norm() > 0.01 or abs(delta.yaw) > 0.0035
             if matching is not None and len(pts) >= 10:
-                local, free_yaw = self._match_local(matching, pts, pred, odom is not None)
-                if (
-                    odom is not None
-                    and free_yaw is not None
-                    and (delta.translation_norm() > 0.01 or abs(delta.yaw) > 0.0035)
-                ):
-                    # only while moving: standing still, odometry and scans agree trivially
-                    self._update_odom_trust(wrap_angle(free_yaw - pred.yaw))
+                local, free_yaw, fault = self._match_local(
+                    matching,
+                    pts,
+                    pred,
+                    odom is not None,
+                    self._last_local @ self._last_delta,
+                )
+                if fault:
+                    self.counts["odom_rejected"] += 1
+                    self.rejected_odometry.append(len(self.scans))
+                    self._odom_fault = True
+                elif odom is not None and free_yaw is not None and moving:
+                    self._trust.update(wrap_angle(free_yaw - pred.yaw))
             elif len(pts) < 10:
                 self.counts["no_points"] += 1
         if self._last_local is not None:
@@ -252,110 +320,132 @@ class Mapper:
         # -- motion filter
         insert = len(pts) >= 10 and (
             self._last_node_local is None
-            or self._last_node_local.between(local).translation_norm() > c.motion_max_distance
+            or self._last_node_local.between(local).translation_norm() > c.motion.max_distance
             or abs(wrap_angle(local.yaw - self._last_node_local.yaw))
-            > math.radians(c.motion_max_angle)
-            or abs(scan.timestamp - self._last_node_time) > c.motion_max_time
+            > math.radians(c.motion.max_angle)
+            or abs(scan.timestamp - self._last_node_time) > c.motion.max_time
         )
         if insert:
             self._insert_node(scan, local, pts, frees)
         node = self.nodes[-1].id if self.nodes else -1
+        self.match_scores.append(self._match_score)
         self.scans.append(
             _Tracked(scan.timestamp, scan.timestamp_text, local, node, insert, scan.laser_offset)
         )
         return self._correction() @ local
 
-    def _update_odom_trust(self, innovation: float) -> None:
-        """Track how well odometry predicts the heading the scans measure.
-
-        ``innovation`` is the search's heading (under the weak ``csm_rotation_cost``, so the
-        prediction does not pull it) minus the odometry prediction, for a scan that moved.
-        Over about ``odom_trust_window`` moving scans the running RMS of the innovation (each
-        term clipped at 2 deg, so a mismatch counts as one large error, not an unbounded one)
-        and the share of it that is a steady bias (|mean| / RMS) decide, with 10% hysteresis,
-        whether odometry is trusted: then the local match's rotation priors pull to the
-        prediction. Noisy odometry (RMS) and biased odometry (bias share) are not trusted.
-        """
-        c = self.config
-        clip = math.radians(2.0)
-        e = min(max(innovation, -clip), clip)
-        self._innov_n += 1
-        a = max(1.0 / c.odom_trust_window, 1.0 / self._innov_n)
-        self._innov_ms += a * (e * e - self._innov_ms)
-        self._innov_mean += a * (e - self._innov_mean)
-        if self._innov_n < c.odom_trust_min_scans:
-            return
-        rms = math.sqrt(self._innov_ms)
-        bias_share = abs(self._innov_mean) / max(rms, 1e-9)
-        ratio = max(math.degrees(rms) / c.odom_trust_rms, bias_share / c.odom_trust_bias)
-        if self._odom_trusted and ratio > 1.1:
-            self._odom_trusted = False
-        elif not self._odom_trusted and ratio < 1.0 / 1.1:
-            self._odom_trusted = True
-
     @property
     def odom_trusted(self) -> bool:
-        """Whether the local match currently pulls its heading to the odometry prediction."""
-        return self._odom_trusted
+        """Whether the heading currently follows the odometry prediction."""
+        mode = self.config.motion.rotation_prior
+        return mode == "prediction" or (mode == "auto" and self._trust.trusted)
+
+    def _odometry_fault(
+        self, sm: Submap, pts: FloatArray, nominal: MatchResult, wide: MatchResult
+    ) -> bool:
+        """Whether the scan rejects the odometry prediction in favour of the wide search:
+        the points fit the wide search's pose better than the best pose the odometry window
+        allows by more than ``odom_fault_z`` standard errors (:func:`paired_z`). Aliasing
+        along a corridor moves the pose with almost no gain; a wrong odometry step (a slipping
+        wheel, a reversing robot whose odometry lost the sign) gains on most points."""
+        z = paired_z(
+            sm.grid,
+            sm.origin,
+            sm.resolution,
+            pts,
+            (wide.x, wide.y, wide.yaw),
+            (nominal.x, nominal.y, nominal.yaw),
+            self.config.local.p_min,
+        )
+        return z > self.config.motion.odom_fault_z
 
     def _match_local(
-        self, sm: Submap, pts: FloatArray, pred: Pose2, has_odom: bool
-    ) -> tuple[Pose2, float | None]:
-        """(matched local pose, the search's heading under the free rotation cost or None)."""
+        self, sm: Submap, pts: FloatArray, pred: Pose2, has_odom: bool, cv_pred: Pose2
+    ) -> tuple[Pose2, float | None, bool]:
+        """(matched local pose, the search's own heading (not pulled by the prediction) or
+        None, whether the scan rejected this odometry step)."""
         c = self.config
         inv = sm.local_pose.inverse()
         p_s = inv @ pred
         init = (p_s.x, p_s.y, p_s.yaw)
-        use_csm = c.csm_enabled or not has_odom
+        target = (p_s.x, p_s.y)
+        use_csm = c.local.csm_enabled or not has_odom
         free_yaw: float | None = None
-        trust = has_odom and (
-            c.local_rotation_prior == "prediction"
-            or (c.local_rotation_prior == "auto" and self._odom_trusted)
+        fault = False
+        mode = c.motion.rotation_prior if has_odom else "search"
+        if mode == "auto":
+            mode = "prediction" if self._trust.trusted else "search"
+        csm_wr = (
+            c.local.csm_rotation_cost_trusted if mode == "prediction" else c.local.csm_rotation_cost
         )
-        self.counts["odom_trusted"] += int(trust)
         if use_csm:
-            lin = c.csm_linear_window if has_odom else c.csm_linear_window_no_odom
-            ang = c.csm_angular_window if has_odom else c.csm_angular_window_no_odom
-            step = max(angular_step(pts, sm.resolution), math.radians(c.csm_min_angle_step))
-            wt = c.csm_translation_cost if has_odom else c.csm_translation_cost_no_odom
-            if not has_odom:
-                wr = c.csm_rotation_cost_no_odom
-            else:
-                wr = c.csm_rotation_cost_trusted if trust else c.csm_rotation_cost
-            m = correlative_match(
-                sm.grid,
-                sm.origin,
-                sm.resolution,
-                pts,
-                init,
-                lin,
-                math.radians(ang),
-                step,
-                wt,
-                wr,
-                c.p_min,
-                yaw_margin=c.csm_yaw_margin if has_odom else 0.0,
-                free_rotation_cost=c.csm_rotation_cost if has_odom else None,
-            )
+            step = max(angular_step(pts, sm.resolution), math.radians(c.local.csm_min_angle_step))
+            if has_odom:
+                m = correlative_match(
+                    sm.grid,
+                    sm.origin,
+                    sm.resolution,
+                    pts,
+                    init,
+                    c.local.csm_linear_window,
+                    math.radians(c.local.csm_angular_window),
+                    step,
+                    c.local.csm_translation_cost,
+                    csm_wr,
+                    c.local.p_min,
+                    yaw_margin=c.local.csm_yaw_margin,
+                    free_rotation_cost=c.local.csm_rotation_cost,
+                )
+            if not has_odom or m.at_edge:
+                # no odometry, or the scan's best fit lies beyond the odometry window: search
+                # the laser-only window around the constant-velocity prediction
+                q = inv @ cv_pred
+                w = correlative_match(
+                    sm.grid,
+                    sm.origin,
+                    sm.resolution,
+                    pts,
+                    (q.x, q.y, q.yaw),
+                    c.local.csm_linear_window_no_odom,
+                    math.radians(c.local.csm_angular_window_no_odom),
+                    step,
+                    c.local.csm_translation_cost_no_odom,
+                    c.local.csm_rotation_cost_no_odom,
+                    c.local.p_min,
+                )
+                self.counts["csm_wide"] += 1
+                if not has_odom or self._odometry_fault(sm, pts, m, w):
+                    fault = has_odom
+                    m = w
+                    target = (w.x, w.y)
+                    mode = "search"
             self.counts["csm"] += 1
             init = (m.x, m.y, m.yaw)
-            if m.free_yaw is not None:
+            if not has_odom:
+                target = (m.x, m.y)
+            if m.free_yaw is not None and not fault:
                 free_yaw = (sm.local_pose @ Pose2(0.0, 0.0, m.free_yaw)).yaw
+        if mode == "prediction":
+            w_r, target_yaw = c.local.rotation_weight_trusted, p_s.yaw
+        else:
+            w_r, target_yaw = c.local.rotation_weight, init[2]
+        self.counts["heading_from_odometry"] += int(mode == "prediction" and not fault)
         r = refine_pose(
             sm.grid,
             sm.origin,
             sm.resolution,
             pts,
             init,
-            target=(p_s.x, p_s.y) if has_odom else (init[0], init[1]),
-            occupied_weight=c.local_occupied_weight,
-            translation_weight=c.local_translation_weight,
-            rotation_weight=(c.local_rotation_weight_trusted if trust else c.local_rotation_weight),
-            max_iterations=c.local_iterations,
-            p_min=c.p_min,
-            target_yaw=p_s.yaw if trust else None,
+            target=target,
+            occupied_weight=c.local.occupied_weight,
+            translation_weight=c.local.translation_weight,
+            rotation_weight=w_r,
+            max_iterations=c.local.iterations,
+            p_min=c.local.p_min,
+            target_yaw=target_yaw,
         )
-        return sm.local_pose @ Pose2(r.x, r.y, r.yaw), free_yaw
+        self._match_score = r.score
+        return sm.local_pose @ Pose2(r.x, r.y, r.yaw), free_yaw, fault
 
     def _insert_node(
         self, scan: ScanRecord, local: Pose2, pts: FloatArray, frees: FloatArray
@@ -366,16 +456,16 @@ class Mapper:
             self._travel += self._last_node_local.between(local).translation_norm()
         prev = self.nodes[-1] if self.nodes else None
         # submap life cycle (Cartographer's ActiveSubmaps2D)
-        if not self.active or self.active[-1].num_scans >= c.submap_scans:
+        if not self.active or self.active[-1].num_scans >= c.local.submap_scans:
             corr = self._correction()
-            sm = Submap(len(self.submaps), local, c.resolution, self._pparams)
+            sm = Submap(len(self.submaps), local, c.local.resolution, self._pparams)
             self.submaps.append(sm)
             self.active.append(sm)
             self.graph.add_submap(sm.index, corr @ sm.local_pose)
-            self._samplers[sm.index] = _Sampler(c.loop_sampling_ratio)
+            self._samplers[sm.index] = _Sampler(c.loop.sampling_ratio)
         off = scan.laser_offset
         rng = np.hypot(pts[:, 0] - off.x, pts[:, 1] - off.y)
-        lp = pts[rng <= c.loop_max_point_range]
+        lp = pts[rng <= c.loop.max_point_range]
         if len(lp) < 10:
             lp = pts
         node = Node(
@@ -387,7 +477,7 @@ class Mapper:
             frees,
             (off.x, off.y),
             lp,
-            angular_step(lp, c.resolution),
+            angular_step(lp, c.local.resolution),
             self._travel,
         )
         self.nodes.append(node)
@@ -405,7 +495,11 @@ class Mapper:
                     ("s", sm.index),
                     ("x", node.id),
                     rel,
-                    (c.intra_sigma_xy, c.intra_sigma_xy, math.radians(c.intra_sigma_yaw)),
+                    (
+                        c.graph.intra_sigma_xy,
+                        c.graph.intra_sigma_xy,
+                        math.radians(c.graph.intra_sigma_yaw),
+                    ),
                 )
             )
         if prev is not None:
@@ -415,42 +509,59 @@ class Mapper:
                     ("x", prev.id),
                     ("x", node.id),
                     prev.local.between(local),
-                    (c.local_sigma_xy, c.local_sigma_xy, math.radians(c.local_sigma_yaw)),
+                    (
+                        c.graph.local_sigma_xy,
+                        c.graph.local_sigma_xy,
+                        math.radians(c.graph.local_sigma_yaw),
+                    ),
                 )
             )
-            if c.odom_sigma_xy > 0 and scan.odom is not None and self._prev_node_odom is not None:
+            if (
+                c.graph.odom_sigma_xy > 0
+                and scan.odom is not None
+                and self._prev_node_odom is not None
+                and not self._odom_fault
+            ):
                 self.graph.add(
                     Constraint(
                         "odom",
                         ("x", prev.id),
                         ("x", node.id),
                         self._prev_node_odom.between(scan.odom),
-                        (c.odom_sigma_xy, c.odom_sigma_xy, math.radians(c.odom_sigma_yaw)),
+                        (
+                            c.graph.odom_sigma_xy,
+                            c.graph.odom_sigma_xy,
+                            math.radians(c.graph.odom_sigma_yaw),
+                        ),
                     )
                 )
         self._prev_node_odom = scan.odom
+        self._odom_fault = False
         self._last_node_local = local
         self._last_node_time = scan.timestamp
         finished: Submap | None = None
-        if len(self.active) == 2 and self.active[0].num_scans >= 2 * c.submap_scans:
+        if len(self.active) == 2 and self.active[0].num_scans >= 2 * c.local.submap_scans:
             finished = self.active.pop(0)
-            finished.finish(c.loop_depth)
+            finished.finish(c.loop.depth)
             samples = self._trajectory_samples(finished)
             self._traj_start = np.append(self._traj_start, len(self._traj_nodes))
             self._traj_nodes = np.append(self._traj_nodes, samples)
             self._traj_submaps.append(finished.index)
         self.timing["insert"] += time.perf_counter() - t0
-        if c.loop_enabled:
+        if c.loop.enabled:
             t1 = time.perf_counter()
             self._search_node(node)
             if finished is not None:
                 self._search_submap(finished)
             self.timing["loop"] += time.perf_counter() - t1
         self._nodes_since_opt += 1
-        due = c.optimize_every_n_nodes > 0 and self._nodes_since_opt >= c.optimize_every_n_nodes
+        due = (
+            c.graph.optimize_every_n_nodes > 0
+            and self._nodes_since_opt >= c.graph.optimize_every_n_nodes
+        )
         early = self._want_opt and self._nodes_since_opt >= 30
         if due or early:
-            self.optimize(c.optimize_iterations)
+            self.optimize(c.graph.optimize_iterations)
             self._want_opt = False
 
     # ------------------------------------------------------------------------------------------
@@ -473,11 +584,34 @@ class Mapper:
             (rel.x, rel.y, rel.yaw),
             lin,
             ang,
-            c.loop_min_score,
+            c.loop.min_score,
             n.loop_step,
         )
         if m is None:
             return False
+        rival = branch_and_bound(
+            sm.precomputed,
+            n.loop_points,
+            (rel.x, rel.y, rel.yaw),
+            lin,
+            ang,
+            m.score * (1.0 - c.loop.ambiguity_margin),
+            n.loop_step,
+            exclude=(m.x, m.y, c.loop.ambiguity_radius),
+        )
+        if rival is not None:
+            z = paired_z(
+                sm.grid,
+                sm.origin,
+                sm.resolution,
+                n.loop_points,
+                (m.x, m.y, m.yaw),
+                (rival.x, rival.y, rival.yaw),
+                c.local.p_min,
+            )
+            if z < c.loop.unique_z:
+                self.counts["loop_ambiguous"] += 1
+                return False
         r = refine_pose(
             sm.grid,
             sm.origin,
@@ -485,25 +619,35 @@ class Mapper:
             n.points,
             (m.x, m.y, m.yaw),
             target=(m.x, m.y),
-            occupied_weight=c.loop_occupied_weight,
-            translation_weight=c.loop_translation_weight,
-            rotation_weight=c.loop_rotation_weight,
-            max_iterations=c.loop_iterations,
-            p_min=c.p_min,
+            occupied_weight=c.loop.occupied_weight,
+            translation_weight=c.loop.translation_weight,
+            rotation_weight=c.loop.rotation_weight,
+            max_iterations=c.loop.iterations,
+            p_min=c.local.p_min,
         )
+        jump = rel.between(Pose2(r.x, r.y, r.yaw))
+        sigma = c.loop.prior_sigma + c.loop.drift_rate * self._pair_travel(n, sm)
+        if jump.translation_norm() > c.loop.consistency_z * sigma:
+            # the match moves the node farther than local SLAM can have drifted since the two
+            # were tied: another place that looks alike, or a map smeared at long range
+            self.counts["loop_inconsistent"] += 1
+            return False
         self.graph.add(
             Constraint(
                 "loop",
                 ("s", sm.index),
                 ("x", n.id),
                 Pose2(r.x, r.y, r.yaw),
-                (c.loop_sigma_xy, c.loop_sigma_xy, math.radians(c.loop_sigma_yaw)),
-                c.loop_huber,
+                (
+                    c.graph.loop_sigma_xy,
+                    c.graph.loop_sigma_xy,
+                    math.radians(c.graph.loop_sigma_yaw),
+                ),
+                c.graph.loop_huber,
                 m.score,
             )
         )
         self.counts["loop_closures"] += 1
-        jump = rel.between(Pose2(r.x, r.y, r.yaw))
         if jump.translation_norm() > 0.5 or abs(jump.yaw) > math.radians(5.0):
             self._want_opt = True  # a large correction: optimise soon so the windows hold
         self._closure_travel[sm.index] = self._travel
@@ -547,18 +691,18 @@ class Mapper:
         finished = [sm for sm in self.submaps if sm.finished and sm.index not in n.submaps]
         if not finished:
             return
-        if c.loop_distance_to == "trajectory":
+        if c.loop.distance_to == "trajectory":
             xy = self._node_positions()
             d = np.hypot(xy[self._traj_nodes, 0] - gn.x, xy[self._traj_nodes, 1] - gn.y)
             dmin = np.minimum.reduceat(d, self._traj_start)
             near = dict(zip(self._traj_submaps, dmin.tolist(), strict=True))
         for sm in finished:
-            if c.loop_distance_to == "trajectory":
+            if c.loop.distance_to == "trajectory":
                 dist = near[sm.index]
             else:
                 gs = self.graph.submaps[sm.index]
                 dist = math.hypot(gs.x - gn.x, gs.y - gn.y)
-            if dist > c.loop_max_distance:
+            if dist > c.loop.max_distance:
                 continue
             if not self._samplers[sm.index].pulse():
                 continue
@@ -573,7 +717,7 @@ class Mapper:
             return
         xy = self._node_positions()
         ids = np.array([n.id for n in older])
-        if c.loop_distance_to == "trajectory":
+        if c.loop.distance_to == "trajectory":
             k = self._traj_submaps.index(sm.index)
             end = self._traj_start[k + 1] if k + 1 < len(self._traj_start) else None
             tx = xy[self._traj_nodes[self._traj_start[k] : end]]
@@ -584,7 +728,7 @@ class Mapper:
             gs = self.graph.submaps[sm.index]
             dist = np.hypot(xy[ids, 0] - gs.x, xy[ids, 1] - gs.y)
         for n, dn in zip(older, dist.tolist(), strict=True):
-            if dn > c.loop_max_distance:
+            if dn > c.loop.max_distance:
                 continue
             if not sampler.pulse():
                 continue
@@ -604,16 +748,39 @@ class Mapper:
             return
         if self.nodes:
             t0 = time.perf_counter()
-            self.optimize(self.config.final_iterations)
+            self.optimize(self.config.graph.final_iterations)
+            for _ in range(3):
+                if not self.verify_loop_closures():
+                    break
+                self.optimize(self.config.graph.final_iterations)
             self.timing["final_optimize"] = time.perf_counter() - t0
         self._finished = True
+
+    def verify_loop_closures(self) -> int:
+        """Remove the loop closures whose residual at the current estimate is an outlier.
+
+        A closure's squared whitened residual is chi-square with 3 degrees of freedom when its
+        noise model is right; the model's scale is estimated robustly from all closures (their
+        median over the chi-square median, at least 1), and a closure beyond
+        ``loop.outlier_chi2`` times that scale is removed. Returns how many were removed.
+        """
+        res = self.graph.residuals("loop")
+        if not res:
+            return 0
+        chi = np.array([r for _, r in res])
+        scale = max(1.0, float(np.median(chi)) / CHI2_3_MEDIAN)
+        bad = [i for i, r in res if r > self.config.loop.outlier_chi2 * scale]
+        for i in bad:
+            self.graph.remove(i)
+        self.counts["loop_removed"] += len(bad)
+        return len(bad)
 
     # ------------------------------------------------------------------------------------------
     # results
     @property
     def loop_closures(self) -> int:
-        """Loop closures accepted so far."""
-        return self.counts["loop_closures"]
+        """Loop closures in the graph (found and not removed by verification)."""
+        return self.counts["loop_closures"] - self.counts["loop_removed"]
 
     def node_poses(self) -> list[Pose2]:
         """Global (map-frame) pose of every node, current estimate."""
@@ -664,7 +831,7 @@ class Mapper:
         the given ``spec`` (beams outside it are clipped), so other layers can share one grid.
         """
         c = self.config
-        res = float(resolution if resolution is not None else c.resolution)
+        res = float(resolution if resolution is not None else c.local.resolution)
         g = self.node_poses()
         if not g:
             out_spec = spec or GridSpec(res, 1, 1, (0.0, 0.0, 0.0))
@@ -689,9 +856,65 @@ class Mapper:
         )
         if spec is None:
             spec = GridSpec.covering(bbox, res, margin)
-        layer = OccupancyLayer(spec, LogOddsParams(p_hit=c.map_p_hit, p_miss=c.map_p_miss))
+        layer = OccupancyLayer(spec, LogOddsParams(p_hit=c.map.p_hit, p_miss=c.map.p_miss))
         layer.update_beams(O, E, H)
         return spec, layer.to_int8()
+
+    def weak_matches(self) -> list[int]:
+        """Scans whose local match scored far below the log's typical match: under the median
+        by more than 5 robust standard deviations (1.4826 x the median absolute deviation)."""
+        sc = np.asarray(self.match_scores, dtype=np.float64)
+        ok = np.isfinite(sc)
+        if ok.sum() < 20:
+            return []
+        med = float(np.median(sc[ok]))
+        mad = 1.4826 * float(np.median(np.abs(sc[ok] - med)))
+        return np.flatnonzero(ok & (sc < med - 5.0 * max(mad, 1e-3))).tolist()
+
+    def report(self) -> dict[str, Any]:
+        """What went right or wrong: loop closures kept and removed, the largest correction an
+        optimisation made, weak matches, rejected odometry steps, and warnings in one line each.
+        """
+        removed = [self.graph.constraints[i] for i in self.graph.removed]
+        big_m, big_yaw, big_node = self.graph.largest_correction
+        weak = self.weak_matches()
+        warnings: list[str] = []
+        found = self.counts["loop_closures"]
+        if removed:
+            scans = sorted({self.nodes[c.b[1]].scan_index for c in removed})
+            warnings.append(
+                f"{len(removed)} of {found} loop closures contradicted the rest of the map and "
+                f"were removed (around scans {_ranges(scans)}): check the map there"
+            )
+        if big_node >= 0 and (big_m > 1.0 or big_yaw > math.radians(10.0)):
+            warnings.append(
+                f"one optimisation moved scan {self.nodes[big_node].scan_index} by {big_m:.2f} m "
+                f"/ {math.degrees(big_yaw):.1f} deg: a large loop closed late, or a false one"
+            )
+        if len(weak) > 0.02 * max(len(self.scans), 1):
+            warnings.append(
+                f"{len(weak)} scans matched weakly (around scans {_ranges(weak)}): featureless "
+                "or changing surroundings there"
+            )
+        return {
+            "loop_closures_accepted": self.loop_closures,
+            "loop_closures_removed": len(removed),
+            "loop_matches_ambiguous": self.counts["loop_ambiguous"],
+            "loop_matches_inconsistent": self.counts["loop_inconsistent"],
+            "loop_searches": self.counts["loop_searches"],
+            "largest_correction": {
+                "m": round(big_m, 4),
+                "deg": round(math.degrees(big_yaw), 3),
+                "scan": self.nodes[big_node].scan_index if big_node >= 0 else None,
+            },
+            "weak_matches": {"count": len(weak), "scans": _ranges(weak)},
+            "odometry_rejected": {
+                "count": len(self.rejected_odometry),
+                "scans": _ranges(self.rejected_odometry),
+            },
+            "suspicious_loop_closures": bool(removed) or big_m > 1.0,
+            "warnings": warnings,
+        }
 
     def stats(self) -> dict[str, Any]:
         """Counts and timings of the run, as a JSON object (stats.json)."""
@@ -700,10 +923,14 @@ class Mapper:
             "inserted": len(self.nodes),
             "submaps": len(self.submaps),
             "loop_closures": self.loop_closures,
+            "loop_closures_removed": self.counts["loop_removed"],
             "loop_searches": self.counts["loop_searches"],
             "optimizations": self.graph.optimizations,
             "scans_without_points": self.counts["no_points"],
-            "scans_odometry_trusted": self.counts["odom_trusted"],
+            "scans_heading_from_odometry": self.counts["heading_from_odometry"],
+            "odometry_trust": self._trust.summary(),
+            "scans_odometry_rejected": self.counts["odom_rejected"],
             "timing_s": {k: round(v, 3) for k, v in self.timing.items()},
             "submap_bytes": int(sum(s.nbytes for s in self.submaps)),
+            "report": self.report(),
         }

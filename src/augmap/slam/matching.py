@@ -37,7 +37,14 @@ class MatchResult:
     triangle (xx, xy, xyaw, yy, yyaw, yawyaw), in the cost's units (priors excluded)."""
     free_yaw: float | None = None
     """Correlative search only: the best yaw under ``free_rotation_cost`` instead of the
-    rotation cost (a heading measurement that the prediction does not pull)."""
+    rotation cost (a heading measurement that the prediction does not pull), refined below the
+    angular step by a parabola through the best angle's neighbours."""
+    raw_score: float | None = None
+    """Correlative search only: the scan's score at the chosen pose without the motion prior."""
+    at_edge: bool = False
+    """Correlative search only: the best raw score (no motion prior) lies on the window's
+    translation border (the scan's best fit may lie outside it: the prediction is off by more
+    than the window)."""
 
 
 def angular_step(points: FloatArray, resolution: float, percentile: float = 95.0) -> float:
@@ -159,18 +166,30 @@ def correlative_match(
         j0, k0 = np.unravel_index(int(np.argmax(sc[a])), sc[a].shape)
         j, k = int(j0), int(k0)
     free_yaw = None
-    if free_rotation_cost == rotation_cost:
-        free_yaw = initial[2] + (int(a0) - n_ang) * step
-    elif free_rotation_cost is not None:
-        free = raw * np.exp(-((t + da * free_rotation_cost) ** 2))
-        af = int(np.unravel_index(int(np.argmax(free)), free.shape)[0])
-        free_yaw = initial[2] + (af - n_ang) * step
+    if free_rotation_cost is not None:
+        free = (
+            sc
+            if free_rotation_cost == rotation_cost
+            else raw * np.exp(-((t + da * free_rotation_cost) ** 2))
+        )
+        per = free.reshape(free.shape[0], -1).max(axis=1)
+        af = int(np.argmax(per))
+        off = 0.0
+        if 0 < af < len(per) - 1:  # sub-step: the vertex of the parabola through 3 angles
+            den = per[af - 1] - 2.0 * per[af] + per[af + 1]
+            if den < 0.0:
+                off = float(np.clip(0.5 * (per[af - 1] - per[af + 1]) / den, -0.5, 0.5))
+        free_yaw = initial[2] + (af - n_ang + off) * step
+    _, jr, kr = np.unravel_index(int(np.argmax(raw)), raw.shape)
+    edge = n_lin > 0 and (int(jr) in (0, 2 * n_lin) or int(kr) in (0, 2 * n_lin))
     return MatchResult(
         initial[0] + (int(k) - n_lin) * resolution,
         initial[1] + (int(j) - n_lin) * resolution,
         initial[2] + (int(a) - n_ang) * step,
         float(sc[a, j, k]),
         free_yaw=free_yaw,
+        raw_score=float(raw[a, j, k]),
+        at_edge=bool(edge),
     )
 
 
@@ -467,6 +486,78 @@ def _score_kernel(
     return acc / max(n, 1)
 
 
+@nb.njit(cache=True, nogil=True)
+def _point_scores_kernel(
+    grid: F32Array,
+    x0: float,
+    y0: float,
+    res: float,
+    pmin: float,
+    pts: FloatArray,
+    px: float,
+    py: float,
+    pyaw: float,
+) -> FloatArray:
+    H, W = grid.shape
+    c = math.cos(pyaw)
+    s = math.sin(pyaw)
+    n = pts.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        u = int(math.floor((c * pts[i, 0] - s * pts[i, 1] + px - x0) / res))
+        v = int(math.floor((s * pts[i, 0] + c * pts[i, 1] + py - y0) / res))
+        p = pmin
+        if u >= 0 and u < W and v >= 0 and v < H:
+            p = max(grid[v, u], pmin)
+        out[i] = p
+    return out
+
+
+def point_scores(
+    grid: F32Array,
+    origin: tuple[float, float],
+    resolution: float,
+    points: FloatArray,
+    pose: tuple[float, float, float],
+    p_min: float = 0.1,
+) -> FloatArray:
+    """Cell probability under each point placed at ``pose`` (nearest cell; unknown = p_min)."""
+    return _point_scores_kernel(
+        grid,
+        origin[0],
+        origin[1],
+        resolution,
+        p_min,
+        np.ascontiguousarray(points, dtype=np.float64),
+        *pose,
+    )
+
+
+def paired_z(
+    grid: F32Array,
+    origin: tuple[float, float],
+    resolution: float,
+    points: FloatArray,
+    better: tuple[float, float, float],
+    other: tuple[float, float, float],
+    p_min: float = 0.1,
+) -> float:
+    """How many standard errors the points fit ``better`` over ``other``: a paired test.
+
+    Each point's cell probability at ``better`` minus at ``other``; the mean difference over
+    its standard error, the sample size being the distinct cells the points occupy at the grid's
+    resolution (so a denser laser does not count one wall twice). 0 when they fit alike.
+    """
+    pb = point_scores(grid, origin, resolution, points, better, p_min)
+    po = point_scores(grid, origin, resolution, points, other, p_min)
+    d = pb - po
+    sd = float(d.std())
+    if sd <= 0.0:
+        return 0.0
+    cells = np.unique(np.floor(points / resolution).astype(np.int64), axis=0).shape[0]
+    return float(d.mean()) / sd * math.sqrt(max(cells - 1, 1))
+
+
 def score_pose(
     grid: F32Array,
     origin: tuple[float, float],
@@ -580,8 +671,12 @@ def _bnb_kernel(
     dang: float,
     wx: int,
     min_score: float,
+    ex: int,
+    ey: int,
+    er2: int,
 ) -> FloatArray:
-    """Returns [found, x, y, yaw, score]."""
+    """Returns [found, x, y, yaw, score]. Translations (in cells from the centre) within
+    sqrt(er2) of (ex, ey) are excluded when er2 >= 0."""
     depth, Hp, Wp = stack.shape
     n = pts.shape[0]
     na = 2 * n_ang + 1
@@ -658,6 +753,13 @@ def _bnb_kernel(
         b = sb[sp]
         if b <= best:
             continue
+        if er2 >= 0:
+            # skip a box of candidates that lies wholly inside the excluded disk
+            sz = (1 << h) - 1
+            fx = max(abs(dx - ex), abs(dx + sz - ex))
+            fy = max(abs(dy - ey), abs(dy + sz - ey))
+            if fx * fx + fy * fy <= er2:
+                continue
         if h == 0:
             best = b
             ba = a
@@ -709,6 +811,19 @@ def _bnb_kernel(
     return out
 
 
+def _exclusion(
+    exclude: tuple[float, float, float] | None,
+    initial: tuple[float, float, float],
+    resolution: float,
+) -> tuple[int, int, int]:
+    if exclude is None:
+        return 0, 0, -1
+    ex = int(round((exclude[0] - initial[0]) / resolution))
+    ey = int(round((exclude[1] - initial[1]) / resolution))
+    r = exclude[2] / resolution
+    return ex, ey, int(math.floor(r * r))
+
+
 def branch_and_bound(
     pre: PrecomputedGrids,
     points: FloatArray,
@@ -717,10 +832,13 @@ def branch_and_bound(
     angular_window: float,
     min_score: float,
     angle_step: float | None = None,
+    exclude: tuple[float, float, float] | None = None,
 ) -> MatchResult | None:
     """Best pose within ``initial`` +- windows whose score exceeds ``min_score``, else None.
 
     Exact: returns the same optimum as an exhaustive search on the level-0 (uint8) grid.
+    ``exclude`` = (x, y, radius): poses whose translation lies within ``radius`` of (x, y)
+    (submap frame, metres) are not candidates (the search for a second, distinct match).
     """
     step = angle_step if angle_step is not None else angular_step(points, pre.resolution)
     n_ang = max(0, math.ceil(angular_window / step))
@@ -739,6 +857,7 @@ def branch_and_bound(
         step,
         wx,
         min_score,
+        *_exclusion(exclude, initial, pre.resolution),
     )
     if out[0] == 0.0:
         return None

@@ -82,6 +82,10 @@ class PoseGraph:
         self.nodes: dict[int, Pose2] = {}
         self.optimizations = 0
         self.last_error: float | None = None
+        self._factor: list[int] = []  # factor index of each constraint in ``graph``
+        self.removed: list[int] = []  # indices (into ``constraints``) switched off
+        self.largest_correction: tuple[float, float, int] = (0.0, 0.0, -1)
+        """(translation m, |yaw| rad, node id) of the largest node move one optimisation made."""
 
     @staticmethod
     def _key(ref: tuple[str, int]) -> int:
@@ -112,14 +116,39 @@ class PoseGraph:
         if c.huber is not None:
             huber = gtsam.noiseModel.mEstimator.Huber.Create(c.huber)
             noise = gtsam.noiseModel.Robust.Create(huber, noise)
+        self._factor.append(int(self.graph.size()))
         self.graph.add(
             gtsam.BetweenFactorPose2(self._key(c.a), self._key(c.b), _g(c.relative), noise)
         )
         self.constraints.append(c)
 
     def count(self, kind: str) -> int:
-        """Constraints of ``kind``."""
-        return sum(1 for c in self.constraints if c.kind == kind)
+        """Active constraints of a kind (removed ones excluded)."""
+        gone = set(self.removed)
+        return sum(1 for i, c in enumerate(self.constraints) if c.kind == kind and i not in gone)
+
+    def _pose(self, ref: tuple[str, int]) -> Pose2:
+        return self.submaps[ref[1]] if ref[0] == "s" else self.nodes[ref[1]]
+
+    def residuals(self, kind: str = "loop") -> list[tuple[int, float]]:
+        """(constraint index, whitened squared residual) of the active constraints of a kind at
+        the current estimate: ``|(measured^-1 (+) a^-1 (+) b) / sigmas|^2``."""
+        gone = set(self.removed)
+        out = []
+        for i, c in enumerate(self.constraints):
+            if c.kind != kind or i in gone:
+                continue
+            e = c.relative.between(self._pose(c.a).between(self._pose(c.b)))
+            w = np.array([e.x, e.y, e.yaw]) / np.asarray(c.sigmas)
+            out.append((i, float(w @ w)))
+        return out
+
+    def remove(self, index: int) -> None:
+        """Switch a constraint off (its factor leaves the graph; the record stays)."""
+        if index in self.removed:
+            return
+        self.graph.remove(self._factor[index])
+        self.removed.append(index)
 
     def optimize(self, max_iterations: int = 50) -> float:
         """Levenberg-Marquardt from the current estimate; updates :attr:`nodes` / :attr:`submaps`.
@@ -136,8 +165,14 @@ class PoseGraph:
         self.values = result
         for i in self.submaps:
             self.submaps[i] = _p(result.atPose2(submap_key(i)))
+        big = self.largest_correction
         for j in self.nodes:
-            self.nodes[j] = _p(result.atPose2(node_key(j)))
+            new = _p(result.atPose2(node_key(j)))
+            d = self.nodes[j].between(new)
+            if d.translation_norm() > big[0]:
+                big = (d.translation_norm(), abs(d.yaw), j)
+            self.nodes[j] = new
+        self.largest_correction = big
         self.optimizations += 1
         self.last_error = float(self.graph.error(result))
         return self.last_error
@@ -150,7 +185,12 @@ class PoseGraph:
             ],
             "nodes": [{"id": j, "pose": [p.x, p.y, p.yaw]} for j, p in sorted(self.nodes.items())],
             "edges": [c.to_json() for c in self.constraints if c.kind != "loop"],
-            "loop_closures": [c.to_json() for c in self.constraints if c.kind == "loop"],
+            "loop_closures": [
+                c.to_json()
+                for i, c in enumerate(self.constraints)
+                if c.kind == "loop" and i not in set(self.removed)
+            ],
+            "loop_closures_removed": [self.constraints[i].to_json() for i in sorted(self.removed)],
             "optimizations": self.optimizations,
             "final_error": self.last_error,
         }

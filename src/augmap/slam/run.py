@@ -111,6 +111,27 @@ def run_mapper(
     return mapper, stats
 
 
+Edge = tuple[tuple[float, float], tuple[float, float]]
+
+
+def loop_edges(mapper: Mapper) -> tuple[list[Edge], list[Edge]]:
+    """Loop-closure edges as (submap origin, scan position) in the map frame: those kept in the
+    graph and those removed as inconsistent."""
+    gone = set(mapper.graph.removed)
+    kept: list[Edge] = []
+    removed: list[Edge] = []
+    for i, c in enumerate(mapper.graph.constraints):
+        if c.kind != "loop":
+            continue
+        s = mapper.graph.submaps.get(c.a[1])
+        n = mapper.graph.nodes.get(c.b[1])
+        if s is None or n is None:
+            continue
+        edge = ((s.x, s.y), (n.x, n.y))
+        (removed if i in gone else kept).append(edge)
+    return kept, removed
+
+
 def write_outputs(
     mapper: Mapper,
     out: str | Path,
@@ -130,9 +151,14 @@ def write_outputs(
     paths["map"] = write_map(d / "map.yaml", data, spec, mode="trinary")
     traj = mapper.trajectory(frame)
     pic = MapPicture.of_layer(spec, data)
+    kept, removed = loop_edges(mapper)
+    for a, b in kept:
+        pic.path(np.array([a, b]), colour=(0, 170, 60), width=1, label="loop closure")
     if traj:
         pts = np.array([[p.x, p.y] for _, p in traj])
         pic.path(pts, colour=(0, 110, 255), width=1, label="trajectory")
+    for a, b in removed:
+        pic.path(np.array([a, b]), colour=(230, 30, 30), width=2, label="loop closure removed")
     pic.title(
         f"augmap slam: {stats.get('scans', 0)} scans, {stats.get('loop_closures', 0)} loop closures"
     )
