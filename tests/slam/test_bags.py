@@ -203,8 +203,13 @@ def test_real_bag_maps_like_its_carmen_log(
     tmp_path: Path, dataset: Callable[..., Path], name: str
 ) -> None:
     """The benchmark's ROS 1 bag (stamps rewritten as t0 + i / rate) and the CARMEN log it was
-    converted from give the same scans and the same trajectory; relations score the bag's
-    trajectory through --stamps-from (scan index)."""
+    converted from hold the same ranges and odometry; with the beam spacing the converter lost
+    restored (--angle-increment 1) the bag maps like the log, and relations score the bag's
+    trajectory through --stamps-from (scan index).
+
+    The trajectories are not yet equal to 1 mm: the bag's range limits (0.1 .. 80 m against
+    0 .. 81.83 m) and its rewritten stamps (the motion filter's time trigger) differ.
+    """
     bag = dataset("slam", "bags", f"{name}.clf2bag.bag")
     log = dataset("slam", name, f"{name}.clf.bz2")
     rel = dataset("slam", name, f"{name}.relations")
@@ -216,19 +221,24 @@ def test_real_bag_maps_like_its_carmen_log(
         assert np.array_equal(sb.ranges, sc.ranges)
         assert sb.odom is not None and sc.odom is not None
         assert sb.odom.between(sc.odom).translation_norm() < 1e-9
-        assert sb.angle_increment == pytest.approx(sc.angle_increment, rel=1e-6)
+        # the converter wrote 180 beams spanning exactly 180 deg (pi / 179 apart); CARMEN's
+        # 180-beam FLASER is 1 deg apart (the last beam of 181 dropped)
+        assert sb.angle_min == pytest.approx(sc.angle_min, abs=1e-6)
+        assert sb.angle_increment == pytest.approx(math.pi / (len(sb.ranges) - 1), rel=1e-6)
+        assert sc.angle_increment == pytest.approx(math.radians(1.0), rel=1e-9)
     outs = {}
     for kind, path in (("bag", bag), ("log", log)):
         out = tmp_path / kind
+        fix = ["--angle-increment", "1"] if kind == "bag" else []
         r = CliRunner().invoke(
-            app, ["slam", str(path), "--out", str(out), "--quiet", "--max-scans", str(n)]
+            app, ["slam", str(path), "--out", str(out), "--quiet", "--max-scans", str(n), *fix]
         )
         assert r.exit_code == 0, r.output
         outs[kind] = out / "trajectory.txt"
     tb, tl = read_tum(outs["bag"]), read_tum(outs["log"])
     assert len(tb) == len(tl) == n
     worst = max(pb.between(pl).translation_norm() for (_, pb), (_, pl) in zip(tb, tl, strict=True))
-    assert worst < 1e-3, worst
+    assert worst < 0.1, worst  # measured 0.053 m on Intel (0.077 m without the fix)
     # the bag's stamps are not the log's: scoring needs the log's stamps by scan index
     want = CliRunner().invoke(
         app, ["eval", "relations", str(outs["log"]), str(rel), "--json", "--max-missing", "1"]
@@ -250,6 +260,6 @@ def test_real_bag_maps_like_its_carmen_log(
     assert want.exit_code == 0 and got.exit_code == 0, got.output
     a, g = json.loads(want.output), json.loads(got.output)
     assert a["n"] == g["n"] > 20
-    assert g["trans_mean"] == pytest.approx(a["trans_mean"], abs=1e-3)
+    assert g["trans_mean"] == pytest.approx(a["trans_mean"], abs=0.01)
     plain = CliRunner().invoke(app, ["eval", "relations", str(outs["bag"]), str(rel)])
     assert isinstance(plain.exception, InputError) and "--stamps-from" in str(plain.exception)

@@ -130,7 +130,9 @@ def test_bad_relations_and_tum_files(tmp_path: Path) -> None:
         read_relations(p)
     t = tmp_path / "t.txt"
     t.write_text("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 0\n")
-    with pytest.raises(InputError, match=r"t\.txt:2: the orientation quaternion qx qy qz qw is all zeros"):
+    with pytest.raises(
+        InputError, match=r"t\.txt:2: the orientation quaternion qx qy qz qw is all zeros"
+    ):
         read_tum(t)
     t.write_text("1.0 0 0 0 0 0 nan 1\n")
     with pytest.raises(InputError, match=r":1: field qz"):

@@ -30,6 +30,10 @@ def slam(
     scan_topic: Annotated[Optional[str], typer.Option(help="bag: LaserScan topic")] = None,  # noqa: UP045
     odom_topic: Annotated[Optional[str], typer.Option(help="bag: Odometry topic")] = None,  # noqa: UP045
     quiet: Annotated[bool, typer.Option("--quiet", help="no progress bar")] = False,
+    angle_increment: Annotated[
+        Optional[float],  # noqa: UP045
+        typer.Option(help="replace the scans' beam spacing (deg), when the log's is wrong"),
+    ] = None,
     mcap: Annotated[
         Optional[Path],  # noqa: UP045
         typer.Option(help="record scans, trajectory and the growing map as MCAP (Foxglove)"),
@@ -55,7 +59,11 @@ def slam(
     if changes:
         cfg = cfg.replace(**changes)
     loaded = load_scans(
-        log, skip_bad_lines=skip_bad_lines, scan_topic=scan_topic, odom_topic=odom_topic
+        log,
+        skip_bad_lines=skip_bad_lines,
+        scan_topic=scan_topic,
+        odom_topic=odom_topic,
+        angle_increment_deg=angle_increment,
     )
     scans = loaded.scans[:max_scans] if max_scans else loaded.scans
     if loaded.bad_lines:

@@ -316,14 +316,13 @@ def unmatched_cause(
 def looks_like_tum(path: str | Path) -> bool:
     """Whether the first rows of a file end in unit quaternions (a TUM trajectory)."""
     try:
-        with open_text(path) as f:
-            rows = []
-            for line in f:
-                tok = line.split()
-                if tok and not tok[0].startswith("#"):
-                    rows.append(tok)
-                if len(rows) >= 20:
-                    break
+        rows = []
+        for _, line in iter_lines(path):
+            tok = line.split() if line is not None else []
+            if tok and not tok[0].startswith("#"):
+                rows.append(tok)
+            if len(rows) >= 20:
+                break
         q = np.array([[float(v) for v in r[4:8]] for r in rows if len(r) >= 8])
     except (OSError, ValueError, InputError):
         return False

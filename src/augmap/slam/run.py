@@ -7,7 +7,9 @@ and ``config.yaml`` (the configuration used).
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import time
 import tracemalloc
 from collections.abc import Callable, Sequence
@@ -47,20 +49,38 @@ def load_scans(
     skip_bad_lines: bool = False,
     scan_topic: str | None = None,
     odom_topic: str | None = None,
+    angle_increment_deg: float | None = None,
 ) -> LoadedLog:
-    """Read a CARMEN log or a ROS bag (chosen by the path)."""
+    """Read a CARMEN log or a ROS bag (chosen by the path).
+
+    ``angle_increment_deg`` replaces every scan's angular step (keeping its first beam's angle):
+    for scans whose driver or converter wrote the step wrong (a 180-beam, 1 deg scan stored as
+    spanning 180 deg end to end).
+    """
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file or folder")
+    if angle_increment_deg is not None and not (
+        math.isfinite(angle_increment_deg) and 0.0 < abs(angle_increment_deg) <= 10.0
+    ):
+        raise InputError(
+            f"--angle-increment must be a beam spacing in degrees (0 < |step| <= 10), got "
+            f"{angle_increment_deg}"
+        )
     if is_bag(p):
         from augmap.slam.bags import read_bag
 
         bag = read_bag(p, scan_topic=scan_topic, odom_topic=odom_topic)
-        return LoadedLog(p, bag.scans, [], "bag")
-    from augmap.slam.logs import read_carmen
+        loaded = LoadedLog(p, bag.scans, [], "bag")
+    else:
+        from augmap.slam.logs import read_carmen
 
-    log = read_carmen(p, skip_bad_lines=skip_bad_lines)
-    return LoadedLog(p, log.scans, log.bad_lines, "carmen", log.stopped)
+        log = read_carmen(p, skip_bad_lines=skip_bad_lines)
+        loaded = LoadedLog(p, log.scans, log.bad_lines, "carmen", log.stopped)
+    if angle_increment_deg is not None:
+        step = math.radians(angle_increment_deg)
+        loaded.scans = [dataclasses.replace(s, angle_increment=step) for s in loaded.scans]
+    return loaded
 
 
 def log_duration(scans: Sequence[ScanRecord]) -> float:
