@@ -405,7 +405,7 @@ def run_carmen_slam(p: Path) -> None:
     from augmap.slam.run import run_mapper
 
     log = read_carmen(p, skip_bad_lines=True)
-    mapper, _ = run_mapper(log.scans[:8], SlamConfig(loop_enabled=False))
+    mapper, _ = run_mapper(log.scans[:8], SlamConfig().replace(loop_enabled=False))
     mapper.occupancy()
 
 
