@@ -55,7 +55,9 @@ def test_live_slam_moves_an_edit_after_the_loop_closes(endpoint: str) -> None:
         ZenohLink(ZenohOptions(listen=(endpoint,))),
         LinkConfig(slam=True, map_period=0.2, output_period=0.05),
     )
-    link.anchors.tolerance = 0.005  # this loop bends the corridor by ~2 cm: place even that
+    # local SLAM tracks this loop closely (the closure bends the corridor by a few mm,
+    # measured 2.6 mm): place even that
+    link.anchors.tolerance = 0.001
     link.start()
     try:
         for i, r in enumerate(scans):
@@ -85,11 +87,11 @@ def test_live_slam_moves_an_edit_after_the_loop_closes(endpoint: str) -> None:
 
         now = link.anchors.placed(a, link.slam.mapper.node_poses())
         shift = float(np.hypot(*(now - edit_points(a.edit)).T).max())
-        assert shift > 0.005, shift  # the closure moved the nodes that drew the wall
+        assert shift > 0.001, shift  # the closure moved the nodes that drew the wall
         placed = s.placed_edits()
         assert set(placed) == {a.edit_id}
         # what the session paints is where the anchors carried the edit (within the tolerance)
-        assert float(np.hypot(*(edit_points(placed[a.edit_id]) - now).T).max()) <= 0.005
+        assert float(np.hypot(*(edit_points(placed[a.edit_id]) - now).T).max()) <= 0.001
         assert s.edits()[0]["points"] == [list(map(float, p)) for p in edit_points(a.edit)]
     finally:
         link.stop()

@@ -241,3 +241,41 @@ def test_hospital_first_1500_scans(dataset: Callable[..., Path]) -> None:
     # measured 0.057 m / 0.57 deg over this span (0.056 m / 0.81 deg with the search prior)
     assert res["trans_mean"] < 0.075, res
     assert res["rot_mean"] < 0.7, res
+
+
+def test_a_false_loop_closure_is_removed_and_reported() -> None:
+    """A closure that puts a scan 1.5 m from where the rest of the map has it is removed by the
+    final residual test and named in one warning; the closures that only differ by the match
+    noise (under two cells) raise none."""
+    from augmap.slam.posegraph import Constraint
+
+    truth = loop_path()
+    scans = make_scans(truth, seed=0)
+    m = Mapper(SlamConfig())
+    for s in scans:
+        m.add_scan(s)
+    clean = m.report()
+    assert clean["warnings"] == [] and not clean["suspicious_loop_closures"]
+    found = m.loop_closures
+    assert found >= 5
+    # a closure of the last node to the first submap, 1.5 m off along x
+    node = m.nodes[-1]
+    true_rel = m.graph.submaps[0].between(m.graph.nodes[node.id])
+    c = m.config.graph
+    sig = (c.loop_sigma_xy, c.loop_sigma_xy, math.radians(c.loop_sigma_yaw))
+    bogus = Constraint("loop", ("s", 0), ("x", node.id), true_rel @ Pose2(1.5, 0.0, 0.0), sig)
+    m.graph.add(dataclasses.replace(bogus, huber=c.loop_huber))
+    m.counts["loop_closures"] += 1
+    m.finish()
+    rep = m.report()
+    index = len(m.graph.constraints) - 1
+    assert index in m.graph.removed
+    assert m.removed_shift[index] > 1.0
+    assert rep["suspicious_loop_closures"] and rep["loop_closures_removed_beyond_2_cells"] >= 1
+    assert len(rep["warnings"]) == 1 and "contradicted the rest of the map" in rep["warnings"][0]
+    assert (
+        f"scans {node.scan_index}" in rep["warnings"][0]
+        or str(node.scan_index) in (rep["warnings"][0])
+    )
+    # the map is not bent by it: the end of the loop stays where the truth has it
+    assert _errors(m, truth)[-1] < 0.1

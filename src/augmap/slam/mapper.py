@@ -188,6 +188,8 @@ class Mapper:
         self._match_score = math.nan
         self.match_scores: list[float] = []  # local match score per scan (NaN: not matched)
         self.rejected_odometry: list[int] = []  # scans whose odometry step was rejected
+        # removed loop closure -> how far it disagreed with the map (m, at the scan's points)
+        self.removed_shift: dict[int, float] = {}
         self._xy: FloatArray | None = None  # node positions cache (see _node_positions)
         self._xy_opt = -1
         # finished submaps' trajectories, sampled: node ids, start offset per submap, submap ids
@@ -771,9 +773,22 @@ class Mapper:
         scale = max(1.0, float(np.median(chi)) / CHI2_3_MEDIAN)
         bad = [i for i, r in res if r > self.config.loop.outlier_chi2 * scale]
         for i in bad:
+            self.removed_shift[i] = self._closure_shift(i)
             self.graph.remove(i)
         self.counts["loop_removed"] += len(bad)
         return len(bad)
+
+    def _closure_shift(self, index: int) -> float:
+        """How far (m) a loop closure disagrees with the current estimate, measured where it
+        matters: the largest displacement it implies for the matched scan's points."""
+        c = self.graph.constraints[index]
+        g = self.graph
+        a = g.submaps[c.a[1]] if c.a[0] == "s" else g.nodes[c.a[1]]
+        e = c.relative.between(a.between(g.nodes[c.b[1]]))
+        pts = self.nodes[c.b[1]].loop_points
+        if len(pts) == 0:
+            return e.translation_norm()
+        return float(np.max(np.hypot(*(e.apply(pts) - pts).T)))
 
     # ------------------------------------------------------------------------------------------
     # results
@@ -880,11 +895,17 @@ class Mapper:
         weak = self.weak_matches()
         warnings: list[str] = []
         found = self.counts["loop_closures"]
-        if removed:
-            scans = sorted({self.nodes[c.b[1]].scan_index for c in removed})
+        # a removed closure matters when it disagreed by more than two map cells: a smaller
+        # disagreement is invisible in the map (a tail of the match noise, not another place)
+        visible = 2.0 * self.config.local.resolution
+        far = [i for i in self.graph.removed if self.removed_shift.get(i, math.inf) > visible]
+        if far:
+            scans = sorted({self.nodes[self.graph.constraints[i].b[1]].scan_index for i in far})
+            worst = max(self.removed_shift.get(i, math.inf) for i in far)
             warnings.append(
-                f"{len(removed)} of {found} loop closures contradicted the rest of the map and "
-                f"were removed (around scans {_ranges(scans)}): check the map there"
+                f"{len(far)} of {found} loop closures contradicted the rest of the map by more "
+                f"than {visible:.2f} m (up to {worst:.2f} m) and were removed (around scans "
+                f"{_ranges(scans)}): check the map there"
             )
         if big_node >= 0 and (big_m > 1.0 or big_yaw > math.radians(10.0)):
             warnings.append(
@@ -899,6 +920,10 @@ class Mapper:
         return {
             "loop_closures_accepted": self.loop_closures,
             "loop_closures_removed": len(removed),
+            "loop_closures_removed_beyond_2_cells": len(far),
+            "loop_closure_removed_largest_shift_m": round(
+                max(self.removed_shift.values(), default=0.0), 4
+            ),
             "loop_matches_ambiguous": self.counts["loop_ambiguous"],
             "loop_matches_inconsistent": self.counts["loop_inconsistent"],
             "loop_searches": self.counts["loop_searches"],
@@ -912,7 +937,7 @@ class Mapper:
                 "count": len(self.rejected_odometry),
                 "scans": _ranges(self.rejected_odometry),
             },
-            "suspicious_loop_closures": bool(removed) or big_m > 1.0,
+            "suspicious_loop_closures": bool(far) or big_m > 1.0,
             "warnings": warnings,
         }
 
