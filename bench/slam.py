@@ -16,9 +16,10 @@ figure with its ratio. Each log runs in its own process so peak memory is per lo
 table follows on stderr.
 
 ``--leave-one-out FIELD=V1,V2,...`` runs every log with each value, then for each log chooses
-the value that is best on the *other* logs (the largest worst-case error / target) and reports
+the value that is best on the *other* logs (the smallest worst-case error / target) and reports
 whether the held-out log meets its target with it: a default may change only when this holds
-for every log.
+for every log. ``--leave-one-out-from FIELD FILE...`` gives the same summary from saved lines
+(runs made one at a time with ``--set FIELD=V``; lines without FIELD ran the default).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import resource
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -242,6 +244,43 @@ def _table(rows: list[dict[str, Any]]) -> None:
         )
 
 
+def _default_of(field: str) -> Any:
+    from augmap.slam.config import FLAT_KEYS, SlamConfig
+
+    cfg = SlamConfig()
+    if "." in field:
+        sec, _, name = field.partition(".")
+        return getattr(getattr(cfg, sec), name)
+    sec, name = FLAT_KEYS[field]
+    return getattr(getattr(cfg, sec), name)
+
+
+def _held_out(
+    field: str, vals: list[Any], names: list[str], ratio: dict[tuple[str, int], float]
+) -> Iterator[dict[str, Any]]:
+    """For each log: the value best on the *other* logs (smallest worst error / target) and how
+    the held-out log fares with it."""
+    for held in names:
+        others = [n for n in names if n != held]
+        best = min(range(len(vals)), key=lambda i: max(ratio[(n, i)] for n in others))
+        yield {
+            "bench": f"slam.leave_one_out.{held}",
+            "field": field,
+            "chosen_on": others,
+            "chosen": vals[best],
+            "others_worst_ratio": round(max(ratio[(n, best)] for n in others), 3),
+            "value": round(ratio[(held, best)], 3),
+            "unit": "error / target",
+            "meets_target": ratio[(held, best)] <= 1.0,
+            "per_value": {json.dumps(v): round(ratio[(held, i)], 3) for i, v in enumerate(vals)},
+        }
+
+
+def _ratio_of(r: dict[str, Any]) -> float:
+    ok = "value" in r and r.get("missing") == 0
+    return float(r["ratio"]) if ok else float("inf")
+
+
 def leave_one_out(names: list[str], spec: str, max_scans: int | None, sets: list[str]) -> None:
     field, sep, values = spec.partition("=")
     if not sep or not values:
@@ -253,30 +292,35 @@ def leave_one_out(names: list[str], spec: str, max_scans: int | None, sets: list
             r = _child(name, max_scans, [*sets, f"{field}={json.dumps(v)}"])
             r["leave_one_out"] = {"field": field, "value": v}
             print(json.dumps(r), flush=True)
-            ok = "value" in r and r["missing"] == 0
-            ratio[(name, i)] = float(r["ratio"]) if ok else float("inf")
-    for held in names:
-        others = [n for n in names if n != held]
-        # the value whose worst error / target over the other logs is smallest
-        best = min(range(len(vals)), key=lambda i: max(ratio[(n, i)] for n in others))
-        print(
-            json.dumps(
-                {
-                    "bench": f"slam.leave_one_out.{held}",
-                    "field": field,
-                    "chosen_on": others,
-                    "chosen": vals[best],
-                    "others_worst_ratio": round(max(ratio[(n, best)] for n in others), 3),
-                    "value": round(ratio[(held, best)], 3),
-                    "unit": "error / target",
-                    "meets_target": ratio[(held, best)] <= 1.0,
-                    "per_value": {
-                        json.dumps(v): round(ratio[(held, i)], 3) for i, v in enumerate(vals)
-                    },
-                }
-            ),
-            flush=True,
-        )
+            ratio[(name, i)] = _ratio_of(r)
+    for row in _held_out(field, vals, names, ratio):
+        print(json.dumps(row), flush=True)
+
+
+def leave_one_out_from(field: str, files: list[str]) -> None:
+    """The leave-one-out summary from saved benchmark lines (one run per log and value; a line
+    whose ``config_changes`` lacks ``field`` ran the default)."""
+    default = _default_of(field)
+    runs: dict[tuple[str, str], dict[str, Any]] = {}
+    for f in files:
+        for line in Path(f).read_text(encoding="utf-8").splitlines():
+            if not line.startswith("{"):
+                continue
+            r = json.loads(line)
+            parts = str(r.get("bench", "")).split(".")
+            if len(parts) != 3 or parts[0] != "slam" or parts[2] != "trans_mean":
+                continue
+            v = r.get("config_changes", {}).get(field, default)
+            runs[(parts[1], json.dumps(v))] = r
+    names = sorted({n for n, _ in runs})
+    keys = sorted({v for _, v in runs}, key=json.loads)
+    keys = [k for k in keys if all((n, k) in runs for n in names)]
+    if len(keys) < 2:
+        raise SystemExit(f"--leave-one-out-from: fewer than two values of {field} ran on every log")
+    vals = [json.loads(k) for k in keys]
+    ratio = {(n, i): _ratio_of(runs[(n, k)]) for n in names for i, k in enumerate(keys)}
+    for row in _held_out(field, vals, names, ratio):
+        print(json.dumps(row), flush=True)
 
 
 def main() -> None:
@@ -285,11 +329,22 @@ def main() -> None:
     ap.add_argument("--max-scans", type=int, default=None)
     ap.add_argument("--set", action="append", default=[], help="FIELD=VALUE config change")
     ap.add_argument("--leave-one-out", default=None, help="FIELD=V1,V2,... (see the doc)")
+    ap.add_argument(
+        "--leave-one-out-from",
+        nargs="+",
+        default=None,
+        metavar=("FIELD", "FILE"),
+        help="FIELD FILE...: the leave-one-out summary from saved lines of runs per value",
+    )
     ap.add_argument("--bags", action="store_true", help="also time the ROS bags")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
         print(json.dumps(run_one(a.dataset, a.max_scans, _changes(a.set))), flush=True)
+        return
+    if a.leave_one_out_from:
+        field, *files = a.leave_one_out_from
+        leave_one_out_from(field, files)
         return
     names = list(DATASETS) if a.dataset == "all" else [a.dataset]
     if a.leave_one_out:
