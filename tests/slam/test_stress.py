@@ -184,3 +184,18 @@ def test_unbiased_noisy_odometry_is_not_over_trusted() -> None:
     m = _run(drive(loop_world(), truth, seed=2))
     e = pose_errors(m, truth)
     assert e.max() < 0.3, (e.mean(), e.max())
+
+
+def test_corridor_of_identical_doors_with_pairwise_consistency() -> None:
+    """The same corridor with loop.pairwise on: a match enters the graph only with the support
+    of a second, consistent one; still no false closure and the way back still closes."""
+    truth = corridor_path()
+    m = _run(
+        drive(corridor_world(), truth, seed=1, odom_yaw_bias=BIAS),
+        SlamConfig().replace(loop_pairwise=True),
+    )
+    e = pose_errors(m, truth)
+    info = (m.loop_closures, _false_closures(m, truth), m.counts["loop_unconfirmed"], e.max())
+    assert _false_closures(m, truth) == 0, info
+    assert m.loop_closures >= 5, info
+    assert e.max() < 1.0 and e[-1] < 0.2, info

@@ -323,6 +323,13 @@ class LoopConfig:
         "give rivals that fit as well)",
         "loop_unique_z",
     )
+    pairwise: bool = _f(
+        False,
+        "a match enters the graph only when another match of the same submap, from a node "
+        "within prior_sigma / drift_rate of path, implies the same submap pose in the local "
+        "frame (within consistency_z sigmas of the drift between the two nodes)",
+        "loop_pairwise",
+    )
     outlier_chi2: float = _f(
         16.27,
         "after the final optimisation a closure is removed when its squared whitened residual "

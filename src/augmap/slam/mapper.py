@@ -148,6 +148,21 @@ class _Sampler:
         return False
 
 
+_PENDING = 32  # loop-closure candidates kept per submap for the pairwise test
+
+
+@dataclass
+class _Candidate:
+    """A verified loop match waiting for (or given) the support of another."""
+
+    node: int
+    travel: float
+    implied: Pose2  # the submap's pose in the local frame that the match implies
+    relative: Pose2  # the match: the node in the submap's frame
+    score: float
+    jump: Pose2  # how far the match moves the node from its current estimate
+
+
 class Mapper:
     """Online 2D LiDAR SLAM: feed scans in file order with :meth:`add_scan`, then :meth:`finish`.
 
@@ -190,6 +205,8 @@ class Mapper:
         self.rejected_odometry: list[int] = []  # scans whose odometry step was rejected
         # removed loop closure -> how far it disagreed with the map (m, at the scan's points)
         self.removed_shift: dict[int, float] = {}
+        self._pending: dict[int, list[_Candidate]] = {}  # submap -> unconfirmed matches
+        self._settled: dict[int, list[_Candidate]] = {}  # submap -> recent accepted matches
         self._xy: FloatArray | None = None  # node positions cache (see _node_positions)
         self._xy_opt = -1
         # finished submaps' trajectories, sampled: node ids, start offset per submap, submap ids
@@ -203,6 +220,7 @@ class Mapper:
             "loop_removed": 0,
             "loop_ambiguous": 0,
             "loop_inconsistent": 0,
+            "loop_unconfirmed": 0,
             "csm": 0,
             "no_points": 0,
             "heading_from_odometry": 0,
@@ -634,19 +652,57 @@ class Mapper:
             # were tied: another place that looks alike, or a map smeared at long range
             self.counts["loop_inconsistent"] += 1
             return False
+        meas = Pose2(r.x, r.y, r.yaw)
+        if not c.loop.pairwise:
+            self._add_closure(sm, n, meas, m.score, jump)
+            return True
+        # pairwise consistency: the submap pose this match implies in the local frame (where
+        # local SLAM's nodes never move) must agree with another match of the same submap from
+        # a node nearby along the path, within the local drift between the two nodes
+        implied = n.local @ meas.inverse()
+        horizon = c.loop.prior_sigma / max(c.loop.drift_rate, 1e-9)
+        cand = _Candidate(n.id, n.travel, implied, meas, m.score, jump)
+        pending = self._pending.setdefault(sm.index, [])
+        settled = self._settled.setdefault(sm.index, [])
+
+        def agree(o: _Candidate) -> bool:
+            dt = abs(o.travel - cand.travel)
+            if dt > horizon or o.node == cand.node:
+                return False
+            sig = c.loop.prior_sigma + c.loop.drift_rate * dt
+            d = o.implied.between(cand.implied)
+            return d.translation_norm() <= c.loop.consistency_z * sig
+
+        support = [o for o in pending if agree(o)]
+        if not support and not any(agree(o) for o in settled):
+            pending.append(cand)
+            del pending[:-_PENDING]
+            self.counts["loop_unconfirmed"] += 1
+            return False
+        for o in [*support, cand]:
+            if o in pending:
+                pending.remove(o)
+                self.counts["loop_unconfirmed"] -= 1
+            settled.append(o)
+            self._add_closure(sm, self.nodes[o.node], o.relative, o.score, o.jump)
+        del settled[:-_PENDING]
+        return True
+
+    def _add_closure(self, sm: Submap, n: Node, z: Pose2, score: float, jump: Pose2) -> None:
+        c = self.config
         self.graph.add(
             Constraint(
                 "loop",
                 ("s", sm.index),
                 ("x", n.id),
-                Pose2(r.x, r.y, r.yaw),
+                z,
                 (
                     c.graph.loop_sigma_xy,
                     c.graph.loop_sigma_xy,
                     math.radians(c.graph.loop_sigma_yaw),
                 ),
                 c.graph.loop_huber,
-                m.score,
+                score,
             )
         )
         self.counts["loop_closures"] += 1
@@ -655,7 +711,6 @@ class Mapper:
         self._closure_travel[sm.index] = self._travel
         for k in n.submaps:
             self._closure_travel[k] = self._travel
-        return True
 
     def _node_positions(self) -> FloatArray:
         """Global (x, y) of every node, current estimate (cached until the graph changes)."""
