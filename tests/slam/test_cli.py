@@ -237,3 +237,38 @@ def test_eval_relations_stamps_from_a_log(tmp_path: Path) -> None:
     longer.write_text(rewritten.read_text() + lines[-1] + "\n")
     r = _cli("eval", "relations", str(longer), str(rel), "--stamps-from", str(log))
     assert r.returncode == 2 and "has 60 scans but the trajectory has 61 poses" in r.stderr
+
+
+def test_slam_reports_loop_closures(tmp_path: Path) -> None:
+    """A run that closes a loop says so: closures kept and removed, the largest correction, weak
+    matches and rejected odometry on the console and in stats.json; the picture marks the kept
+    loop-closure edges (green)."""
+    from PIL import Image
+
+    truth = loop_path(laps=1.1)
+    scans = make_scans(truth, seed=0)
+    log = tmp_path / "loop.clf"
+    lines = ["PARAM robot_frontlaser_offset 0.0 nohost 0"]
+    for s in scans:
+        r = " ".join(f"{v:.3f}" for v in s.ranges)
+        o = s.odom
+        lines.append(
+            f"FLASER {s.n_beams} {r} {o.x:.6f} {o.y:.6f} {o.yaw:.6f} {o.x:.6f} {o.y:.6f} "
+            f"{o.yaw:.6f} {s.timestamp_text} nohost 0.0"
+        )
+    log.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["slam", str(log), "--out", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    rep = json.loads((out / "stats.json").read_text())["report"]
+    assert rep["loop_closures_accepted"] >= 5
+    assert {"loop_closures_removed", "largest_correction", "weak_matches", "odometry_rejected"} <= (
+        set(rep)
+    )
+    assert rep["largest_correction"]["m"] > 0 and rep["largest_correction"]["scan"] is not None
+    line = next(ln for ln in r.output.splitlines() if ln.startswith("loop closures:"))
+    assert f"{rep['loop_closures_accepted']} kept" in line and "largest correction" in line
+    assert any(ln.startswith("weak matches:") for ln in r.output.splitlines())
+    img = np.asarray(Image.open(out / "map.png").convert("RGB"))
+    green = int(np.all(img == (0, 170, 60), axis=2).sum())
+    assert green > 200, green  # the legend swatch alone is 24 pixels
