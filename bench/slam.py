@@ -259,19 +259,25 @@ def _held_out(
     field: str, vals: list[Any], names: list[str], ratio: dict[tuple[str, int], float]
 ) -> Iterator[dict[str, Any]]:
     """For each log: the value best on the *other* logs (smallest worst error / target) and how
-    the held-out log fares with it."""
+    the held-out log fares with it. When the other logs cannot tell several values apart (the
+    same worst ratio), the held-out log is judged by the worst of them: the others do not
+    choose for it."""
     for held in names:
         others = [n for n in names if n != held]
-        best = min(range(len(vals)), key=lambda i: max(ratio[(n, i)] for n in others))
+        worst = [max(ratio[(n, i)] for n in others) for i in range(len(vals))]
+        best = min(worst)
+        tied = [i for i in range(len(vals)) if worst[i] <= best + 1e-9]
+        pick = max(tied, key=lambda i: ratio[(held, i)])
         yield {
             "bench": f"slam.leave_one_out.{held}",
             "field": field,
             "chosen_on": others,
-            "chosen": vals[best],
-            "others_worst_ratio": round(max(ratio[(n, best)] for n in others), 3),
-            "value": round(ratio[(held, best)], 3),
+            "chosen": [vals[i] for i in tied] if len(tied) > 1 else vals[pick],
+            "undetermined": len(tied) > 1,
+            "others_worst_ratio": round(best, 3),
+            "value": round(ratio[(held, pick)], 3),
             "unit": "error / target",
-            "meets_target": ratio[(held, best)] <= 1.0,
+            "meets_target": ratio[(held, pick)] <= 1.0,
             "per_value": {json.dumps(v): round(ratio[(held, i)], 3) for i, v in enumerate(vals)},
         }
 
