@@ -106,7 +106,8 @@ class MotionConfig:
         "an odometry step is rejected (the scan is matched in the laser-only window around "
         "the constant-velocity prediction instead) when the scan fits the wide window's pose "
         "better than any pose of the odometry window by this many standard errors (paired "
-        "test over the scan's points; 5 = a 5-sigma significance)",
+        "test over the scan's points; 5 = a 5-sigma significance); tested once "
+        "odom_trust_min_scans moving scans were matched",
         "odom_fault_z",
     )
     rotation_prior: str = _f(

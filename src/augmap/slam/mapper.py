@@ -434,7 +434,10 @@ class Mapper:
                     c.local.p_min,
                 )
                 self.counts["csm_wide"] += 1
-                if not has_odom or self._odometry_fault(sm, pts, m, w):
+                # the test needs a start: a few scans' submap and constant-velocity guess are
+                # no evidence against odometry (the same warm-up as the trust test's)
+                warm = self._trust.n >= c.motion.odom_trust_min_scans
+                if not has_odom or (warm and self._odometry_fault(sm, pts, m, w)):
                     fault = has_odom
                     m = w
                     target = (w.x, w.y)
