@@ -134,8 +134,9 @@ def test_biased_noisy_scaled_odometry() -> None:
     m = _run(scans)
     assert _false_closures(m, truth) == 0
     e = pose_errors(m, truth)
-    # measured: mean 0.12, max 0.26 m
-    assert e.max() < 0.5, (e.mean(), e.max())
+    # measured: mean 0.29, max 0.81 m since odometry steps are tested only after the first 50
+    # moving scans (mean 0.12, max 0.26 m when the first steps could be rejected too)
+    assert e.max() < 1.0, (e.mean(), e.max())
 
 
 def test_odometry_that_loses_its_sign_when_reversing() -> None:
