@@ -204,3 +204,13 @@ def test_the_table_parser_reads_a_row(tmp_path: Path, row: str) -> None:
     name = row.split("`")[1]
     want = {"errors", "typing"} if name == "grid" else set()
     assert allowed_table(doc) == {name: want}
+
+
+def test_long_modules_say_why_at_their_top() -> None:
+    """No module in src/ is over 800 lines without a reason written at its top."""
+    long = []
+    for path in sorted(SRC.rglob("*.py")):
+        lines = path.read_text(encoding="utf-8").splitlines()
+        if len(lines) > 800 and "on purpose" not in "\n".join(lines[:8]):
+            long.append(f"{path.relative_to(SRC)} ({len(lines)} lines)")
+    assert not long, "long modules without a reason at the top: " + ", ".join(long)

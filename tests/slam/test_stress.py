@@ -123,7 +123,7 @@ def test_biased_noisy_scaled_odometry() -> None:
     """Heading bias 2.9 deg/m, 0.3 deg heading noise per step, 3% distance scale error.
 
     The outcome depends on the noise realisation: on other seeds and noise levels the mean error
-    was 0.12-0.55 m (src/augmap/slam/NOTES.md); this one is a regression guard, not a margin."""
+    was 0.12-0.55 m (docs/slam-notes.md); this one is a regression guard, not a margin."""
     truth = loop_path(laps=1.1)
     scans = drive(
         loop_world(), truth, seed=4, odom_yaw_bias=0.05, odom_noise=(0.01, 0.005), odom_scale=0.03
@@ -178,7 +178,7 @@ def test_odometry_that_loses_its_sign_when_reversing() -> None:
     strict=True,
     reason="the odometry trust test's thresholds (0.46 deg RMS, bias share 0.2) trust this "
     "unbiased but noisy odometry (0.17 deg per 0.1 m step), and the trusted heading drifts; "
-    "the scan-led heading alone ends 0.04 m off (src/augmap/slam/NOTES.md)",
+    "the scan-led heading alone ends 0.04 m off (docs/slam-notes.md)",
 )
 def test_unbiased_noisy_odometry_is_not_over_trusted() -> None:
     truth = loop_path(laps=1.1)

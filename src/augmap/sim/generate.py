@@ -1,5 +1,8 @@
 """Generated worlds: offices, warehouses, classrooms and corridors in the world-file format.
 
+(Over 800 lines on purpose: the four kinds of building share the room, door, furniture,
+people and route builders, and each kind is a short recipe over them.)
+
 ``augmap world generate --kind office --seed 3 --out office3.yaml`` writes a world that
 :func:`augmap.sim.world.load_world` reads (format in ``docs/world-format.md``). Every kind draws
 its layout from the seed: rooms off a corridor with doorways 0.8-1.2 m wide, glass, furniture

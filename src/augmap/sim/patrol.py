@@ -1,5 +1,8 @@
 """The patrol phase of the demo: A* legs on the merged costmap among moving people and vehicles.
 
+(Over 800 lines on purpose: one simulated time step, sense, track, plan, yield, act and judge,
+and the evidence a collision records, read in the order they happen.)
+
 Each trial is one leg of the patrol loop (the next way point of ``robot.patrol``), planned by the
 replanner (:mod:`augmap.nav.replan`) on the session's costmap. Every 0.1 s tick:
 

@@ -210,7 +210,7 @@ class LocalConfig:
         0.0,
         "with odometry: search angles scoring within this relative margin of the best are "
         "ambiguous; the one closest to the prediction's heading wins (0 = plain argmax; off by "
-        "default: it follows biased odometry, see src/augmap/slam/NOTES.md)",
+        "default: it follows biased odometry, see docs/slam-notes.md)",
         "csm_yaw_margin",
     )
     occupied_weight: float = _f(1.0, "refinement: weight of the grid term", "local_occupied_weight")

@@ -1,5 +1,8 @@
 """The SLAM pipeline: scans in, robot poses and the robot map out (Hess et al. 2016 structure).
 
+(Over 800 lines on purpose: the pipeline's per-scan order, local matching, insertion, loop
+search, the statistical gates and the graph, reads top to bottom as one loop over the scans.)
+
 Per scan (local SLAM, in the *local* frame):
 
 1. the returns (within ``max_range``) are moved into the robot frame through the laser offset and

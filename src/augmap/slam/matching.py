@@ -1,5 +1,8 @@
 """Scan-to-submap matching: correlative search, branch-and-bound, and bicubic refinement.
 
+(Over 800 lines on purpose: the correlative search, branch-and-bound and the refinement share
+the submap grids, the score and the numba kernels that price a pose.)
+
 All kernels work on a submap's probability grid: float32 ``[iy, ix]``, 0 meaning never observed
 (read as ``p_min``), cell (0, 0)'s outer corner at ``origin`` (x0, y0) in the submap frame, cells of
 ``resolution`` metres. Points are (N, 2) float64 in the frame whose pose in the submap frame is
@@ -132,7 +135,7 @@ def correlative_match(
     ``yaw_margin`` > 0 treats the heading as ambiguous when several angles score within that
     relative margin of the best: of those, the angle closest to ``initial``'s yaw wins (the
     prediction's heading is kept unless the scan clearly disagrees). This biases the heading
-    towards the prediction, so it only suits unbiased odometry (see NOTES.md).
+    towards the prediction, so it only suits unbiased odometry (see docs/slam-notes.md).
     With ``free_rotation_cost`` the result also carries ``free_yaw``, the best angle when the
     rotation cost is that one instead (the same scores, re-weighted).
     """

@@ -4,7 +4,7 @@ Local SLAM has two heading measurements per scan: the odometry prediction (the p
 plus odometry's turn) and the correlative search against the submap. :class:`TrustTest` watches
 their difference (the heading innovation) over the moving scans and says whether odometry is
 trusted; then the local match's rotation priors pull to the prediction instead of the search's
-heading. See src/augmap/slam/NOTES.md for what this decides on the benchmark logs, and for
+heading. See docs/slam-notes.md for what this decides on the benchmark logs, and for
 the noise models that were tried in its place.
 """
 
