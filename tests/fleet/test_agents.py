@@ -51,8 +51,10 @@ def test_robot_and_headset_agents_then_kill(
             180,
         ), agents.log("r1") + agents.log("h1")
         # the second headset: its own alignment, its own cells, its own undo history
+        # (both headsets composed into the session: ownership is counted on what it holds)
         assert z.wait(lambda s: '"sweeps"' in agents.log("h2") and s["hmd/H2"]["undo_steps"] > 1
-                      and s["hmd/H2"]["composed_version"] == s["hmd/H2"]["map_version"], 120
+                      and all(s[h]["composed_version"] == s[h]["map_version"]
+                              for h in ("hmd/H1", "hmd/H2")), 120
                       ), agents.log("h2")  # fmt: skip
         st = z.status()
         h2 = st["hmd/H2"]

@@ -280,10 +280,13 @@ def test_replay_rosbridge_to_serve_slam(
         stats = serve.stop()
         lis.close()
     assert stats["transport"]["drops"] == 0, stats["transport"]
-    assert stats["ingest"]["received"] == scans and stats["slam"]["processed"] == scans, (
+    ing = stats["ingest"]
+    # every scan mapped once; a scan the hub delivered twice (a resend) is counted as a duplicate
+    assert ing["released"] == scans and stats["slam"]["processed"] == scans, (
         json.dumps(stats.get("transport")),
-        stats["ingest"],
+        ing,
     )
+    assert ing["received"] == scans + ing["duplicate"], ing
     info = lis.got["/costmap_filter_info"][-1]
     assert info["type"] == 0 and info["filter_mask_topic"] == "/keepout_filter_mask"
     aug = lis.got["/augmented_map"][-1]
