@@ -14,6 +14,7 @@ scans are < 1 ms apart.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -103,25 +104,33 @@ def _numbers(
     return vals
 
 
+def _rows(
+    p: Path, kind: str, names: tuple[str, ...], n_text: int
+) -> Iterator[tuple[int, list[str], list[float]]]:
+    """(line number, fields, numbers) of each row of ``len(names)`` fields (comments and blank
+    lines skipped; the first ``n_text`` fields are text, the rest bounded numbers)."""
+    lim = limits.current().max_coordinate_m
+    for lineno, line in iter_lines(p):
+        if line is None:
+            raise InputError(f"{p}:{lineno}: line is too long to be {kind}")
+        tok = line.split()
+        if not tok or tok[0].startswith("#"):
+            continue
+        if len(tok) < len(names):
+            raise InputError(
+                f"{p}:{lineno}: {kind} has {len(names)} fields ({' '.join(names)}); "
+                f"this line has {len(tok)}"
+            )
+        yield lineno, tok, _numbers(p, lineno, tok, names, n_text, lim)
+
+
 def read_relations(path: str | Path) -> list[Relation]:
     """Read a relations file (``t1 t2 x y z roll pitch yaw`` per line, ``#`` comments skipped)."""
     p = Path(path)
     out: list[Relation] = []
     names = ("t1", "t2", "x", "y", "z", "roll", "pitch", "yaw")
-    lim = limits.current().max_coordinate_m
     check_text_file(p, "a relations file (text: t1 t2 x y z roll pitch yaw per line)")
-    for lineno, line in iter_lines(p):
-        if line is None:
-            raise InputError(f"{p}:{lineno}: line is too long to be a relation")
-        tok = line.split()
-        if not tok or tok[0].startswith("#"):
-            continue
-        if len(tok) < 8:
-            raise InputError(
-                f"{p}:{lineno}: a relation has 8 fields (t1 t2 x y z roll pitch yaw); this line "
-                f"has {len(tok)}"
-            )
-        vals = _numbers(p, lineno, tok, names, 2, lim)
+    for lineno, tok, vals in _rows(p, "a relation", names, 2):
         out.append(Relation(tok[0], tok[1], Pose2(vals[2], vals[3], vals[7]), lineno))
     if not out:
         raise InputError(f"{p}: no relations found")
@@ -146,20 +155,8 @@ def read_tum(path: str | Path) -> list[tuple[str, Pose2]]:
     p = Path(path)
     out: list[tuple[str, Pose2]] = []
     names = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
-    lim = limits.current().max_coordinate_m
     check_text_file(p, "a TUM trajectory (text: t x y z qx qy qz qw per line)")
-    for lineno, line in iter_lines(p):
-        if line is None:
-            raise InputError(f"{p}:{lineno}: line is too long to be a TUM pose")
-        tok = line.split()
-        if not tok or tok[0].startswith("#"):
-            continue
-        if len(tok) < 8:
-            raise InputError(
-                f"{p}:{lineno}: a TUM pose has 8 fields (t x y z qx qy qz qw); this line has "
-                f"{len(tok)}"
-            )
-        vals = _numbers(p, lineno, tok, names, 1, lim)
+    for lineno, tok, vals in _rows(p, "a TUM pose", names, 1):
         if vals[4] == vals[5] == vals[6] == vals[7] == 0.0:
             raise InputError(
                 f"{p}:{lineno}: the orientation quaternion qx qy qz qw is all zeros; a TUM "
